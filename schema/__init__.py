@@ -1,0 +1,41 @@
+"""zendyn.schema: the Lagrange-Euler model of a manipulator as an object schema.
+
+Build a schema from a robot, evaluate it in process, and check it against Pinocchio::
+
+    robot = load_robot("ur5")
+    schema = build_schema(robot)
+    dyn = Evaluator(schema)(q, dq, ddq)        # batched: (ticks, n)
+"""
+
+from .build import DEFAULT_GRAVITY, Schema, build_schema
+from .crosscheck import max_rel_diff, pinocchio_dynamics
+from .errors import InputError, RobotError, ZendynError
+from .nodes import PAPER_LEVELS, Kind, Node, NodeId, Ops, Role
+from .plan import Plan
+from .reference import Dynamics, Evaluator, forward_dynamics, inverse_dynamics
+from .robot import BUILTIN_ROBOTS, Robot, load_robot
+
+__all__ = [
+    "BUILTIN_ROBOTS",
+    "DEFAULT_GRAVITY",
+    "PAPER_LEVELS",
+    "Dynamics",
+    "Evaluator",
+    "InputError",
+    "Kind",
+    "Node",
+    "NodeId",
+    "Ops",
+    "Plan",
+    "Robot",
+    "RobotError",
+    "Role",
+    "Schema",
+    "ZendynError",
+    "build_schema",
+    "forward_dynamics",
+    "inverse_dynamics",
+    "load_robot",
+    "max_rel_diff",
+    "pinocchio_dynamics",
+]

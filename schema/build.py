@@ -1,0 +1,232 @@
+"""Build the object schema from a robot: "the dynamic model is an instruction for assembling
+its object schema".
+
+`build_schema` creates only the non-zero objects: a derivative of A_0k exists only for
+joints on the path from the base to link k, and m, c, QG and QF elements only where k is at
+or beyond every differentiated joint. Each node's depth is computed from its inputs
+(inputs are always created before their consumers), never declared.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from . import assembly, elements, geometry, inertia, inputs
+from .errors import InputError
+from .nodes import Kind, Node, NodeId, Ops, frozen_params
+from .robot import Robot
+
+__all__ = ["DEFAULT_GRAVITY", "Schema", "build_schema"]
+
+DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
+
+
+@dataclass(frozen=True, eq=False)
+class Schema:
+    """The constant DAG of one robot's dynamic model; nothing mutates it after building.
+
+    `nodes` is in a topological order (every input before its consumer).
+    """
+
+    robot: Robot
+    gravity: np.ndarray
+    nodes: tuple[Node, ...]
+    by_id: MappingProxyType[NodeId, Node]
+
+    @property
+    def n(self) -> int:
+        return self.robot.n
+
+    def node(self, node_id: NodeId) -> Node:
+        return self.by_id[node_id]
+
+    def kinds(self) -> dict[str, Kind]:
+        """Kind name -> kind, in the order the kinds first appear."""
+        return {node.kind.name: node.kind for node in self.nodes}
+
+    def counts(self) -> dict[str, int]:
+        """Kind name -> number of nodes."""
+        return dict(Counter(node.kind.name for node in self.nodes))
+
+    def ops(self) -> Ops:
+        """Scalar operations per tick of the whole schema (constants count zero)."""
+        return sum((node.ops for node in self.nodes if not node.kind.constant), Ops())
+
+    def depth(self) -> int:
+        return max(node.depth for node in self.nodes)
+
+    def consumers(self) -> dict[NodeId, list[NodeId]]:
+        """Node id -> ids of the nodes that read it."""
+        out: dict[NodeId, list[NodeId]] = {node.id: [] for node in self.nodes}
+        for node in self.nodes:
+            for src in node.input_ids():
+                out[src].append(node.id)
+        return out
+
+
+class _Builder:
+    """Collects nodes in creation order and computes each node's depth from its inputs."""
+
+    def __init__(self) -> None:
+        self.nodes: dict[NodeId, Node] = {}
+
+    def add(
+        self,
+        kind: Kind,
+        index: tuple[int, ...],
+        inputs: Sequence[Sequence[NodeId]],
+        shape: tuple[int, ...],
+        ops: Ops = Ops(),  # noqa: B008 - Ops is frozen
+        **params: Any,
+    ) -> NodeId:
+        node_id = NodeId(kind.name, index)
+        roles = tuple(tuple(ids) for ids in inputs)
+        if len(roles) != len(kind.roles):
+            want = len(kind.roles)
+            msg = f"{node_id}: {len(roles)} input roles given, kind {kind.name} has {want}"
+            raise InputError(msg)
+        for role, ids in zip(kind.roles, roles, strict=True):
+            if not role.many and len(ids) != 1:
+                msg = f"{node_id}: role {role.name} takes one input, got {len(ids)}"
+                raise InputError(msg)
+            for src in ids:
+                if src not in self.nodes or src.kind not in role.kinds:
+                    msg = f"{node_id}: input {src} of role {role.name} is not a known {role.kinds}"
+                    raise InputError(msg)
+        depth = 1 + max((self.nodes[i].depth for ids in roles for i in ids), default=-1)
+        self.nodes[node_id] = Node(node_id, kind, roles, shape, ops, depth, frozen_params(**params))
+        return node_id
+
+
+def _geometry(b: _Builder, robot: Robot) -> None:
+    """Level II: A_0k along the tree, dA for each support joint, ddA for each pair i <= j."""
+    q = NodeId("q")
+    for k in range(1, robot.n + 1):
+        parent = robot.parents[k - 1]
+        pri = bool(robot.prismatic[k - 1])
+        b.add(
+            geometry.A, (k,), [[NodeId("A", (parent,)) if parent else NodeId("base")], [q]],
+            (4, 4), geometry.A_ops(pri), placement=robot.placements[k - 1],
+            axis=robot.axes[k - 1], prismatic=pri, joint=k - 1,
+        )  # fmt: skip
+    for k in range(1, robot.n + 1):
+        for s in robot.supports(k):
+            pri = bool(robot.prismatic[s - 1])
+            b.add(
+                geometry.DA, (k, s), [[NodeId("A", (s,))], [NodeId("A", (k,))]], (3, 4),
+                geometry.dA_ops(pri), axis=robot.axes[s - 1], prismatic=pri,
+            )  # fmt: skip
+        path = robot.supports(k)
+        for a, i in enumerate(path):
+            if robot.prismatic[i - 1]:
+                continue  # W_i W_j = 0 for a prismatic proximal joint: no object
+            for j in path[a:]:
+                b.add(
+                    geometry.DDA, (k, i, j), [[NodeId("A", (i,))], [NodeId("dA", (k, j))]],
+                    (3, 4), geometry.ddA_ops(), axis=robot.axes[i - 1],
+                )  # fmt: skip
+
+
+def _elements(b: _Builder, robot: Robot) -> None:
+    """Level III: dA·H, the m and c elements, Q_G and Q_F."""
+    for k in range(1, robot.n + 1):
+        path = robot.supports(k)
+        for s in path:
+            b.add(
+                elements.DAH, (k, s), [[NodeId("dA", (k, s))], [NodeId("H", (k,))]], (3, 4),
+                elements.DAH_OPS,
+            )  # fmt: skip
+        for s in path:
+            for j in path:
+                if j >= s:
+                    b.add(
+                        elements.M_ELEMENT, (s, j, k),
+                        [[NodeId("dAH", (k, s))], [NodeId("dA", (k, j))]], (), elements.TRACE_OPS,
+                    )  # fmt: skip
+            for i in path:
+                for j in path:
+                    if j >= i and NodeId("ddA", (k, i, j)) in b.nodes:
+                        b.add(
+                            elements.C_ELEMENT, (s, i, j, k),
+                            [[NodeId("dAH", (k, s))], [NodeId("ddA", (k, i, j))]], (),
+                            elements.TRACE_OPS,
+                        )  # fmt: skip
+    for s in range(1, robot.n + 1):
+        links = [k for k in range(1, robot.n + 1) if s in robot.supports(k)]
+        dA = [NodeId("dA", (k, s)) for k in links]
+        b.add(
+            elements.QG, (s,), [dA, [NodeId("FG", (k,)) for k in links]], (),
+            elements.QG_ops(len(links)),
+        )  # fmt: skip
+        pri = bool(robot.prismatic[s - 1])
+        b.add(
+            elements.QF, (s,), [[NodeId("fext")], [NodeId("A", (s,))], dA], (),
+            elements.QF_ops(len(links), pri), link=np.array(links) - 1, axis=robot.axes[s - 1],
+            prismatic=pri,
+        )  # fmt: skip
+
+
+def _assembly(b: _Builder, robot: Robot) -> None:
+    """Level IV: [M_s], [C_s], the two products, Q_s and Q_Ds."""
+    n = robot.n
+    m_ids = [i for i in b.nodes if i.kind == "m"]
+    c_ids = [i for i in b.nodes if i.kind == "c"]
+    mul_ops, quad_ops = assembly.product_ops(n)
+    for s in range(1, n + 1):
+        row = [(i, i.index[1]) for i in m_ids if i.index[0] == s]
+        row += [(i, i.index[0]) for i in m_ids if i.index[1] == s and i.index[0] != s]
+        columns = [col - 1 for _, col in row]
+        arm = float(robot.armature[s - 1])
+        b.add(
+            assembly.M_ROW, (s,), [[i for i, _ in row]], (n,),
+            assembly.scatter_ops(columns, extra=int(arm != 0.0)), column=np.array(columns),
+            row=s - 1, armature=arm, dof=n,
+        )  # fmt: skip
+        cs = [i for i in c_ids if i.index[0] == s]
+        entries = [(i.index[1] - 1, i.index[2] - 1) for i in cs]
+        b.add(
+            assembly.C_MATRIX, (s,), [cs], (n, n), assembly.scatter_ops(entries),
+            entry=np.array(entries, dtype=int).reshape(-1, 2), dof=n,
+        )  # fmt: skip
+        b.add(assembly.MDDQ, (s,), [[NodeId("M", (s,))], [NodeId("ddq")]], (), mul_ops)
+        b.add(assembly.DQCDQ, (s,), [[NodeId("C", (s,))], [NodeId("dq")]], (), quad_ops)
+        b.add(assembly.Q, (s,), [[NodeId("Mddq", (s,))], [NodeId("dqCdq", (s,))]], (), Ops(add=1))
+        b.add(
+            assembly.QD, (s,), [[NodeId("Q", (s,))], [NodeId("QG", (s,))], [NodeId("QF", (s,))]],
+            (), Ops(add=2),
+        )  # fmt: skip
+
+
+def _gravity_vector(gravity: Iterable[float]) -> np.ndarray:
+    g = np.asarray(list(gravity), dtype=float)
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        msg = f"gravity must be 3 finite numbers (gx, gy, gz), got {g.tolist()}"
+        raise InputError(msg)
+    g.setflags(write=False)
+    return g
+
+
+def build_schema(robot: Robot, gravity: Iterable[float] = DEFAULT_GRAVITY) -> Schema:
+    """The object schema of `robot`'s Lagrange-Euler model, gravity in the base frame."""
+    g = _gravity_vector(gravity)
+    b = _Builder()
+    n = robot.n
+    for kind in inputs.SOURCES:
+        b.add(kind, (), [], (n, 6) if kind is inputs.FEXT else (n,))
+    b.add(inputs.BASE, (), [], (4, 4), placement=np.eye(4))
+    for k in range(1, n + 1):
+        b.add(
+            inertia.H, (k,), [], (4, 4), mass=robot.mass[k - 1], com=robot.com[k - 1],
+            inertia=robot.inertia[k - 1],
+        )  # fmt: skip
+        b.add(inertia.FG, (k,), [[NodeId("H", (k,))]], (4, 4), gravity=g)
+    _geometry(b, robot)
+    _elements(b, robot)
+    _assembly(b, robot)
+    return Schema(robot, g, tuple(b.nodes.values()), MappingProxyType(dict(b.nodes)))

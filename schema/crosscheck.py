@@ -1,0 +1,69 @@
+"""Pinocchio's reference dynamics in zendyn's conventions, for checking every result.
+
+zendyn's q has one value per joint; Pinocchio's continuous joints use (cos, sin), so states
+go through `Robot.pin_configuration`. External loads (f, mu per link, base frame, at the
+link origin) become Pinocchio `Force`s in each joint's local frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .build import Schema
+
+__all__ = ["PinocchioDynamics", "max_rel_diff", "pinocchio_dynamics"]
+
+
+@dataclass(frozen=True)
+class PinocchioDynamics:
+    """Per tick (B, n[, n]): rnea, crba, computeGeneralizedGravity, nle - gravity, aba."""
+
+    tau: np.ndarray
+    M: np.ndarray
+    gravity: np.ndarray
+    coriolis: np.ndarray
+    ddq: np.ndarray  # aba(q, dq, tau) with the same loads: should give back ddq
+
+
+def _local_forces(model: pin.Model, data: pin.Data, fext: np.ndarray) -> list[pin.Force]:
+    forces = [pin.Force.Zero()]
+    for k in range(1, model.njoints):
+        R = data.oMi[k].rotation
+        forces.append(pin.Force(R.T @ fext[k - 1, :3], R.T @ fext[k - 1, 3:]))
+    return forces
+
+
+def pinocchio_dynamics(
+    schema: Schema, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, fext: np.ndarray | None = None
+) -> PinocchioDynamics:
+    """Pinocchio's answers for a batch of states (a Python loop: this is the oracle)."""
+    robot = schema.robot
+    model = pin.Model(robot.model)
+    model.gravity = pin.Motion(np.asarray(schema.gravity), np.zeros(3))
+    data = model.createData()
+    q, dq, ddq = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, dq, ddq))
+    batch, n = q.shape
+    loads = np.zeros((batch, n, 6)) if fext is None else np.asarray(fext).reshape(batch, n, 6)
+    out: dict[str, list[np.ndarray]] = {k: [] for k in ("tau", "M", "gravity", "coriolis", "ddq")}
+    for b in range(batch):
+        qp = robot.pin_configuration(q[b])
+        pin.forwardKinematics(model, data, qp)
+        forces = _local_forces(model, data, loads[b])
+        tau = pin.rnea(model, data, qp, dq[b], ddq[b], forces).copy()
+        M = pin.crba(model, data, qp).copy()
+        M = np.triu(M) + np.triu(M, 1).T
+        g = pin.computeGeneralizedGravity(model, data, qp).copy()
+        nle = pin.nonLinearEffects(model, data, qp, dq[b]).copy()
+        ddq_aba = pin.aba(model, data, qp, dq[b], tau, forces).copy()
+        for key, val in zip(out, (tau, M, g, nle - g, ddq_aba), strict=True):
+            out[key].append(val)
+    return PinocchioDynamics(**{k: np.array(v) for k, v in out.items()})
+
+
+def max_rel_diff(value: np.ndarray, ref: np.ndarray) -> float:
+    """max |value - ref| / max(1, |ref|), the project's correctness measure (<= 1e-9)."""
+    value, ref = np.asarray(value), np.asarray(ref)
+    return float(np.max(np.abs(value - ref) / np.maximum(1.0, np.abs(ref)), initial=0.0))

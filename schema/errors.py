@@ -1,0 +1,17 @@
+"""The one exceptions module of zendyn: every error a user can cause is a `ZendynError`."""
+
+from __future__ import annotations
+
+__all__ = ["InputError", "RobotError", "ZendynError"]
+
+
+class ZendynError(Exception):
+    """Base of all zendyn errors; the CLI prints it as one line on stderr and exits 2."""
+
+
+class RobotError(ZendynError):
+    """A robot description that zendyn cannot load: missing, malformed or unsupported."""
+
+
+class InputError(ZendynError):
+    """A value at an API or CLI boundary with the wrong shape, type or a non-finite entry."""

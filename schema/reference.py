@@ -1,0 +1,160 @@
+"""The reference evaluator: the whole schema in one process, vectorised over ticks and nodes.
+
+It is the single-process baseline of every benchmark and the oracle of the actor runtime.
+Inverse dynamics gives Q_D = rnea(q, dq, ddq, fext); forward dynamics solves (1) for ddq,
+equivalent to Pinocchio's aba(q, dq, tau, fext).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .build import Schema
+from .errors import InputError
+from .nodes import NodeId
+from .plan import Plan, Values
+
+__all__ = [
+    "SPLIT_MIN_BATCH",
+    "Dynamics",
+    "Evaluator",
+    "as_batch",
+    "forward_dynamics",
+    "inverse_dynamics",
+]
+
+
+def as_batch(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
+    """`value` as a float array (B, *shape); a single (*shape) value becomes B = 1.
+
+    Raises `InputError` naming the argument for a wrong shape or a NaN/inf entry.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        msg = f"{name} must be numbers of shape {shape} or (ticks, {', '.join(map(str, shape))})"
+        raise InputError(msg) from None
+    if arr.shape == shape:
+        arr = arr[None]
+    if arr.ndim != len(shape) + 1 or arr.shape[1:] != shape:
+        want = f"({', '.join(map(str, shape))})" if len(shape) > 1 else f"{shape[0]} values"
+        msg = f"{name} has shape {arr.shape}: expected {want} per tick"
+        raise InputError(msg)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        tick, *where = np.argwhere(bad)[0]
+        msg = f"{name} has a non-finite value ({arr[(tick, *where)]}) at tick {tick}, index {where}"
+        raise InputError(msg)
+    return arr
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """Results for B ticks: Q_D (tau), [M], {dq}^T[C_s]{dq}, Q_G and Q_F, each (B, n[, n])."""
+
+    tau: np.ndarray
+    M: np.ndarray
+    coriolis: np.ndarray
+    QG: np.ndarray
+    QF: np.ndarray
+
+    @property
+    def gravity(self) -> np.ndarray:
+        """The generalised gravity torque with Pinocchio's sign: rnea(q, 0, 0) = -Q_G."""
+        return -self.QG
+
+
+SPLIT_MIN_BATCH = 128  # from this batch size on, view-split groups beat one call per kind
+
+
+class Evaluator:
+    """A workspace for one schema (Pinocchio's `Data`): plans, constants and buffers.
+
+    Two layouts of the same schema are kept: one kernel call per kind for small batches,
+    view-split groups for batches of `SPLIT_MIN_BATCH` ticks or more.
+    """
+
+    def __init__(self, schema: Schema) -> None:
+        self.schema = schema
+        self.plans = {split: Plan(schema, split=split) for split in (False, True)}
+        self.constants = {split: plan.constants() for split, plan in self.plans.items()}
+        self._workspace: dict[int, Values] = {}  # batch size -> value arrays, reused
+        n = schema.n
+        self._rows = {
+            split: {
+                kind: np.array([plan.slots[NodeId(kind, (s,))] for s in range(1, n + 1)])
+                for kind in ("QD", "M", "dqCdq", "QG", "QF")
+            }
+            for split, plan in self.plans.items()
+        }
+
+    def plan_for(self, batch: int) -> Plan:
+        """The layout used for `batch` ticks."""
+        return self.plans[batch >= SPLIT_MIN_BATCH]
+
+    def values(
+        self, q: object, dq: object, ddq: object, fext: object | None = None, reuse: bool = False
+    ) -> Values:
+        """Every node's value for a batch of ticks, per kind (see `Plan`).
+
+        With `reuse`, the arrays are the evaluator's workspace for that batch size (no
+        allocation, no page faults), overwritten by the next call.
+        """
+        n = self.schema.n
+        given = {
+            "q": as_batch("q", q, (n,)),
+            "dq": as_batch("dq", dq, (n,)),
+            "ddq": as_batch("ddq", ddq, (n,)),
+        }
+        batch = given["q"].shape[0]
+        for name, arr in given.items():
+            if arr.shape[0] != batch:
+                msg = f"{name} has {arr.shape[0]} ticks, q has {batch}"
+                raise InputError(msg)
+        loads = np.zeros((batch, n, 6)) if fext is None else as_batch("fext", fext, (n, 6))
+        if loads.shape[0] != batch:
+            msg = f"fext has {loads.shape[0]} ticks, q has {batch}"
+            raise InputError(msg)
+        plan = self.plan_for(batch)
+        if reuse:
+            if batch not in self._workspace:
+                self._workspace[batch] = plan.allocate(batch)
+            values = self._workspace[batch]
+        else:
+            values = plan.allocate(batch)
+        for name, arr in (*given.items(), ("fext", loads)):
+            values[name][0] = np.moveaxis(arr, 0, -1)
+        return plan.run(values, self.constants[plan.split])
+
+    def __call__(self, q: object, dq: object, ddq: object, fext: object | None = None) -> Dynamics:
+        """Inverse dynamics of a batch: equivalent to Pinocchio's rnea, crba and nle."""
+        v = self.values(q, dq, ddq, fext, reuse=True)
+        split = self.plan_for(v["q"].shape[-1]).split
+        rows = {kind: np.moveaxis(v[kind][i], -1, 0) for kind, i in self._rows[split].items()}
+        return Dynamics(
+            tau=rows["QD"], M=rows["M"], coriolis=rows["dqCdq"], QG=rows["QG"], QF=rows["QF"]
+        )
+
+    def forward(self, q: object, dq: object, tau: object, fext: object | None = None) -> np.ndarray:
+        """Forward dynamics ddq = [M]^-1 (Q_D + Q_G + Q_F - {dq}^T[C]{dq}): Pinocchio's aba."""
+        n = self.schema.n
+        tau_b = as_batch("tau", tau, (n,))
+        d = self(q, dq, np.zeros_like(tau_b), fext)
+        rhs = tau_b + d.QG + d.QF - d.coriolis
+        return np.linalg.solve(d.M, rhs[..., None])[..., 0]
+
+
+def inverse_dynamics(
+    schema: Schema, q: object, dq: object, ddq: object, fext: object | None = None
+) -> Dynamics:
+    """One-shot inverse dynamics (builds an `Evaluator`; keep one for repeated calls)."""
+    return Evaluator(schema)(q, dq, ddq, fext)
+
+
+def forward_dynamics(
+    schema: Schema, q: object, dq: object, tau: object, fext: object | None = None
+) -> np.ndarray:
+    """One-shot forward dynamics (builds an `Evaluator`; keep one for repeated calls)."""
+    return Evaluator(schema).forward(q, dq, tau, fext)
