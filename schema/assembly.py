@@ -7,6 +7,8 @@ additions of elements that land on the same entry.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from .nodes import Kind, Ops, Params, Role
@@ -14,30 +16,56 @@ from .nodes import Kind, Ops, Params, Role
 __all__ = ["C_MATRIX", "DQCDQ", "MDDQ", "M_ROW", "QD", "Q", "scatter_ops"]
 
 
-def _scatter(values: np.ndarray, target: np.ndarray, mask: np.ndarray, size: int) -> np.ndarray:
-    """Sum the inputs values[:, K] into entries target[:, K]: (N, K, B) -> (N, size, B).
+def scatter_rounds(target: np.ndarray, mask: np.ndarray) -> dict[str, np.ndarray]:
+    """Index tables to sum inputs into entries `target` (N, K, 1) in rounds.
 
-    target and mask are (N, K, 1); done as one matrix product with a 0/1 matrix.
+    In each round every (node, entry) appears at most once, so a fancy-indexed += is exact:
+    the sum costs O(K B). Returns flat (node, input, entry) triples ordered by round and
+    the rounds' bounds.
     """
-    onehot = (target == np.arange(size)) * mask  # (N, K, size)
-    return np.swapaxes(onehot, 1, 2) @ values
+    target, valid = target[..., 0], mask[..., 0] > 0
+    N, K = target.shape
+    rank = np.zeros((N, K), dtype=int)
+    for n in range(N):
+        seen: dict[int, int] = {}
+        for k in np.flatnonzero(valid[n]):
+            rank[n, k] = seen.get(int(target[n, k]), 0)
+            seen[int(target[n, k])] = rank[n, k] + 1
+    rank[~valid] = -1
+    nodes, inputs = np.nonzero(valid)
+    order = np.argsort(rank[nodes, inputs], kind="stable")
+    nodes, inputs = nodes[order], inputs[order]
+    bounds = np.searchsorted(rank[nodes, inputs], np.arange(int(rank.max(initial=-1)) + 2))
+    return {
+        "sc_node": nodes,
+        "sc_input": inputs,
+        "sc_entry": target[nodes, inputs],
+        "sc_bounds": bounds,
+    }
+
+
+def _scatter(p: Params, values: np.ndarray, size: int) -> np.ndarray:
+    """Sum the inputs values[:, K] (N, K, B) into their entries: (N, size, B)."""
+    out = np.zeros((values.shape[0], size, values.shape[-1]))
+    node, inp, entry, bounds = p["sc_node"], p["sc_input"], p["sc_entry"], p["sc_bounds"]
+    for a, b in itertools.pairwise(bounds):
+        out[node[a:b], entry[a:b]] += values[node[a:b], inp[a:b]]
+    return out
 
 
 def _M(p: Params, m: np.ndarray) -> np.ndarray:
     """[M_s]_j = sum over k of m_j^sk (+ the armature on the diagonal), eq. (2)."""
     n = int(p["dof"].flat[0])
-    row = _scatter(m, p["column"], p["mask_m"], n)
     diag = (np.arange(n)[:, None] == p["row"][:, None]) * p["armature"][:, None]
-    return row + diag
+    return _scatter(p, m, n) + diag
 
 
 def _C(p: Params, c: np.ndarray) -> np.ndarray:
     """[C_s]_ij = sum over k of c_ij^sk, filled symmetrically from i <= j, eq. (3)."""
     n = int(p["dof"].flat[0])
-    i, j = p["entry"][..., 0, :], p["entry"][..., 1, :]
-    upper = _scatter(c, i * n + j, p["mask_c"], n * n)
-    lower = _scatter(c, j * n + i, p["mask_c"] * (i != j), n * n)
-    return (upper + lower).reshape(len(upper), n, n, -1)
+    upper = _scatter(p, c, n * n).reshape(len(c), n, n, -1)
+    strictly_lower = np.tri(n, n, -1)[:, :, None]
+    return upper + np.swapaxes(upper, 1, 2) * strictly_lower
 
 
 def _Mddq(p: Params, M: np.ndarray, ddq: np.ndarray) -> np.ndarray:
@@ -77,6 +105,7 @@ M_ROW = Kind(
     roles=(Role("m", ("m",), many=True),),
     kernel=_M,
     per_input_params=("column",),
+    prepare=lambda p: scatter_rounds(p["column"], p["mask_m"]),
 )
 C_MATRIX = Kind(
     "C",
@@ -85,6 +114,9 @@ C_MATRIX = Kind(
     roles=(Role("c", ("c",), many=True),),
     kernel=_C,
     per_input_params=("entry",),
+    prepare=lambda p: scatter_rounds(
+        p["entry"][..., 0, :] * int(p["dof"].flat[0]) + p["entry"][..., 1, :], p["mask_c"]
+    ),
 )
 MDDQ = Kind(
     "Mddq",

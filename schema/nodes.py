@@ -83,6 +83,8 @@ class Kind:
     kernel: Kernel | None = None  # None: a source, its values are given per tick
     constant: bool = False
     per_input_params: tuple[str, ...] = ()  # params listed per input of the many role
+    # Derived constants of a group, computed once from its stacked params (e.g. index tables)
+    prepare: Callable[[Params], dict[str, np.ndarray]] | None = None
     # Nodes with equal split keys are evaluated as one group (so inputs are views); None:
     # all nodes of the kind together.
     split_by: Callable[[NodeId], Hashable] | None = None

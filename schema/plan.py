@@ -75,6 +75,8 @@ def _stack_params(kind: Kind, nodes: list[Node], gathers: list[tuple[str, np.nda
             for at, node in enumerate(nodes):
                 mask[at, : len(node.inputs[r])] = 1.0
             params[f"mask_{role.name}"] = mask[:, :, None]
+    if kind.prepare is not None:
+        params.update(kind.prepare(params))
     return params
 
 
@@ -150,8 +152,10 @@ class Plan:
         gathers = []
         for r, role in enumerate(kind.roles):
             src_kinds = {i.kind for n in nodes for i in n.inputs[r]}
-            assert len(src_kinds) == 1, (kind.name, role.name, src_kinds)
-            src = src_kinds.pop()
+            assert len(src_kinds) <= 1, (kind.name, role.name, src_kinds)
+            src = src_kinds.pop() if src_kinds else role.kinds[0]
+            if src not in self.sizes:  # a kind with no nodes (no c in a prismatic chain)
+                self.sizes[src], self.shapes[src] = 0, ()  # only feeds empty many-roles
             if role.many:
                 width = max(len(n.inputs[r]) for n in nodes)
                 idx = np.full((len(nodes), width), self.sizes[src], dtype=np.intp)

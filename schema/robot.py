@@ -19,7 +19,7 @@ import pinocchio as pin
 
 from .errors import RobotError
 
-__all__ = ["BUILTIN_ROBOTS", "Robot", "builtin_robot_path", "load_robot"]
+__all__ = ["BUILTIN_ROBOTS", "Robot", "builtin_robot_path", "load_robot", "robot_from_model"]
 
 # Built-in arms: name -> (path under example-robot-data's robots/, joints to lock).
 BUILTIN_ROBOTS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -148,8 +148,18 @@ def load_robot(robot: str | os.PathLike[str]) -> Robot:
         builtin_robot_path(text)  # raises the unknown-robot error
         raise AssertionError  # pragma: no cover
     _check_urdf(path)
-    model = _build_model(path, locked)
-    mimic = _mimic_joints(path)
+    return robot_from_model(_build_model(path, locked), name, path, _mimic_joints(path))
+
+
+def robot_from_model(
+    model: pin.Model, name: str, urdf: Path | None = None, mimic: set[str] | None = None
+) -> Robot:
+    """A zendyn `Robot` from a Pinocchio model (e.g. one whose `armature` you have set).
+
+    `mimic` names joints the URDF declares as mimic joints, which are refused.
+    """
+    path = urdf or Path(f"<{name}>")
+    mimic = mimic or set()
     if model.njoints < 2:
         msg = f"robot {name!r} has no movable joints"
         raise RobotError(msg)

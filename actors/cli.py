@@ -1,0 +1,55 @@
+"""The `zendyn` command: one CLI with subcommands; each layer registers its own.
+
+Every `ZendynError` becomes one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from zendyn.schema import ZendynError, commands
+from zendyn.schema.allocator import keep_temporaries_in_heap
+
+__all__ = ["main"]
+
+
+def _join_values(argv: list[str]) -> list[str]:
+    """Let `--q -0.5,0.1` mean `--q=-0.5,0.1` (argparse would read -0.5,... as an option)."""
+    out: list[str] = []
+    it = iter(argv)
+    for arg in it:
+        if arg in commands.VECTOR_OPTIONS:
+            value = next(it, None)
+            out.append(arg if value is None else f"{arg}={value}")
+        else:
+            out.append(arg)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="zendyn",
+        description="The Lagrange-Euler model of a manipulator as an object schema of actors.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    commands.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(_join_values(list(sys.argv[1:] if argv is None else argv)))
+    keep_temporaries_in_heap()
+    try:
+        return int(args.func(args))
+    except ZendynError as exc:
+        print(f"zendyn: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("zendyn: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""Reference evaluator vs Pinocchio, side by side in one run: microseconds per tick.
+
+    python benchmarks/bench_reference.py [--json FILE] [--repeat R]
+
+Batches 1, 64 and 1024 for n = 6 (UR5), 7 (Panda) and 12 (a random revolute chain),
+beside Pinocchio's rnea + crba + nonLinearEffects per tick, plus the schema's scalar
+operation count beside the classic counts. Target: UR5 at batch 1024 <= 25 us per tick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from zendyn.schema import Evaluator, Schema, build_schema, load_robot
+from zendyn.schema.allocator import keep_temporaries_in_heap
+from zendyn.schema.chains import random_urdf, write_urdf
+
+BATCHES = (1, 64, 1024)
+CLASSIC = {"lagrange_euler_4x4_n6": {"mul": 66_271, "add": 51_548}, "rnea_n6": {"mul": 852}}
+
+
+def _median_seconds(fn, repeat: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def _pinocchio_per_tick(schema: Schema, q, dq, ddq, repeat: int) -> float:
+    model = schema.robot.model
+    data = model.createData()
+    qp = [schema.robot.pin_configuration(x) for x in q]
+
+    def run() -> None:
+        for a, b, c in zip(qp, dq, ddq, strict=True):
+            pin.rnea(model, data, a, b, c)
+            pin.crba(model, data, a)
+            pin.nonLinearEffects(model, data, a, b)
+
+    return _median_seconds(run, repeat) / len(q)
+
+
+def measure(repeat: int) -> list[dict]:
+    folder = Path(tempfile.mkdtemp())
+    chain = write_urdf(folder, "chain12", random_urdf(12, seed=12, kinds=("revolute",)))
+    rows = []
+    for label, robot in (("ur5", "ur5"), ("panda", "panda"), ("chain12", str(chain))):
+        schema = build_schema(load_robot(robot))
+        ev = Evaluator(schema)
+        rng = np.random.default_rng(0)
+        for batch in BATCHES:
+            q, dq, ddq = (rng.uniform(-2, 2, (batch, schema.n)) for _ in range(3))
+            reps = max(5, repeat * 64 // batch)
+            ours = _median_seconds(lambda ev=ev, q=q, dq=dq, ddq=ddq: ev(q, dq, ddq), reps) / batch
+            ref = _pinocchio_per_tick(schema, q[:64], dq[:64], ddq[:64], max(5, repeat // 4))
+            rows.append(
+                {
+                    "robot": label,
+                    "n": schema.n,
+                    "batch": batch,
+                    "zendyn_us_per_tick": ours * 1e6,
+                    "pinocchio_us_per_tick": ref * 1e6,
+                    "ratio_zendyn_over_pinocchio": ours / ref,
+                    "ops": {"mul": schema.ops().mul, "add": schema.ops().add},
+                }
+            )
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", help="write the results here")
+    parser.add_argument("--repeat", type=int, default=40)
+    args = parser.parse_args()
+    tuned = keep_temporaries_in_heap()
+    rows = measure(args.repeat)
+    print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
+    print(f"malloc thresholds raised: {tuned}")
+    print(f"{'robot':<8} {'n':>2} {'batch':>5} {'zendyn us/tick':>15} {'pinocchio us/tick':>18}")
+    for r in rows:
+        print(
+            f"{r['robot']:<8} {r['n']:>2} {r['batch']:>5} {r['zendyn_us_per_tick']:>15.1f}"
+            f" {r['pinocchio_us_per_tick']:>18.2f}"
+        )
+    print("\nscalar operations per tick (schema) beside the classic counts:")
+    for r in rows[:: len(BATCHES)]:
+        print(f"  {r['robot']:<8} n={r['n']:>2}: {r['ops']['mul']} mul, {r['ops']['add']} add")
+    print("  4x4 Lagrange-Euler (Hollerbach 1980), n=6: 66,271 mul, 51,548 add")
+    print("  recursive Newton-Euler, n=6: about 852 mul")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"rows": rows, "classic": CLASSIC}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,133 @@
+"""The schema layer's CLI commands: `zendyn schema` and `zendyn dynamics`.
+
+Thin layers over the library: parse, call, print. Errors are `ZendynError`s, which the
+CLI's main turns into one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+import numpy as np
+
+from .build import DEFAULT_GRAVITY, Schema, build_schema
+from .crosscheck import pinocchio_dynamics
+from .errors import InputError
+from .reference import Evaluator
+from .robot import BUILTIN_ROBOTS, load_robot
+from .summary import schema_summary, summary_table
+
+__all__ = ["VECTOR_OPTIONS", "add_robot_options", "parse_vector", "register", "schema_from_args"]
+
+VECTOR_OPTIONS = ("--q", "--dq", "--ddq", "--tau", "--fext", "--gravity")
+
+
+def parse_vector(option: str, text: str, length: int | None = None) -> np.ndarray:
+    """'v,v,...' as floats; raises `InputError` naming the option on a bad value or length."""
+    try:
+        values = np.array([float(v) for v in text.replace(" ", "").split(",") if v], dtype=float)
+    except ValueError:
+        msg = f"{option}: {text!r} is not a comma-separated list of numbers"
+        raise InputError(msg) from None
+    if length is not None and len(values) != length:
+        msg = f"{option} has {len(values)} values, expected {length}"
+        raise InputError(msg)
+    if not np.all(np.isfinite(values)):
+        msg = f"{option} has a non-finite value (NaN or inf): {text}"
+        raise InputError(msg)
+    return values
+
+
+def add_robot_options(parser: argparse.ArgumentParser) -> None:
+    """--robot and --gravity, shared by every command that builds a schema."""
+    parser.add_argument(
+        "--robot",
+        default="ur5",
+        help=f"built-in robot ({', '.join(sorted(BUILTIN_ROBOTS))}) or a path to a URDF file",
+    )
+    parser.add_argument(
+        "--gravity",
+        default=",".join(map(str, DEFAULT_GRAVITY)),
+        help="gravity in the base frame, gx,gy,gz (default 0,0,-9.81)",
+    )
+
+
+def schema_from_args(args: argparse.Namespace) -> Schema:
+    return build_schema(load_robot(args.robot), parse_vector("--gravity", args.gravity, 3))
+
+
+def _print_json(obj: Any) -> None:
+    json.dump(obj, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+
+
+def _schema(args: argparse.Namespace) -> int:
+    summary = schema_summary(schema_from_args(args))
+    if args.json:
+        _print_json(summary)
+    else:
+        print(summary_table(summary))
+    return 0
+
+
+def _dynamics(args: argparse.Namespace) -> int:
+    schema = schema_from_args(args)
+    n = schema.n
+    q = parse_vector("--q", args.q, n)
+    dq = parse_vector("--dq", args.dq, n) if args.dq else np.zeros(n)
+    fext = parse_vector("--fext", args.fext, 6 * n).reshape(n, 6) if args.fext else None
+    ev = Evaluator(schema)
+    if args.tau is not None:
+        tau = parse_vector("--tau", args.tau, n)
+        ddq = ev.forward(q, dq, tau, fext)[0]
+    else:
+        ddq = parse_vector("--ddq", args.ddq, n) if args.ddq else np.zeros(n)
+    d = ev(q, dq, ddq, fext)
+    ref = pinocchio_dynamics(schema, q, dq, ddq, None if fext is None else fext[None])
+    ours = {"tau": d.tau[0], "M": d.M[0], "gravity": d.gravity[0], "coriolis": d.coriolis[0]}
+    theirs = {"tau": ref.tau[0], "M": ref.M[0], "gravity": ref.gravity[0]}
+    theirs["coriolis"] = ref.coriolis[0]
+    diffs = {k: float(np.max(np.abs(ours[k] - theirs[k]))) for k in ours}
+    result = {
+        "robot": schema.robot.name,
+        "dof": n,
+        "q": q.tolist(),
+        "dq": dq.tolist(),
+        "ddq": ddq.tolist(),
+        **{k: v.tolist() for k, v in ours.items()},
+        "QG": d.QG[0].tolist(),
+        "QF": d.QF[0].tolist(),
+        "pinocchio_max_abs_diff": max(diffs.values()),
+        "pinocchio_diffs": diffs,
+    }
+    if args.json:
+        _print_json(result)
+        return 0
+    np.set_printoptions(precision=6, suppress=True, linewidth=120)
+    print(f"zendyn dynamics: {schema.robot.name} ({n} DoF)")
+    for key in ("q", "dq", "ddq", "tau", "gravity", "coriolis"):
+        print(f"{key:>9} = {np.array(result[key])}")
+    print(f"{'M':>9} =\n{d.M[0]}")
+    print(f"max |zendyn - pinocchio| = {result['pinocchio_max_abs_diff']:.3e}")
+    return 0
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add `schema` and `dynamics` to the CLI."""
+    p = commands.add_parser("schema", help="the object schema of a robot, by level")
+    add_robot_options(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_schema)
+
+    p = commands.add_parser("dynamics", help="the reference evaluator for one state")
+    add_robot_options(p)
+    p.add_argument("--q", required=True, help="joint positions q1,...,qn")
+    p.add_argument("--dq", help="joint velocities (default zeros)")
+    p.add_argument("--ddq", help="joint accelerations (default zeros): inverse dynamics")
+    p.add_argument("--tau", help="drive forces: forward dynamics instead (ddq from tau)")
+    p.add_argument("--fext", help="external loads, 6n values fx,fy,fz,mx,my,mz per link")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_dynamics)

@@ -1,0 +1,109 @@
+"""The reference evaluator against Pinocchio: max |d| <= 1e-9 max(1, |ref|) on 200 states.
+
+Inverse dynamics vs rnea, [M] vs crba, gravity vs computeGeneralizedGravity, the quadratic
+term vs nonLinearEffects - gravity, external loads vs rnea with fext, forward dynamics vs aba.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import STATES, random_state
+from zendyn.schema import (
+    Evaluator,
+    InputError,
+    build_schema,
+    load_robot,
+    max_rel_diff,
+    pinocchio_dynamics,
+)
+from zendyn.schema.reference import SPLIT_MIN_BATCH
+from zendyn.schema.robot import robot_from_model
+
+TOL = 1e-9
+
+
+def assert_matches_pinocchio(robot, seed: int, gravity=(0.0, 0.0, -9.81)) -> None:
+    schema = build_schema(robot, gravity)
+    q, dq, ddq, fext = random_state(robot, seed)
+    ev = Evaluator(schema)
+    ref = pinocchio_dynamics(schema, q, dq, ddq, fext)
+    free = pinocchio_dynamics(schema, q, dq, ddq)
+    loaded = ev(q, dq, ddq, fext)
+    plain = ev(q, dq, ddq)
+    assert max_rel_diff(plain.tau, free.tau) <= TOL, "rnea"
+    assert max_rel_diff(plain.M, free.M) <= TOL, "crba"
+    assert max_rel_diff(plain.gravity, free.gravity) <= TOL, "computeGeneralizedGravity"
+    assert max_rel_diff(plain.coriolis, free.coriolis) <= TOL, "nonLinearEffects - gravity"
+    assert max_rel_diff(loaded.tau, ref.tau) <= TOL, "rnea with fext"
+    assert max_rel_diff(ev.forward(q, dq, ref.tau, fext), ref.ddq) <= TOL, "aba with fext"
+    assert max_rel_diff(ev.forward(q, dq, free.tau), free.ddq) <= TOL, "aba"
+    assert max_rel_diff(free.ddq, ddq) <= 1e-7  # Pinocchio is consistent with itself
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda", "ur3", "ur10", "kinova", "z1", "xarm7", "so101"])
+def test_builtin_arms(name: str) -> None:
+    assert_matches_pinocchio(load_robot(name), seed=len(name))
+
+
+@pytest.mark.parametrize("n", range(1, 13))
+def test_random_serial_chains_mixed_revolute_prismatic(random_robot, n: int) -> None:
+    assert_matches_pinocchio(random_robot(n, seed=100 + n), seed=n)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_prismatic_only_chain(random_robot, seed: int) -> None:
+    robot = random_robot(5, seed=seed, kinds=("prismatic",))
+    assert robot.prismatic.all()
+    assert_matches_pinocchio(robot, seed=seed)
+
+
+@pytest.mark.parametrize("seed", [4, 5, 6])
+def test_kinematic_trees(random_robot, seed: int) -> None:
+    robot = random_robot(9, seed=seed, tree=True)
+    assert len(set(robot.parents)) < robot.n
+    assert_matches_pinocchio(robot, seed=seed)
+
+
+def test_continuous_joints_urdf(random_robot) -> None:
+    robot = random_robot(6, seed=21, kinds=("continuous",))
+    assert robot.model.nq == 12
+    assert_matches_pinocchio(robot, seed=21)
+
+
+def test_gravity_vector_is_configurable() -> None:
+    assert_matches_pinocchio(load_robot("ur5"), seed=7, gravity=(1.0, -2.0, -3.0))
+
+
+def test_armature_is_honoured() -> None:
+    base = load_robot("ur5")
+    model = pin.Model(base.model)
+    model.armature = np.linspace(0.1, 0.6, model.nv)
+    assert_matches_pinocchio(robot_from_model(model, "ur5-armature"), seed=8)
+
+
+def test_batches_of_any_size_give_the_same_answers_as_single_ticks() -> None:
+    schema = build_schema(load_robot("panda"))
+    q, dq, ddq, fext = random_state(schema.robot, seed=9, ticks=SPLIT_MIN_BATCH + 3)
+    ev = Evaluator(schema)
+    big = ev(q, dq, ddq, fext)  # view-split plan
+    small = ev(q[:5], dq[:5], ddq[:5], fext[:5])  # one call per kind
+    one = ev(q[2], dq[2], ddq[2], fext[2])
+    assert ev.plan_for(len(q)).split and not ev.plan_for(5).split
+    np.testing.assert_allclose(small.tau, big.tau[:5], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(one.M[0], big.M[2], rtol=0, atol=1e-12)
+    assert STATES >= 200
+
+
+def test_inputs_are_checked_with_the_argument_named() -> None:
+    ev = Evaluator(build_schema(load_robot("ur5")))
+    z = np.zeros(6)
+    with pytest.raises(InputError, match=r"q has shape \(5,\): expected 6 values"):
+        ev(np.zeros(5), z, z)
+    with pytest.raises(InputError, match="dq has a non-finite value"):
+        ev(z, np.array([0, 0, np.nan, 0, 0, 0]), z)
+    with pytest.raises(InputError, match=r"fext has shape \(6,\): expected \(6, 6\)"):
+        ev(z, z, z, fext=z)
+    with pytest.raises(InputError, match="ddq has 2 ticks, q has 1"):
+        ev(z, z, np.zeros((2, 6)))
