@@ -9,7 +9,7 @@ Build a schema from a robot, evaluate it in process, and check it against Pinocc
 
 from .build import DEFAULT_GRAVITY, Schema, build_schema
 from .crosscheck import max_rel_diff, pinocchio_dynamics
-from .errors import InputError, RobotError, ZendynError
+from .errors import InputError, MalformedPayloadError, RobotError, RunError, ZendynError
 from .nodes import PAPER_LEVELS, Kind, Node, NodeId, Ops, Role
 from .plan import Plan
 from .reference import Dynamics, Evaluator, forward_dynamics, inverse_dynamics
@@ -23,6 +23,7 @@ __all__ = [
     "Evaluator",
     "InputError",
     "Kind",
+    "MalformedPayloadError",
     "Node",
     "NodeId",
     "Ops",
@@ -30,6 +31,7 @@ __all__ = [
     "Robot",
     "RobotError",
     "Role",
+    "RunError",
     "Schema",
     "ZendynError",
     "build_schema",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["InputError", "RobotError", "ZendynError"]
+__all__ = ["InputError", "MalformedPayloadError", "RobotError", "RunError", "ZendynError"]
 
 
 class ZendynError(Exception):
@@ -15,3 +15,11 @@ class RobotError(ZendynError):
 
 class InputError(ZendynError):
     """A value at an API or CLI boundary with the wrong shape, type or a non-finite entry."""
+
+
+class MalformedPayloadError(ZendynError):
+    """A message on a run's key that does not follow the wire format its key expects."""
+
+
+class RunError(ZendynError):
+    """A run that cannot start or complete: no workers, a timeout, a lost worker."""

@@ -36,6 +36,16 @@ class NodeId:
     def __str__(self) -> str:
         return "/".join([self.kind, *map(str, self.index)])
 
+    @classmethod
+    def parse(cls, text: str) -> NodeId:
+        """The inverse of `str`: 'dA/3/2' -> NodeId('dA', (3, 2))."""
+        kind, *index = text.split("/")
+        try:
+            return cls(kind, tuple(int(i) for i in index))
+        except ValueError:
+            msg = f"{text!r} is not a node id (kind/indices, e.g. dA/3/2)"
+            raise ValueError(msg) from None
+
 
 @dataclass(frozen=True)
 class Ops:

@@ -19,7 +19,14 @@ import pinocchio as pin
 
 from .errors import RobotError
 
-__all__ = ["BUILTIN_ROBOTS", "Robot", "builtin_robot_path", "load_robot", "robot_from_model"]
+__all__ = [
+    "BUILTIN_ROBOTS",
+    "Robot",
+    "builtin_robot_path",
+    "load_robot",
+    "robot_from_model",
+    "robot_from_urdf_text",
+]
 
 # Built-in arms: name -> (path under example-robot-data's robots/, joints to lock).
 BUILTIN_ROBOTS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -81,6 +88,8 @@ class Robot:
     lower: np.ndarray  # (n,) position limits (-inf where none)
     upper: np.ndarray  # (n,)
     model: pin.Model  # the Pinocchio model the robot was read from (the reference)
+    urdf_text: str = ""  # the URDF it was built from ("" for a hand-made model)
+    locked: tuple[str, ...] = ()  # joints locked when building it
 
     @property
     def n(self) -> int:
@@ -100,37 +109,39 @@ class Robot:
         return pin.integrate(self.model, pin.neutral(self.model), np.asarray(q, dtype=float))
 
 
-def _check_urdf(path: Path) -> None:
-    """Reject an unreadable or malformed URDF and mimic joints before Pinocchio sees it."""
-    if not path.is_file():
-        msg = f"URDF file not found: {path}"
-        raise RobotError(msg)
+def _mimic_joints(text: str, where: str) -> set[str]:
+    """Parse the URDF text (rejecting malformed XML) and return its mimic joints' names."""
     try:
-        root = ET.parse(path).getroot()
+        root = ET.fromstring(text)
     except ET.ParseError as exc:
-        msg = f"malformed URDF {path}: {exc}"
+        msg = f"malformed URDF {where}: {exc}"
         raise RobotError(msg) from None
     if root.tag != "robot":
-        msg = f"malformed URDF {path}: root element is <{root.tag}>, expected <robot>"
+        msg = f"malformed URDF {where}: root element is <{root.tag}>, expected <robot>"
         raise RobotError(msg)
-
-
-def _mimic_joints(path: Path) -> set[str]:
-    root = ET.parse(path).getroot()
     return {j.get("name", "?") for j in root.iter("joint") if j.find("mimic") is not None}
 
 
-def _build_model(path: Path, locked: tuple[str, ...]) -> pin.Model:
+def _build_model(text: str, where: str, locked: tuple[str, ...]) -> pin.Model:
     try:
-        model = pin.buildModelFromUrdf(str(path))
+        model = pin.buildModelFromXML(text)
     except (RuntimeError, ValueError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        msg = f"malformed URDF {path}: {first}"
+        msg = f"malformed URDF {where}: {first}"
         raise RobotError(msg) from None
     if locked:
         ids = [model.getJointId(name) for name in locked]
         model = pin.buildReducedModel(model, ids, pin.neutral(model))
     return model
+
+
+def robot_from_urdf_text(
+    text: str, name: str, locked: tuple[str, ...] = (), urdf: Path | None = None
+) -> Robot:
+    """A `Robot` from URDF text (what a worker on another host receives), joints `locked`."""
+    where = str(urdf or f"<{name}>")
+    mimic = _mimic_joints(text, where)
+    return robot_from_model(_build_model(text, where, locked), name, urdf, mimic, text, locked)
 
 
 def load_robot(robot: str | os.PathLike[str]) -> Robot:
@@ -147,16 +158,29 @@ def load_robot(robot: str | os.PathLike[str]) -> Robot:
     else:
         builtin_robot_path(text)  # raises the unknown-robot error
         raise AssertionError  # pragma: no cover
-    _check_urdf(path)
-    return robot_from_model(_build_model(path, locked), name, path, _mimic_joints(path))
+    if not path.is_file():
+        msg = f"URDF file not found: {path}"
+        raise RobotError(msg)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        msg = f"cannot read URDF {path}: {exc}"
+        raise RobotError(msg) from None
+    return robot_from_urdf_text(text, name, locked, path)
 
 
 def robot_from_model(
-    model: pin.Model, name: str, urdf: Path | None = None, mimic: set[str] | None = None
+    model: pin.Model,
+    name: str,
+    urdf: Path | None = None,
+    mimic: set[str] | None = None,
+    urdf_text: str = "",
+    locked: tuple[str, ...] = (),
 ) -> Robot:
     """A zendyn `Robot` from a Pinocchio model (e.g. one whose `armature` you have set).
 
-    `mimic` names joints the URDF declares as mimic joints, which are refused.
+    `mimic` names joints the URDF declares as mimic joints, which are refused; `urdf_text`
+    and `locked` record where the model came from, so other processes can rebuild it.
     """
     path = urdf or Path(f"<{name}>")
     mimic = mimic or set()
@@ -206,5 +230,7 @@ def robot_from_model(
         joint_names=tuple(names),
         parents=tuple(int(model.parents[k]) for k in range(1, model.njoints)),
         model=model,
+        urdf_text=urdf_text,
+        locked=tuple(locked),
         **arrays,
     )

@@ -1,0 +1,187 @@
+"""The runtime's CLI commands: `zendyn run` (the main job) and `zendyn worker`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+from zendyn.schema import InputError, RunError
+from zendyn.schema.commands import add_robot_options, schema_from_args
+
+from .report import accuracy, summarize
+from .run import Run, RunOptions
+from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
+from .transport import add_transport_options, zenoh_config
+from .worker import Worker
+
+__all__ = ["register"]
+
+
+def _trajectory(args: argparse.Namespace, robot: Any) -> Trajectory:
+    if args.trajectory in GENERATORS:
+        return make_trajectory(robot, args.trajectory, args.ticks, args.rate, args.seed)
+    path = Path(args.trajectory)
+    if path.suffix not in (".npz", ".csv"):
+        msg = f"unknown trajectory {args.trajectory!r}: expected one of {', '.join(GENERATORS)} or a .npz/.csv file"
+        raise InputError(msg)
+    return load_trajectory(path, robot, args.rate)
+
+
+def _write_results(path: Path, run: Run, trajectory: Trajectory) -> None:
+    ticks = (
+        np.concatenate([np.arange(f, f + len(t)) for f, t in run.results])
+        if run.results
+        else np.zeros(0)
+    )
+    tau = (
+        np.concatenate([t for _, t in run.results]) if run.results else np.zeros((0, trajectory.n))
+    )
+    if path.suffix == ".npz":
+        np.savez(path, tick=ticks, tau=tau)
+    elif path.suffix == ".csv":
+        header = "tick," + ",".join(f"tau{s}" for s in range(1, trajectory.n + 1))
+        np.savetxt(
+            path,
+            np.column_stack([ticks, tau]),
+            delimiter=",",
+            header=header,
+            comments="",
+            fmt="%.17g",
+        )
+    else:
+        msg = f"--out {path}: expected a .npz or .csv file"
+        raise InputError(msg)
+
+
+class _Progress:
+    """A one-line progress bar on stderr, at most ten updates a second."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled, self.last = enabled, 0.0
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.monotonic()
+        if self.enabled and (now - self.last > 0.1 or done == total):
+            self.last = now
+            bar = "#" * int(30 * done / total)
+            sys.stderr.write(f"\r[{bar:<30}] {done}/{total} ticks")
+            if done == total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _table(summary: dict[str, Any]) -> str:
+    lat = summary["latency_ms"]
+    lines = [
+        f"zendyn run {summary['run']}: {summary['robot']}, {summary['completed']}/{summary['ticks']} ticks"
+        f" on {len(summary['workers'])} workers (batch {summary['batch']}, window {summary['window']},"
+        f" placement {summary['placement']})",
+        f"  throughput   {summary['throughput_ticks_per_s']:.0f} ticks/s",
+        f"  latency      p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms (source publish to sink)",
+        f"  messages     {summary['messages']}, malformed payloads {summary['malformed_payloads']}",
+        f"  accuracy     max |tau - reference| {summary['max_abs_diff_reference']:.2e},"
+        f" max |tau - pinocchio| {summary['max_abs_diff_pinocchio']:.2e}",
+        "  level  actors  p50 ms  p99 ms",
+    ]
+    lines += [
+        f"  {lv['level']:>5}  {lv['actors']:>6}  {lv['p50_ms']:>6.3f}  {lv['p99_ms']:>6.3f}"
+        for lv in summary["levels"]
+    ]
+    lines.append("  worker        pid  actors")
+    lines += [f"  {w['id']:<10} {w['pid']:>6}  {w['actors']:>6}" for w in summary["workers"]]
+    return "\n".join(lines)
+
+
+def _run(args: argparse.Namespace) -> int:
+    schema = schema_from_args(args)
+    trajectory = _trajectory(args, schema.robot)
+    options = RunOptions(
+        workers=args.workers, batch=args.batch, window=args.window, placement=args.placement,
+        run_id=args.run, connect=tuple(args.connect), listen=tuple(args.listen), config=args.config,
+        cfg=tuple(args.cfg), mode=args.mode, expect_workers=args.expect_workers,
+        startup_timeout=args.startup_timeout,
+    )  # fmt: skip
+    progress = _Progress(args.progress or (sys.stderr.isatty() and not args.quiet))
+    with Run(schema, options) as run:
+        for _ in run.stream(trajectory, progress):
+            pass
+        run.collect_stats()
+    if args.out:
+        _write_results(Path(args.out), run, trajectory)
+    summary = summarize(run, trajectory, accuracy(run, trajectory))
+    if args.json == "-":
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        if args.json:
+            Path(args.json).write_text(json.dumps(summary, indent=2))
+        if not args.quiet:
+            print(_table(summary))
+    return 0
+
+
+def _worker(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        msg = f"cannot open a Zenoh session ({exc}); check --connect/--listen, credentials or certificates"
+        raise RunError(msg) from None
+    worker = Worker(session, args.run, args.id, startup_timeout=args.startup_timeout)
+    signal.signal(signal.SIGTERM, lambda *_: worker.stopping.set())
+    try:
+        worker.start()
+        worker.serve()
+    finally:
+        worker.close()
+        session.close()
+    return 0
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add `run` and `worker` to the CLI."""
+    p = commands.add_parser("run", help="run the schema's actors on workers (the main job)")
+    add_robot_options(p)
+    p.add_argument("--workers", type=int, default=3, help="local worker processes (default 3)")
+    p.add_argument(
+        "--expect-workers", type=int, help="wait for this many workers (default: --workers, or 1)"
+    )
+    p.add_argument(
+        "--ticks", type=int, default=3000, help="ticks of a built-in trajectory (default 3000)"
+    )
+    p.add_argument(
+        "--trajectory", default="sinusoid", help=f"{', '.join(GENERATORS)} or a .npz/.csv file"
+    )
+    p.add_argument("--rate", type=float, default=1000.0, help="tick rate in Hz (default 1000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=int, default=16, help="ticks per message (default 16)")
+    p.add_argument("--window", type=int, default=8, help="batches in flight at most (default 8)")
+    p.add_argument(
+        "--placement", default="balanced", help="balanced, level or a JSON placement file"
+    )
+    p.add_argument("--run", help="run id (default: a fresh one)")
+    p.add_argument("--out", help="write Q_D per tick to a .npz or .csv file")
+    p.add_argument("--json", help="write the summary as JSON to FILE, or - for stdout")
+    p.add_argument("--startup-timeout", type=float, default=60.0)
+    p.add_argument(
+        "--progress", action="store_true", help="show the progress bar even without a tty"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    add_transport_options(p)
+    p.set_defaults(func=_run)
+
+    p = commands.add_parser("worker", help="a worker process that hosts actors of a run")
+    p.add_argument("--run", required=True, help="the run id to serve")
+    p.add_argument("--id", help="worker id (default <host>-<pid>)")
+    p.add_argument("--startup-timeout", type=float, default=60.0)
+    add_transport_options(p)
+    p.set_defaults(func=_worker)

@@ -1,0 +1,46 @@
+"""A run's description: everything a worker needs to rebuild the run's schema (JSON).
+
+The driver serves it on `zendyn/<run>/@run`; a worker on any host rebuilds the same schema
+from the URDF text it carries, so workers need no files of their own.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from zendyn.schema import Schema, build_schema
+from zendyn.schema.robot import robot_from_model, robot_from_urdf_text
+
+__all__ = ["describe", "schema_from_description"]
+
+FORMAT = 1
+
+
+def describe(schema: Schema, **settings: Any) -> dict[str, Any]:
+    """The description of a run of `schema`; `settings` (batch, ...) are passed along."""
+    robot = schema.robot
+    if not robot.urdf_text:
+        msg = "a robot without URDF text cannot be described to remote workers"
+        raise ValueError(msg)
+    return {
+        "format": FORMAT,
+        "robot": robot.name,
+        "urdf_text": robot.urdf_text,
+        "locked": list(robot.locked),
+        "armature": robot.armature.tolist(),
+        "gravity": schema.gravity.tolist(),
+        **settings,
+    }
+
+
+def schema_from_description(info: dict[str, Any]) -> Schema:
+    """The schema a description describes (the same nodes, in the same order)."""
+    robot = robot_from_urdf_text(info["urdf_text"], info["robot"], tuple(info["locked"]))
+    armature = np.asarray(info.get("armature", []), dtype=float)
+    if armature.size and np.any(armature != robot.armature):
+        model = robot.model.copy()
+        for k in range(1, model.njoints):
+            model.armature[model.joints[k].idx_v] = armature[k - 1]
+        robot = robot_from_model(model, robot.name, robot.urdf, None, robot.urdf_text, robot.locked)
+    return build_schema(robot, info["gravity"])

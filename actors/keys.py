@@ -1,0 +1,58 @@
+"""The key space of a run: node keys (the public interface) and the run's control keys.
+
+    zendyn/<run>/<kind>/<indices>     a node's values (wire format), e.g. zendyn/r1/QD/3
+    zendyn/<run>/@run                 queryable: the run's description (JSON)
+    zendyn/<run>/@placement           put and queryable: which worker hosts which nodes
+    zendyn/<run>/@workers/<worker>    liveliness token of a live worker
+    zendyn/<run>/@ready/<worker>      a worker's put once it has built its actors
+    zendyn/<run>/@link/<src>/<dst>    coalesced values one worker sends another per batch
+    zendyn/<run>/@stats/<worker>      a worker's counters and timings (JSON), on request
+    zendyn/<run>/@stop                put by the driver: workers of the run leave
+
+Inputs are the node keys q, dq, ddq and fext; results are QD/<s>. Constants (H, FG, base)
+answer queries on their node keys, so a late actor still gets them.
+"""
+
+from __future__ import annotations
+
+from zendyn.schema import NodeId
+
+__all__ = ["RunKeys"]
+
+
+class RunKeys:
+    """Key expressions of one run id."""
+
+    def __init__(self, run: str) -> None:
+        if not run or any(ch in run for ch in "/*$?#@ "):
+            msg = f"run id {run!r} must be non-empty and contain none of / * $ ? # @ space"
+            raise ValueError(msg)
+        self.run = run
+        self.root = f"zendyn/{run}"
+
+    def node(self, node_id: NodeId) -> str:
+        return node_id.key(self.run)
+
+    @property
+    def description(self) -> str:
+        return f"{self.root}/@run"
+
+    @property
+    def placement(self) -> str:
+        return f"{self.root}/@placement"
+
+    def worker(self, worker: str = "*") -> str:
+        return f"{self.root}/@workers/{worker}"
+
+    def ready(self, worker: str = "*") -> str:
+        return f"{self.root}/@ready/{worker}"
+
+    def link(self, src: str, dst: str) -> str:
+        return f"{self.root}/@link/{src}/{dst}"
+
+    def stats(self, worker: str = "*") -> str:
+        return f"{self.root}/@stats/{worker}"
+
+    @property
+    def stop(self) -> str:
+        return f"{self.root}/@stop"

@@ -1,0 +1,92 @@
+"""The summary of a finished run (`zendyn run --json`): throughput, latencies per tick and
+per emerged level, message counts, malformed payloads and the results' accuracy.
+
+Level latency: for each batch and emerged depth, the time from the moment the inputs of
+that depth's actors were all available to the moment its last actor finished, both taken
+on the workers' clocks (one host: one clock) and merged over workers by maximum.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+import numpy as np
+from zendyn.schema import Evaluator, pinocchio_dynamics
+
+from .placement import actors
+from .run import Run
+from .trajectory import Trajectory
+
+__all__ = ["accuracy", "summarize"]
+
+
+def _percentiles(seconds: list[float]) -> dict[str, float]:
+    if not seconds:
+        return {"p50": float("nan"), "p99": float("nan")}
+    ms = np.asarray(seconds) * 1e3
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99))}
+
+
+def _levels(run: Run) -> list[dict[str, Any]]:
+    merged: dict[int, dict[int, list[float]]] = {}
+    for stats in run.worker_stats:
+        for first, _count, depths in stats["levels"]:
+            per = merged.setdefault(first, {})
+            for depth, (avail, end) in depths.items():
+                a, e = per.get(int(depth), [0.0, 0.0])
+                per[int(depth)] = [max(a, avail), max(e, end)]
+    placed = Counter(n.depth for n in actors(run.schema))
+    out = []
+    for depth in sorted(placed):
+        spans = [per[depth][1] - per[depth][0] for per in merged.values() if depth in per]
+        p = _percentiles(spans)
+        out.append(
+            {"level": depth, "p50_ms": p["p50"], "p99_ms": p["p99"], "actors": placed[depth]}
+        )
+    return out
+
+
+def accuracy(
+    run: Run, trajectory: Trajectory, pinocchio_ticks: int | None = None
+) -> dict[str, float]:
+    """Max |Q_D - reference| and max |Q_D - Pinocchio's rnea| over the delivered ticks."""
+    ev = Evaluator(run.schema)
+    ref_diff = pin_diff = 0.0
+    budget = trajectory.ticks if pinocchio_ticks is None else pinocchio_ticks
+    for first, tau in run.results:
+        q, dq, ddq, fext = trajectory.slice(first, first + len(tau))
+        ref_diff = max(ref_diff, float(np.max(np.abs(ev(q, dq, ddq, fext).tau - tau))))
+        if budget > 0:
+            k = min(budget, len(tau))
+            pin_tau = pinocchio_dynamics(run.schema, q[:k], dq[:k], ddq[:k], fext[:k]).tau
+            pin_diff = max(pin_diff, float(np.max(np.abs(pin_tau - tau[:k]))))
+            budget -= k
+    return {"max_abs_diff_reference": ref_diff, "max_abs_diff_pinocchio": pin_diff}
+
+
+def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict[str, Any]:
+    """The run's summary object (a contract: keys are only ever added)."""
+    completed = sum(len(tau) for _, tau in run.results)
+    per_tick = [lat for _, count, lat in run.latencies for _ in range(count)]
+    stats = run.worker_stats
+    return {
+        "run": run.id,
+        "robot": run.schema.robot.name,
+        "dof": run.schema.n,
+        "ticks": trajectory.ticks,
+        "completed": completed,
+        "batch": run.options.batch,
+        "window": run.options.window,
+        "placement": run.options.placement,
+        "seconds": run.stream_seconds,
+        "throughput_ticks_per_s": completed / run.stream_seconds if run.stream_seconds else 0.0,
+        "latency_ms": _percentiles(per_tick),
+        "levels": _levels(run),
+        "messages": run.messages + sum(s["sent"] + s["published"] for s in stats),
+        "malformed_payloads": run.malformed + sum(s["malformed"] for s in stats),
+        "duplicates_suppressed": run.duplicates + sum(s["duplicates"] for s in stats),
+        "expired_batches": sum(s["expired"] for s in stats),
+        **check,
+        "workers": [{"id": s["id"], "pid": s["pid"], "actors": s["actors"]} for s in stats],
+    }

@@ -1,0 +1,369 @@
+"""A run: the schema's actors on workers, fed by a source and drained by a sink.
+
+`Run` is the Python API that `zendyn run` is a thin layer over::
+
+    with Run(schema, RunOptions(workers=3, batch=16)) as run:
+        for tick, tau in run.stream(trajectory):   # Q_D per tick, in tick order
+            ...
+        summary = run.summary()
+
+It starts the local workers (processes, Zenoh peers on loopback), serves the run's
+description and constants (queryables, so late workers still get them), places the
+actors on the live workers, streams the trajectory in batches with at most `window`
+batches in flight, and collects Q_D from the workers' coalesced messages to the sink.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
+
+from .description import describe
+from .hosting import SINK, SOURCE_KINDS, link_nodes
+from .keys import RunKeys
+from .placement import Placement, place
+from .state import Duplicate, Release, Wiring, WorkerState
+from .trajectory import Trajectory
+from .transport import loopback_endpoint, zenoh_config
+from .wire import decode, encode
+
+__all__ = ["Run", "RunOptions"]
+
+log = logging.getLogger("zendyn.run")
+BLOCK = zenoh.CongestionControl.BLOCK
+
+
+def new_run_id() -> str:
+    return f"r{os.getpid()}x{os.urandom(3).hex()}"
+
+
+@dataclass
+class RunOptions:
+    """How a run is set up. `expect_workers` defaults to the local worker count (>= 1)."""
+
+    workers: int = 3
+    batch: int = 1
+    window: int = 8
+    placement: str = "balanced"
+    run_id: str | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config: Path | None = None
+    cfg: tuple[str, ...] = ()
+    mode: str | None = None
+    expect_workers: int | None = None
+    startup_timeout: float = 60.0
+    stall_timeout: float = 60.0
+    expire_after: float = 30.0
+    record_events: bool = False
+    worker_log: Path | None = None  # where local workers' stderr goes (default: inherited)
+
+
+@dataclass
+class _Sink:
+    wiring: Wiring
+    columns: dict[str, np.ndarray]  # channel -> QD columns (0-based joints) in its layout
+    state: WorkerState
+    pending: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+class Run:
+    """One run of a schema on workers (see the module docstring)."""
+
+    def __init__(self, schema: Schema, options: RunOptions | None = None) -> None:
+        self.schema = schema
+        self.options = options or RunOptions()
+        if self.options.batch < 1 or self.options.window < 1:
+            msg = f"--batch and --window must be at least 1, got {self.options.batch} and {self.options.window}"
+            raise RunError(msg)
+        self.id = self.options.run_id or new_run_id()
+        self.keys = RunKeys(self.id)
+        self.inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self.live: dict[str, float] = {}
+        self.ready: dict[str, dict[str, Any]] = {}
+        self.processes: list[subprocess.Popen[bytes]] = []
+        self.placement: Placement | None = None
+        self.session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+        self.malformed = 0
+        self.duplicates = 0
+        self.messages = 0
+        self.publish_times: dict[int, float] = {}
+        self.latencies: list[tuple[int, int, float]] = []  # (first tick, count, seconds)
+        self.results: list[tuple[int, np.ndarray]] = []  # (first tick, (count, n)) in order
+        self.worker_stats: list[dict[str, Any]] = []
+        self.stream_seconds = 0.0
+        self.ticks_sent = 0
+
+    # --- set-up -------------------------------------------------------------------------
+    def __enter__(self) -> Run:
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def start(self) -> None:
+        """Open the session, serve the run, start and place the workers."""
+        opt = self.options
+        listen = list(opt.listen) or ([] if opt.mode == "client" else [loopback_endpoint()])
+        conf = zenoh_config(opt.config, opt.mode, opt.connect, listen, opt.cfg)
+        self.endpoint = listen[0] if listen else (opt.connect[0] if opt.connect else "")
+        self.session = zenoh.open(conf)
+        s, put = self.session, self.inbox.put
+        info = describe(
+            self.schema, run=self.id, batch=opt.batch, window=opt.window,
+            expire_after_s=opt.expire_after, record_events=opt.record_events,
+        )  # fmt: skip
+        description = json.dumps(info)
+        self._declared += [
+            s.declare_queryable(self.keys.description, lambda q: self._reply(q, description)),
+            s.declare_queryable(self.keys.placement, self._reply_placement),
+            s.liveliness().declare_subscriber(
+                self.keys.worker(), lambda smp: put(("live", smp)), history=True
+            ),
+            s.declare_subscriber(self.keys.ready(), lambda smp: put(("ready", smp))),
+            s.declare_subscriber(
+                self.keys.link("*", SINK),
+                lambda smp: put(("sink", str(smp.key_expr), smp.payload.to_bytes(), time.time())),
+            ),
+        ]
+        self._serve_constants()
+        self._spawn(opt.workers)
+        expect = opt.expect_workers if opt.expect_workers is not None else max(1, opt.workers)
+        self._wait(lambda: len(self.live) >= expect, f"{expect} workers to announce themselves")
+        self._place(sorted(self.live), version=1)
+        self.sources = {
+            k: s.declare_publisher(self.keys.node(NodeId(k)), congestion_control=BLOCK)
+            for k in SOURCE_KINDS
+        }
+
+    def _reply(self, query: zenoh.Query, text: str) -> None:
+        query.reply(query.key_expr, text)
+
+    def _reply_placement(self, query: zenoh.Query) -> None:
+        if self.placement is not None:
+            query.reply(self.keys.placement, self.placement.to_json())
+
+    def _serve_constants(self) -> None:
+        """Queryables on the constants' own keys (H/k, FG/k, base), evaluated once."""
+        assert self.session is not None
+        from zendyn.schema import Plan
+
+        plan = Plan(self.schema, [n.id for n in self.schema.nodes if n.kind.constant])
+        values = plan.constants()
+        replies = {}
+        for node in self.schema.nodes:
+            if node.kind.constant:
+                value = values[node.kind.name][plan.slots[node.id], ..., 0]
+                replies[self.keys.node(node.id)] = encode(self.id, 0, value[None])
+        for kind in sorted({n.kind.name for n in self.schema.nodes if n.kind.constant}):
+            expr = f"{self.keys.root}/{kind}" + ("/**" if kind != "base" else "")
+            self._declared.append(
+                self.session.declare_queryable(
+                    expr, lambda q, k=kind: self._reply_constants(q, k, replies)
+                )
+            )
+
+    def _reply_constants(self, query: zenoh.Query, kind: str, replies: dict[str, bytes]) -> None:
+        asked = zenoh.KeyExpr(str(query.key_expr))
+        for key, payload in replies.items():
+            if key.split("/")[2] == kind and asked.intersects(zenoh.KeyExpr(key)):
+                query.reply(key, payload)
+
+    def _spawn(self, count: int) -> None:
+        """Start `count` local workers connected to this run's endpoint."""
+        stderr = None if self.options.worker_log is None else open(self.options.worker_log, "ab")  # noqa: SIM115
+        for i in range(count):
+            cmd = [
+                sys.executable, "-m", "zendyn.actors.cli", "worker", "--run", self.id,
+                "--id", f"w{i}", "--connect", self.endpoint, "--listen", loopback_endpoint(),
+            ]  # fmt: skip
+            if self.options.config is not None:
+                cmd += ["--config", str(self.options.config)]
+            self.processes.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=stderr))
+
+    def _pump(self, timeout: float) -> bool:
+        """Handle one message if one arrives within `timeout`; True if one did."""
+        try:
+            item = self.inbox.get(timeout=timeout)
+        except queue.Empty:
+            return False
+        what = item[0]
+        if what == "live":
+            worker = str(item[1].key_expr).rsplit("/", 1)[1]
+            if item[1].kind == zenoh.SampleKind.PUT:
+                self.live[worker] = time.time()
+            else:
+                self.live.pop(worker, None)
+        elif what == "ready":
+            worker = str(item[1].key_expr).rsplit("/", 1)[1]
+            self.ready[worker] = json.loads(item[1].payload.to_bytes())
+        elif what == "sink":
+            self._on_result(item[1], item[2], item[3])
+        return True
+
+    def _wait(self, done: Callable[[], bool], what: str) -> None:
+        deadline = time.monotonic() + self.options.startup_timeout
+        while not done():
+            for p in self.processes:
+                if p.poll() is not None:
+                    msg = f"local worker (pid {p.pid}) exited with code {p.returncode} while waiting for {what}"
+                    raise RunError(msg)
+            if time.monotonic() > deadline:
+                msg = f"timed out after {self.options.startup_timeout:.0f} s waiting for {what} (have {sorted(self.live)})"
+                raise RunError(msg)
+            self._pump(0.05)
+
+    def _place(self, workers: list[str], version: int) -> None:
+        assert self.session is not None
+        self.placement = place(self.schema, workers, self.options.placement, version)
+        self.session.put(self.keys.placement, self.placement.to_json(), congestion_control=BLOCK)
+        placed = [w for w in self.placement.workers]
+
+        def all_ready() -> bool:
+            return all(self.ready.get(w, {}).get("version") == version for w in placed)
+
+        self._wait(all_ready, f"workers {placed} to take placement {version}")
+        channels, columns = [], {}
+        for w in placed:
+            ids = link_nodes(self.schema, self.placement, w).get(SINK, [])
+            if ids:
+                channels.append(f"w:{w}")
+                columns[f"w:{w}"] = np.array([i.index[0] - 1 for i in ids])
+        wiring = Wiring(tuple(sorted(channels)), (), {})
+        self.sink = _Sink(wiring, columns, WorkerState(wiring, expire_after=1e9))
+
+    # --- streaming ----------------------------------------------------------------------
+    def _on_result(self, key: str, payload: bytes, now: float) -> None:
+        worker = key.split("/")[-2]
+        channel = f"w:{worker}"
+        sink = self.sink
+        if channel not in sink.columns:
+            self.malformed += 1
+            log.warning("run %s: result from unplaced worker %s", self.id, worker)
+            return
+        try:
+            frame = decode(payload, self.id, (len(sink.columns[channel]),))
+        except MalformedPayloadError as exc:
+            self.malformed += 1
+            log.warning("run %s: malformed payload on %s: %s", self.id, key, exc)
+            return
+        todo = sink.state.arrived(frame.first, channel, now)
+        if todo and isinstance(todo[0], Duplicate):
+            self.duplicates += 1
+            return
+        tau = sink.pending.setdefault(frame.first, np.zeros((frame.count, self.schema.n)))
+        tau[:, sink.columns[channel]] = frame.values
+        if any(isinstance(t, Release) for t in todo):
+            self.latencies.append(
+                (frame.first, frame.count, now - self.publish_times.pop(frame.first))
+            )
+            self._done[frame.first] = sink.pending.pop(frame.first)
+
+    def _publish(self, trajectory: Trajectory, first: int) -> None:
+        q, dq, ddq, fext = trajectory.slice(first, first + self.options.batch)
+        now = time.time()
+        for kind, values in zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True):
+            self.sources[kind].put(encode(self.id, first, values))
+        self.messages += len(SOURCE_KINDS)
+        self.publish_times[first] = now
+        self.ticks_sent += len(q)
+
+    def stream(
+        self, trajectory: Trajectory, progress: Callable[[int, int], None] | None = None
+    ) -> Iterator[tuple[int, np.ndarray]]:
+        """Drive the trajectory through the run; yield (first tick, Q_D (count, n)) in order."""
+        if trajectory.n != self.schema.n:
+            msg = f"trajectory has {trajectory.n} joints, the robot {self.schema.n}"
+            raise RunError(msg)
+        self._done: dict[int, np.ndarray] = {}
+        batch, window = self.options.batch, self.options.window
+        starts = range(0, trajectory.ticks, batch)
+        sent, deliver = 0, 0
+        last_progress = time.monotonic()
+        t0 = time.perf_counter()
+        while deliver < len(starts):
+            while sent < len(starts) and sent - deliver < window:
+                self._publish(trajectory, starts[sent])
+                sent += 1
+            if self._pump(0.5):
+                last_progress = time.monotonic()
+            while deliver < len(starts) and starts[deliver] in self._done:
+                tau = self._done.pop(starts[deliver])
+                self.results.append((starts[deliver], tau))
+                yield starts[deliver], tau
+                deliver += 1
+                if progress is not None:
+                    progress(min(starts[deliver - 1] + batch, trajectory.ticks), trajectory.ticks)
+            self._check_stall(last_progress, starts, deliver, sent, trajectory.ticks)
+        self.stream_seconds += time.perf_counter() - t0
+
+    def _check_stall(self, last: float, starts: range, deliver: int, sent: int, ticks: int) -> None:
+        lost = [p.pid for p in self.processes if p.poll() is not None]
+        stalled = time.monotonic() - last > self.options.stall_timeout
+        if lost or stalled:
+            missing = [s for s in starts[deliver:sent] if s not in self._done]
+            spans = ", ".join(f"{s}-{min(s + self.options.batch, ticks) - 1}" for s in missing[:10])
+            why = (
+                f"worker process(es) {lost} exited"
+                if lost
+                else f"no progress for {self.options.stall_timeout:.0f} s"
+            )
+            msg = f"run {self.id}: {why}; ticks not completed: {spans}{' ...' if len(missing) > 10 else ''}"
+            raise RunError(msg)
+
+    # --- stop and report ----------------------------------------------------------------
+    def collect_stats(self) -> list[dict[str, Any]]:
+        """Every worker's counters and timings (a query on @stats/*)."""
+        assert self.session is not None
+        stats = []
+        for reply in self.session.get(self.keys.stats(), timeout=10.0):
+            if reply.ok is not None:
+                stats.append(json.loads(reply.ok.payload.to_bytes()))
+        self.worker_stats = sorted(stats, key=lambda s: s["id"])
+        return self.worker_stats
+
+    def stop(self) -> None:
+        """Tell the workers to leave, wait for local ones (then end them by PID), close."""
+        if self.session is None:
+            return
+        try:
+            self.session.put(self.keys.stop, b"", congestion_control=BLOCK)
+        except zenoh.ZError:
+            pass
+        deadline = time.monotonic() + 10.0
+        for p in self.processes:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.terminate()
+                try:
+                    p.wait(timeout=3.0)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        for d in self._declared + list(getattr(self, "sources", {}).values()):
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass
+        self.session.close()
+        self.session = None

@@ -1,0 +1,177 @@
+"""The worker's state machine: what to do when values arrive. It does no I/O.
+
+A worker's inputs arrive on *channels*: one per source key it reads (q, dq, ddq, fext) and
+one per worker that sends it a coalesced link message. For every batch of ticks the state
+remembers which channels have arrived and answers with instructions:
+- `Fire(batch, group)`: every input of the group is there (its channels, and the groups
+  before it that feed it, have delivered); run its kernel;
+- `Send(batch, dst)`: everything the link to `dst` carries has been computed;
+- `Release(batch)`: all channels arrived, all groups fired, all links sent: free it;
+- `Duplicate(batch, channel)`: a channel already seen for that batch (or a batch already
+  released): ignored, which keeps actors idempotent by tick;
+- `Expire(batch, missing)`: a batch whose inputs did not all arrive within the expiry.
+
+State (all per batch): `pending` batch -> `_Batch` (arrived channel mask, fired groups,
+sent links, first arrival time); `released`, the recent released batch ids.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+from zendyn.schema import NodeId, Plan
+
+__all__ = [
+    "Duplicate",
+    "Expire",
+    "Fire",
+    "Instruction",
+    "Release",
+    "Send",
+    "Wiring",
+    "WorkerState",
+    "wire",
+]
+
+
+@dataclass(frozen=True)
+class Fire:
+    batch: int
+    group: int
+
+
+@dataclass(frozen=True)
+class Send:
+    batch: int
+    dst: str
+
+
+@dataclass(frozen=True)
+class Release:
+    batch: int
+
+
+@dataclass(frozen=True)
+class Duplicate:
+    batch: int
+    channel: str
+
+
+@dataclass(frozen=True)
+class Expire:
+    batch: int
+    missing: tuple[str, ...]
+
+
+Instruction = Fire | Send | Release | Duplicate | Expire
+
+
+@dataclass(frozen=True)
+class Wiring:
+    """What each group and each outgoing link needs, as bit masks over the channels."""
+
+    channels: tuple[str, ...]
+    group_needs: tuple[int, ...]
+    link_needs: Mapping[str, int]
+
+    @property
+    def full(self) -> int:
+        return (1 << len(self.channels)) - 1
+
+    def bit(self, channel: str) -> int:
+        return 1 << self.channels.index(channel)
+
+
+def wire(
+    plan: Plan, channel_of: Mapping[NodeId, str | None], links: Mapping[str, Sequence[NodeId]]
+) -> Wiring:
+    """The wiring of a plan: `channel_of` maps each external input to the channel that
+    delivers it (None for a constant, always there); `links` maps each destination to the
+    hosted nodes it is sent."""
+    channels = tuple(sorted({c for c in channel_of.values() if c is not None}))
+    bits = {c: 1 << at for at, c in enumerate(channels)}
+    producer: dict[NodeId, int] = {}
+    needs: list[int] = []
+    for at, group in enumerate(plan.groups):
+        mask = 0
+        for node_id in group.ids:
+            for src in plan.schema.node(node_id).input_ids():
+                if src in producer:
+                    mask |= needs[producer[src]]
+                elif channel_of.get(src) is not None:
+                    mask |= bits[str(channel_of[src])]
+        needs.append(mask)
+        for node_id in group.ids:
+            producer[node_id] = at
+    link_needs = {dst: _union(needs[producer[i]] for i in ids) for dst, ids in links.items()}
+    return Wiring(channels, tuple(needs), link_needs)
+
+
+def _union(masks: object) -> int:
+    out = 0
+    for m in masks:  # type: ignore[attr-defined]
+        out |= m
+    return out
+
+
+@dataclass
+class _Batch:
+    first_seen: float
+    arrived: int = 0
+    fired: set[int] = field(default_factory=set)
+    sent: set[str] = field(default_factory=set)
+
+
+class WorkerState:
+    """Decisions for one wiring (one placement version)."""
+
+    def __init__(self, wiring: Wiring, expire_after: float = 30.0, remember: int = 65536) -> None:
+        self.wiring = wiring
+        self.expire_after = expire_after
+        self.remember = remember
+        self.pending: dict[int, _Batch] = {}
+        self.released: OrderedDict[int, None] = OrderedDict()
+
+    def arrived(self, batch: int, channel: str, now: float) -> list[Instruction]:
+        """Channel `channel` delivered its values for `batch`."""
+        if batch in self.released:
+            return [Duplicate(batch, channel)]
+        state = self.pending.setdefault(batch, _Batch(now))
+        bit = self.wiring.bit(channel)
+        if state.arrived & bit:
+            return [Duplicate(batch, channel)]
+        state.arrived |= bit
+        return self._advance(batch, state)
+
+    def _advance(self, batch: int, state: _Batch) -> list[Instruction]:
+        out: list[Instruction] = []
+        have = state.arrived
+        for group, need in enumerate(self.wiring.group_needs):
+            if group not in state.fired and need & ~have == 0:
+                state.fired.add(group)
+                out.append(Fire(batch, group))
+        for dst, need in self.wiring.link_needs.items():
+            if dst not in state.sent and need & ~have == 0:
+                state.sent.add(dst)
+                out.append(Send(batch, dst))
+        if have == self.wiring.full and len(state.fired) == len(self.wiring.group_needs):
+            del self.pending[batch]
+            self.released[batch] = None
+            while len(self.released) > self.remember:
+                self.released.popitem(last=False)
+            out.append(Release(batch))
+        return out
+
+    def expire(self, now: float) -> list[Instruction]:
+        """Batches whose first input arrived more than `expire_after` seconds ago."""
+        out: list[Instruction] = []
+        for batch, state in list(self.pending.items()):
+            if now - state.first_seen > self.expire_after:
+                missing = tuple(
+                    c for c in self.wiring.channels if not state.arrived & self.wiring.bit(c)
+                )
+                del self.pending[batch]
+                out.append(Expire(batch, missing))
+        return out

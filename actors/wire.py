@@ -1,0 +1,95 @@
+"""The wire format of every data message: a small versioned header, then float64 values.
+
+    offset  size  field
+    0       4     magic b"ZDYN"
+    4       1     format version (1)
+    5       1     dtype code (1 = little-endian float64)
+    6       1     ndim: number of dimensions of one tick's value (0 for a scalar)
+    7       1     length of the run id in bytes (1..255)
+    8       8     first tick, unsigned little-endian
+    16      4     tick count, unsigned little-endian (>= 1)
+    20      4*nd  shape of one tick's value, unsigned little-endian each
+    ...     r     run id, UTF-8
+    ...     8*n   values, little-endian float64, C order, shape (tick count, *shape)
+
+A message covers the ticks [first, first + count). Decoding validates every field and the
+payload length, and rejects non-finite values: a malformed payload raises
+`MalformedPayloadError`, which receivers count and log, and which never reaches a kernel.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+from zendyn.schema import MalformedPayloadError
+
+__all__ = ["FORMAT_VERSION", "MAGIC", "Frame", "decode", "encode"]
+
+MAGIC = b"ZDYN"
+FORMAT_VERSION = 1
+_FLOAT64 = 1
+_HEAD = struct.Struct("<4sBBBBQI")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Values of one key for ticks [first, first + count): `values` is (count, *shape)."""
+
+    run: str
+    first: int
+    values: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.values.shape[0])
+
+
+def encode(run: str, first: int, values: np.ndarray) -> bytes:
+    """The message for `values` (count, *shape) of ticks starting at `first`."""
+    rid = run.encode()
+    values = np.ascontiguousarray(values, dtype="<f8")
+    shape = values.shape[1:]
+    head = _HEAD.pack(MAGIC, FORMAT_VERSION, _FLOAT64, len(shape), len(rid), first, len(values))
+    return b"".join((head, struct.pack(f"<{len(shape)}I", *shape), rid, values.tobytes()))
+
+
+def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None = None) -> Frame:
+    """Parse and validate a message; `run` and `shape`, when given, must match."""
+    if len(payload) < _HEAD.size:
+        msg = f"payload of {len(payload)} bytes is shorter than the {_HEAD.size}-byte header"
+        raise MalformedPayloadError(msg)
+    magic, version, dtype, ndim, rlen, first, count = _HEAD.unpack_from(payload)
+    if magic != MAGIC:
+        msg = f"bad magic {magic!r}, expected {MAGIC!r}"
+        raise MalformedPayloadError(msg)
+    if version != FORMAT_VERSION or dtype != _FLOAT64:
+        msg = f"unsupported format version {version} / dtype {dtype}"
+        raise MalformedPayloadError(msg)
+    at = _HEAD.size + 4 * ndim
+    if count < 1 or len(payload) < at + rlen:
+        msg = f"bad tick count {count} or truncated header"
+        raise MalformedPayloadError(msg)
+    dims = struct.unpack_from(f"<{ndim}I", payload, _HEAD.size)
+    try:
+        rid = payload[at : at + rlen].decode()
+    except UnicodeDecodeError:
+        msg = "run id is not UTF-8"
+        raise MalformedPayloadError(msg) from None
+    if run is not None and rid != run:
+        msg = f"message of run {rid!r} on a key of run {run!r}"
+        raise MalformedPayloadError(msg)
+    if shape is not None and tuple(dims) != tuple(shape):
+        msg = f"value shape {tuple(dims)}, expected {tuple(shape)}"
+        raise MalformedPayloadError(msg)
+    body = payload[at + rlen :]
+    expected = 8 * count * int(np.prod(dims, dtype=np.int64))
+    if len(body) != expected:
+        msg = f"{len(body)} bytes of values, expected {expected} for {count} ticks of {dims}"
+        raise MalformedPayloadError(msg)
+    values = np.frombuffer(body, dtype="<f8").reshape(count, *dims)
+    if not np.isfinite(values).all():
+        msg = "non-finite value (NaN or inf) in payload"
+        raise MalformedPayloadError(msg)
+    return Frame(rid, int(first), values)

@@ -1,0 +1,378 @@
+"""A worker: one process that hosts actors of a run and fires them on Zenoh messages.
+
+It announces itself with a liveliness token, fetches the run's description and the
+constants it needs (queries, so it may start late), takes the actors the placement gives
+it, then turns every message into instructions from its `WorkerState` and executes them:
+kernels, coalesced link messages, and a node's own key whenever something subscribes to it.
+Zenoh callbacks only enqueue; one thread does all the work, in arrival order.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import socket
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
+
+from .description import schema_from_description
+from .hosting import Hosting, host, pack, unpack
+from .keys import RunKeys
+from .placement import Placement
+from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
+from .wire import decode, encode
+
+__all__ = ["Worker", "default_worker_id"]
+
+log = logging.getLogger("zendyn.worker")
+BLOCK = zenoh.CongestionControl.BLOCK
+
+
+def default_worker_id() -> str:
+    """`<host>-<pid>`, with the characters a key expression cannot hold replaced."""
+    host = "".join(c if c.isalnum() or c in "-_." else "_" for c in socket.gethostname())
+    return f"{host}-{os.getpid()}"
+
+
+@dataclass
+class _Counters:
+    frames: int = 0
+    malformed: int = 0
+    duplicates: int = 0
+    expired: int = 0
+    fired: int = 0
+    sent: int = 0
+    published: int = 0
+    levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=50_000))
+    events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
+
+
+@dataclass
+class _Batch:
+    count: int
+    values: dict[str, np.ndarray]
+    arrivals: dict[str, float] = field(default_factory=dict)
+    ends: dict[int, float] = field(default_factory=dict)
+    avails: dict[int, float] = field(default_factory=dict)
+
+
+class Worker:
+    """The actors of one worker process for one run. `serve()` runs until the run stops."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        run: str,
+        worker_id: str | None = None,
+        record_events: bool = False,
+        expire_after: float = 30.0,
+        startup_timeout: float = 60.0,
+    ) -> None:
+        self.session = session
+        self.keys = RunKeys(run)
+        self.id = worker_id or default_worker_id()
+        self.record_events = record_events
+        self.expire_after = expire_after
+        self.startup_timeout = startup_timeout
+        self.inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self.counters = _Counters()
+        self.stopping = threading.Event()
+        self.schema: Schema | None = None
+        self.batch = 1
+        self.hosting: Hosting | None = None
+        self.state: WorkerState | None = None
+        self.batches: dict[int, _Batch] = {}
+        self.pool: dict[int, list[dict[str, np.ndarray]]] = {}
+        self.observed: set[NodeId] = set()
+        self._declared: list[Any] = []
+        self._data: list[Any] = []  # declarations of the current placement
+        self._group_info: list[tuple[list[int], list[int], list[NodeId]]] = []
+
+    # --- set-up -------------------------------------------------------------------------
+    def start(self) -> None:
+        """Announce, fetch the run, and listen for placements and the stop signal."""
+        self._declared.append(self.session.liveliness().declare_token(self.keys.worker(self.id)))
+        self.schema, info = self._fetch_description()
+        self.batch = int(info.get("batch", 1))
+        self.expire_after = float(info.get("expire_after_s", self.expire_after))
+        self.record_events = self.record_events or bool(info.get("record_events", False))
+        put = self.inbox.put
+        self._declared += [
+            self.session.declare_subscriber(
+                self.keys.placement, lambda s: put(("placement", s.payload.to_bytes()))
+            ),
+            self.session.declare_subscriber(self.keys.stop, lambda s: put(("stop",))),
+            self.session.declare_queryable(self.keys.stats(self.id), lambda q: put(("stats", q))),
+        ]
+        for reply in self.session.get(self.keys.placement, timeout=5.0):
+            if reply.ok is not None:
+                put(("placement", reply.ok.payload.to_bytes()))
+
+    def _fetch_description(self) -> tuple[Schema, dict[str, Any]]:
+        deadline = time.monotonic() + self.startup_timeout
+        while time.monotonic() < deadline and not self.stopping.is_set():
+            for reply in self.session.get(self.keys.description, timeout=2.0):
+                if reply.ok is not None:
+                    info = json.loads(reply.ok.payload.to_bytes())
+                    return schema_from_description(info), info
+            time.sleep(0.2)
+        msg = f"run {self.keys.run!r}: no description on {self.keys.description} within {self.startup_timeout:.0f} s"
+        raise RunError(msg)
+
+    def _fetch_constants(self, ids: tuple[NodeId, ...]) -> dict[NodeId, np.ndarray]:
+        assert self.schema is not None
+        out: dict[NodeId, np.ndarray] = {}
+        kinds = sorted({i.kind for i in ids})
+        for kind in kinds:
+            selector = f"{self.keys.root}/{kind}" + (
+                "/**" if any(i.index for i in ids if i.kind == kind) else ""
+            )
+            for reply in self.session.get(selector, timeout=5.0):
+                if reply.ok is None:
+                    continue
+                node_id = NodeId.parse(str(reply.ok.key_expr).split("/", 2)[2])
+                shape = self.schema.node(node_id).shape
+                out[node_id] = decode(reply.ok.payload.to_bytes(), self.keys.run, shape).values[0]
+        missing = [str(i) for i in ids if i not in out]
+        if missing:
+            msg = f"constants not served by the run: {missing}"
+            raise RunError(msg)
+        return out
+
+    def _take(self, placement: Placement) -> None:
+        """Build the actors this worker hosts under `placement` and declare their I/O."""
+        assert self.schema is not None
+        for d in self._data:
+            d.undeclare()
+        self._data.clear()
+        self.batches.clear()
+        self.pool.clear()
+        self.observed.clear()
+        hosting = host(self.schema, placement, self.id, self.batch)
+        constants = self._fetch_constants(hosting.constants)
+        plan = hosting.plan
+        self.constant_values = {}
+        for kind in {i.kind for i in hosting.constants}:
+            arr = np.zeros((plan.sizes[kind] + 1, *plan.shapes[kind], 1))
+            for node_id in hosting.constants:
+                if node_id.kind == kind:
+                    arr[plan.slots[node_id], ..., 0] = constants[node_id]
+            self.constant_values[kind] = arr
+        self._group_info = self._groups(hosting)
+        self.hosting, self.state = hosting, WorkerState(hosting.wiring, self.expire_after)
+        put = self.inbox.put
+        for channel in hosting.wiring.channels:
+            kind, name = channel.split(":", 1)
+            key = f"{self.keys.root}/{name}" if kind == "src" else self.keys.link(name, self.id)
+            cb = (lambda c: lambda s: put(("frame", c, s.payload.to_bytes(), time.time())))(channel)
+            self._data.append(self.session.declare_subscriber(key, cb))
+        self.links = {
+            dst: self.session.declare_publisher(
+                self.keys.link(self.id, dst), congestion_control=BLOCK
+            )
+            for dst in hosting.outputs
+        }
+        self._data += list(self.links.values())
+        self.node_pubs = {}
+        for node_id in placement.hosted(self.id):
+            pub = self.session.declare_publisher(self.keys.node(node_id), congestion_control=BLOCK)
+            listener = pub.declare_matching_listener(
+                (lambda i: lambda status: put(("observe", i, status.matching)))(node_id)
+            )
+            self.node_pubs[node_id] = pub
+            self._data += [listener, pub]
+        ready = {
+            "version": placement.version,
+            "pid": os.getpid(),
+            "actors": len(placement.hosted(self.id)),
+        }
+        self.session.put(self.keys.ready(self.id), json.dumps(ready), congestion_control=BLOCK)
+        log.info(
+            "worker %s hosts %d actors (placement %d)", self.id, ready["actors"], placement.version
+        )
+
+    def _groups(self, hosting: Hosting) -> list[tuple[list[int], list[int], list[NodeId]]]:
+        """Per group: the channels and earlier groups it waits for, and its node ids."""
+        wiring, plan = hosting.wiring, hosting.plan
+        producer = {i: g for g, group in enumerate(plan.groups) for i in group.ids}
+        info = []
+        for g, group in enumerate(plan.groups):
+            chans = [c for at, c in enumerate(wiring.channels) if wiring.group_needs[g] >> at & 1]
+            deps = sorted(
+                {
+                    producer[s]
+                    for i in group.ids
+                    for s in plan.schema.node(i).input_ids()
+                    if s in producer
+                }
+                - {g}
+            )
+            info.append((chans, deps, list(group.ids)))
+        return info
+
+    # --- the loop -----------------------------------------------------------------------
+    def serve(self) -> None:
+        """Process messages until the run's stop signal."""
+        last_expiry = time.monotonic()
+        while not self.stopping.is_set():
+            try:
+                item = self.inbox.get(timeout=0.25)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                self._handle(item)
+            if time.monotonic() - last_expiry > 0.5 and self.state is not None:
+                last_expiry = time.monotonic()
+                self._execute(self.state.expire(time.time()), None)
+
+    def _handle(self, item: tuple[Any, ...]) -> None:
+        what = item[0]
+        if what == "frame":
+            self._on_frame(item[1], item[2], item[3])
+        elif what == "placement":
+            placement = Placement.from_json(item[1])
+            if self.hosting is None or placement.version > self.hosting.version:
+                self._take(placement)
+        elif what == "observe":
+            (self.observed.add if item[2] else self.observed.discard)(item[1])
+        elif what == "stats":
+            item[1].reply(self.keys.stats(self.id), json.dumps(self.stats()))
+            item[1].drop()
+        elif what == "stop":
+            self.stopping.set()
+
+    def _on_frame(self, channel: str, payload: bytes, now: float) -> None:
+        assert self.hosting is not None and self.state is not None
+        self.counters.frames += 1
+        fields = self.hosting.inputs[channel]
+        expect = fields[0].shape if channel.startswith("src:") else (sum(f.size for f in fields),)
+        try:
+            frame = decode(payload, self.keys.run, expect)
+            known = self.batches.get(frame.first)
+            if known is not None and known.count != frame.count:
+                msg = f"{frame.count} ticks for batch {frame.first}, which has {known.count}"
+                raise MalformedPayloadError(msg)
+        except MalformedPayloadError as exc:
+            self.counters.malformed += 1
+            log.warning("worker %s: malformed payload on %s: %s", self.id, channel, exc)
+            return
+        todo = self.state.arrived(frame.first, channel, now)
+        if todo and isinstance(todo[0], Duplicate):
+            self.counters.duplicates += 1
+            return
+        batch = self._batch(frame.first, frame.count)
+        batch.arrivals[channel] = now
+        if self.record_events:
+            self.counters.events.append([frame.first, "arrive", channel, now])
+        unpack(batch.values, fields, frame.values)
+        self._execute(todo, frame.first)
+
+    def _batch(self, first: int, count: int) -> _Batch:
+        if first not in self.batches:
+            assert self.hosting is not None
+            free = self.pool.get(count)
+            values = free.pop() if free else self.hosting.plan.allocate(count)
+            values.update(self.constant_values)
+            self.batches[first] = _Batch(count, values)
+        return self.batches[first]
+
+    def _execute(self, todo: list[Instruction], _: int | None) -> None:
+        assert self.hosting is not None
+        for ins in todo:
+            if isinstance(ins, Fire):
+                self._fire(ins.batch, ins.group)
+            elif isinstance(ins, Send):
+                b = self.batches[ins.batch]
+                data = pack(b.values, self.hosting.outputs[ins.dst], b.count)
+                self.links[ins.dst].put(encode(self.keys.run, ins.batch, data))
+                self.counters.sent += 1
+                if self.record_events:
+                    self.counters.events.append([ins.batch, "send", ins.dst, time.time()])
+            elif isinstance(ins, Release):
+                self._release(ins.batch)
+            elif isinstance(ins, Expire):
+                self.counters.expired += 1
+                log.warning(
+                    "worker %s: batch %d expired, missing %s", self.id, ins.batch, ins.missing
+                )
+                self._drop(ins.batch)
+
+    def _fire(self, first: int, g: int) -> None:
+        assert self.hosting is not None
+        b = self.batches[first]
+        chans, deps, ids = self._group_info[g]
+        avail = max([b.arrivals[c] for c in chans] + [b.ends[d] for d in deps], default=0.0)
+        start = time.time()
+        self.hosting.plan.groups[g].run(b.values)
+        end = time.time()
+        b.ends[g], b.avails[g] = end, avail
+        self.counters.fired += 1
+        if self.record_events:
+            self.counters.events.append([first, "fire", g, avail, start, end])
+        plan = self.hosting.plan
+        for node_id in ids:
+            if node_id in self.observed:
+                value = np.moveaxis(b.values[node_id.kind][plan.slots[node_id]], -1, 0)
+                self.node_pubs[node_id].put(encode(self.keys.run, first, value))
+                self.counters.published += 1
+
+    def _release(self, first: int) -> None:
+        assert self.hosting is not None
+        b = self.batches[first]
+        depths: dict[int, list[float]] = {}
+        for g, (_, _, ids) in enumerate(self._group_info):
+            for d in {self.hosting.plan.schema.node(i).depth for i in ids}:
+                avail, end = depths.get(d, [0.0, 0.0])
+                depths[d] = [max(avail, b.avails[g]), max(end, b.ends[g])]
+        self.counters.levels.append([first, b.count, depths])
+        self._drop(first)
+
+    def _drop(self, first: int) -> None:
+        b = self.batches.pop(first, None)
+        if b is not None:
+            for kind in self.constant_values:
+                b.values.pop(kind, None)
+            self.pool.setdefault(b.count, []).append(b.values)
+
+    # --- stats --------------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        c = self.counters
+        out: dict[str, Any] = {
+            "id": self.id,
+            "pid": os.getpid(),
+            "actors": 0 if self.hosting is None else len(self.hosting.plan.computed),
+            "version": None if self.hosting is None else self.hosting.version,
+            **{
+                k: getattr(c, k)
+                for k in (
+                    "frames",
+                    "malformed",
+                    "duplicates",
+                    "expired",
+                    "fired",
+                    "sent",
+                    "published",
+                )
+            },
+            "levels": list(c.levels),
+        }
+        if self.record_events and self.hosting is not None:
+            out["events"] = list(c.events)
+            out["groups"] = [[str(i) for i in ids] for _, _, ids in self._group_info]
+        return out
+
+    def close(self) -> None:
+        for d in self._data + self._declared:
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass
