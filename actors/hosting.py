@@ -20,7 +20,18 @@ from zendyn.schema.reference import SPLIT_MIN_BATCH
 from .placement import Placement
 from .state import Wiring, wire
 
-__all__ = ["SINK", "SOURCE_KINDS", "Field", "Hosting", "host", "link_nodes", "pack", "unpack"]
+__all__ = [
+    "SINK",
+    "SOURCE_KINDS",
+    "Field",
+    "Hosting",
+    "Segment",
+    "host",
+    "link_nodes",
+    "pack",
+    "segments",
+    "unpack",
+]
 
 SINK = "sink"
 SOURCE_KINDS = ("q", "dq", "ddq", "fext")
@@ -66,8 +77,8 @@ class Hosting:
     version: int
     plan: Plan
     wiring: Wiring
-    inputs: Mapping[str, tuple[Field, ...]]  # channel -> what it fills
-    outputs: Mapping[str, tuple[Field, ...]]  # destination -> what it carries
+    inputs: Mapping[str, tuple[Segment, ...]]  # channel -> what it fills
+    outputs: Mapping[str, tuple[Segment, ...]]  # destination -> what it carries
     constants: tuple[NodeId, ...]  # constant inputs, fetched once
 
 
@@ -83,34 +94,64 @@ def host(schema: Schema, placement: Placement, worker: str, batch: int = 1) -> H
         if channel is not None:
             field = Field(node_id, plan.slots[node_id], schema.node(node_id).shape)
             inputs.setdefault(channel, []).append(field)
+    links = link_nodes(schema, placement, worker)
     outputs = {
-        dst: tuple(Field(i, plan.slots[i], schema.node(i).shape) for i in ids)
-        for dst, ids in link_nodes(schema, placement, worker).items()
+        dst: segments(tuple(Field(i, plan.slots[i], schema.node(i).shape) for i in ids))
+        for dst, ids in links.items()
     }
-    wiring = wire(plan, channel_of, {dst: [f.node for f in fs] for dst, fs in outputs.items()})
+    wiring = wire(plan, channel_of, links)
     constants = tuple(i for i, c in channel_of.items() if c is None)
     return Hosting(
         worker,
         placement.version,
         plan,
         wiring,
-        {c: tuple(sorted(fs, key=lambda f: f.node)) for c, fs in inputs.items()},
+        {c: segments(tuple(sorted(fs, key=lambda f: f.node))) for c, fs in inputs.items()},
         outputs,
         constants,
     )
 
 
-def pack(values: Mapping[str, np.ndarray], fields: tuple[Field, ...], ticks: int) -> np.ndarray:
-    """A link message's values, (ticks, L): each field's node flattened, in order."""
-    parts = [values[f.node.kind][f.slot].reshape(f.size, ticks) for f in fields]
-    return np.concatenate(parts, axis=0).T if parts else np.zeros((ticks, 0))
+@dataclass(frozen=True)
+class Segment:
+    """A run of fields of one kind in a link message: moved with one indexed copy."""
+
+    kind: str
+    slots: np.ndarray
+    shape: tuple[int, ...]
+
+    @property
+    def width(self) -> int:
+        return len(self.slots) * int(np.prod(self.shape, dtype=np.int64))
 
 
-def unpack(values: dict[str, np.ndarray], fields: tuple[Field, ...], frame: np.ndarray) -> None:
-    """Write a message's values (ticks, L) into the plan's value arrays."""
-    frame = frame.reshape(len(frame), -1)
-    at = 0
+def segments(fields: tuple[Field, ...]) -> tuple[Segment, ...]:
+    """Consecutive fields of the same kind merged (fields are sorted by node id)."""
+    out: list[Segment] = []
     for f in fields:
-        block = frame[:, at : at + f.size]
-        values[f.node.kind][f.slot] = block.T.reshape(*f.shape, -1)
-        at += f.size
+        if out and out[-1].kind == f.node.kind:
+            last = out[-1]
+            out[-1] = Segment(last.kind, np.append(last.slots, f.slot), last.shape)
+        else:
+            out.append(Segment(f.node.kind, np.array([f.slot]), f.shape))
+    return tuple(out)
+
+
+def pack(values: Mapping[str, np.ndarray], segs: tuple[Segment, ...], ticks: int) -> np.ndarray:
+    """A link message's values, ticks last (L, ticks): each node flattened, in order."""
+    out = np.empty((sum(s.width for s in segs), ticks))
+    at = 0
+    for s in segs:
+        block = out[at : at + s.width].reshape(len(s.slots), *s.shape, ticks)
+        np.take(values[s.kind], s.slots, axis=0, out=block)
+        at += s.width
+    return out
+
+
+def unpack(values: dict[str, np.ndarray], segs: tuple[Segment, ...], frame: np.ndarray) -> None:
+    """Write a message's values (ticks, L) (usually a transposed view) into the plan."""
+    block = frame.reshape(len(frame), -1).T
+    at = 0
+    for s in segs:
+        values[s.kind][s.slots] = block[at : at + s.width].reshape(len(s.slots), *s.shape, -1)
+        at += s.width

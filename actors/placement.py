@@ -3,9 +3,11 @@ computes it from the same schema and worker list gets the same answer.
 
 Sources (q, dq, ddq, fext) belong to the run's source and constants (H, FG, base) to the
 run itself; every other node is an actor placed on a worker. Policies:
-- `balanced` (default): nodes in a topological order (depth, then schema order), cut into
-  contiguous runs of equal operation count, one per worker: balanced work, and the cut
-  edges are few because neighbours in that order mostly feed each other (a pipeline).
+- `balanced` (default): nodes in link-major order (the geometry and elements of link 1,
+  then link 2, ..., the assembly last; by depth within each), cut into contiguous runs of
+  equal operation count, one per worker. The work is balanced and the workers form a
+  pipeline whose links carry mostly scalars (m, c) and few matrices: for UR5 on three
+  workers, 921 values per tick, against 1381 for a depth-major order.
 - `level`: one paper level per worker group (II, III and IV round-robin on the workers).
 - a JSON placement file: `{"rules": [{"match": "c", "worker": 1}, ...]}`, first match wins;
   `match` is a kind (`c`), a node (`A/3`), a glob (`ddA/6/*`) or a paper level (`level:III`);
@@ -48,11 +50,20 @@ class Placement:
         return cls(int(data["version"]), tuple(data["workers"]), assign)
 
 
+_LINK_OF = {"A": 0, "dA": 0, "ddA": 0, "dAH": 0, "m": -1, "c": -1}  # index of k
+
+
+def _link(node: Node) -> int:
+    """The link k a node belongs to; assembly nodes (per joint s) come after every link."""
+    at = _LINK_OF.get(node.id.kind)
+    return 10**6 if at is None else node.id.index[at]
+
+
 def actors(schema: Schema) -> list[Node]:
-    """The nodes placed on workers, in a topological order (depth, then schema order)."""
+    """The nodes placed on workers, link-major (see `balanced`), by depth within a link."""
     order = {node.id: at for at, node in enumerate(schema.nodes)}
     nodes = [n for n in schema.nodes if n.kind.kernel is not None and not n.kind.constant]
-    return sorted(nodes, key=lambda n: (n.depth, order[n.id]))
+    return sorted(nodes, key=lambda n: (_link(n), n.depth, order[n.id]))
 
 
 def _balanced(nodes: Sequence[Node], workers: Sequence[str]) -> dict[NodeId, str]:

@@ -88,5 +88,8 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         "duplicates_suppressed": run.duplicates + sum(s["duplicates"] for s in stats),
         "expired_batches": sum(s["expired"] for s in stats),
         **check,
-        "workers": [{"id": s["id"], "pid": s["pid"], "actors": s["actors"]} for s in stats],
+        "workers": [
+            {k: s[k] for k in ("id", "pid", "actors", "frames", "sent", "published", "busy_s")}
+            for s in stats
+        ],
     }

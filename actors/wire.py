@@ -5,14 +5,18 @@
     4       1     format version (1)
     5       1     dtype code (1 = little-endian float64)
     6       1     ndim: number of dimensions of one tick's value (0 for a scalar)
-    7       1     length of the run id in bytes (1..255)
-    8       8     first tick, unsigned little-endian
-    16      4     tick count, unsigned little-endian (>= 1)
-    20      4*nd  shape of one tick's value, unsigned little-endian each
+    7       1     flags: bit 0 set = ticks-last layout (used on internal @link keys only)
+    8       2     length r of the run id in bytes, unsigned little-endian
+    10      8     first tick, unsigned little-endian
+    18      4     tick count, unsigned little-endian (>= 1)
+    22      4*nd  shape of one tick's value, unsigned little-endian each
     ...     r     run id, UTF-8
-    ...     8*n   values, little-endian float64, C order, shape (tick count, *shape)
+    ...     8*n   values, little-endian float64, C order, shape (tick count, *shape), or
+                  (*shape, tick count) with the ticks-last flag
 
-A message covers the ticks [first, first + count). Decoding validates every field and the
+A message covers the ticks [first, first + count). Node keys (inputs, results, any node a
+client subscribes to) always use the ticks-first layout; the ticks-last layout saves two
+transposes per message between workers, whose values are stored ticks-last. Decoding validates every field and the
 payload length, and rejects non-finite values: a malformed payload raises
 `MalformedPayloadError`, which receivers count and log, and which never reaches a kernel.
 """
@@ -30,12 +34,14 @@ __all__ = ["FORMAT_VERSION", "MAGIC", "Frame", "decode", "encode"]
 MAGIC = b"ZDYN"
 FORMAT_VERSION = 1
 _FLOAT64 = 1
-_HEAD = struct.Struct("<4sBBBBQI")
+_HEAD = struct.Struct("<4sBBBBHQI")
+TICKS_LAST = 1
 
 
 @dataclass(frozen=True)
 class Frame:
-    """Values of one key for ticks [first, first + count): `values` is (count, *shape)."""
+    """Values of one key for ticks [first, first + count): `values` is (count, *shape)
+    (a view of the payload: for a ticks-last message, a transposed one)."""
 
     run: str
     first: int
@@ -46,13 +52,17 @@ class Frame:
         return int(self.values.shape[0])
 
 
-def encode(run: str, first: int, values: np.ndarray) -> bytes:
-    """The message for `values` (count, *shape) of ticks starting at `first`."""
+def encode(run: str, first: int, values: np.ndarray, ticks_last: bool = False) -> bytes:
+    """The message for `values` of ticks starting at `first`: (count, *shape), or
+    (*shape, count) with `ticks_last`."""
     rid = run.encode()
     values = np.ascontiguousarray(values, dtype="<f8")
-    shape = values.shape[1:]
-    head = _HEAD.pack(MAGIC, FORMAT_VERSION, _FLOAT64, len(shape), len(rid), first, len(values))
-    return b"".join((head, struct.pack(f"<{len(shape)}I", *shape), rid, values.tobytes()))
+    count, shape = (
+        (values.shape[-1], values.shape[:-1]) if ticks_last else (len(values), values.shape[1:])
+    )
+    flags = TICKS_LAST if ticks_last else 0
+    head = _HEAD.pack(MAGIC, FORMAT_VERSION, _FLOAT64, len(shape), flags, len(rid), first, count)
+    return b"".join((head, struct.pack(f"<{len(shape)}I", *shape), rid, values.data))
 
 
 def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None = None) -> Frame:
@@ -60,7 +70,7 @@ def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None
     if len(payload) < _HEAD.size:
         msg = f"payload of {len(payload)} bytes is shorter than the {_HEAD.size}-byte header"
         raise MalformedPayloadError(msg)
-    magic, version, dtype, ndim, rlen, first, count = _HEAD.unpack_from(payload)
+    magic, version, dtype, ndim, flags, rlen, first, count = _HEAD.unpack_from(payload)
     if magic != MAGIC:
         msg = f"bad magic {magic!r}, expected {MAGIC!r}"
         raise MalformedPayloadError(msg)
@@ -88,8 +98,11 @@ def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None
     if len(body) != expected:
         msg = f"{len(body)} bytes of values, expected {expected} for {count} ticks of {dims}"
         raise MalformedPayloadError(msg)
-    values = np.frombuffer(body, dtype="<f8").reshape(count, *dims)
-    if not np.isfinite(values).all():
+    if flags & TICKS_LAST:
+        values = np.moveaxis(np.frombuffer(body, dtype="<f8").reshape(*dims, count), -1, 0)
+    else:
+        values = np.frombuffer(body, dtype="<f8").reshape(count, *dims)
+    if not np.isfinite(values.sum()) and not np.isfinite(values).all():
         msg = "non-finite value (NaN or inf) in payload"
         raise MalformedPayloadError(msg)
     return Frame(rid, int(first), values)

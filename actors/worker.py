@@ -52,6 +52,7 @@ class _Counters:
     fired: int = 0
     sent: int = 0
     published: int = 0
+    busy: dict[str, float] = field(default_factory=dict)  # seconds spent per phase
     levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=50_000))
     events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
 
@@ -254,7 +255,8 @@ class Worker:
         assert self.hosting is not None and self.state is not None
         self.counters.frames += 1
         fields = self.hosting.inputs[channel]
-        expect = fields[0].shape if channel.startswith("src:") else (sum(f.size for f in fields),)
+        expect = fields[0].shape if channel.startswith("src:") else (sum(f.width for f in fields),)
+        t0 = time.perf_counter()
         try:
             frame = decode(payload, self.keys.run, expect)
             known = self.batches.get(frame.first)
@@ -274,7 +276,12 @@ class Worker:
         if self.record_events:
             self.counters.events.append([frame.first, "arrive", channel, now])
         unpack(batch.values, fields, frame.values)
+        self._spent("receive", t0)
         self._execute(todo, frame.first)
+
+    def _spent(self, phase: str, since: float) -> None:
+        busy = self.counters.busy
+        busy[phase] = busy.get(phase, 0.0) + time.perf_counter() - since
 
     def _batch(self, first: int, count: int) -> _Batch:
         if first not in self.batches:
@@ -291,9 +298,14 @@ class Worker:
             if isinstance(ins, Fire):
                 self._fire(ins.batch, ins.group)
             elif isinstance(ins, Send):
+                t0 = time.perf_counter()
                 b = self.batches[ins.batch]
                 data = pack(b.values, self.hosting.outputs[ins.dst], b.count)
-                self.links[ins.dst].put(encode(self.keys.run, ins.batch, data))
+                payload = encode(self.keys.run, ins.batch, data, ticks_last=True)
+                self._spent("pack", t0)
+                t0 = time.perf_counter()
+                self.links[ins.dst].put(payload)
+                self._spent("put", t0)
                 self.counters.sent += 1
                 if self.record_events:
                     self.counters.events.append([ins.batch, "send", ins.dst, time.time()])
@@ -311,9 +323,11 @@ class Worker:
         b = self.batches[first]
         chans, deps, ids = self._group_info[g]
         avail = max([b.arrivals[c] for c in chans] + [b.ends[d] for d in deps], default=0.0)
-        start = time.time()
-        self.hosting.plan.groups[g].run(b.values)
+        start, t0 = time.time(), time.perf_counter()
+        group = self.hosting.plan.groups[g]
+        group.run(b.values)
         end = time.time()
+        self._spent(f"fire:{group.kind.name}", t0)
         b.ends[g], b.avails[g] = end, avail
         self.counters.fired += 1
         if self.record_events:
@@ -363,6 +377,7 @@ class Worker:
                     "published",
                 )
             },
+            "busy_s": dict(c.busy),
             "levels": list(c.levels),
         }
         if self.record_events and self.hosting is not None:

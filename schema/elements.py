@@ -55,8 +55,9 @@ def _QF(p: Params, fext: np.ndarray, A_s: np.ndarray, dA: np.ndarray) -> np.ndar
     With F_Rk = (f_k, 0)(0, 0, 0, 1)^T the first trace is f_k . dp_k/dq_s; with
     F_Mk,s = (mu_k, 0)(a_s, 0)^T the second is mu_k . R_0s a_s (zero for prismatic s).
     """
-    link = p["link"][..., None, None]  # (N, K, 1, 1, 1)
-    loads = np.take_along_axis(fext[:, None], link, axis=2)[:, :, 0]  # (N, K, 6, B)
+    link = p["link"][..., 0]  # (N, K): the link each input dA belongs to
+    rows = 0 if len(fext) == 1 else np.arange(len(fext))[:, None]
+    loads = fext[rows, link]  # (N, K, 6, B)
     loads = loads * p["mask_dA"][..., None]
     force = (loads[:, :, :3] * dA[:, :, :, 3]).sum(axis=(1, 2))
     moment = (loads[:, :, 3:].sum(axis=1) * rotate(A_s, p["axis"])).sum(axis=1)
