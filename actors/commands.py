@@ -26,13 +26,10 @@ __all__ = ["register"]
 
 
 def _trajectory(args: argparse.Namespace, robot: Any) -> Trajectory:
-    if args.trajectory in GENERATORS:
-        return make_trajectory(robot, args.trajectory, args.ticks, args.rate, args.seed)
     path = Path(args.trajectory)
-    if path.suffix not in (".npz", ".csv"):
-        msg = f"unknown trajectory {args.trajectory!r}: expected one of {', '.join(GENERATORS)} or a .npz/.csv file"
-        raise InputError(msg)
-    return load_trajectory(path, robot, args.rate)
+    if path.suffix in (".npz", ".csv"):
+        return load_trajectory(path, robot, args.rate)
+    return make_trajectory(robot, args.trajectory, args.ticks, args.rate, args.seed)
 
 
 def _write_results(path: Path, run: Run, trajectory: Trajectory) -> None:
@@ -81,8 +78,9 @@ class _Progress:
 def _table(summary: dict[str, Any]) -> str:
     lat = summary["latency_ms"]
     lines = [
-        f"zendyn run {summary['run']}: {summary['robot']}, {summary['completed']}/{summary['ticks']} ticks"
-        f" on {len(summary['workers'])} workers (batch {summary['batch']}, window {summary['window']},"
+        f"zendyn run {summary['run']}: {summary['robot']},"
+        f" {summary['completed']}/{summary['ticks']} ticks on {len(summary['workers'])} workers"
+        f" (batch {summary['batch']}, window {summary['window']},"
         f" placement {summary['placement']})",
         f"  throughput   {summary['throughput_ticks_per_s']:.0f} ticks/s",
         f"  latency      p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms (source publish to sink)",
@@ -134,7 +132,8 @@ def _worker(args: argparse.Namespace) -> int:
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
-        msg = f"cannot open a Zenoh session ({exc}); check --connect/--listen, credentials or certificates"
+        hint = "check --connect/--listen, credentials or certificates"
+        msg = f"cannot open a Zenoh session ({exc}); {hint}"
         raise RunError(msg) from None
     worker = Worker(session, args.run, args.id, startup_timeout=args.startup_timeout)
     signal.signal(signal.SIGTERM, lambda *_: worker.stopping.set())

@@ -98,13 +98,13 @@ def _from_rules(
         if not isinstance(rule["worker"], int) or not 0 <= rule["worker"] < len(workers):
             msg = f"{source}: worker {rule['worker']!r} is not an index below {len(workers)}"
             raise ZendynError(msg)
-    rest = []
+    rest: list[Node] = []
     for node in nodes:
-        rule = next((r for r in rules if _matches(node, str(r["match"]))), None)
-        if rule is None:
-            rest.append(node)
+        hit = [r["worker"] for r in rules if _matches(node, str(r["match"]))]
+        if hit:
+            out[node.id] = workers[hit[0]]
         else:
-            out[node.id] = workers[rule["worker"]]
+            rest.append(node)
     return out | (_balanced(rest, workers) if rest else {})
 
 

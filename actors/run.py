@@ -15,6 +15,7 @@ batches in flight, and collects Q_D from the workers' coalesced messages to the 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -87,7 +88,8 @@ class Run:
         self.schema = schema
         self.options = options or RunOptions()
         if self.options.batch < 1 or self.options.window < 1:
-            msg = f"--batch and --window must be at least 1, got {self.options.batch} and {self.options.window}"
+            got = f"{self.options.batch} and {self.options.window}"
+            msg = f"--batch and --window must be at least 1, got {got}"
             raise RunError(msg)
         self.id = self.options.run_id or new_run_id()
         self.keys = RunKeys(self.id)
@@ -177,16 +179,20 @@ class Run:
         for kind in sorted({n.kind.name for n in self.schema.nodes if n.kind.constant}):
             expr = f"{self.keys.root}/{kind}" + ("/**" if kind != "base" else "")
             self._declared.append(
-                self.session.declare_queryable(
-                    expr, lambda q, k=kind: self._reply_constants(q, k, replies)
-                )
+                self.session.declare_queryable(expr, self._constants_handler(kind, replies))
             )
 
-    def _reply_constants(self, query: zenoh.Query, kind: str, replies: dict[str, bytes]) -> None:
-        asked = zenoh.KeyExpr(str(query.key_expr))
-        for key, payload in replies.items():
-            if key.split("/")[2] == kind and asked.intersects(zenoh.KeyExpr(key)):
-                query.reply(key, payload)
+    @staticmethod
+    def _constants_handler(kind: str, replies: dict[str, bytes]) -> Callable[[zenoh.Query], None]:
+        """A queryable callback answering with the constants of `kind` the query selects."""
+
+        def reply(query: zenoh.Query) -> None:
+            asked = zenoh.KeyExpr(str(query.key_expr))
+            for key, payload in replies.items():
+                if key.split("/")[2] == kind and asked.intersects(zenoh.KeyExpr(key)):
+                    query.reply(key, payload)
+
+        return reply
 
     def _spawn(self, count: int) -> None:
         """Start `count` local workers connected to this run's endpoint."""
@@ -225,10 +231,14 @@ class Run:
         while not done():
             for p in self.processes:
                 if p.poll() is not None:
-                    msg = f"local worker (pid {p.pid}) exited with code {p.returncode} while waiting for {what}"
+                    code = p.returncode
+                    msg = f"local worker (pid {p.pid}) exited (code {code}) waiting for {what}"
                     raise RunError(msg)
             if time.monotonic() > deadline:
-                msg = f"timed out after {self.options.startup_timeout:.0f} s waiting for {what} (have {sorted(self.live)})"
+                limit = self.options.startup_timeout
+                msg = (
+                    f"timed out after {limit:.0f} s waiting for {what} (live: {sorted(self.live)})"
+                )
                 raise RunError(msg)
             self._pump(0.05)
 
@@ -327,7 +337,8 @@ class Run:
                 if lost
                 else f"no progress for {self.options.stall_timeout:.0f} s"
             )
-            msg = f"run {self.id}: {why}; ticks not completed: {spans}{' ...' if len(missing) > 10 else ''}"
+            more = " ..." if len(missing) > 10 else ""
+            msg = f"run {self.id}: {why}; ticks not completed: {spans}{more}"
             raise RunError(msg)
 
     # --- stop and report ----------------------------------------------------------------
@@ -345,10 +356,8 @@ class Run:
         """Tell the workers to leave, wait for local ones (then end them by PID), close."""
         if self.session is None:
             return
-        try:
+        with contextlib.suppress(zenoh.ZError):
             self.session.put(self.keys.stop, b"", congestion_control=BLOCK)
-        except zenoh.ZError:
-            pass
         deadline = time.monotonic() + 10.0
         for p in self.processes:
             try:
@@ -361,9 +370,7 @@ class Run:
                     p.kill()
                     p.wait()
         for d in self._declared + list(getattr(self, "sources", {}).values()):
-            try:
+            with contextlib.suppress(zenoh.ZError):
                 d.undeclare()
-            except zenoh.ZError:
-                pass
         self.session.close()
         self.session = None

@@ -16,9 +16,10 @@
 
 A message covers the ticks [first, first + count). Node keys (inputs, results, any node a
 client subscribes to) always use the ticks-first layout; the ticks-last layout saves two
-transposes per message between workers, whose values are stored ticks-last. Decoding validates every field and the
-payload length, and rejects non-finite values: a malformed payload raises
-`MalformedPayloadError`, which receivers count and log, and which never reaches a kernel.
+transposes per message between workers, whose values are stored ticks-last. Decoding
+validates every field and the payload length, and rejects non-finite values: a malformed
+payload raises `MalformedPayloadError`, which receivers count and log, and which never
+reaches a kernel.
 """
 
 from __future__ import annotations

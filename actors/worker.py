@@ -9,6 +9,7 @@ Zenoh callbacks only enqueue; one thread does all the work, in arrival order.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -96,7 +97,7 @@ class Worker:
         self.observed: set[NodeId] = set()
         self._declared: list[Any] = []
         self._data: list[Any] = []  # declarations of the current placement
-        self._group_info: list[tuple[list[int], list[int], list[NodeId]]] = []
+        self._group_info: list[tuple[list[str], list[int], list[NodeId]]] = []
 
     # --- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -126,7 +127,10 @@ class Worker:
                     info = json.loads(reply.ok.payload.to_bytes())
                     return schema_from_description(info), info
             time.sleep(0.2)
-        msg = f"run {self.keys.run!r}: no description on {self.keys.description} within {self.startup_timeout:.0f} s"
+        limit = self.startup_timeout
+        msg = (
+            f"run {self.keys.run!r}: no description on {self.keys.description} within {limit:.0f} s"
+        )
         raise RunError(msg)
 
     def _fetch_constants(self, ids: tuple[NodeId, ...]) -> dict[NodeId, np.ndarray]:
@@ -201,7 +205,7 @@ class Worker:
             "worker %s hosts %d actors (placement %d)", self.id, ready["actors"], placement.version
         )
 
-    def _groups(self, hosting: Hosting) -> list[tuple[list[int], list[int], list[NodeId]]]:
+    def _groups(self, hosting: Hosting) -> list[tuple[list[str], list[int], list[NodeId]]]:
         """Per group: the channels and earlier groups it waits for, and its node ids."""
         wiring, plan = hosting.wiring, hosting.plan
         producer = {i: g for g, group in enumerate(plan.groups) for i in group.ids}
@@ -303,12 +307,12 @@ class Worker:
                 data = pack(b.values, self.hosting.outputs[ins.dst], b.count)
                 payload = encode(self.keys.run, ins.batch, data, ticks_last=True)
                 self._spent("pack", t0)
+                if self.record_events:  # the moment the data is handed to Zenoh
+                    self.counters.events.append([ins.batch, "send", ins.dst, time.time()])
                 t0 = time.perf_counter()
                 self.links[ins.dst].put(payload)
                 self._spent("put", t0)
                 self.counters.sent += 1
-                if self.record_events:
-                    self.counters.events.append([ins.batch, "send", ins.dst, time.time()])
             elif isinstance(ins, Release):
                 self._release(ins.batch)
             elif isinstance(ins, Expire):
@@ -387,7 +391,5 @@ class Worker:
 
     def close(self) -> None:
         for d in self._data + self._declared:
-            try:
+            with contextlib.suppress(zenoh.ZError):
                 d.undeclare()
-            except zenoh.ZError:
-                pass

@@ -1,0 +1,87 @@
+"""A whole run simulated in one process: every worker's hosting and state machine, real
+link layouts and the real wire format, messages delivered in random order. No network:
+this checks the protocol itself reproduces the reference evaluator exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from zendyn.actors.hosting import SINK, SOURCE_KINDS, host, pack, unpack
+from zendyn.actors.placement import place
+from zendyn.actors.state import Duplicate, Fire, Release, Send, WorkerState
+from zendyn.actors.wire import decode, encode
+from zendyn.schema import Evaluator, Plan, build_schema, load_robot
+
+
+def simulate(robot: str, workers: int, policy: str, batch: int, ticks: int, seed: int) -> None:
+    schema = build_schema(load_robot(robot))
+    placement = place(schema, [f"w{i}" for i in range(workers)], policy)
+    consts = Plan(schema, [n.id for n in schema.nodes if n.kind.constant])
+    cvals = consts.constants()
+    rng = np.random.default_rng(seed)
+    q, dq, ddq = (rng.uniform(-2, 2, (ticks, schema.n)) for _ in range(3))
+    fext = rng.normal(size=(ticks, schema.n, 6))
+    sides = {}
+    for w in placement.workers:
+        h = host(schema, placement, w, batch)
+        const = {}
+        for kind in {i.kind for i in h.constants}:
+            arr = np.zeros((h.plan.sizes[kind] + 1, *h.plan.shapes[kind], 1))
+            for i in h.constants:
+                if i.kind == kind:
+                    arr[h.plan.slots[i]] = cvals[kind][consts.slots[i]]
+            const[kind] = arr
+        sides[w] = (h, WorkerState(h.wiring), const, {})
+    inbox = []
+    for first in range(0, ticks, batch):
+        part = slice(first, first + batch)
+        for kind, arr in zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True):
+            for w, (h, *_rest) in sides.items():
+                if f"src:{kind}" in h.wiring.channels:
+                    inbox.append((w, f"src:{kind}", encode("r", first, arr[part])))
+    tau = np.full((ticks, schema.n), np.nan)
+    while inbox:
+        w, channel, payload = inbox.pop(rng.integers(len(inbox)))
+        if w == SINK:
+            frame = decode(payload, "r")
+            cols = [
+                i.index[0] - 1
+                for i in sorted(
+                    n for n, o in placement.assign.items() if o == channel[2:] and n.kind == "QD"
+                )
+            ]
+            tau[frame.first : frame.first + frame.count, cols] = frame.values
+            continue
+        h, state, const, batches = sides[w]
+        frame = decode(payload, "r")
+        todo = state.arrived(frame.first, channel, 0.0)
+        assert not any(isinstance(t, Duplicate) for t in todo)
+        values = batches.setdefault(frame.first, {**h.plan.allocate(frame.count), **const})
+        unpack(values, h.inputs[channel], frame.values)
+        for ins in todo:
+            if isinstance(ins, Fire):
+                h.plan.groups[ins.group].run(values)
+            elif isinstance(ins, Send):
+                data = pack(values, h.outputs[ins.dst], frame.count)
+                inbox.append((ins.dst, f"w:{w}", encode("r", ins.batch, data, ticks_last=True)))
+            elif isinstance(ins, Release):
+                del batches[ins.batch]
+    assert all(not s[3] and not s[1].pending for s in sides.values())
+    ref = Evaluator(schema)(q, dq, ddq, fext).tau
+    assert not np.isnan(tau).any()
+    assert np.max(np.abs(tau - ref) / np.maximum(1, np.abs(ref))) <= 1e-12
+
+
+@pytest.mark.parametrize(
+    ("robot", "workers", "policy", "batch"),
+    [
+        ("ur5", 3, "balanced", 1),
+        ("ur5", 3, "level", 4),
+        ("panda", 2, "balanced", 7),
+        ("panda", 5, "balanced", 130),
+    ],
+)
+def test_simulated_run_equals_the_reference(
+    robot: str, workers: int, policy: str, batch: int
+) -> None:
+    simulate(robot, workers, policy, batch, ticks=3 * batch + 2, seed=workers)

@@ -1,0 +1,63 @@
+"""Placement: deterministic, balanced, by level, from a file, and refusals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from zendyn.actors.placement import Placement, actors, place
+from zendyn.schema import NodeId, ZendynError, build_schema, load_robot
+
+SCHEMA = build_schema(load_robot("ur5"))
+
+
+def test_every_actor_is_placed_once_and_deterministically() -> None:
+    a = place(SCHEMA, ["w2", "w0", "w1"])
+    b = place(SCHEMA, ["w0", "w1", "w2"])
+    assert a == b
+    assert set(a.assign) == {n.id for n in actors(SCHEMA)}
+    assert not any(i.kind in ("q", "H", "FG", "base") for i in a.assign)
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3, 5])
+def test_balanced_by_operation_count(workers: int) -> None:
+    p = place(SCHEMA, [f"w{i}" for i in range(workers)])
+    loads = [sum(SCHEMA.node(i).ops.total for i in p.hosted(w)) for w in p.workers]
+    assert max(loads) - min(loads) <= max(n.ops.total for n in SCHEMA.nodes) + 1
+
+
+def test_level_policy_puts_one_paper_level_per_worker() -> None:
+    p = place(SCHEMA, ["a", "b", "c"], "level")
+    for w in p.workers:
+        assert len({SCHEMA.node(i).paper_level for i in p.hosted(w)}) == 1
+
+
+def test_placement_file_rules_first_match_wins(tmp_path: Path) -> None:
+    path = tmp_path / "p.json"
+    rules = [
+        {"match": "A/1", "worker": 2},
+        {"match": "level:II", "worker": 0},
+        {"match": "c", "worker": 1},
+    ]
+    path.write_text(json.dumps({"rules": rules}))
+    p = place(SCHEMA, ["a", "b", "c"], str(path))
+    assert p.assign[NodeId("A", (1,))] == "c"
+    assert p.assign[NodeId("A", (2,))] == "a" and p.assign[NodeId("ddA", (3, 1, 2))] == "a"
+    assert all(w == "b" for i, w in p.assign.items() if i.kind == "c")
+
+
+def test_json_round_trip() -> None:
+    p = place(SCHEMA, ["a", "b"], version=4)
+    assert Placement.from_json(p.to_json()) == p
+
+
+def test_refusals(tmp_path: Path) -> None:
+    with pytest.raises(ZendynError, match="no live worker"):
+        place(SCHEMA, [])
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"rules": [{"match": "c", "worker": 7}]}))
+    with pytest.raises(ZendynError, match="not an index below 2"):
+        place(SCHEMA, ["a", "b"], str(bad))
+    with pytest.raises(ZendynError, match="expected balanced, level or a JSON file"):
+        place(SCHEMA, ["a"], "fastest")

@@ -1,0 +1,211 @@
+"""The actor runtime for real: worker processes, Zenoh sessions on loopback, no mocks."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from zendyn.actors.report import accuracy, summarize
+from zendyn.actors.run import Run, RunOptions
+from zendyn.actors.trajectory import make_trajectory
+from zendyn.actors.transport import loopback_endpoint, zenoh_config
+from zendyn.schema import Evaluator, NodeId, build_schema, load_robot, pinocchio_dynamics
+
+CLI = [sys.executable, "-m", "zendyn.actors.cli"]
+
+
+def processes_of(run_id: str) -> list[int]:
+    """PIDs of live processes whose command line names `run_id`."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmd = (entry / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if run_id.encode() in cmd and int(entry.name) != os.getpid():
+                pids.append(int(entry.name))
+    return pids
+
+
+def run_schema(robot: str, batch: int, ticks: int, **kw):
+    schema = build_schema(load_robot(robot))
+    traj = make_trajectory(schema.robot, "random", ticks, seed=batch)
+    with Run(schema, RunOptions(workers=3, batch=batch, window=4, **kw)) as run:
+        delivered = [first for first, _ in run.stream(traj)]
+        run.collect_stats()
+    return schema, traj, run, delivered
+
+
+@pytest.mark.parametrize(("robot", "batch"), [("ur5", 1), ("ur5", 16), ("panda", 1), ("panda", 16)])
+def test_multi_process_run_equals_reference_and_pinocchio(robot: str, batch: int) -> None:
+    ticks = 120 if batch == 1 else 400
+    schema, traj, run, delivered = run_schema(robot, batch, ticks)
+    assert delivered == list(range(0, ticks, batch))  # every batch, in tick order
+    q, dq, ddq, fext = traj.slice(0, ticks)
+    tau = np.concatenate([t for _, t in run.results])
+    ref = Evaluator(schema)(q, dq, ddq, fext).tau
+    pin_tau = pinocchio_dynamics(schema, q, dq, ddq, fext).tau
+    scale = np.maximum(1.0, np.abs(ref))
+    assert np.max(np.abs(tau - ref) / scale) <= 1e-12
+    assert np.max(np.abs(tau - pin_tau) / np.maximum(1.0, np.abs(pin_tau))) <= 1e-9
+    summary = summarize(run, traj, accuracy(run, traj))
+    assert summary["completed"] == ticks and len(summary["workers"]) == 3
+    assert sum(w["actors"] for w in summary["workers"]) == len(run.placement.assign)
+    assert not processes_of(run.id)
+
+
+def test_actors_fire_only_after_all_their_inputs() -> None:
+    schema, _traj, run, _ = run_schema("ur5", 4, 40, record_events=True)
+    ends: dict[tuple[int, str], float] = {}  # (batch, node) -> time its value existed
+    sends: dict[tuple[int, str, str], float] = {}
+    fires = []
+    for stats in run.worker_stats:
+        groups = stats["groups"]
+        for ev in stats["events"]:
+            if ev[1] == "fire":
+                batch, _, g, avail, start, end = ev
+                fires.append((stats["id"], batch, groups[g], avail, start, end))
+                for node in groups[g]:
+                    ends[(batch, node)] = end
+            elif ev[1] == "send":
+                sends[(ev[0], stats["id"], ev[2])] = ev[3]
+    assert fires
+    owner = {str(i): w for i, w in run.placement.assign.items()}
+    for worker, batch, nodes, avail, start, end in fires:
+        assert avail <= start <= end
+        for node in nodes:
+            for src in schema.node(NodeId.parse(node)).input_ids():
+                key = (batch, str(src))
+                if key in ends:  # computed by an actor: before this one started
+                    assert ends[key] <= start, (node, src)
+                    if owner[str(src)] != worker:  # and sent before it started
+                        assert sends[(batch, owner[str(src)], worker)] <= start
+    depth_of = {str(n.id): n.depth for n in schema.nodes}
+    for batch in {f[1] for f in fires}:
+        order = sorted((f for f in fires if f[1] == batch), key=lambda f: f[4])
+        for _, _, nodes, _, start, _ in order:
+            for node in nodes:  # some input one level up finished before it started
+                if depth_of[node] > 1:
+                    ups = [
+                        ends[(batch, str(s))]
+                        for s in schema.node(NodeId.parse(node)).input_ids()
+                        if (batch, str(s)) in ends
+                    ]
+                    assert not ups or min(ups) <= start
+
+
+def test_a_worker_started_after_the_run_began_gets_actors_and_constants(tmp_path: Path) -> None:
+    run_id, endpoint = f"late{os.getpid()}", loopback_endpoint()
+    out = tmp_path / "s.json"
+    driver = subprocess.Popen(
+        [*CLI, "run", "--run", run_id, "--workers", "0", "--expect-workers", "2", "--listen", endpoint,
+         "--ticks", "200", "--batch", "8", "--json", str(out), "--quiet"],
+    )  # fmt: skip
+    time.sleep(2.0)  # the run has begun: it serves its description and waits
+    assert driver.poll() is None
+    workers = [
+        subprocess.Popen(
+            [*CLI, "worker", "--run", run_id, "--id", f"late{i}", "--connect", endpoint]
+        )
+        for i in range(2)
+    ]
+    assert driver.wait(timeout=120) == 0
+    for w in workers:
+        assert w.wait(timeout=30) == 0
+    summary = json.loads(out.read_text())
+    assert summary["completed"] == 200 and summary["max_abs_diff_pinocchio"] < 1e-9
+    assert sorted(w["id"] for w in summary["workers"]) == ["late0", "late1"]
+    assert all(w["actors"] > 0 for w in summary["workers"])
+
+
+def test_malformed_payloads_are_counted_and_every_tick_still_completes() -> None:
+    schema = build_schema(load_robot("ur5"))
+    traj = make_trajectory(schema.robot, "sinusoid", 200)
+    with Run(schema, RunOptions(workers=3, batch=4, window=2)) as run:
+        conf = zenoh_config(connect=[run.endpoint])
+        with zenoh.open(conf) as rogue:
+            for first, _ in run.stream(traj):
+                if first == 40:
+                    for key in (run.keys.node(NodeId("q")),
+                                run.keys.link("w0", "w1"), run.keys.link("w2", "sink")):  # fmt: skip
+                        rogue.put(key, b"\x00garbage\xff" * 3)
+        time.sleep(0.5)
+        run.collect_stats()
+    summary = summarize(run, traj, accuracy(run, traj))
+    assert summary["completed"] == 200
+    assert summary["malformed_payloads"] >= 3
+    assert summary["max_abs_diff_reference"] <= 1e-12 and summary["max_abs_diff_pinocchio"] <= 1e-9
+
+
+def test_two_runs_on_one_machine_do_not_interfere(tmp_path: Path) -> None:
+    procs = []
+    for robot in ("ur5", "panda"):
+        cmd = [*CLI, "run", "--robot", robot, "--ticks", "300", "--batch", "10", "--workers", "2",
+               "--json", str(tmp_path / f"{robot}.json"), "--quiet"]  # fmt: skip
+        procs.append(subprocess.Popen(cmd))
+    assert [p.wait(timeout=180) for p in procs] == [0, 0]
+    for robot, dof in (("ur5", 6), ("panda", 7)):
+        s = json.loads((tmp_path / f"{robot}.json").read_text())
+        assert s["dof"] == dof and s["completed"] == 300
+        assert s["max_abs_diff_reference"] <= 1e-11 and s["malformed_payloads"] == 0
+
+
+def test_cli_run_default_writes_results_and_the_summary_contract(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [*CLI, "run", "--ticks", "300", "--out", str(tmp_path / "tau.npz"), "--json", "-"],
+        capture_output=True, text=True, timeout=180, check=True,
+    )  # fmt: skip
+    s = json.loads(out.stdout)
+    for key in ("ticks", "completed", "throughput_ticks_per_s", "latency_ms", "levels", "messages",
+                "malformed_payloads", "max_abs_diff_pinocchio", "max_abs_diff_reference", "workers"):  # fmt: skip
+        assert key in s
+    assert s["robot"] == "ur5" and s["completed"] == s["ticks"] == 300
+    assert {"p50", "p99"} <= set(s["latency_ms"])
+    assert all({"level", "p50_ms", "p99_ms", "actors"} <= set(lv) for lv in s["levels"])
+    assert len(s["workers"]) == 3 and all({"id", "pid", "actors"} <= set(w) for w in s["workers"])
+    saved = np.load(tmp_path / "tau.npz")
+    assert saved["tau"].shape == (300, 6) and (saved["tick"] == np.arange(300)).all()
+    subprocess.run(
+        [*CLI, "run", "--ticks", "50", "--workers", "1", "--out", str(tmp_path / "tau.csv"), "--quiet"],
+        timeout=180, check=True,
+    )  # fmt: skip
+    table = np.loadtxt(tmp_path / "tau.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(table[:, 1:], saved["tau"][:50], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--robot", "r2d2"], "unknown robot 'r2d2'"),
+        (["--trajectory", "missing.npz"], "trajectory file not found"),
+        (["--trajectory", "{bad}"], "columns, expected 18 (q, dq, ddq) or 54 (with fext)"),
+        (["--trajectory", "spline"], "unknown trajectory 'spline'"),
+        (["--batch", "0"], "--batch and --window must be at least 1"),
+    ],
+)
+def test_bad_input_one_line_exit_2_nothing_left_running(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("1,2,3\n4,5,6\n")
+    args = [a.replace("{bad}", str(bad)) for a in args]
+    run_id = f"bad{os.getpid()}x{len(message)}"
+    out = subprocess.run(
+        [*CLI, "run", "--run", run_id, *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], out.stderr
+    assert not processes_of(run_id)

@@ -1,0 +1,63 @@
+"""The wire format: round trips, every validation, and random damage never escaping."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+from zendyn.actors.wire import MAGIC, decode, encode
+from zendyn.schema import MalformedPayloadError
+
+
+def test_round_trip_ticks_first_and_ticks_last() -> None:
+    values = np.random.default_rng(0).normal(size=(5, 3, 4))
+    frame = decode(encode("r1", 40, values), "r1", (3, 4))
+    assert frame.first == 40 and frame.count == 5 and frame.run == "r1"
+    np.testing.assert_array_equal(frame.values, values)
+    stored = np.ascontiguousarray(np.moveaxis(values, 0, -1))  # (3, 4, ticks)
+    frame = decode(encode("r1", 40, stored, ticks_last=True), "r1", (3, 4))
+    np.testing.assert_array_equal(frame.values, values)
+
+
+def test_header_is_the_documented_layout() -> None:
+    payload = encode("abc", 7, np.arange(6.0).reshape(2, 3))
+    magic, version, dtype, ndim, flags, rlen, first, count = struct.unpack_from(
+        "<4sBBBBHQI", payload
+    )
+    assert (magic, version, dtype, ndim, flags, rlen, first, count) == (MAGIC, 1, 1, 1, 0, 3, 7, 2)
+    assert struct.unpack_from("<I", payload, 22) == (3,)
+    assert payload[26:29] == b"abc"
+    np.testing.assert_array_equal(np.frombuffer(payload[29:], "<f8"), np.arange(6.0))
+
+
+@pytest.mark.parametrize(
+    ("payload", "kwargs", "message"),
+    [
+        (b"short", {}, "shorter than"),
+        (b"XXXX" + encode("r", 0, np.zeros((1, 2)))[4:], {}, "bad magic"),
+        (encode("r", 0, np.zeros((1, 2)))[:4] + b"\x09" + encode("r", 0, np.zeros((1, 2)))[5:], {}, "version"),
+        (encode("other", 0, np.zeros((1, 2))), {"run": "r"}, "of run 'other'"),
+        (encode("r", 0, np.zeros((1, 2))), {"shape": (3,)}, r"shape \(2,\)"),
+        (encode("r", 0, np.zeros((1, 2)))[:-3], {}, "bytes of values"),
+        (encode("r", 0, np.array([[1.0, np.nan]])), {}, "non-finite"),
+    ],
+)  # fmt: skip
+def test_malformed_payloads_are_named(payload: bytes, kwargs: dict, message: str) -> None:
+    with pytest.raises(MalformedPayloadError, match=message):
+        decode(payload, **kwargs)
+
+
+def test_random_damage_raises_only_malformed_payload() -> None:
+    rng = np.random.default_rng(1)
+    good = encode("run", 3, rng.normal(size=(4, 6)))
+    for _ in range(2000):
+        bad = bytearray(good)
+        for at in rng.integers(0, len(bad), rng.integers(1, 6)):
+            bad[at] = rng.integers(0, 256)
+        cut = bytes(bad[: rng.integers(0, len(bad) + 1)]) if rng.random() < 0.3 else bytes(bad)
+        try:
+            frame = decode(cut, "run", (6,))
+        except MalformedPayloadError:
+            continue
+        assert frame.values.shape == (frame.count, 6) and np.isfinite(frame.values).all()
