@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from zendyn.schema import Schema, build_schema
+from zendyn.schema import Extension, Schema, build_schema
 from zendyn.schema.robot import robot_from_model, robot_from_urdf_text
 
 __all__ = ["describe", "schema_from_description"]
@@ -30,6 +30,7 @@ def describe(schema: Schema, **settings: Any) -> dict[str, Any]:
         "locked": list(robot.locked),
         "armature": robot.armature.tolist(),
         "gravity": schema.gravity.tolist(),
+        "extensions": [{"ref": e.ref, "params": dict(e.params)} for e in schema.extensions],
         **settings,
     }
 
@@ -43,4 +44,5 @@ def schema_from_description(info: dict[str, Any]) -> Schema:
         for k in range(1, model.njoints):
             model.armature[model.joints[k].idx_v] = armature[k - 1]
         robot = robot_from_model(model, robot.name, robot.urdf, None, robot.urdf_text, robot.locked)
-    return build_schema(robot, info["gravity"])
+    extensions = [Extension(e["ref"], e["params"]) for e in info.get("extensions", [])]
+    return build_schema(robot, info["gravity"], extensions)

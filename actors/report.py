@@ -50,17 +50,23 @@ def _levels(run: Run) -> list[dict[str, Any]]:
 def accuracy(
     run: Run, trajectory: Trajectory, pinocchio_ticks: int | None = None
 ) -> dict[str, float]:
-    """Max |Q_D - reference| and max |Q_D - Pinocchio's rnea| over the delivered ticks."""
+    """Max |Q_D - reference| and max |Q_D - Pinocchio's rnea| over the delivered ticks.
+
+    With extensions (friction, ...), their terms (from the reference) are taken off Q_D
+    before the comparison with Pinocchio, which knows only the rigid-body model.
+    """
     ev = Evaluator(run.schema)
     ref_diff = pin_diff = 0.0
     budget = trajectory.ticks if pinocchio_ticks is None else pinocchio_ticks
     for first, tau in run.results:
         q, dq, ddq, fext = trajectory.slice(first, first + len(tau))
-        ref_diff = max(ref_diff, float(np.max(np.abs(ev(q, dq, ddq, fext).tau - tau))))
+        ref = ev(q, dq, ddq, fext)
+        ref_diff = max(ref_diff, float(np.max(np.abs(ref.tau - tau))))
         if budget > 0:
             k = min(budget, len(tau))
             pin_tau = pinocchio_dynamics(run.schema, q[:k], dq[:k], ddq[:k], fext[:k]).tau
-            pin_diff = max(pin_diff, float(np.max(np.abs(pin_tau - tau[:k]))))
+            model = tau[:k] - (ref.tau - ref.tau_model)[:k]
+            pin_diff = max(pin_diff, float(np.max(np.abs(pin_tau - model))))
             budget -= k
     return {"max_abs_diff_reference": ref_diff, "max_abs_diff_pinocchio": pin_diff}
 

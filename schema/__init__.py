@@ -7,7 +7,7 @@ Build a schema from a robot, evaluate it in process, and check it against Pinocc
     dyn = Evaluator(schema)(q, dq, ddq)        # batched: (ticks, n)
 """
 
-from .build import DEFAULT_GRAVITY, Schema, build_schema
+from .build import DEFAULT_GRAVITY, Extension, Schema, SchemaBuilder, build_schema
 from .crosscheck import max_rel_diff, pinocchio_dynamics
 from .errors import InputError, MalformedPayloadError, RobotError, RunError, ZendynError
 from .nodes import PAPER_LEVELS, Kind, Node, NodeId, Ops, Role
@@ -21,6 +21,7 @@ __all__ = [
     "PAPER_LEVELS",
     "Dynamics",
     "Evaluator",
+    "Extension",
     "InputError",
     "Kind",
     "MalformedPayloadError",
@@ -33,6 +34,7 @@ __all__ = [
     "Role",
     "RunError",
     "Schema",
+    "SchemaBuilder",
     "ZendynError",
     "build_schema",
     "forward_dynamics",

@@ -83,9 +83,10 @@ def _Q(p: Params, Mddq: np.ndarray, dqCdq: np.ndarray) -> np.ndarray:
     return Mddq + dqCdq
 
 
-def _QD(p: Params, Q: np.ndarray, QG: np.ndarray, QF: np.ndarray) -> np.ndarray:
-    """Q_Ds = Q_s - Q_Gs - Q_Fs, eq. (4): the drive force, Pinocchio's rnea(q, dq, ddq, fext)."""
-    return Q - QG - QF
+def _QD(p: Params, Q: np.ndarray, QG: np.ndarray, QF: np.ndarray, extra: np.ndarray) -> np.ndarray:
+    """Q_Ds = Q_s - Q_Gs - Q_Fs, eq. (4): the drive force, Pinocchio's rnea(q, dq, ddq, fext),
+    plus the drive terms extensions add (extra: (N, K, B), zero-padded)."""
+    return Q - QG - QF + extra.sum(axis=1)
 
 
 def scatter_ops(targets: list, extra: int = 0) -> Ops:
@@ -143,6 +144,11 @@ QD = Kind(
     "QD",
     "IV",
     "Q_Ds, eq. (4): drive force of joint s, Q_s - Q_Gs - Q_Fs",
-    roles=(Role("Q", ("Q",)), Role("QG", ("QG",)), Role("QF", ("QF",))),
+    roles=(
+        Role("Q", ("Q",)),
+        Role("QG", ("QG",)),
+        Role("QF", ("QF",)),
+        Role("extra", ("*",), many=True),  # drive terms of extensions (one kind)
+    ),
     kernel=_QD,
 )

@@ -9,9 +9,10 @@ or beyond every differentiated joint. Each node's depth is computed from its inp
 
 from __future__ import annotations
 
+import importlib
 from collections import Counter
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
@@ -22,9 +23,36 @@ from .errors import InputError
 from .nodes import Kind, Node, NodeId, Ops, frozen_params
 from .robot import Robot
 
-__all__ = ["DEFAULT_GRAVITY", "Schema", "build_schema"]
+__all__ = ["DEFAULT_GRAVITY", "Extension", "Schema", "SchemaBuilder", "build_schema"]
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
+
+
+@dataclass(frozen=True)
+class Extension:
+    """A user's addition to the schema, by reference so that any worker can rebuild it.
+
+    `ref` is "module:function"; the function is called as `function(builder, robot,
+    **params)`, adds nodes with `builder.add(...)` and returns, per joint s (1-based), the
+    ids of scalar nodes whose values the drive must supply in addition:
+    Q_Ds = Q_s - Q_Gs - Q_Fs + sum of them (friction, for example).
+    """
+
+    ref: str
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+    def resolve(self) -> Callable[..., Mapping[int, Sequence[NodeId]]]:
+        """The extension's function; raises `InputError` if it cannot be imported."""
+        module, sep, name = self.ref.partition(":")
+        if not sep:
+            msg = f"extension {self.ref!r}: expected 'module:function'"
+            raise InputError(msg)
+        try:
+            function = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as exc:
+            msg = f"extension {self.ref!r} cannot be loaded: {exc}"
+            raise InputError(msg) from None
+        return function  # type: ignore[no-any-return]
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +66,7 @@ class Schema:
     gravity: np.ndarray
     nodes: tuple[Node, ...]
     by_id: MappingProxyType[NodeId, Node]
+    extensions: tuple[Extension, ...] = ()
 
     @property
     def n(self) -> int:
@@ -70,8 +99,11 @@ class Schema:
         return out
 
 
-class _Builder:
-    """Collects nodes in creation order and computes each node's depth from its inputs."""
+class SchemaBuilder:
+    """Collects nodes in creation order and computes each node's depth from its inputs.
+
+    Extensions receive it to add nodes of their own kinds (see `Extension`).
+    """
 
     def __init__(self) -> None:
         self.nodes: dict[NodeId, Node] = {}
@@ -96,7 +128,7 @@ class _Builder:
                 msg = f"{node_id}: role {role.name} takes one input, got {len(ids)}"
                 raise InputError(msg)
             for src in ids:
-                if src not in self.nodes or src.kind not in role.kinds:
+                if src not in self.nodes or not ({src.kind, "*"} & set(role.kinds)):
                     msg = f"{node_id}: input {src} of role {role.name} is not a known {role.kinds}"
                     raise InputError(msg)
         depth = 1 + max((self.nodes[i].depth for ids in roles for i in ids), default=-1)
@@ -104,7 +136,7 @@ class _Builder:
         return node_id
 
 
-def _geometry(b: _Builder, robot: Robot) -> None:
+def _geometry(b: SchemaBuilder, robot: Robot) -> None:
     """Level II: A_0k along the tree, dA for each support joint, ddA for each pair i <= j."""
     q = NodeId("q")
     for k in range(1, robot.n + 1):
@@ -133,7 +165,7 @@ def _geometry(b: _Builder, robot: Robot) -> None:
                 )  # fmt: skip
 
 
-def _elements(b: _Builder, robot: Robot) -> None:
+def _elements(b: SchemaBuilder, robot: Robot) -> None:
     """Level III: dA·H, the m and c elements, Q_G and Q_F."""
     for k in range(1, robot.n + 1):
         path = robot.supports(k)
@@ -172,8 +204,8 @@ def _elements(b: _Builder, robot: Robot) -> None:
         )  # fmt: skip
 
 
-def _assembly(b: _Builder, robot: Robot) -> None:
-    """Level IV: [M_s], [C_s], the two products, Q_s and Q_Ds."""
+def _assembly(b: SchemaBuilder, robot: Robot, drive: Mapping[int, Sequence[NodeId]]) -> None:
+    """Level IV: [M_s], [C_s], the two products, Q_s and Q_Ds (+ extensions' drive terms)."""
     n = robot.n
     m_ids = [i for i in b.nodes if i.kind == "m"]
     c_ids = [i for i in b.nodes if i.kind == "c"]
@@ -197,9 +229,11 @@ def _assembly(b: _Builder, robot: Robot) -> None:
         b.add(assembly.MDDQ, (s,), [[NodeId("M", (s,))], [NodeId("ddq")]], (), mul_ops)
         b.add(assembly.DQCDQ, (s,), [[NodeId("C", (s,))], [NodeId("dq")]], (), quad_ops)
         b.add(assembly.Q, (s,), [[NodeId("Mddq", (s,))], [NodeId("dqCdq", (s,))]], (), Ops(add=1))
+        extra = list(drive.get(s, ()))
         b.add(
-            assembly.QD, (s,), [[NodeId("Q", (s,))], [NodeId("QG", (s,))], [NodeId("QF", (s,))]],
-            (), Ops(add=2),
+            assembly.QD, (s,),
+            [[NodeId("Q", (s,))], [NodeId("QG", (s,))], [NodeId("QF", (s,))], extra],
+            (), Ops(add=2 + len(extra)),
         )  # fmt: skip
 
 
@@ -212,10 +246,13 @@ def _gravity_vector(gravity: Iterable[float]) -> np.ndarray:
     return g
 
 
-def build_schema(robot: Robot, gravity: Iterable[float] = DEFAULT_GRAVITY) -> Schema:
-    """The object schema of `robot`'s Lagrange-Euler model, gravity in the base frame."""
+def build_schema(
+    robot: Robot, gravity: Iterable[float] = DEFAULT_GRAVITY, extensions: Sequence[Extension] = ()
+) -> Schema:
+    """The object schema of `robot`'s Lagrange-Euler model, gravity in the base frame,
+    with the nodes that `extensions` add."""
     g = _gravity_vector(gravity)
-    b = _Builder()
+    b = SchemaBuilder()
     n = robot.n
     for kind in inputs.SOURCES:
         b.add(kind, (), [], (n, 6) if kind is inputs.FEXT else (n,))
@@ -228,5 +265,10 @@ def build_schema(robot: Robot, gravity: Iterable[float] = DEFAULT_GRAVITY) -> Sc
         b.add(inertia.FG, (k,), [[NodeId("H", (k,))]], (4, 4), gravity=g)
     _geometry(b, robot)
     _elements(b, robot)
-    _assembly(b, robot)
-    return Schema(robot, g, tuple(b.nodes.values()), MappingProxyType(dict(b.nodes)))
+    drive: dict[int, list[NodeId]] = {}
+    for ext in extensions:
+        for s, ids in ext.resolve()(b, robot, **ext.params).items():
+            drive.setdefault(int(s), []).extend(ids)
+    _assembly(b, robot, drive)
+    nodes = tuple(b.nodes.values())
+    return Schema(robot, g, nodes, MappingProxyType(dict(b.nodes)), tuple(extensions))

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .build import DEFAULT_GRAVITY, Schema, build_schema
+from .build import DEFAULT_GRAVITY, Extension, Schema, build_schema
 from .crosscheck import pinocchio_dynamics
 from .errors import InputError
 from .reference import Evaluator
@@ -22,7 +22,8 @@ from .summary import schema_summary, summary_table
 
 __all__ = ["VECTOR_OPTIONS", "add_robot_options", "parse_vector", "register", "schema_from_args"]
 
-VECTOR_OPTIONS = ("--q", "--dq", "--ddq", "--tau", "--fext", "--gravity")
+VECTOR_OPTIONS = ("--q", "--dq", "--ddq", "--tau", "--fext", "--gravity", "--friction")
+FRICTION_REF = "zendyn.schema.friction:joint_friction"
 
 
 def parse_vector(option: str, text: str, length: int | None = None) -> np.ndarray:
@@ -53,10 +54,39 @@ def add_robot_options(parser: argparse.ArgumentParser) -> None:
         default=",".join(map(str, DEFAULT_GRAVITY)),
         help="gravity in the base frame, gx,gy,gz (default 0,0,-9.81)",
     )
+    parser.add_argument(
+        "--friction", metavar="VISCOUS,COULOMB",
+        help="add joint friction b dq + f tanh(dq/v) to every joint (the friction extension)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--extension", action="append", default=[], metavar="MODULE:FUNCTION[=JSON]",
+        help="add a schema extension with JSON keyword parameters (repeatable)",
+    )  # fmt: skip
+
+
+def _extensions(args: argparse.Namespace) -> list[Extension]:
+    out = []
+    if args.friction:
+        b, f = parse_vector("--friction", args.friction, 2)
+        out.append(Extension(FRICTION_REF, {"viscous": float(b), "coulomb": float(f)}))
+    for text in args.extension:
+        ref, _, params = text.partition("=")
+        try:
+            out.append(Extension(ref, json.loads(params) if params else {}))
+        except json.JSONDecodeError as exc:
+            msg = f"--extension {text!r}: parameters are not JSON ({exc})"
+            raise InputError(msg) from None
+    return out
 
 
 def schema_from_args(args: argparse.Namespace) -> Schema:
-    return build_schema(load_robot(args.robot), parse_vector("--gravity", args.gravity, 3))
+    robot = load_robot(args.robot)
+    gravity = parse_vector("--gravity", args.gravity, 3)
+    try:
+        return build_schema(robot, gravity, _extensions(args))
+    except (TypeError, ValueError) as exc:
+        msg = f"extension parameters: {exc}"
+        raise InputError(msg) from None
 
 
 def _print_json(obj: Any) -> None:
@@ -87,7 +117,7 @@ def _dynamics(args: argparse.Namespace) -> int:
         ddq = parse_vector("--ddq", args.ddq, n) if args.ddq else np.zeros(n)
     d = ev(q, dq, ddq, fext)
     ref = pinocchio_dynamics(schema, q, dq, ddq, None if fext is None else fext[None])
-    ours = {"tau": d.tau[0], "M": d.M[0], "gravity": d.gravity[0], "coriolis": d.coriolis[0]}
+    ours = {"tau": d.tau_model[0], "M": d.M[0], "gravity": d.gravity[0], "coriolis": d.coriolis[0]}
     theirs = {"tau": ref.tau[0], "M": ref.M[0], "gravity": ref.gravity[0]}
     theirs["coriolis"] = ref.coriolis[0]
     diffs = {k: float(np.max(np.abs(ours[k] - theirs[k]))) for k in ours}
@@ -98,6 +128,8 @@ def _dynamics(args: argparse.Namespace) -> int:
         "dq": dq.tolist(),
         "ddq": ddq.tolist(),
         **{k: v.tolist() for k, v in ours.items()},
+        "tau": d.tau[0].tolist(),
+        "tau_model": d.tau_model[0].tolist(),
         "QG": d.QG[0].tolist(),
         "QF": d.QF[0].tolist(),
         "pinocchio_max_abs_diff": max(diffs.values()),

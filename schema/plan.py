@@ -18,6 +18,7 @@ from graphlib import TopologicalSorter
 import numpy as np
 
 from .build import Schema
+from .errors import InputError
 from .nodes import Kind, Node, NodeId, Params
 
 __all__ = ["Group", "Plan", "Values"]
@@ -152,7 +153,9 @@ class Plan:
         gathers = []
         for r, role in enumerate(kind.roles):
             src_kinds = {i.kind for n in nodes for i in n.inputs[r]}
-            assert len(src_kinds) <= 1, (kind.name, role.name, src_kinds)
+            if len(src_kinds) > 1:
+                msg = f"{kind.name}: role {role.name} reads {sorted(src_kinds)}; one kind only"
+                raise InputError(msg)
             src = src_kinds.pop() if src_kinds else role.kinds[0]
             if src not in self.sizes:  # a kind with no nodes (no c in a prismatic chain)
                 self.sizes[src], self.shapes[src] = 0, ()  # only feeds empty many-roles

@@ -52,13 +52,19 @@ def as_batch(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Dynamics:
-    """Results for B ticks: Q_D (tau), [M], {dq}^T[C_s]{dq}, Q_G and Q_F, each (B, n[, n])."""
+    """Results for B ticks: Q_D (tau), [M], {dq}^T[C_s]{dq}, Q_G, Q_F and Q_s, each (B, n[, n])."""
 
     tau: np.ndarray
     M: np.ndarray
     coriolis: np.ndarray
     QG: np.ndarray
     QF: np.ndarray
+    Q: np.ndarray
+
+    @property
+    def tau_model(self) -> np.ndarray:
+        """Q_s - Q_Gs - Q_Fs: the drive force without extensions' terms (Pinocchio's rnea)."""
+        return self.Q - self.QG - self.QF
 
     @property
     def gravity(self) -> np.ndarray:
@@ -85,7 +91,7 @@ class Evaluator:
         self._rows = {
             split: {
                 kind: np.array([plan.slots[NodeId(kind, (s,))] for s in range(1, n + 1)])
-                for kind in ("QD", "M", "dqCdq", "QG", "QF")
+                for kind in ("QD", "M", "dqCdq", "QG", "QF", "Q")
             }
             for split, plan in self.plans.items()
         }
@@ -134,16 +140,20 @@ class Evaluator:
         split = self.plan_for(v["q"].shape[-1]).split
         rows = {kind: np.moveaxis(v[kind][i], -1, 0) for kind, i in self._rows[split].items()}
         return Dynamics(
-            tau=rows["QD"], M=rows["M"], coriolis=rows["dqCdq"], QG=rows["QG"], QF=rows["QF"]
-        )
+            tau=rows["QD"], M=rows["M"], coriolis=rows["dqCdq"], QG=rows["QG"], QF=rows["QF"],
+            Q=rows["Q"],
+        )  # fmt: skip
 
     def forward(self, q: object, dq: object, tau: object, fext: object | None = None) -> np.ndarray:
-        """Forward dynamics ddq = [M]^-1 (Q_D + Q_G + Q_F - {dq}^T[C]{dq}): Pinocchio's aba."""
+        """Forward dynamics ddq = [M]^-1 (Q_D - Q_D(q, dq, 0)): Pinocchio's aba.
+
+        Q_D(q, dq, 0) = {dq}^T[C]{dq} - Q_G - Q_F (+ extensions' terms, which must not
+        depend on ddq).
+        """
         n = self.schema.n
         tau_b = as_batch("tau", tau, (n,))
         d = self(q, dq, np.zeros_like(tau_b), fext)
-        rhs = tau_b + d.QG + d.QF - d.coriolis
-        return np.linalg.solve(d.M, rhs[..., None])[..., 0]
+        return np.linalg.solve(d.M, (tau_b - d.tau)[..., None])[..., 0]
 
 
 def inverse_dynamics(
