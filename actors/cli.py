@@ -9,6 +9,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from zendyn.actors import bench
 from zendyn.actors import commands as runtime_commands
 from zendyn.schema import ZendynError, commands
 from zendyn.schema.allocator import keep_temporaries_in_heap
@@ -37,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     commands.register(sub)
     runtime_commands.register(sub)
+    bench.register(sub)
     return parser
 
 

@@ -7,6 +7,7 @@ import json
 import logging
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -98,15 +99,34 @@ def _table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _run(args: argparse.Namespace) -> int:
-    schema = schema_from_args(args)
-    trajectory = _trajectory(args, schema.robot)
-    options = RunOptions(
+def _options(args: argparse.Namespace) -> RunOptions:
+    return RunOptions(
         workers=args.workers, batch=args.batch, window=args.window, placement=args.placement,
         run_id=args.run, connect=tuple(args.connect), listen=tuple(args.listen), config=args.config,
         cfg=tuple(args.cfg), mode=args.mode, expect_workers=args.expect_workers,
         startup_timeout=args.startup_timeout,
     )  # fmt: skip
+
+
+def _serve(run: Run, seconds: float | None) -> None:
+    """`--serve`: print the run's id and endpoint, then keep it up until Ctrl-C or SIGTERM."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    deadline = time.monotonic() + seconds if seconds else float("inf")
+    print(f"serving run {run.id} on {run.endpoint}", flush=True)
+    done = run.serve(lambda: stop.is_set() or time.monotonic() > deadline)
+    print(f"served {done} batches", flush=True)
+
+
+def _run(args: argparse.Namespace) -> int:
+    schema = schema_from_args(args)
+    if args.serve or args.serve_seconds:
+        with Run(schema, _options(args)) as run:
+            _serve(run, args.serve_seconds)
+        return 0
+    trajectory = _trajectory(args, schema.robot)
+    options = _options(args)
     progress = _Progress(args.progress or (sys.stderr.isatty() and not args.quiet))
     with Run(schema, options) as run:
         for _ in run.stream(trajectory, progress):
@@ -136,7 +156,8 @@ def _worker(args: argparse.Namespace) -> int:
         msg = f"cannot open a Zenoh session ({exc}); {hint}"
         raise RunError(msg) from None
     worker = Worker(session, args.run, args.id, startup_timeout=args.startup_timeout)
-    signal.signal(signal.SIGTERM, lambda *_: worker.stopping.set())
+    for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C: leave cleanly, like the stop key
+        signal.signal(sig, lambda *_: worker.stopping.set())
     try:
         worker.start()
         worker.serve()
@@ -175,6 +196,12 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--progress", action="store_true", help="show the progress bar even without a tty"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    p.add_argument(
+        "--serve",
+        action="store_true",
+        help="set the run up for outside clients that publish its inputs; no trajectory",
+    )
+    p.add_argument("--serve-seconds", type=float, help="with --serve: stop after this long")
     add_transport_options(p)
     p.set_defaults(func=_run)
 

@@ -26,6 +26,8 @@ def describe(schema: Schema, **settings: Any) -> dict[str, Any]:
     return {
         "format": FORMAT,
         "robot": robot.name,
+        "dof": robot.n,
+        "joints": list(robot.joint_names),
         "urdf_text": robot.urdf_text,
         "locked": list(robot.locked),
         "armature": robot.armature.tolist(),

@@ -4,6 +4,8 @@
     zendyn/<run>/@run                 queryable: the run's description (JSON)
     zendyn/<run>/@placement           put and queryable: which worker hosts which nodes
     zendyn/<run>/@workers/<worker>    liveliness token of a live worker
+    zendyn/<run>/@driver              liveliness token of the run's driver (workers leave
+                                      when it goes)
     zendyn/<run>/@ready/<worker>      a worker's put once it has built its actors
     zendyn/<run>/@link/<src>/<dst>    coalesced values one worker sends another per batch
     zendyn/<run>/@stats/<worker>      a worker's counters and timings (JSON), on request
@@ -52,6 +54,10 @@ class RunKeys:
 
     def stats(self, worker: str = "*") -> str:
         return f"{self.root}/@stats/{worker}"
+
+    @property
+    def driver(self) -> str:
+        return f"{self.root}/@driver"
 
     @property
     def stop(self) -> str:

@@ -109,6 +109,8 @@ class Run:
         self.worker_stats: list[dict[str, Any]] = []
         self.stream_seconds = 0.0
         self.ticks_sent = 0
+        self.serving = False
+        self.served = 0  # batches completed for outside clients while serving
 
     # --- set-up -------------------------------------------------------------------------
     def __enter__(self) -> Run:
@@ -136,6 +138,7 @@ class Run:
         )  # fmt: skip
         description = json.dumps(info)
         self._declared += [
+            s.liveliness().declare_token(self.keys.driver),
             s.declare_queryable(self.keys.description, lambda q: self._reply(q, description)),
             s.declare_queryable(self.keys.placement, self._reply_placement),
             s.liveliness().declare_subscriber(
@@ -280,6 +283,9 @@ class Run:
         if todo and isinstance(todo[0], Duplicate):
             self.duplicates += 1
             return
+        if self.serving:  # inputs come from an outside client: count, keep nothing
+            self.served += any(isinstance(t, Release) for t in todo)
+            return
         tau = sink.pending.setdefault(frame.first, np.zeros((frame.count, self.schema.n)))
         tau[:, sink.columns[channel]] = frame.values
         if any(isinstance(t, Release) for t in todo):
@@ -325,6 +331,18 @@ class Run:
                     progress(min(starts[deliver - 1] + batch, trajectory.ticks), trajectory.ticks)
             self._check_stall(last_progress, starts, deliver, sent, trajectory.ticks)
         self.stream_seconds += time.perf_counter() - t0
+
+    def serve(self, until: Callable[[], bool]) -> int:
+        """Keep the run up for clients that publish its inputs themselves (any Zenoh
+        client, see docs/runtime.md) until `until()`; returns the batches they completed."""
+        self.serving = True
+        while not until():
+            self._pump(0.2)
+            lost = [p.pid for p in self.processes if p.poll() is not None]
+            if lost:
+                msg = f"run {self.id}: worker process(es) {lost} exited while serving"
+                raise RunError(msg)
+        return self.served
 
     def _check_stall(self, last: float, starts: range, deliver: int, sent: int, ticks: int) -> None:
         lost = [p.pid for p in self.processes if p.poll() is not None]

@@ -53,7 +53,7 @@ class _Counters:
     fired: int = 0
     sent: int = 0
     published: int = 0
-    busy: dict[str, float] = field(default_factory=dict)  # seconds spent per phase
+    busy: dict[str, float] = field(default_factory=dict)  # CPU seconds per phase
     levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=50_000))
     events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
 
@@ -113,6 +113,9 @@ class Worker:
                 self.keys.placement, lambda s: put(("placement", s.payload.to_bytes()))
             ),
             self.session.declare_subscriber(self.keys.stop, lambda s: put(("stop",))),
+            self.session.liveliness().declare_subscriber(
+                self.keys.driver, lambda s: put(("driver", s.kind)), history=True
+            ),
             self.session.declare_queryable(self.keys.stats(self.id), lambda q: put(("stats", q))),
         ]
         for reply in self.session.get(self.keys.placement, timeout=5.0):
@@ -254,13 +257,16 @@ class Worker:
             item[1].drop()
         elif what == "stop":
             self.stopping.set()
+        elif what == "driver" and item[1] == zenoh.SampleKind.DELETE:
+            log.warning("worker %s: the run's driver is gone; leaving", self.id)
+            self.stopping.set()
 
     def _on_frame(self, channel: str, payload: bytes, now: float) -> None:
         assert self.hosting is not None and self.state is not None
         self.counters.frames += 1
         fields = self.hosting.inputs[channel]
         expect = fields[0].shape if channel.startswith("src:") else (sum(f.width for f in fields),)
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         try:
             frame = decode(payload, self.keys.run, expect)
             known = self.batches.get(frame.first)
@@ -285,7 +291,7 @@ class Worker:
 
     def _spent(self, phase: str, since: float) -> None:
         busy = self.counters.busy
-        busy[phase] = busy.get(phase, 0.0) + time.perf_counter() - since
+        busy[phase] = busy.get(phase, 0.0) + time.thread_time() - since
 
     def _batch(self, first: int, count: int) -> _Batch:
         if first not in self.batches:
@@ -302,14 +308,14 @@ class Worker:
             if isinstance(ins, Fire):
                 self._fire(ins.batch, ins.group)
             elif isinstance(ins, Send):
-                t0 = time.perf_counter()
+                t0 = time.thread_time()
                 b = self.batches[ins.batch]
                 data = pack(b.values, self.hosting.outputs[ins.dst], b.count)
                 payload = encode(self.keys.run, ins.batch, data, ticks_last=True)
                 self._spent("pack", t0)
                 if self.record_events:  # the moment the data is handed to Zenoh
                     self.counters.events.append([ins.batch, "send", ins.dst, time.time()])
-                t0 = time.perf_counter()
+                t0 = time.thread_time()
                 self.links[ins.dst].put(payload)
                 self._spent("put", t0)
                 self.counters.sent += 1
@@ -327,7 +333,7 @@ class Worker:
         b = self.batches[first]
         chans, deps, ids = self._group_info[g]
         avail = max([b.arrivals[c] for c in chans] + [b.ends[d] for d in deps], default=0.0)
-        start, t0 = time.time(), time.perf_counter()
+        start, t0 = time.time(), time.thread_time()
         group = self.hosting.plan.groups[g]
         group.run(b.values)
         end = time.time()

@@ -67,6 +67,6 @@ def joint_friction(
                 viscous=b[s - 1],
                 coulomb=f[s - 1],
                 smoothing=smoothing,
-            )  # fmt: skip
+            )
         ]
     return out

@@ -9,7 +9,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import make_trajectory
 from zendyn.schema import (

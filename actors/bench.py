@@ -1,0 +1,195 @@
+"""`zendyn bench`: the actor runtime beside its baselines, measured in one run.
+
+- the reference evaluator (one process, the same kernels) at each batch size;
+- the actor runtime on N local workers at each batch size, and its single-tick latency
+  (window 1, batch 1);
+- raw Zenoh: 64-byte puts from this process to a subscriber in another, the message-rate
+  ceiling of this machine;
+- Pinocchio's rnea per tick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pinocchio as pin
+import zenoh
+from zendyn.schema import Evaluator, Schema
+from zendyn.schema.commands import add_robot_options, schema_from_args
+
+from .report import summarize
+from .run import Run, RunOptions
+from .trajectory import make_trajectory
+from .transport import loopback_endpoint, zenoh_config
+
+__all__ = ["BATCHES", "bench"]
+
+BATCHES = (1, 16, 64, 256, 1024)
+
+
+def _reference(schema: Schema, batch: int, seconds: float) -> float:
+    ev = Evaluator(schema)
+    q = make_trajectory(schema.robot, "random", batch).slice(0, batch)
+    ev(*q)
+    done, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        ev(*q)
+        done += batch
+    return done / (time.perf_counter() - t0)
+
+
+def _pinocchio(schema: Schema, seconds: float) -> float:
+    model = schema.robot.model
+    data = model.createData()
+    q, dq, ddq, _ = make_trajectory(schema.robot, "random", 256).slice(0, 256)
+    qp = [schema.robot.pin_configuration(x) for x in q]
+    done, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for a, b, c in zip(qp, dq, ddq, strict=True):
+            pin.rnea(model, data, a, b, c)
+        done += len(qp)
+    return done / (time.perf_counter() - t0)
+
+
+def _runtime(schema: Schema, workers: int, batch: int, window: int, ticks: int) -> dict[str, Any]:
+    traj = make_trajectory(schema.robot, "sinusoid", ticks)
+    with Run(schema, RunOptions(workers=workers, batch=batch, window=window)) as run:
+        for _ in run.stream(traj):
+            pass
+        run.collect_stats()
+    s = summarize(run, traj, {"max_abs_diff_reference": 0.0, "max_abs_diff_pinocchio": 0.0})
+    return {
+        "ticks_per_s": s["throughput_ticks_per_s"],
+        "msgs_per_s": s["messages"] / s["seconds"],
+        "latency_ms": s["latency_ms"],
+    }
+
+
+def _count_messages(endpoint: str, key: str, seconds: float) -> None:
+    """The receiving side of the raw Zenoh measurement (run in its own process)."""
+    count = [0]
+    with zenoh.open(zenoh_config(listen=[endpoint])) as session:
+        session.declare_subscriber(key, lambda _s: count.__setitem__(0, count[0] + 1))
+        print("ready", flush=True)
+        time.sleep(seconds)
+        print(count[0], flush=True)
+
+
+def _zenoh_rate(seconds: float) -> float:
+    endpoint, key = loopback_endpoint(), "zendyn/bench/raw"
+    call = f"_count_messages({endpoint!r}, {key!r}, {seconds + 2.0})"
+    code = f"from zendyn.actors.bench import _count_messages; {call}"
+    sink = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert sink.stdout is not None
+        sink.stdout.readline()
+        with zenoh.open(zenoh_config(connect=[endpoint])) as session:
+            pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            time.sleep(0.5)
+            payload, t0 = b"x" * 64, time.perf_counter()
+            sent = 0
+            while time.perf_counter() - t0 < seconds:
+                for _ in range(1000):
+                    pub.put(payload)
+                sent += 1000
+            elapsed = time.perf_counter() - t0
+        received = int(sink.stdout.readline())
+    finally:
+        sink.wait(timeout=30)
+    return min(sent, received) / elapsed
+
+
+def bench(
+    schema: Schema, workers: int = 3, batches: tuple[int, ...] = BATCHES, seconds: float = 2.0
+) -> dict[str, Any]:
+    """Every figure of the benchmark, measured now, side by side."""
+    rows = []
+    for batch in batches:
+        ticks = max(batch * 24, int(800 * seconds)) if batch > 1 else int(400 * seconds)
+        ref = _reference(schema, batch, seconds / 2)
+        ours = _runtime(schema, workers, batch, 8, ticks)
+        rows.append(
+            {
+                "batch": batch,
+                "reference_ticks_per_s": ref,
+                "zendyn_ticks_per_s": ours["ticks_per_s"],
+                "ratio_vs_reference": ours["ticks_per_s"] / ref,
+                "zendyn_msgs_per_s": ours["msgs_per_s"],
+            }
+        )
+    best = max(rows, key=lambda r: r["ratio_vs_reference"])
+    latency = _runtime(schema, workers, 1, 1, 300)["latency_ms"]
+    return {
+        "robot": schema.robot.name,
+        "workers": workers,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(),
+        },
+        "best_batch": best["batch"],
+        "reference_ticks_per_s": best["reference_ticks_per_s"],
+        "zendyn_ticks_per_s": best["zendyn_ticks_per_s"],
+        "ratio_vs_reference": best["ratio_vs_reference"],
+        "zendyn_msgs_per_s": best["zendyn_msgs_per_s"],
+        "latency_ms": latency,
+        "zenoh_msgs_per_s": _zenoh_rate(seconds / 2),
+        "pinocchio_ticks_per_s": _pinocchio(schema, seconds / 2),
+        "by_batch": rows,
+    }
+
+
+def table(result: dict[str, Any]) -> str:
+    """The results as text, one row per batch size."""
+    cpus = result["machine"]["cpus"]
+    lines = [
+        f"zendyn bench: {result['robot']}, {result['workers']} workers, {cpus} CPUs",
+        f"{'batch':>6} {'reference t/s':>14} {'zendyn t/s':>11} {'ratio':>6} {'zendyn msg/s':>13}",
+    ]
+    for r in result["by_batch"]:
+        lines.append(
+            f"{r['batch']:>6} {r['reference_ticks_per_s']:>14.0f} {r['zendyn_ticks_per_s']:>11.0f}"
+            f" {r['ratio_vs_reference']:>6.2f} {r['zendyn_msgs_per_s']:>13.0f}"
+        )
+    lat = result["latency_ms"]
+    lines += [
+        f"best ratio {result['ratio_vs_reference']:.2f} at batch {result['best_batch']}",
+        f"single-tick latency (window 1, batch 1): p50 {lat['p50']:.2f} ms,"
+        f" p99 {lat['p99']:.2f} ms",
+        f"raw Zenoh 64 B puts between two processes: {result['zenoh_msgs_per_s']:.0f} msg/s",
+        f"Pinocchio rnea: {result['pinocchio_ticks_per_s']:.0f} ticks/s",
+    ]
+    return "\n".join(lines)
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add `bench` to the CLI."""
+    p = commands.add_parser(
+        "bench", help="the actor runtime beside the reference, raw Zenoh and Pinocchio"
+    )
+    add_robot_options(p)
+    p.add_argument("--workers", type=int, default=3)
+    p.add_argument("--batches", default=",".join(map(str, BATCHES)), help="batch sizes to measure")
+    p.add_argument("--seconds", type=float, default=2.0, help="time per measurement (about)")
+    p.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
+
+    def run(args: argparse.Namespace) -> int:
+        batches = tuple(int(b) for b in args.batches.split(","))
+        result = bench(schema_from_args(args), args.workers, batches, args.seconds)
+        if args.json == "-":
+            print(json.dumps(result, indent=2))
+        else:
+            if args.json:
+                Path(args.json).write_text(json.dumps(result, indent=2))
+            print(table(result))
+        return 0
+
+    p.set_defaults(func=run)
