@@ -119,10 +119,11 @@ class Segment:
     kind: str
     slots: np.ndarray
     shape: tuple[int, ...]
+    width: int = 0  # values per tick: len(slots) * prod(shape), filled in
 
-    @property
-    def width(self) -> int:
-        return len(self.slots) * int(np.prod(self.shape, dtype=np.int64))
+    def __post_init__(self) -> None:
+        width = len(self.slots) * int(np.prod(self.shape, dtype=np.int64))
+        object.__setattr__(self, "width", width)
 
 
 def segments(fields: tuple[Field, ...]) -> tuple[Segment, ...]:

@@ -95,7 +95,10 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         "expired_batches": sum(s["expired"] for s in stats),
         **check,
         "workers": [
-            {k: s[k] for k in ("id", "pid", "actors", "frames", "sent", "published", "busy_s")}
+            {
+                k: s[k]
+                for k in ("id", "pid", "actors", "frames", "sent", "published", "busy_s", "cpu_s")
+            }
             for s in stats
         ],
     }

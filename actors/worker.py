@@ -53,7 +53,7 @@ class _Counters:
     fired: int = 0
     sent: int = 0
     published: int = 0
-    busy: dict[str, float] = field(default_factory=dict)  # CPU seconds per phase
+    busy: dict[str, float] = field(default_factory=dict)  # seconds per phase (wall)
     levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=50_000))
     events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
 
@@ -98,6 +98,8 @@ class Worker:
         self._declared: list[Any] = []
         self._data: list[Any] = []  # declarations of the current placement
         self._group_info: list[tuple[list[str], list[int], list[NodeId]]] = []
+        self._group_depths: list[tuple[int, ...]] = []  # emerged depths in each group
+        self._watched: dict[int, list[NodeId]] = {}  # group -> its observed nodes
 
     # --- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -176,6 +178,11 @@ class Worker:
                     arr[plan.slots[node_id], ..., 0] = constants[node_id]
             self.constant_values[kind] = arr
         self._group_info = self._groups(hosting)
+        self._group_depths = [
+            tuple(sorted({self.schema.node(i).depth for i in ids}))
+            for _, _, ids in self._group_info
+        ]
+        self._watched = {}
         self.hosting, self.state = hosting, WorkerState(hosting.wiring, self.expire_after)
         put = self.inbox.put
         for channel in hosting.wiring.channels:
@@ -252,6 +259,11 @@ class Worker:
                 self._take(placement)
         elif what == "observe":
             (self.observed.add if item[2] else self.observed.discard)(item[1])
+            self._watched = {
+                g: [i for i in ids if i in self.observed]
+                for g, (_, _, ids) in enumerate(self._group_info)
+                if self.observed.intersection(ids)
+            }
         elif what == "stats":
             item[1].reply(self.keys.stats(self.id), json.dumps(self.stats()))
             item[1].drop()
@@ -266,7 +278,7 @@ class Worker:
         self.counters.frames += 1
         fields = self.hosting.inputs[channel]
         expect = fields[0].shape if channel.startswith("src:") else (sum(f.width for f in fields),)
-        t0 = time.thread_time()
+        t0 = time.perf_counter()
         try:
             frame = decode(payload, self.keys.run, expect)
             known = self.batches.get(frame.first)
@@ -291,7 +303,7 @@ class Worker:
 
     def _spent(self, phase: str, since: float) -> None:
         busy = self.counters.busy
-        busy[phase] = busy.get(phase, 0.0) + time.thread_time() - since
+        busy[phase] = busy.get(phase, 0.0) + time.perf_counter() - since
 
     def _batch(self, first: int, count: int) -> _Batch:
         if first not in self.batches:
@@ -308,14 +320,14 @@ class Worker:
             if isinstance(ins, Fire):
                 self._fire(ins.batch, ins.group)
             elif isinstance(ins, Send):
-                t0 = time.thread_time()
+                t0 = time.perf_counter()
                 b = self.batches[ins.batch]
                 data = pack(b.values, self.hosting.outputs[ins.dst], b.count)
                 payload = encode(self.keys.run, ins.batch, data, ticks_last=True)
                 self._spent("pack", t0)
                 if self.record_events:  # the moment the data is handed to Zenoh
                     self.counters.events.append([ins.batch, "send", ins.dst, time.time()])
-                t0 = time.thread_time()
+                t0 = time.perf_counter()
                 self.links[ins.dst].put(payload)
                 self._spent("put", t0)
                 self.counters.sent += 1
@@ -331,9 +343,9 @@ class Worker:
     def _fire(self, first: int, g: int) -> None:
         assert self.hosting is not None
         b = self.batches[first]
-        chans, deps, ids = self._group_info[g]
+        chans, deps, _ = self._group_info[g]
         avail = max([b.arrivals[c] for c in chans] + [b.ends[d] for d in deps], default=0.0)
-        start, t0 = time.time(), time.thread_time()
+        start, t0 = time.time(), time.perf_counter()
         group = self.hosting.plan.groups[g]
         group.run(b.values)
         end = time.time()
@@ -343,18 +355,17 @@ class Worker:
         if self.record_events:
             self.counters.events.append([first, "fire", g, avail, start, end])
         plan = self.hosting.plan
-        for node_id in ids:
-            if node_id in self.observed:
-                value = np.moveaxis(b.values[node_id.kind][plan.slots[node_id]], -1, 0)
-                self.node_pubs[node_id].put(encode(self.keys.run, first, value))
-                self.counters.published += 1
+        for node_id in self._watched.get(g, ()):
+            value = np.moveaxis(b.values[node_id.kind][plan.slots[node_id]], -1, 0)
+            self.node_pubs[node_id].put(encode(self.keys.run, first, value))
+            self.counters.published += 1
 
     def _release(self, first: int) -> None:
         assert self.hosting is not None
         b = self.batches[first]
         depths: dict[int, list[float]] = {}
-        for g, (_, _, ids) in enumerate(self._group_info):
-            for d in {self.hosting.plan.schema.node(i).depth for i in ids}:
+        for g, group_depths in enumerate(self._group_depths):
+            for d in group_depths:
                 avail, end = depths.get(d, [0.0, 0.0])
                 depths[d] = [max(avail, b.avails[g]), max(end, b.ends[g])]
         self.counters.levels.append([first, b.count, depths])
@@ -388,6 +399,7 @@ class Worker:
                 )
             },
             "busy_s": dict(c.busy),
+            "cpu_s": time.process_time(),
             "levels": list(c.levels),
         }
         if self.record_events and self.hosting is not None:

@@ -16,39 +16,45 @@ from __future__ import annotations
 
 import numpy as np
 
-from .linalg import COMPOSE_OPS, CROSS_OPS, ROTATE_OPS, compose, cross_columns, matmul, rotate, skew
+from .linalg import COMPOSE_OPS, CROSS_OPS, ROTATE_OPS, cross_columns, matmul, rotate, skew
 from .nodes import Kind, Ops, Params, Role
 
-__all__ = ["DA", "DDA", "A", "A_ops", "dA_ops", "ddA_ops", "joint_transform"]
+__all__ = ["DA", "DDA", "A", "A_ops", "dA_ops", "ddA_ops"]
 
-_TRIG_OPS = Ops(mul=18, add=19)  # R = E + sin K + (1 - cos) K^2 with K, K^2 constant
-
-
-def joint_transform(q: np.ndarray, axis: np.ndarray, prismatic: np.ndarray) -> np.ndarray:
-    """exp(Delta q): the joint's own motion, (N, B) angles or displacements -> (N, 4, 4, B).
-
-    axis (N, 3, 1) and prismatic (N, 1) are the joints' constants.
-    """
-    K = skew(axis)
-    rot = np.where(prismatic, 0.0, 1.0)[:, None, None, :]
-    s, c1 = np.sin(q)[:, None, None, :] * rot, (1.0 - np.cos(q))[:, None, None, :] * rot
-    T = np.zeros((q.shape[0], 4, 4, q.shape[-1]))
-    T[:, :3, :3] = np.eye(3)[:, :, None] + s * K + c1 * matmul(K, K)
-    T[:, :3, 3] = np.where(prismatic, 1.0, 0.0)[:, None, :] * axis * q[:, None, :]
-    T[:, 3, 3] = 1.0
-    return T
+def _A_constants(p: Params) -> dict[str, np.ndarray]:
+    """P_k exp(Delta q) = [R_P + sin q R_P K + (1 - cos q) R_P K^2 | t_P + q R_P a], with
+    K = skew(a): the joint's constants premultiplied once per group (Rodrigues)."""
+    P, a = p["placement"][..., 0], p["axis"][..., 0]  # (N, 4, 4), (N, 3)
+    R = P[:, :3, :3]
+    K = skew(a[..., None])[..., 0]
+    revolute = ~p["prismatic"][:, 0].astype(bool)
+    RK = R @ K * revolute[:, None, None]
+    return {
+        "PR": R[..., None],
+        "PK": RK[..., None],
+        "PK2": (RK @ K)[..., None],
+        "Pt": P[:, :3, 3, None],
+        "Pa": (np.einsum("nij,nj->ni", R, a) * ~revolute[:, None])[..., None],
+    }
 
 
 def _A(p: Params, parent: np.ndarray, q: np.ndarray) -> np.ndarray:
     """A_0k = A_0,parent(k) · P_k · exp(Delta_k q_k) (the paper's chain A_0,k-1 A_k-1,k)."""
-    qk = np.take_along_axis(q, p["joint"][:, None], axis=1)[:, 0]
-    local = compose(p["placement"], joint_transform(qk, p["axis"], p["prismatic"]))
-    return compose(parent, local)
+    qk = q[np.arange(len(q)), p["joint"][:, 0]]  # (N, B)
+    s, c1 = np.sin(qk)[:, None, None], (1.0 - np.cos(qk))[:, None, None]
+    R = p["PR"] + s * p["PK"] + c1 * p["PK2"]
+    t = p["Pt"] + p["Pa"] * qk[:, None]
+    out = np.zeros((len(qk), 4, 4, qk.shape[-1]))
+    out[:, :3, :3] = matmul(parent[:, :3, :3], R)
+    out[:, :3, 3] = rotate(parent, t) + parent[:, :3, 3]
+    out[:, 3, 3] = 1.0
+    return out
 
 
 def A_ops(prismatic: bool) -> Ops:
-    """Per tick: the joint motion, P_k times it, then the parent's frame times that."""
-    local = Ops(mul=3 + 9, add=9) if prismatic else _TRIG_OPS + Ops(mul=27, add=18)
+    """Per tick: the joint's local transform (Rodrigues with premultiplied constants, or a
+    translation), then the parent's frame times it."""
+    local = Ops(mul=3, add=3) if prismatic else Ops(mul=18, add=19)
     return local + COMPOSE_OPS
 
 
@@ -85,6 +91,7 @@ A = Kind(
     "A_0k: 4x4 transform from link k's frame to the base frame",
     roles=(Role("parent", ("base", "A")), Role("q", ("q",))),
     kernel=_A,
+    prepare=_A_constants,
 )
 DA = Kind(
     "dA",

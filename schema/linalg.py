@@ -15,7 +15,6 @@ __all__ = [
     "COMPOSE_OPS",
     "CROSS_OPS",
     "ROTATE_OPS",
-    "compose",
     "cross_columns",
     "matmul",
     "rotate",
@@ -69,14 +68,4 @@ def cross_columns(w: np.ndarray, X: np.ndarray) -> np.ndarray:
     for row, (a, xb, b, xa) in enumerate(((w1, x2, w2, x1), (w2, x0, w0, x2), (w0, x1, w1, x0))):
         np.multiply(a, xb, out=out[..., row, :, :])
         out[..., row, :, :] -= np.multiply(b, xa, out=term)
-    return out
-
-
-def compose(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """A @ B for homogeneous transforms (last row 0 0 0 1), without the trivial row."""
-    lead = np.broadcast_shapes(A.shape[:-3], B.shape[:-3])
-    out = np.zeros((*lead, 4, 4, max(A.shape[-1], B.shape[-1])))
-    out[..., :3, :3, :] = matmul(A[..., :3, :3, :], B[..., :3, :3, :])
-    out[..., :3, 3, :] = rotate(A, B[..., :3, 3, :]) + A[..., :3, 3, :]
-    out[..., 3, 3, :] = 1.0
     return out
