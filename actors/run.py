@@ -156,9 +156,7 @@ class Run:
         self._wait(lambda: len(self.live) >= expect, f"{expect} workers to announce themselves")
         self._place(sorted(self.live), version=1)
         self.sources = {
-            k: s.declare_publisher(
-                self.keys.node(NodeId(k)), congestion_control=BLOCK
-            )
+            k: s.declare_publisher(self.keys.node(NodeId(k)), congestion_control=BLOCK)
             for k in SOURCE_KINDS
         }
 

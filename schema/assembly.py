@@ -11,6 +11,7 @@ import itertools
 
 import numpy as np
 
+from .linalg import SHORT
 from .nodes import Kind, Ops, Params, Role
 
 __all__ = ["C_MATRIX", "DQCDQ", "MDDQ", "M_ROW", "QD", "Q", "scatter_ops"]
@@ -36,16 +37,27 @@ def scatter_rounds(target: np.ndarray, mask: np.ndarray) -> dict[str, np.ndarray
     order = np.argsort(rank[nodes, inputs], kind="stable")
     nodes, inputs = nodes[order], inputs[order]
     bounds = np.searchsorted(rank[nodes, inputs], np.arange(int(rank.max(initial=-1)) + 2))
+    onehot = np.zeros((N, int(target.max(initial=0)) + 1, K))
+    onehot[nodes, target[nodes, inputs], inputs] = 1.0
     return {
         "sc_node": nodes,
         "sc_input": inputs,
         "sc_entry": target[nodes, inputs],
         "sc_bounds": bounds,
+        "sc_onehot": onehot,  # (N, entries, K): the same sum as one matrix product
     }
 
 
 def _scatter(p: Params, values: np.ndarray, size: int) -> np.ndarray:
-    """Sum the inputs values[:, K] (N, K, B) into their entries: (N, size, B)."""
+    """Sum the inputs values[:, K] (N, K, B) into their entries: (N, size, B).
+
+    For few ticks one matrix product with the 0/1 matrix is fastest; for many, the rounds.
+    """
+    if values.shape[-1] < SHORT:
+        out = np.zeros((values.shape[0], size, values.shape[-1]))
+        dense = p["sc_onehot"] @ values
+        out[:, : dense.shape[1]] = dense
+        return out
     out = np.zeros((values.shape[0], size, values.shape[-1]))
     node, inp, entry, bounds = p["sc_node"], p["sc_input"], p["sc_entry"], p["sc_bounds"]
     for a, b in itertools.pairwise(bounds):

@@ -21,6 +21,7 @@ from .nodes import Kind, Ops, Params, Role
 
 __all__ = ["DA", "DDA", "A", "A_ops", "dA_ops", "ddA_ops"]
 
+
 def _A_constants(p: Params) -> dict[str, np.ndarray]:
     """P_k exp(Delta q) = [R_P + sin q R_P K + (1 - cos q) R_P K^2 | t_P + q R_P a], with
     K = skew(a): the joint's constants premultiplied once per group (Rodrigues)."""
@@ -35,12 +36,15 @@ def _A_constants(p: Params) -> dict[str, np.ndarray]:
         "PK2": (RK @ K)[..., None],
         "Pt": P[:, :3, 3, None],
         "Pa": (np.einsum("nij,nj->ni", R, a) * ~revolute[:, None])[..., None],
+        "rows": np.arange(len(P)),
+        "joints": np.ascontiguousarray(p["joint"][:, 0]),
     }
 
 
 def _A(p: Params, parent: np.ndarray, q: np.ndarray) -> np.ndarray:
     """A_0k = A_0,parent(k) · P_k · exp(Delta_k q_k) (the paper's chain A_0,k-1 A_k-1,k)."""
-    qk = q[np.arange(len(q)), p["joint"][:, 0]]  # (N, B)
+    joints = p["joints"]  # q is one node read by all: (1, n, B), or one row per node
+    qk = np.take(q[0], joints, axis=0) if len(q) == 1 else q[p["rows"], joints]  # (N, B)
     s, c1 = np.sin(qk)[:, None, None], (1.0 - np.cos(qk))[:, None, None]
     R = p["PR"] + s * p["PK"] + c1 * p["PK2"]
     t = p["Pt"] + p["Pa"] * qk[:, None]

@@ -21,6 +21,7 @@ __all__ = [
     "skew",
 ]
 
+SHORT = 32  # tick counts below which one einsum call is faster than several passes
 CROSS_OPS = Ops(mul=6, add=3)  # one cross product w x v
 ROTATE_OPS = Ops(mul=9, add=6)  # one 3x3 matrix times a 3-vector
 COMPOSE_OPS = Ops(mul=36, add=27)  # homogeneous product: R = Ra Rb, t = Ra tb + ta
@@ -32,6 +33,8 @@ def matmul(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         return np.einsum("...ilt,...lj->...ijt", X, Y[..., 0])
     if X.shape[-1] == 1:
         return np.einsum("...il,...ljt->...ijt", X[..., 0], Y)
+    if X.shape[-1] < SHORT and X.shape == Y.shape:  # few ticks: one call beats many
+        return np.einsum("...ilt,...ljt->...ijt", X, Y)
     out = X[..., :, 0, None, :] * Y[..., None, 0, :, :]
     term = np.empty_like(out)
     for l in range(1, X.shape[-2]):
@@ -41,6 +44,8 @@ def matmul(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
 
 def rotate(A: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R v for a rotation or homogeneous A (..., >=3, >=3, T) and v (..., 3, T): (..., 3, T)."""
+    if A.shape[-1] < SHORT and A.shape[-1] == v.shape[-1] and A.shape[:-3] == v.shape[:-2]:
+        return np.einsum("...ijt,...jt->...it", A[..., :3, :3, :], v)
     return (
         A[..., :3, 0, :] * v[..., 0, None, :]
         + A[..., :3, 1, :] * v[..., 1, None, :]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -42,3 +45,12 @@ def random_robot(urdf_dir: Path):
         return cache[key]
 
     return make
+
+
+CLI = [sys.executable, "-m", "zendyn.actors.cli"]
+
+
+def zendyn_json(*args: str, timeout: float = 300) -> dict:
+    """Run `zendyn ARGS` (which must print one JSON object) and return the object."""
+    out = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, check=True)
+    return json.loads(out.stdout)

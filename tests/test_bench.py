@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
+from conftest import zendyn_json
 
 
 def test_bench_json_contract() -> None:
-    out = subprocess.run(
-        [sys.executable, "-m", "zendyn.actors.cli", "bench", "--workers", "2", "--batches", "1,16", "--seconds", "0.4", "--json", "-"],
-        capture_output=True, text=True, timeout=300, check=True,
-    )  # fmt: skip
-    r = json.loads(out.stdout)
+    r = zendyn_json(
+        "bench", "--workers", "2", "--batches", "1,16", "--seconds", "0.4", "--json", "-"
+    )
     for key in ("reference_ticks_per_s", "zendyn_ticks_per_s", "ratio_vs_reference", "latency_ms",
                 "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s"):  # fmt: skip
         assert r[key] if key != "latency_ms" else {"p50", "p99"} <= set(r[key]), key

@@ -3,12 +3,9 @@ evaluator and the actor runtime, unchanged, on any worker."""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-
 import numpy as np
 import pytest
+from conftest import zendyn_json
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import make_trajectory
 from zendyn.schema import (
@@ -63,11 +60,9 @@ def test_the_runtime_runs_the_new_kind_on_its_workers() -> None:
 
 
 def test_cli_friction_option() -> None:
-    out = subprocess.run(
-        [sys.executable, "-m", "zendyn.actors.cli", "run", "--ticks", "64", "--workers", "2", "--friction", "0.2,1.0", "--json", "-"],
-        capture_output=True, text=True, timeout=120, check=True,
-    )  # fmt: skip
-    s = json.loads(out.stdout)
+    s = zendyn_json(
+        "run", "--ticks", "64", "--workers", "2", "--friction", "0.2,1.0", "--json", "-"
+    )
     assert s["completed"] == 64 and s["max_abs_diff_reference"] <= 1e-11
     assert s["max_abs_diff_pinocchio"] <= 1e-9  # the rigid-body part, friction taken off
 

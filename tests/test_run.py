@@ -5,20 +5,18 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zenoh
+from conftest import CLI, zendyn_json
 from zendyn.actors.report import accuracy, summarize
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import make_trajectory
 from zendyn.actors.transport import loopback_endpoint, zenoh_config
 from zendyn.schema import Evaluator, NodeId, build_schema, load_robot, pinocchio_dynamics
-
-CLI = [sys.executable, "-m", "zendyn.actors.cli"]
 
 
 def processes_of(run_id: str) -> list[int]:
@@ -159,11 +157,7 @@ def test_two_runs_on_one_machine_do_not_interfere(tmp_path: Path) -> None:
 
 
 def test_cli_run_default_writes_results_and_the_summary_contract(tmp_path: Path) -> None:
-    out = subprocess.run(
-        [*CLI, "run", "--ticks", "300", "--out", str(tmp_path / "tau.npz"), "--json", "-"],
-        capture_output=True, text=True, timeout=180, check=True,
-    )  # fmt: skip
-    s = json.loads(out.stdout)
+    s = zendyn_json("run", "--ticks", "300", "--out", str(tmp_path / "tau.npz"), "--json", "-")
     for key in ("ticks", "completed", "throughput_ticks_per_s", "latency_ms", "levels", "messages",
                 "malformed_payloads", "max_abs_diff_pinocchio", "max_abs_diff_reference", "workers"):  # fmt: skip
         assert key in s
