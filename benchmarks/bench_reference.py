@@ -60,7 +60,7 @@ def measure(repeat: int) -> list[dict]:
         rng = np.random.default_rng(0)
         for batch in BATCHES:
             q, dq, ddq = (rng.uniform(-2, 2, (batch, schema.n)) for _ in range(3))
-            reps = max(5, repeat * 64 // batch)
+            reps = max(20, repeat * 64 // batch)
             ours = _median_seconds(lambda ev=ev, q=q, dq=dq, ddq=ddq: ev(q, dq, ddq), reps) / batch
             ref = _pinocchio_per_tick(schema, q[:64], dq[:64], ddq[:64], max(5, repeat // 4))
             rows.append(
