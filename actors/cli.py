@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 from zendyn.actors import bench
 from zendyn.actors import commands as runtime_commands
+from zendyn.dashboards import app as dashboard_app
 from zendyn.schema import ZendynError, commands
 from zendyn.schema.allocator import keep_temporaries_in_heap
 
@@ -39,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands.register(sub)
     runtime_commands.register(sub)
     bench.register(sub)
+    dashboard_app.register(sub)
     return parser
 
 

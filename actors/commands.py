@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -99,6 +100,33 @@ def _table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _start_dashboard(run: Run, args: argparse.Namespace) -> subprocess.Popen[str]:
+    """`zendyn dashboard` for this run, in its own process; returns once it is subscribed."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "zendyn.actors.cli",
+        "dashboard",
+        "--run",
+        run.id,
+        "--connect",
+        run.endpoint,
+    ]
+    if args.rerun_save:
+        cmd += ["--save", str(args.rerun_save)]
+    if args.dashboard:
+        cmd += ["--web", "--bind", args.bind, "--port", str(args.port)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if not args.quiet:
+            print(line.rstrip(), file=sys.stderr)
+        if line.startswith("dashboard ready"):
+            return proc
+    msg = f"the dashboard exited (code {proc.wait()}) before it was ready"
+    raise RunError(msg)
+
+
 def _options(args: argparse.Namespace) -> RunOptions:
     return RunOptions(
         workers=args.workers, batch=args.batch, window=args.window, placement=args.placement,
@@ -128,10 +156,19 @@ def _run(args: argparse.Namespace) -> int:
     trajectory = _trajectory(args, schema.robot)
     options = _options(args)
     progress = _Progress(args.progress or (sys.stderr.isatty() and not args.quiet))
+    dashboard = None
     with Run(schema, options) as run:
+        if args.rerun_save or args.dashboard:
+            dashboard = _start_dashboard(run, args)
         for _ in run.stream(trajectory, progress):
             pass
         run.collect_stats()
+    if dashboard is not None:
+        try:
+            dashboard.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            dashboard.terminate()
+            dashboard.wait(timeout=10)
     if args.out:
         _write_results(Path(args.out), run, trajectory)
     summary = summarize(run, trajectory, accuracy(run, trajectory))
@@ -202,6 +239,14 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="set the run up for outside clients that publish its inputs; no trajectory",
     )
     p.add_argument("--serve-seconds", type=float, help="with --serve: stop after this long")
+    p.add_argument(
+        "--rerun-save", type=Path, metavar="FILE.rrd", help="record the run's dashboard to a file"
+    )
+    p.add_argument(
+        "--dashboard", action="store_true", help="serve the live dashboard (Rerun web viewer)"
+    )
+    p.add_argument("--bind", default="127.0.0.1", help="with --dashboard: the web viewer's address")
+    p.add_argument("--port", type=int, default=9090, help="with --dashboard: the web viewer's port")
     add_transport_options(p)
     p.set_defaults(func=_run)
 

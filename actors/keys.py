@@ -9,6 +9,9 @@
     zendyn/<run>/@ready/<worker>      a worker's put once it has built its actors
     zendyn/<run>/@link/<src>/<dst>    coalesced values one worker sends another per batch
     zendyn/<run>/@stats/<worker>      a worker's counters and timings (JSON), on request
+    zendyn/<run>/@telemetry/<worker>  spans of its actors' firings, batched (wire format)
+    zendyn/<run>/@telemetry/<worker>/counters   its counters, with every span batch (JSON)
+    zendyn/<run>/@telemetry/<worker>/layout     queryable: its groups of actors (JSON)
     zendyn/<run>/@stop                put by the driver: workers of the run leave
 
 Inputs are the node keys q, dq, ddq and fext; results are QD/<s>. Constants (H, FG, base)
@@ -54,6 +57,9 @@ class RunKeys:
 
     def stats(self, worker: str = "*") -> str:
         return f"{self.root}/@stats/{worker}"
+
+    def telemetry(self, worker: str = "*", part: str = "") -> str:
+        return f"{self.root}/@telemetry/{worker}" + (f"/{part}" if part else "")
 
     @property
     def driver(self) -> str:

@@ -70,6 +70,7 @@ class RunOptions:
     stall_timeout: float = 60.0
     expire_after: float = 30.0
     record_events: bool = False
+    telemetry: bool = True  # workers publish spans on @telemetry (the dashboard's data)
     worker_log: Path | None = None  # where local workers' stderr goes (default: inherited)
 
 
@@ -135,6 +136,7 @@ class Run:
         info = describe(
             self.schema, run=self.id, batch=opt.batch, window=opt.window,
             expire_after_s=opt.expire_after, record_events=opt.record_events,
+            telemetry=opt.telemetry,
         )  # fmt: skip
         description = json.dumps(info)
         self._declared += [

@@ -95,6 +95,9 @@ class Worker:
         self.batches: dict[int, _Batch] = {}
         self.pool: dict[int, list[dict[str, np.ndarray]]] = {}
         self.observed: set[NodeId] = set()
+        self.telemetry = True
+        self.spans: list[list[float]] = []  # (first tick, ticks, group, avail, start, end)
+        self._last_flush = time.monotonic()
         self._declared: list[Any] = []
         self._data: list[Any] = []  # declarations of the current placement
         self._group_info: list[tuple[list[str], list[int], list[NodeId]]] = []
@@ -109,6 +112,7 @@ class Worker:
         self.batch = int(info.get("batch", 1))
         self.expire_after = float(info.get("expire_after_s", self.expire_after))
         self.record_events = self.record_events or bool(info.get("record_events", False))
+        self.telemetry = bool(info.get("telemetry", True))
         put = self.inbox.put
         self._declared += [
             self.session.declare_subscriber(
@@ -205,6 +209,22 @@ class Worker:
             )
             self.node_pubs[node_id] = pub
             self._data += [listener, pub]
+        self._layout = json.dumps(
+            {
+                "worker": self.id,
+                "version": placement.version,
+                "groups": [[str(i) for i in ids] for _, _, ids in self._group_info],
+                "kinds": [g.kind.name for g in plan.groups],
+                "depths": [list(d) for d in self._group_depths],
+                "deps": [deps for _, deps, _ in self._group_info],
+                "channels": [chans for chans, _, _ in self._group_info],
+            }
+        )
+        layout_key = self.keys.telemetry(self.id, "layout")
+        self._data.append(self.session.declare_queryable(layout_key, lambda q: put(("layout", q))))
+        self.session.put(layout_key, self._layout)
+        self._spans_pub = self.session.declare_publisher(self.keys.telemetry(self.id))
+        self._data.append(self._spans_pub)
         ready = {
             "version": placement.version,
             "pid": os.getpid(),
@@ -245,9 +265,13 @@ class Worker:
                 item = None
             if item is not None:
                 self._handle(item)
+            if self.spans and time.monotonic() - self._last_flush > 0.1:
+                self._flush_spans()
             if time.monotonic() - last_expiry > 0.5 and self.state is not None:
                 last_expiry = time.monotonic()
                 self._execute(self.state.expire(time.time()), None)
+        if self.spans:
+            self._flush_spans()
 
     def _handle(self, item: tuple[Any, ...]) -> None:
         what = item[0]
@@ -264,6 +288,9 @@ class Worker:
                 for g, (_, _, ids) in enumerate(self._group_info)
                 if self.observed.intersection(ids)
             }
+        elif what == "layout":
+            item[1].reply(self.keys.telemetry(self.id, "layout"), self._layout)
+            item[1].drop()
         elif what == "stats":
             item[1].reply(self.keys.stats(self.id), json.dumps(self.stats()))
             item[1].drop()
@@ -352,6 +379,8 @@ class Worker:
         self._spent(f"fire:{group.kind.name}", t0)
         b.ends[g], b.avails[g] = end, avail
         self.counters.fired += 1
+        if self.telemetry:
+            self.spans.append([first, b.count, g, avail, start, end])
         if self.record_events:
             self.counters.events.append([first, "fire", g, avail, start, end])
         plan = self.hosting.plan
@@ -377,6 +406,19 @@ class Worker:
             for kind in self.constant_values:
                 b.values.pop(kind, None)
             self.pool.setdefault(b.count, []).append(b.values)
+
+    def _flush_spans(self) -> None:
+        """Publish the spans gathered since the last flush: one message, best effort (a
+        congested link drops telemetry before it slows the data)."""
+        self._last_flush = time.monotonic()
+        rows, self.spans = np.array(self.spans), []
+        self._spans_pub.put(encode(self.keys.run, 0, rows))
+        c = self.counters
+        counters = {
+            "time": time.time(),
+            **{k: getattr(c, k) for k in ("frames", "sent", "published", "malformed", "fired")},
+        }
+        self.session.put(self.keys.telemetry(self.id, "counters"), json.dumps(counters))
 
     # --- stats --------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:

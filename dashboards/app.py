@@ -1,0 +1,192 @@
+"""`zendyn dashboard`: subscribe to a run's telemetry and values and log them to Rerun.
+
+A process of its own (so logging never competes with a run's driver or workers for the
+GIL). It rebuilds the run's schema from the run's description, logs the graph, then the
+spans, Q_D beside Pinocchio and the robot's frames as they arrive, and leaves when the
+run's driver and workers are gone. Sinks: a file (`--save`), the web viewer served on
+loopback by the `rerun` CLI (`--web`, `--bind` to change), or a native viewer (`--spawn`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import queue
+import shutil
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import rerun as rr
+import zenoh
+from zendyn.actors.description import schema_from_description
+from zendyn.actors.keys import RunKeys
+from zendyn.actors.placement import Placement
+from zendyn.actors.transport import add_transport_options, free_port, zenoh_config
+from zendyn.actors.wire import decode
+from zendyn.schema import MalformedPayloadError, NodeId, RunError
+
+from .blueprint import blueprint
+from .recorder import Recorder
+
+__all__ = ["register", "serve_dashboard"]
+
+
+def _query_json(session: zenoh.Session, key: str, timeout: float) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for reply in session.get(key, timeout=2.0):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+        time.sleep(0.2)
+    msg = f"nothing answered on {key} within {timeout:.0f} s: is the run up, and --connect right?"
+    raise RunError(msg)
+
+
+def _tagged(put: Any, kind: str) -> Any:
+    """A subscriber callback that queues an input sample with its kind and arrival time."""
+    return lambda sample: put(("input", kind, sample, time.time()))
+
+
+def _web_viewer(bind: str, port: int) -> tuple[subprocess.Popen[bytes], str]:
+    """The `rerun` CLI serving its web viewer on bind:port and a gRPC proxy on loopback."""
+    exe = shutil.which("rerun")
+    if exe is None:
+        msg = "the rerun CLI (installed with rerun-sdk) is not on PATH"
+        raise RunError(msg)
+    grpc = free_port()
+    cmd = [exe, "--serve-web", "--bind", bind, "--port", str(grpc), "--web-viewer-port", str(port)]
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    time.sleep(1.0)
+    return proc, f"rerun+http://127.0.0.1:{grpc}/proxy"
+
+
+def serve_dashboard(args: argparse.Namespace) -> int:
+    conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
+    keys = RunKeys(args.run)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    viewer: subprocess.Popen[bytes] | None = None
+    with zenoh.open(conf) as session:
+        schema = schema_from_description(_query_json(session, keys.description, args.timeout))
+        placement = Placement.from_json(
+            json.dumps(_query_json(session, keys.placement, args.timeout))
+        )
+        rec = rr.RecordingStream("zendyn", recording_id=args.run)
+        sinks: list[Any] = []
+        if args.save:
+            sinks.append(rr.FileSink(str(args.save)))
+        if args.web:
+            viewer, url = _web_viewer(args.bind, args.port)
+            sinks.append(rr.GrpcSink(url))
+            print(f"web viewer: http://{args.bind}:{args.port}/?url={url}", flush=True)
+        if args.spawn:
+            rec.spawn(default_blueprint=blueprint())
+        if sinks:
+            rec.set_sinks(*sinks, default_blueprint=blueprint())
+        recorder = Recorder(schema, rec)
+        recorder.log_schema({w: [str(i) for i in placement.hosted(w)] for w in placement.workers})
+        inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        put = inbox.put
+        subs = [
+            session.declare_subscriber(keys.telemetry(), lambda s: put(("spans", s))),
+            session.declare_subscriber(
+                keys.telemetry("*", "counters"), lambda s: put(("counters", s))
+            ),
+            session.declare_subscriber(keys.telemetry("*", "layout"), lambda s: put(("layout", s))),
+            session.declare_subscriber(f"{keys.root}/QD/*", lambda s: put(("QD", s, time.time()))),
+            session.liveliness().declare_subscriber(
+                keys.worker(), lambda s: put(("worker", s)), history=True
+            ),
+            session.liveliness().declare_subscriber(
+                keys.driver, lambda s: put(("driver", s)), history=True
+            ),
+        ]
+        for kind in ("q", "dq", "ddq", "fext"):
+            subs.append(session.declare_subscriber(f"{keys.root}/{kind}", _tagged(put, kind)))
+        if not args.no_robot:
+            subs.append(session.declare_subscriber(f"{keys.root}/A/*", lambda s: put(("A", s))))
+        for reply in session.get(keys.telemetry("*", "layout"), timeout=5.0):
+            if reply.ok is not None:
+                recorder.layout(json.loads(reply.ok.payload.to_bytes()))
+        time.sleep(0.5)  # let the workers see these subscribers before the run streams
+        print(f"dashboard ready for run {args.run}", flush=True)
+        workers: set[str] = set()
+        driver_gone = False
+        gone_at = 0.0
+        last_flush = time.monotonic()
+        while not stop.is_set():
+            try:
+                item = inbox.get(timeout=0.1)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                what = item[0]
+                try:
+                    if what == "spans":
+                        worker = str(item[1].key_expr).rsplit("/", 1)[1]
+                        recorder.spans(worker, decode(item[1].payload.to_bytes(), args.run).values)
+                    elif what == "counters":
+                        worker = str(item[1].key_expr).split("/")[-2]
+                        recorder.counters_of(worker, json.loads(item[1].payload.to_bytes()))
+                    elif what == "layout":
+                        recorder.layout(json.loads(item[1].payload.to_bytes()))
+                    elif what == "input":
+                        frame = decode(item[2].payload.to_bytes(), args.run)
+                        recorder.input_values(item[1], frame.first, frame.values, item[3])
+                    elif what == "QD":
+                        s = NodeId.parse(str(item[1].key_expr).split("/", 2)[2]).index[0]
+                        frame = decode(item[1].payload.to_bytes(), args.run)
+                        recorder.result(s, frame.first, frame.values, item[2])
+                    elif what == "A":
+                        k = NodeId.parse(str(item[1].key_expr).split("/", 2)[2]).index[0]
+                        frame = decode(item[1].payload.to_bytes(), args.run)
+                        recorder.frame(k, frame.first, frame.values)
+                    elif what == "worker":
+                        worker = str(item[1].key_expr).rsplit("/", 1)[1]
+                        up = item[1].kind == zenoh.SampleKind.PUT
+                        (workers.add if up else workers.discard)(worker)
+                        recorder.alive(worker, up)
+                    elif what == "driver" and item[1].kind == zenoh.SampleKind.DELETE:
+                        driver_gone, gone_at = True, time.monotonic()
+                except MalformedPayloadError:
+                    continue
+            if time.monotonic() - last_flush > 0.25:
+                recorder.flush()
+                last_flush = time.monotonic()
+            if driver_gone and (not workers or time.monotonic() - gone_at > 5.0) and inbox.empty():
+                break
+        recorder.flush()
+        rec.flush()
+        for sub in subs:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+    if viewer is not None:
+        if args.web and not stop.is_set() and args.linger:
+            print("run over; serving the recording until Ctrl-C", flush=True)
+            stop.wait()
+        viewer.terminate()
+        viewer.wait(timeout=10)
+    print(f"dashboard done: {recorder.completed_batches} batches", flush=True)
+    return 0
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add `dashboard` to the CLI."""
+    p = commands.add_parser("dashboard", help="log a run's telemetry and values to Rerun")
+    p.add_argument("--run", required=True, help="the run id")
+    p.add_argument("--save", type=Path, help="write the recording to this .rrd file")
+    p.add_argument("--web", action="store_true", help="serve Rerun's web viewer")
+    p.add_argument("--port", type=int, default=9090, help="web viewer port (default 9090)")
+    p.add_argument("--bind", default="127.0.0.1", help="web viewer address (default 127.0.0.1)")
+    p.add_argument("--spawn", action="store_true", help="open the native viewer (needs a display)")
+    p.add_argument("--no-robot", action="store_true", help="do not subscribe to the A_0k keys")
+    p.add_argument("--linger", action="store_true", help="with --web: keep serving after the run")
+    p.add_argument("--timeout", type=float, default=60.0, help="wait this long for the run")
+    add_transport_options(p)
+    p.set_defaults(func=serve_dashboard)

@@ -1,0 +1,240 @@
+"""Turn a run's telemetry and values into Rerun data. No Zenoh here: the dashboard process
+feeds it, and tests can feed it directly.
+
+Level latency of a batch at emerged depth d: from the moment every input of the actors at
+depth d was available to the moment the last of them finished, merged over workers by
+maximum; the same definition as the run's `--json` summary, from the same spans. Series
+are buffered and sent with `send_columns` (one call per series per flush), never point by
+point. Timeline `tick`: a batch's first tick.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import rerun as rr
+from zendyn.schema import Schema, pinocchio_dynamics
+
+from .graph import schema_graph
+
+__all__ = ["Recorder"]
+
+TIMELINE = "tick"
+
+
+class Recorder:
+    """Buffers a run's data and writes it to a Rerun recording on `flush()`."""
+
+    def __init__(self, schema: Schema, rec: rr.RecordingStream, window: int = 50) -> None:
+        self.schema, self.rec, self.window = schema, rec, window
+        self.layouts: dict[str, dict[str, Any]] = {}
+        self.pending: dict[int, dict[str, list[np.ndarray]]] = defaultdict(
+            lambda: defaultdict(list)
+        )
+        self.series: dict[str, list[tuple[int, float]]] = defaultdict(list)
+        self.levels: dict[int, list[float]] = defaultdict(list)  # depth -> every batch's ms
+        self.group_time: dict[tuple[str, int], list[float]] = defaultdict(list)
+        self.inputs: dict[int, dict[str, np.ndarray]] = defaultdict(dict)
+        self.seen_inputs: dict[int, float] = {}
+        self.tau: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
+        self.tau_times: dict[int, float] = {}
+        self.frames: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
+        self.counters: dict[str, dict[str, float]] = {}
+        self.latest_tick = 0
+        self.critical = ""
+        self.completed_batches = 0
+
+    # --- static ---------------------------------------------------------------------------
+    def log_schema(self, hosting: Mapping[str, Sequence[str]]) -> None:
+        """The graph, and which worker hosts which actors (static)."""
+        nodes, edges = schema_graph(self.schema)
+        self.rec.log("schema/graph", nodes, edges, static=True)
+        lines = ["| worker | actors | kinds |", "|---|---|---|"]
+        for worker, ids in sorted(hosting.items()):
+            kinds = sorted({i.split("/")[0] for i in ids})
+            lines.append(f"| {worker} | {len(ids)} | {', '.join(kinds)} |")
+        self.rec.log(
+            "hosting", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True
+        )
+
+    def layout(self, layout: dict[str, Any]) -> None:
+        self.layouts[layout["worker"]] = layout
+
+    # --- telemetry --------------------------------------------------------------------------
+    def spans(self, worker: str, rows: np.ndarray) -> None:
+        """Rows (first tick, ticks, group, inputs available, start, end) from one worker."""
+        for row in rows:
+            first = int(row[0])
+            self.pending[first][worker].append(row)
+            self.latest_tick = max(self.latest_tick, first)
+        for first in sorted(self.pending):
+            if self._complete(first):
+                self._batch_done(first, self.pending.pop(first))
+
+    def _complete(self, first: int) -> bool:
+        got = self.pending[first]
+        return bool(self.layouts) and all(
+            len(got.get(w, ())) >= len(lay["groups"]) for w, lay in self.layouts.items()
+        )
+
+    def _batch_done(self, first: int, rows: dict[str, list[np.ndarray]]) -> None:
+        depths: dict[int, list[float]] = {}
+        compute: dict[str, float] = defaultdict(float)
+        spans = []  # (worker, group, avail, start, end)
+        for worker, worker_rows in rows.items():
+            lay = self.layouts[worker]
+            for row in worker_rows:
+                g, avail, start, end = int(row[2]), row[3], row[4], row[5]
+                spans.append((worker, g, avail, start, end))
+                compute[lay["kinds"][g]] += (end - start) * 1e3
+                self.group_time[(worker, g)].append(end - start)
+                for d in lay["depths"][g]:
+                    a, e = depths.get(d, [0.0, 0.0])
+                    depths[d] = [max(a, avail), max(e, end)]
+        for d, (avail, end) in depths.items():
+            ms = (end - avail) * 1e3
+            self.levels[d].append(ms)
+            self.series[f"latency/level/{d}"].append((first, ms))
+        for kind, ms in compute.items():
+            self.series[f"actors/compute/{kind}"].append((first, ms))
+        self.completed_batches += 1
+        if self.completed_batches % self.window == 0:
+            for d, values in self.levels.items():
+                recent = values[-self.window :]
+                self.series[f"latency/window/p50/{d}"].append(
+                    (first, float(np.percentile(recent, 50)))
+                )
+                self.series[f"latency/window/p99/{d}"].append(
+                    (first, float(np.percentile(recent, 99)))
+                )
+        self.critical = self._critical_path(first, spans)
+
+    def _critical_path(self, first: int, spans: list[tuple[str, int, float, float, float]]) -> str:
+        """The chain of actor groups that decided the batch's latency, last one first: from
+        the group that ended last, back through the latest-ending group that ended before
+        each one's inputs were all there."""
+        chain: list[tuple[str, int, float, float, float]] = []
+        current: tuple[str, int, float, float, float] | None = max(spans, key=lambda s: s[4])
+        while current is not None and len(chain) < 40:
+            chain.append(current)
+            avail = current[2]
+            earlier = [s for s in spans if s[4] <= avail + 1e-9 and s not in chain]
+            current = max(earlier, key=lambda s: s[4]) if earlier else None
+        lines = [
+            f"Batch at tick {first}, last step first:",
+            "",
+            "| worker | actors | ms |",
+            "|---|---|---|",
+        ]
+        for worker, g, _avail, start, end in chain:
+            lay = self.layouts[worker]
+            depth = "-".join(map(str, lay["depths"][g]))
+            what = f"{lay['kinds'][g]} x{len(lay['groups'][g])} (depth {depth})"
+            lines.append(f"| {worker} | {what} | {(end - start) * 1e3:.3f} |")
+        return "\n".join(lines)
+
+    def counters_of(self, worker: str, counters: dict[str, float]) -> None:
+        """A worker's counters: message rate since its previous counters."""
+        before = self.counters.get(worker)
+        self.counters[worker] = counters
+        if before is not None and counters["time"] > before["time"]:
+            sent = counters["sent"] + counters["published"] - before["sent"] - before["published"]
+            rate = sent / (counters["time"] - before["time"])
+            self.series[f"workers/{worker}/messages_per_s"].append((self.latest_tick, rate))
+
+    def alive(self, worker: str, up: bool) -> None:
+        self.series[f"workers/{worker}/alive"].append((self.latest_tick, 1.0 if up else 0.0))
+
+    # --- values -----------------------------------------------------------------------------
+    def input_values(self, kind: str, first: int, values: np.ndarray, now: float) -> None:
+        self.inputs[first][kind] = values
+        self.seen_inputs.setdefault(first, now)
+        self._match(first)
+
+    def result(self, s: int, first: int, values: np.ndarray, now: float) -> None:
+        """Q_D of joint s for a batch."""
+        self.tau[first][s] = values
+        self.tau_times[first] = now
+        self._match(first)
+
+    def _match(self, first: int) -> None:
+        """Once a batch's Q_D (all joints) and inputs are both in, whichever came last:
+        log Q_D beside Pinocchio's rnea for the same inputs, and the tick latency."""
+        got = self.inputs.get(first, {})
+        have_tau = len(self.tau.get(first, ())) == self.schema.n
+        if not have_tau or not {"q", "dq", "ddq", "fext"} <= set(got):
+            return
+        tau = np.stack([self.tau[first][j] for j in range(1, self.schema.n + 1)], axis=1)
+        del self.tau[first], self.inputs[first]
+        elapsed = max(0.0, self.tau_times.pop(first) - self.seen_inputs.pop(first))
+        self.series["latency/tick"].append((first, elapsed * 1e3))
+        ref = pinocchio_dynamics(self.schema, got["q"], got["dq"], got["ddq"], got["fext"]).tau
+        ticks = (first + np.arange(len(tau))).tolist()
+        for j in range(self.schema.n):
+            self.series[f"tau/pinocchio/{j + 1}"] += list(
+                zip(ticks, ref[:, j].tolist(), strict=True)
+            )
+            self.series[f"tau/zendyn/{j + 1}"] += list(zip(ticks, tau[:, j].tolist(), strict=True))
+
+    def frame(self, k: int, first: int, values: np.ndarray) -> None:
+        """A_0k for a batch (ticks, 4, 4)."""
+        self.frames[first][k] = values[-1]
+
+    # --- output -------------------------------------------------------------------------------
+    def _log_robot(self) -> None:
+        complete = [f for f, links in self.frames.items() if len(links) == self.schema.n]
+        for first in sorted(complete)[-10:]:
+            links = self.frames[first]
+            self.rec.set_time(TIMELINE, sequence=first)
+            origins = {0: np.zeros(3)} | {k: links[k][:3, 3] for k in links}
+            strips = [
+                [origins[p], origins[k]] for k, p in enumerate(self.schema.robot.parents, start=1)
+            ]
+            self.rec.log("robot/skeleton", rr.LineStrips3D(strips, radii=0.01))
+            for k, A in links.items():
+                self.rec.log(
+                    f"robot/link{k}", rr.Transform3D(translation=A[:3, 3], mat3x3=A[:3, :3])
+                )
+                self.rec.log(
+                    f"robot/link{k}/axes",
+                    rr.Arrows3D(
+                        vectors=np.eye(3) * 0.08, colors=[[255, 0, 0], [0, 255, 0], [0, 0, 255]]
+                    ),
+                )
+        for first in complete:
+            del self.frames[first]
+
+    def flush(self) -> None:
+        """Send every buffered series with one `send_columns` call each."""
+        for path, points in self.series.items():
+            if points:
+                ticks, values = zip(*points, strict=True)
+                self.rec.send_columns(
+                    path,
+                    indexes=[rr.TimeColumn(TIMELINE, sequence=np.asarray(ticks, dtype=np.int64))],
+                    columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)),
+                )
+                points.clear()
+        self._log_robot()
+        if self.critical:
+            self.rec.set_time(TIMELINE, sequence=self.latest_tick)
+            self.rec.log(
+                "actors/critical_path", rr.TextDocument(self.critical, media_type="text/markdown")
+            )
+            self.rec.log(
+                "actors/slowest", rr.TextDocument(self._slowest(), media_type="text/markdown")
+            )
+            self.critical = ""
+
+    def _slowest(self) -> str:
+        lines = ["| worker | actors | mean ms per firing |", "|---|---|---|"]
+        means = sorted(
+            ((np.mean(v) * 1e3, w, g) for (w, g), v in self.group_time.items()), reverse=True
+        )
+        for ms, worker, g in means[:10]:
+            lay = self.layouts[worker]
+            lines.append(f"| {worker} | {lay['kinds'][g]} x{len(lay['groups'][g])} | {ms:.3f} |")
+        return "\n".join(lines)
