@@ -59,9 +59,12 @@ def _pinocchio(schema: Schema, seconds: float) -> float:
     return done / (time.perf_counter() - t0)
 
 
-def _runtime(schema: Schema, workers: int, batch: int, window: int, ticks: int) -> dict[str, Any]:
+def _runtime(
+    schema: Schema, workers: int, batch: int, window: int, ticks: int, telemetry: bool = True
+) -> dict[str, Any]:
     traj = make_trajectory(schema.robot, "sinusoid", ticks)
-    with Run(schema, RunOptions(workers=workers, batch=batch, window=window)) as run:
+    options = RunOptions(workers=workers, batch=batch, window=window, telemetry=telemetry)
+    with Run(schema, options) as run:
         for _ in run.stream(traj):
             pass
         run.collect_stats()
@@ -127,6 +130,10 @@ def bench(
         )
     best = max(rows, key=lambda r: r["ratio_vs_reference"])
     latency = _runtime(schema, workers, 1, 1, 300)["latency_ms"]
+    b = best["batch"]
+    ticks = max(b * 24, int(800 * seconds))
+    with_telemetry = _runtime(schema, workers, b, 8, ticks)["ticks_per_s"]
+    without = _runtime(schema, workers, b, 8, ticks, telemetry=False)["ticks_per_s"]
     return {
         "robot": schema.robot.name,
         "workers": workers,
@@ -143,6 +150,12 @@ def bench(
         "latency_ms": latency,
         "zenoh_msgs_per_s": _zenoh_rate(seconds / 2),
         "pinocchio_ticks_per_s": _pinocchio(schema, seconds / 2),
+        "telemetry": {
+            "batch": b,
+            "ticks_per_s_with": with_telemetry,
+            "ticks_per_s_without": without,
+            "overhead": 1.0 - with_telemetry / without,
+        },
         "by_batch": rows,
     }
 
@@ -159,13 +172,15 @@ def table(result: dict[str, Any]) -> str:
             f"{r['batch']:>6} {r['reference_ticks_per_s']:>14.0f} {r['zendyn_ticks_per_s']:>11.0f}"
             f" {r['ratio_vs_reference']:>6.2f} {r['zendyn_msgs_per_s']:>13.0f}"
         )
-    lat = result["latency_ms"]
+    lat, tel = result["latency_ms"], result["telemetry"]
     lines += [
         f"best ratio {result['ratio_vs_reference']:.2f} at batch {result['best_batch']}",
         f"single-tick latency (window 1, batch 1): p50 {lat['p50']:.2f} ms,"
         f" p99 {lat['p99']:.2f} ms",
         f"raw Zenoh 64 B puts between two processes: {result['zenoh_msgs_per_s']:.0f} msg/s",
         f"Pinocchio rnea: {result['pinocchio_ticks_per_s']:.0f} ticks/s",
+        f"telemetry at batch {tel['batch']}: {tel['ticks_per_s_with']:.0f} ticks/s with,"
+        f" {tel['ticks_per_s_without']:.0f} without ({100 * tel['overhead']:.1f}% cost)",
     ]
     return "\n".join(lines)
 

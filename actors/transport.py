@@ -48,7 +48,8 @@ def zenoh_config(
     listen: Sequence[str] = (),
     cfg: Sequence[str] = (),
 ) -> zenoh.Config:
-    """A Zenoh config: the file (if any), then the defaults it leaves unset, then overrides."""
+    """A Zenoh config: the file (if any), else the loopback defaults (peer mode, multicast
+    scouting off, listening only where `listen` says), then the overrides."""
     if config is not None:
         try:
             conf = zenoh.Config.from_file(str(config))
@@ -59,6 +60,10 @@ def zenoh_config(
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(mode or "peer"))
         conf.insert_json5("scouting/multicast/enabled", "false")
+        # Zenoh's own default for a peer is tcp/[::]:0, every interface. Listen on loopback
+        # (an ephemeral port, which gossip tells the other peers) unless told otherwise.
+        default = [] if mode == "client" else ["tcp/127.0.0.1:0"]
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen) or default))
     if mode and config is not None:
         conf.insert_json5("mode", json.dumps(mode))
     if connect:
