@@ -13,6 +13,7 @@
     zendyn/<run>/@telemetry/<worker>/counters   its counters, with every span batch (JSON)
     zendyn/<run>/@telemetry/<worker>/layout     queryable: its groups of actors (JSON)
     zendyn/<run>/@stop                put by the driver: workers of the run leave
+    zendyn/<run>/@clock               queryable: the driver's wall clock (clock offsets)
 
 Inputs are the node keys q, dq, ddq and fext; results are QD/<s>. Constants (H, FG, base)
 answer queries on their node keys, so a late actor still gets them.
@@ -60,6 +61,10 @@ class RunKeys:
 
     def telemetry(self, worker: str = "*", part: str = "") -> str:
         return f"{self.root}/@telemetry/{worker}" + (f"/{part}" if part else "")
+
+    @property
+    def clock(self) -> str:
+        return f"{self.root}/@clock"
 
     @property
     def driver(self) -> str:

@@ -20,6 +20,7 @@ import json
 import logging
 import os
 import queue
+import socket
 import subprocess
 import sys
 import time
@@ -136,11 +137,12 @@ class Run:
         info = describe(
             self.schema, run=self.id, batch=opt.batch, window=opt.window,
             expire_after_s=opt.expire_after, record_events=opt.record_events,
-            telemetry=opt.telemetry,
+            telemetry=opt.telemetry, host=socket.gethostname(),
         )  # fmt: skip
         description = json.dumps(info)
         self._declared += [
             s.liveliness().declare_token(self.keys.driver),
+            s.declare_queryable(self.keys.clock, lambda q: q.reply(q.key_expr, repr(time.time()))),
             s.declare_queryable(self.keys.description, lambda q: self._reply(q, description)),
             s.declare_queryable(self.keys.placement, self._reply_placement),
             s.liveliness().declare_subscriber(

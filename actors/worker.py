@@ -26,7 +26,7 @@ import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
 from .description import schema_from_description
-from .hosting import Hosting, host, pack, unpack
+from .hosting import Hosting, host, link_nodes, pack, unpack
 from .keys import RunKeys
 from .placement import Placement
 from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
@@ -65,6 +65,8 @@ class _Batch:
     arrivals: dict[str, float] = field(default_factory=dict)
     ends: dict[int, float] = field(default_factory=dict)
     avails: dict[int, float] = field(default_factory=dict)
+    starts: dict[int, float] = field(default_factory=dict)
+    sends: dict[str, float] = field(default_factory=dict)  # link -> handed to Zenoh
 
 
 class Worker:
@@ -96,6 +98,8 @@ class Worker:
         self.pool: dict[int, list[dict[str, np.ndarray]]] = {}
         self.observed: set[NodeId] = set()
         self.telemetry = True
+        self.clock_offset = 0.0  # seconds to add to local times to get the driver's clock
+        self.clock_rtt = 0.0
         self.spans: list[list[float]] = []  # (first tick, ticks, group, avail, start, end)
         self._last_flush = time.monotonic()
         self._declared: list[Any] = []
@@ -113,6 +117,8 @@ class Worker:
         self.expire_after = float(info.get("expire_after_s", self.expire_after))
         self.record_events = self.record_events or bool(info.get("record_events", False))
         self.telemetry = bool(info.get("telemetry", True))
+        if info.get("host", socket.gethostname()) != socket.gethostname():
+            self._measure_clock()
         put = self.inbox.put
         self._declared += [
             self.session.declare_subscriber(
@@ -141,6 +147,28 @@ class Worker:
             f"run {self.keys.run!r}: no description on {self.keys.description} within {limit:.0f} s"
         )
         raise RunError(msg)
+
+    def _measure_clock(self) -> None:
+        """The driver's clock minus ours, NTP style: the reply against the midpoint of the
+        fastest of five round trips. On the driver's own host the clocks are one, and the
+        offset stays zero (measuring it would only add noise)."""
+        best: tuple[float, float] | None = None
+        for _ in range(5):
+            t0 = time.time()
+            for reply in self.session.get(self.keys.clock, timeout=2.0):
+                if reply.ok is not None:
+                    t1 = time.time()
+                    offset = float(reply.ok.payload.to_bytes()) - (t0 + t1) / 2
+                    if best is None or t1 - t0 < best[0]:
+                        best = (t1 - t0, offset)
+        if best is not None:
+            self.clock_rtt, self.clock_offset = best
+            log.info(
+                "worker %s: clock offset %.3f ms (rtt %.3f ms)",
+                self.id,
+                1e3 * best[1],
+                1e3 * best[0],
+            )
 
     def _fetch_constants(self, ids: tuple[NodeId, ...]) -> dict[NodeId, np.ndarray]:
         assert self.schema is not None
@@ -187,6 +215,12 @@ class Worker:
             for _, _, ids in self._group_info
         ]
         self._watched = {}
+        producer = {i: g for g, (_, _, ids) in enumerate(self._group_info) for i in ids}
+        link_ids = link_nodes(self.schema, placement, self.id)
+        self._group_links = [
+            sorted(dst for dst, ids in link_ids.items() if any(producer[i] == g for i in ids))
+            for g in range(len(self._group_info))
+        ]
         self.hosting, self.state = hosting, WorkerState(hosting.wiring, self.expire_after)
         put = self.inbox.put
         for channel in hosting.wiring.channels:
@@ -352,8 +386,9 @@ class Worker:
                 data = pack(b.values, self.hosting.outputs[ins.dst], b.count)
                 payload = encode(self.keys.run, ins.batch, data, ticks_last=True)
                 self._spent("pack", t0)
-                if self.record_events:  # the moment the data is handed to Zenoh
-                    self.counters.events.append([ins.batch, "send", ins.dst, time.time()])
+                b.sends[ins.dst] = now = time.time()  # the moment the data is handed to Zenoh
+                if self.record_events:
+                    self.counters.events.append([ins.batch, "send", ins.dst, now])
                 t0 = time.perf_counter()
                 self.links[ins.dst].put(payload)
                 self._spent("put", t0)
@@ -379,8 +414,7 @@ class Worker:
         self._spent(f"fire:{group.kind.name}", t0)
         b.ends[g], b.avails[g] = end, avail
         self.counters.fired += 1
-        if self.telemetry:
-            self.spans.append([first, b.count, g, avail, start, end])
+        b.starts[g] = start
         if self.record_events:
             self.counters.events.append([first, "fire", g, avail, start, end])
         plan = self.hosting.plan
@@ -393,10 +427,16 @@ class Worker:
         assert self.hosting is not None
         b = self.batches[first]
         depths: dict[int, list[float]] = {}
+        offset = self.clock_offset
         for g, group_depths in enumerate(self._group_depths):
+            # published: when the last link carrying its outputs went to Zenoh (or its end)
+            published = max([b.ends[g]] + [b.sends[d] for d in self._group_links[g]])
+            if self.telemetry:
+                times = (b.avails[g], b.starts[g], b.ends[g], published)
+                self.spans.append([first, b.count, g, *(t + offset for t in times)])
             for d in group_depths:
                 avail, end = depths.get(d, [0.0, 0.0])
-                depths[d] = [max(avail, b.avails[g]), max(end, b.ends[g])]
+                depths[d] = [max(avail, b.avails[g] + offset), max(end, published + offset)]
         self.counters.levels.append([first, b.count, depths])
         self._drop(first)
 
@@ -441,6 +481,7 @@ class Worker:
                 )
             },
             "busy_s": dict(c.busy),
+            "clock_offset_s": self.clock_offset,
             "cpu_s": time.process_time(),
             "levels": list(c.levels),
         }

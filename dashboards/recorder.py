@@ -65,7 +65,8 @@ class Recorder:
 
     # --- telemetry --------------------------------------------------------------------------
     def spans(self, worker: str, rows: np.ndarray) -> None:
-        """Rows (first tick, ticks, group, inputs available, start, end) from one worker."""
+        """Rows (first tick, ticks, group, inputs available, start, end, published) from one
+        worker, on the driver's clock."""
         for row in rows:
             first = int(row[0])
             self.pending[first][worker].append(row)
@@ -83,17 +84,17 @@ class Recorder:
     def _batch_done(self, first: int, rows: dict[str, list[np.ndarray]]) -> None:
         depths: dict[int, list[float]] = {}
         compute: dict[str, float] = defaultdict(float)
-        spans = []  # (worker, group, avail, start, end)
+        spans = []  # (worker, group, avail, start, published)
         for worker, worker_rows in rows.items():
             lay = self.layouts[worker]
             for row in worker_rows:
-                g, avail, start, end = int(row[2]), row[3], row[4], row[5]
-                spans.append((worker, g, avail, start, end))
+                g, avail, start, end, published = int(row[2]), row[3], row[4], row[5], row[6]
+                spans.append((worker, g, avail, start, published))
                 compute[lay["kinds"][g]] += (end - start) * 1e3
                 self.group_time[(worker, g)].append(end - start)
                 for d in lay["depths"][g]:
                     a, e = depths.get(d, [0.0, 0.0])
-                    depths[d] = [max(a, avail), max(e, end)]
+                    depths[d] = [max(a, avail), max(e, published)]
         for d, (avail, end) in depths.items():
             ms = (end - avail) * 1e3
             self.levels[d].append(ms)
@@ -114,8 +115,8 @@ class Recorder:
 
     def _critical_path(self, first: int, spans: list[tuple[str, int, float, float, float]]) -> str:
         """The chain of actor groups that decided the batch's latency, last one first: from
-        the group that ended last, back through the latest-ending group that ended before
-        each one's inputs were all there."""
+        the group published last, back through the latest-published group that was out
+        before each one's inputs were all there."""
         chain: list[tuple[str, int, float, float, float]] = []
         current: tuple[str, int, float, float, float] | None = max(spans, key=lambda s: s[4])
         while current is not None and len(chain) < 40:
