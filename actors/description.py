@@ -29,6 +29,7 @@ def describe(schema: Schema, **settings: Any) -> dict[str, Any]:
         "dof": robot.n,
         "joints": list(robot.joint_names),
         "urdf_text": robot.urdf_text,
+        "urdf_path": str(robot.urdf),  # for viewers on the same host (mesh files)
         "locked": list(robot.locked),
         "armature": robot.armature.tolist(),
         "gravity": schema.gravity.tolist(),

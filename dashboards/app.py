@@ -73,7 +73,8 @@ def serve_dashboard(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     viewer: subprocess.Popen[bytes] | None = None
     with zenoh.open(conf) as session:
-        schema = schema_from_description(_query_json(session, keys.description, args.timeout))
+        info = _query_json(session, keys.description, args.timeout)
+        schema = schema_from_description(info)
         placement = Placement.from_json(
             json.dumps(_query_json(session, keys.placement, args.timeout))
         )
@@ -89,7 +90,8 @@ def serve_dashboard(args: argparse.Namespace) -> int:
             rec.spawn(default_blueprint=blueprint())
         if sinks:
             rec.set_sinks(*sinks, default_blueprint=blueprint())
-        recorder = Recorder(schema, rec)
+        urdf = None if args.no_robot or not info.get("urdf_path") else Path(info["urdf_path"])
+        recorder = Recorder(schema, rec, urdf=urdf)
         recorder.log_schema({w: [str(i) for i in placement.hosted(w)] for w in placement.workers})
         inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         put = inbox.put

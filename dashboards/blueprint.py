@@ -38,7 +38,11 @@ def workers_view() -> rrb.Container:
 
 def robot_view() -> rrb.Container:
     return rrb.Vertical(
-        rrb.Spatial3DView(origin="robot", name="Robot (A_0k of the run)"),
+        rrb.Spatial3DView(
+            origin="/",
+            contents=["+ /robot/**", "+ /tf_static/**"],
+            name="Robot (the run's q and A_0k)",
+        ),
         rrb.TimeSeriesView(origin="tau", name="Q_D per joint: zendyn and Pinocchio"),
     )
 

@@ -10,17 +10,38 @@ point. Timeline `tick`: a batch's first tick.
 
 from __future__ import annotations
 
+import os
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rerun as rr
+import rerun.urdf
 from zendyn.schema import Schema, pinocchio_dynamics
 
 from .graph import schema_graph
 
 __all__ = ["Recorder"]
+
+
+def _urdf_tree(path: Path | None) -> rr.urdf.UrdfTree | None:
+    """The URDF's geometry, where the file (and its meshes) is on this host."""
+    if path is None or not path.is_file():
+        return None
+    share = next(
+        (p for p in path.parents if p.name == "share" and (p / "example-robot-data").is_dir()), None
+    )
+    if (
+        share is not None and "ROS_PACKAGE_PATH" not in os.environ
+    ):  # package://example-robot-data/...
+        os.environ["ROS_PACKAGE_PATH"] = str(share)
+    try:
+        return rr.urdf.UrdfTree.from_file_path(path, entity_path_prefix="robot")
+    except Exception:
+        return None
+
 
 TIMELINE = "tick"
 
@@ -28,8 +49,12 @@ TIMELINE = "tick"
 class Recorder:
     """Buffers a run's data and writes it to a Rerun recording on `flush()`."""
 
-    def __init__(self, schema: Schema, rec: rr.RecordingStream, window: int = 50) -> None:
+    def __init__(
+        self, schema: Schema, rec: rr.RecordingStream, window: int = 50, urdf: Path | None = None
+    ) -> None:
         self.schema, self.rec, self.window = schema, rec, window
+        self.urdf = _urdf_tree(urdf)
+        self.joint_values: list[tuple[int, np.ndarray]] = []  # (first tick, q (ticks, n))
         self.layouts: dict[str, dict[str, Any]] = {}
         self.pending: dict[int, dict[str, list[np.ndarray]]] = defaultdict(
             lambda: defaultdict(list)
@@ -52,6 +77,8 @@ class Recorder:
         """The graph, and which worker hosts which actors (static)."""
         nodes, edges = schema_graph(self.schema)
         self.rec.log("schema/graph", nodes, edges, static=True)
+        if self.urdf is not None:
+            self.urdf.log_urdf_to_recording(self.rec)
         lines = ["| worker | actors | kinds |", "|---|---|---|"]
         for worker, ids in sorted(hosting.items()):
             kinds = sorted({i.split("/")[0] for i in ids})
@@ -174,6 +201,7 @@ class Recorder:
         self.series["latency/tick"].append((first, elapsed * 1e3))
         ref = pinocchio_dynamics(self.schema, got["q"], got["dq"], got["ddq"], got["fext"]).tau
         ticks = (first + np.arange(len(tau))).tolist()
+        self.joint_values.append((first, got["q"]))
         for j in range(self.schema.n):
             self.series[f"tau/pinocchio/{j + 1}"] += list(
                 zip(ticks, ref[:, j].tolist(), strict=True)
@@ -220,6 +248,7 @@ class Recorder:
                 )
                 points.clear()
         self._log_robot()
+        self._log_joints()
         if self.critical:
             self.rec.set_time(TIMELINE, sequence=self.latest_tick)
             self.rec.log(
@@ -229,6 +258,23 @@ class Recorder:
                 "actors/slowest", rr.TextDocument(self._slowest(), media_type="text/markdown")
             )
             self.critical = ""
+
+    def _log_joints(self) -> None:
+        """Drive the URDF's geometry with the run's q: one transform column per joint."""
+        if self.urdf is None or not self.joint_values:
+            self.joint_values.clear()
+            return
+        ticks = np.concatenate([first + np.arange(len(q)) for first, q in self.joint_values])
+        q = np.concatenate([q for _, q in self.joint_values])
+        self.joint_values.clear()
+        for at, name in enumerate(self.schema.robot.joint_names):
+            joint = self.urdf.get_joint_by_name(name)
+            if joint is not None:
+                self.rec.send_columns(
+                    f"robot/joints/{name}",
+                    indexes=[rr.TimeColumn(TIMELINE, sequence=ticks)],
+                    columns=joint.compute_transform_columns(q[:, at].tolist()),
+                )
 
     def _slowest(self) -> str:
         lines = ["| worker | actors | mean ms per firing |", "|---|---|---|"]
