@@ -40,7 +40,7 @@ def robot_view() -> rrb.Container:
     return rrb.Vertical(
         rrb.Spatial3DView(
             origin="/",
-            contents=["+ /robot/**", "+ /tf_static/**"],
+            contents=["+ /robot/**", "+ /frames/**", "+ /tf_static/**"],
             name="Robot (the run's q and A_0k)",
         ),
         rrb.TimeSeriesView(origin="tau", name="Q_D per joint: zendyn and Pinocchio"),

@@ -222,13 +222,13 @@ class Recorder:
             strips = [
                 [origins[p], origins[k]] for k, p in enumerate(self.schema.robot.parents, start=1)
             ]
-            self.rec.log("robot/skeleton", rr.LineStrips3D(strips, radii=0.01))
+            self.rec.log("frames/skeleton", rr.LineStrips3D(strips, radii=0.01))
             for k, A in links.items():
                 self.rec.log(
-                    f"robot/link{k}", rr.Transform3D(translation=A[:3, 3], mat3x3=A[:3, :3])
+                    f"frames/link{k}", rr.Transform3D(translation=A[:3, 3], mat3x3=A[:3, :3])
                 )
                 self.rec.log(
-                    f"robot/link{k}/axes",
+                    f"frames/link{k}/axes",
                     rr.Arrows3D(
                         vectors=np.eye(3) * 0.08, colors=[[255, 0, 0], [0, 255, 0], [0, 0, 255]]
                     ),

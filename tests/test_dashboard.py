@@ -65,7 +65,7 @@ def test_recording_of_a_run(tmp_path: Path) -> None:
         assert len(ours) == len(theirs) == ticks
         assert np.max(np.abs(ours - theirs)) < 1e-9
     assert any(k.startswith("/actors/compute/") for k in data) and "/actors/critical_path" in data
-    assert all(f"/robot/link{k}" in data for k in range(1, 7))  # frames from the run's A_0k
+    assert all(f"/frames/link{k}" in data for k in range(1, 7))  # frames from the run's A_0k
     for name in schema.robot.joint_names:  # the URDF's geometry, driven by the run's q
         assert len(data[f"/robot/joints/{name}"]["tick"]) == ticks
     assert "/hosting" in data and os.path.getsize(rrd) > 10_000
