@@ -24,7 +24,9 @@ from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
 from .transport import add_transport_options, zenoh_config
 from .worker import Worker
 
-__all__ = ["register"]
+__all__ = ["WORKER_SWITCH_INTERVAL_S", "register"]
+
+WORKER_SWITCH_INTERVAL_S = 0.0005
 
 
 def _trajectory(args: argparse.Namespace, robot: Any) -> Trajectory:
@@ -192,6 +194,10 @@ def _worker(args: argparse.Namespace) -> int:
         hint = "check --connect/--listen, credentials or certificates"
         msg = f"cannot open a Zenoh session ({exc}); {hint}"
         raise RunError(msg) from None
+    # A link that arrives while the main thread computes waits for the GIL in Zenoh's
+    # callback thread; Python hands the GIL over every 5 ms by default. 0.5 ms cut the
+    # single-tick latency by 6-14% in paired runs (UR5, batch 1, window 1, 3 workers).
+    sys.setswitchinterval(WORKER_SWITCH_INTERVAL_S)
     worker = Worker(session, args.run, args.id, startup_timeout=args.startup_timeout)
     for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C: leave cleanly, like the stop key
         signal.signal(sig, lambda *_: worker.stopping.set())
