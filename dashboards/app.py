@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import queue
 import shutil
 import signal
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import rerun as rr
+import rerun_cli
 import zenoh
 from zendyn.actors.description import schema_from_description
 from zendyn.actors.keys import RunKeys
@@ -52,15 +54,34 @@ def _tagged(put: Any, kind: str) -> Any:
     return lambda sample: put(("input", kind, sample, time.time()))
 
 
-def _web_viewer(bind: str, port: int) -> tuple[subprocess.Popen[bytes], str]:
-    """The `rerun` CLI serving its web viewer on bind:port and a gRPC proxy on loopback."""
-    exe = shutil.which("rerun")
+def _rerun_binary() -> str:
+    """The Rerun CLI binary bundled with rerun-sdk. (The `rerun` on PATH is a Python wrapper
+    that starts it as a child: ending the wrapper would leave the binary running.)"""
+    bundled = Path(rerun_cli.__file__).parent / "rerun"
+    exe = str(bundled) if bundled.is_file() else shutil.which("rerun")
     if exe is None:
-        msg = "the rerun CLI (installed with rerun-sdk) is not on PATH"
+        msg = "the rerun CLI (installed with rerun-sdk) is not found"
         raise RunError(msg)
+    return exe
+
+
+def _web_viewer(bind: str, port: int) -> tuple[subprocess.Popen[bytes], str]:
+    """The Rerun CLI serving its web viewer on bind:port and a gRPC proxy on loopback, in a
+    process group of its own (ended as a whole)."""
     grpc = free_port()
-    cmd = [exe, "--serve-web", "--bind", bind, "--port", str(grpc), "--web-viewer-port", str(port)]
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    cmd = [
+        _rerun_binary(),
+        "--serve-web",
+        "--bind",
+        bind,
+        "--port",
+        str(grpc),
+        "--web-viewer-port",
+        str(port),
+    ]
+    proc = subprocess.Popen(
+        cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, start_new_session=True
+    )
     time.sleep(1.0)
     return proc, f"rerun+http://127.0.0.1:{grpc}/proxy"
 
@@ -172,8 +193,13 @@ def serve_dashboard(args: argparse.Namespace) -> int:
         if args.web and not stop.is_set() and args.linger:
             print("run over; serving the recording until Ctrl-C", flush=True)
             stop.wait()
-        viewer.terminate()
-        viewer.wait(timeout=10)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(viewer.pid, signal.SIGTERM)  # the group we started, nothing else
+        try:
+            viewer.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(viewer.pid, signal.SIGKILL)
+            viewer.wait()
     print(f"dashboard done: {recorder.completed_batches} batches", flush=True)
     return 0
 

@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -122,7 +123,15 @@ def test_web_viewer_renders_and_binds_loopback_only(
             f"the viewer did not draw ({colours}, {brightness:.0f})"
         )
     finally:
+        started = children(run.pid) | (children(dash.pid) if dash is not None else set())
         for proc in (dash, run):
             if proc is not None:
                 proc.send_signal(signal.SIGINT)
                 proc.wait(timeout=30)
+    time.sleep(1.0)
+    left = [
+        pid
+        for pid in started
+        if Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text()
+    ]
+    assert not left, f"processes left running: {left}"
