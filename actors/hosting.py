@@ -45,10 +45,6 @@ class Field:
     slot: int
     shape: tuple[int, ...]
 
-    @property
-    def size(self) -> int:
-        return int(np.prod(self.shape, dtype=np.int64))
-
 
 def owner(placement: Placement, node_id: NodeId) -> str | None:
     """The worker hosting a node, `src` for sources, None for constants."""

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from zendyn.schema import Evaluator, pinocchio_dynamics
 
+from .levels import widen
 from .placement import actors
 from .run import Run
 from .trajectory import Trajectory
@@ -34,8 +35,7 @@ def _levels(run: Run) -> list[dict[str, Any]]:
         for first, _count, depths in stats["levels"]:
             per = merged.setdefault(first, {})
             for depth, (avail, end) in depths.items():
-                a, e = per.get(int(depth), [0.0, 0.0])
-                per[int(depth)] = [max(a, avail), max(e, end)]
+                widen(per, int(depth), avail, end)
     placed = Counter(n.depth for n in actors(run.schema))
     out = []
     for depth in sorted(placed):

@@ -17,6 +17,8 @@ sent links, first arrival time); `released`, the recent released batch ids.
 
 from __future__ import annotations
 
+import functools
+import operator
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -105,15 +107,11 @@ def wire(
         needs.append(mask)
         for node_id in group.ids:
             producer[node_id] = at
-    link_needs = {dst: _union(needs[producer[i]] for i in ids) for dst, ids in links.items()}
+    link_needs = {
+        dst: functools.reduce(operator.or_, (needs[producer[i]] for i in ids), 0)
+        for dst, ids in links.items()
+    }
     return Wiring(channels, tuple(needs), link_needs)
-
-
-def _union(masks: object) -> int:
-    out = 0
-    for m in masks:  # type: ignore[attr-defined]
-        out |= m
-    return out
 
 
 @dataclass

@@ -69,7 +69,7 @@ class Trajectory:
         """Uniform(-1, 1) rows for ticks [start, stop), the same whatever the slicing."""
         block = 4096
         rows = []
-        for b in range(start // block, (stop - 1) // block + 1 if stop > start else start // block):
+        for b in range(start // block, -(-stop // block)):  # the blocks that [start, stop) touches
             rng = np.random.default_rng((self.seed, b))
             rows.append(rng.uniform(-1, 1, (block, 3 * self.n)))
         if not rows:

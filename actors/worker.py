@@ -28,6 +28,7 @@ from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 from .description import schema_from_description
 from .hosting import Hosting, host, link_nodes, pack, unpack
 from .keys import RunKeys
+from .levels import widen
 from .placement import Placement
 from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
 from .wire import decode, encode
@@ -303,7 +304,7 @@ class Worker:
                 self._flush_spans()
             if time.monotonic() - last_expiry > 0.5 and self.state is not None:
                 last_expiry = time.monotonic()
-                self._execute(self.state.expire(time.time()), None)
+                self._execute(self.state.expire(time.time()))
         if self.spans:
             self._flush_spans()
 
@@ -360,7 +361,7 @@ class Worker:
             self.counters.events.append([frame.first, "arrive", channel, now])
         unpack(batch.values, fields, frame.values)
         self._spent("receive", t0)
-        self._execute(todo, frame.first)
+        self._execute(todo)
 
     def _spent(self, phase: str, since: float) -> None:
         busy = self.counters.busy
@@ -375,7 +376,7 @@ class Worker:
             self.batches[first] = _Batch(count, values)
         return self.batches[first]
 
-    def _execute(self, todo: list[Instruction], _: int | None) -> None:
+    def _execute(self, todo: list[Instruction]) -> None:
         assert self.hosting is not None
         for ins in todo:
             if isinstance(ins, Fire):
@@ -435,8 +436,7 @@ class Worker:
                 times = (b.avails[g], b.starts[g], b.ends[g], published)
                 self.spans.append([first, b.count, g, *(t + offset for t in times)])
             for d in group_depths:
-                avail, end = depths.get(d, [0.0, 0.0])
-                depths[d] = [max(avail, b.avails[g] + offset), max(end, published + offset)]
+                widen(depths, d, b.avails[g] + offset, published + offset)
         self.counters.levels.append([first, b.count, depths])
         self._drop(first)
 

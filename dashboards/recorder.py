@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 import rerun.urdf
+from zendyn.actors.levels import widen
 from zendyn.schema import Schema, pinocchio_dynamics
 
 from .graph import schema_graph
@@ -120,8 +121,7 @@ class Recorder:
                 compute[lay["kinds"][g]] += (end - start) * 1e3
                 self.group_time[(worker, g)].append(end - start)
                 for d in lay["depths"][g]:
-                    a, e = depths.get(d, [0.0, 0.0])
-                    depths[d] = [max(a, avail), max(e, published)]
+                    widen(depths, d, avail, published)
         for d, (avail, end) in depths.items():
             ms = (end - avail) * 1e3
             self.levels[d].append(ms)
