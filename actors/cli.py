@@ -9,7 +9,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from zendyn.actors import bench
+from zendyn.actors import bench, router
 from zendyn.actors import commands as runtime_commands
 from zendyn.dashboards import app as dashboard_app
 from zendyn.schema import ZendynError, commands
@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands.register(sub)
     runtime_commands.register(sub)
     bench.register(sub)
+    router.register(sub)
     dashboard_app.register(sub)
     return parser
 

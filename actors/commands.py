@@ -14,14 +14,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zenoh
 from zendyn.schema import InputError, RunError
 from zendyn.schema.commands import add_robot_options, schema_from_args
 
 from .report import accuracy, summarize
 from .run import Run, RunOptions
 from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
-from .transport import add_transport_options, zenoh_config
+from .transport import add_transport_options, open_session, zenoh_config
 from .worker import Worker
 
 __all__ = ["WORKER_SWITCH_INTERVAL_S", "register"]
@@ -133,6 +132,7 @@ def _options(args: argparse.Namespace) -> RunOptions:
     return RunOptions(
         workers=args.workers, batch=args.batch, window=args.window, placement=args.placement,
         run_id=args.run, connect=tuple(args.connect), listen=tuple(args.listen), config=args.config,
+        worker_config=args.worker_config,
         cfg=tuple(args.cfg), mode=args.mode, expect_workers=args.expect_workers,
         startup_timeout=args.startup_timeout,
     )  # fmt: skip
@@ -187,18 +187,16 @@ def _run(args: argparse.Namespace) -> int:
 
 def _worker(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
-    conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
-    try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as exc:
-        hint = "check --connect/--listen, credentials or certificates"
-        msg = f"cannot open a Zenoh session ({exc}); {hint}"
-        raise RunError(msg) from None
+    session = open_session(
+        zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
+    )
     # A link that arrives while the main thread computes waits for the GIL in Zenoh's
     # callback thread; Python hands the GIL over every 5 ms by default. 0.5 ms cut the
     # single-tick latency by 6-14% in paired runs (UR5, batch 1, window 1, 3 workers).
     sys.setswitchinterval(WORKER_SWITCH_INTERVAL_S)
-    worker = Worker(session, args.run, args.id, startup_timeout=args.startup_timeout)
+    worker = Worker(
+        session, args.run, args.id, startup_timeout=args.startup_timeout, host=args.host
+    )
     for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C: leave cleanly, like the stop key
         signal.signal(sig, lambda *_: worker.stopping.set())
     try:
@@ -253,12 +251,20 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--bind", default="127.0.0.1", help="with --dashboard: the web viewer's address")
     p.add_argument("--port", type=int, default=9090, help="with --dashboard: the web viewer's port")
+    p.add_argument(
+        "--worker-config", type=Path, metavar="FILE",
+        help="the local workers' Zenoh config (default: --config), e.g. their credentials",
+    )  # fmt: skip
     add_transport_options(p)
     p.set_defaults(func=_run)
 
     p = commands.add_parser("worker", help="a worker process that hosts actors of a run")
     p.add_argument("--run", required=True, help="the run id to serve")
     p.add_argument("--id", help="worker id (default <host>-<pid>)")
-    p.add_argument("--startup-timeout", type=float, default=60.0)
+    p.add_argument("--host", help="the host's name for placement by host (default: hostname)")
+    p.add_argument(
+        "--startup-timeout", type=float, default=60.0,
+        help="seconds to wait for the run's description (workers started before the run)",
+    )  # fmt: skip
     add_transport_options(p)
     p.set_defaults(func=_worker)

@@ -4,6 +4,7 @@
     zendyn/<run>/@run                 queryable: the run's description (JSON)
     zendyn/<run>/@placement           put and queryable: which worker hosts which nodes
     zendyn/<run>/@workers/<worker>    liveliness token of a live worker
+    zendyn/<run>/@hosts/<host>/<worker>  liveliness token: the host a worker runs on
     zendyn/<run>/@driver              liveliness token of the run's driver (workers leave
                                       when it goes)
     zendyn/<run>/@ready/<worker>      a worker's put once it has built its actors
@@ -23,18 +24,33 @@ from __future__ import annotations
 
 from zendyn.schema import NodeId
 
-__all__ = ["RunKeys"]
+__all__ = ["RunKeys", "key_chunk"]
+
+
+def key_chunk(text: str) -> str:
+    """`text` made fit for one chunk of a key expression (host names, worker ids)."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in text) or "_"
 
 
 class RunKeys:
     """Key expressions of one run id."""
 
     def __init__(self, run: str) -> None:
-        if not run or any(ch in run for ch in "/*$?#@ "):
+        """Keys of run `run`; `"*"` stands for every run (patterns for access control)."""
+        if not run or (run != "*" and any(ch in run for ch in "/*$?#@ ")):
             msg = f"run id {run!r} must be non-empty and contain none of / * $ ? # @ space"
             raise ValueError(msg)
         self.run = run
         self.root = f"zendyn/{run}"
+
+    def control(self) -> list[str]:
+        """Patterns of every control key. Zenoh's `*` and `**` never match a chunk that starts
+        with `@` (a verbatim chunk), so `zendyn/<run>/**` covers only the node keys."""
+        return [
+            self.description, self.placement, self.worker(), self.host(), self.driver,
+            self.ready(), self.link("*", "*"), self.stats(), self.telemetry(),
+            self.telemetry("*", "*"), self.stop, self.clock,
+        ]  # fmt: skip
 
     def node(self, node_id: NodeId) -> str:
         return node_id.key(self.run)
@@ -49,6 +65,9 @@ class RunKeys:
 
     def worker(self, worker: str = "*") -> str:
         return f"{self.root}/@workers/{worker}"
+
+    def host(self, host: str = "*", worker: str = "*") -> str:
+        return f"{self.root}/@hosts/{host}/{worker}"
 
     def ready(self, worker: str = "*") -> str:
         return f"{self.root}/@ready/{worker}"

@@ -9,15 +9,19 @@ run itself; every other node is an actor placed on a worker. Policies:
   pipeline whose links carry mostly scalars (m, c) and few matrices: for UR5 on three
   workers, 921 values per tick, against 1381 for a depth-major order.
 - `level`: one paper level per worker group (II, III and IV round-robin on the workers).
-- a JSON placement file: `{"rules": [{"match": "c", "worker": 1}, ...]}`, first match wins;
-  `match` is a kind (`c`), a node (`A/3`), a glob (`ddA/6/*`) or a paper level (`level:III`);
-  `worker` an index into the sorted worker ids. Unmatched nodes are placed `balanced`.
+- a placement file (JSON, or TOML by its suffix): `{"rules": [{"match": "c", "worker": 1},
+  ...]}` or a plain table `{"c": 1, ...}`, first match wins; `match` is a kind (`c`), a node
+  (`A/3`), a glob (`ddA/6/*`) or a paper level (`level:III`); `worker` an index into the
+  sorted worker ids. Unmatched nodes are placed `balanced`.
+- `host:FILE`: the same rules with host names (`{"level:III": "lab2"}`, or `"host": NAME` in
+  a rule); what a rule matches is balanced over that host's workers, the rest over all.
 """
 
 from __future__ import annotations
 
 import fnmatch
 import json
+import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,31 +91,60 @@ def _matches(node: Node, pattern: str) -> bool:
     return pattern == node.id.kind or fnmatch.fnmatchcase(str(node.id), pattern)
 
 
-def _from_rules(
-    nodes: Sequence[Node], workers: Sequence[str], rules: list[dict[str, Any]], source: str
-) -> dict[NodeId, str]:
-    out: dict[NodeId, str] = {}
-    for rule in rules:
-        if not isinstance(rule, dict) or set(rule) != {"match", "worker"}:
-            msg = f"{source}: each rule must be {{'match': PATTERN, 'worker': INDEX}}, got {rule}"
+def _load_rules(path: Path, target: str) -> list[tuple[str, Any]]:
+    """(pattern, target) pairs from a JSON or TOML file: `{"rules": [{"match": P, target:
+    T}, ...]}` or a plain table `{P: T, ...}`; first match wins, in file order."""
+    try:
+        text = path.read_text()
+        data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (OSError, ValueError) as exc:
+        msg = f"placement file {path}: {exc}"
+        raise ZendynError(msg) from None
+    if isinstance(data, dict) and "rules" in data:
+        rules = data["rules"]
+        if not isinstance(rules, list) or not all(
+            isinstance(r, dict) and set(r) == {"match", target} for r in rules
+        ):
+            msg = f"placement file {path}: each rule must be {{'match': PATTERN, '{target}': ...}}"
             raise ZendynError(msg)
-        if not isinstance(rule["worker"], int) or not 0 <= rule["worker"] < len(workers):
-            msg = f"{source}: worker {rule['worker']!r} is not an index below {len(workers)}"
+        return [(str(r["match"]), r[target]) for r in rules]
+    if isinstance(data, dict) and data:
+        return [(str(k), v) for k, v in data.items()]
+    msg = f"placement file {path}: expected 'rules' or a table of PATTERN = {target.upper()}"
+    raise ZendynError(msg)
+
+
+def _by_rules(
+    nodes: Sequence[Node], groups: Mapping[Any, Sequence[str]], rules: list[tuple[str, Any]],
+    everyone: Sequence[str], source: str,
+) -> dict[NodeId, str]:  # fmt: skip
+    """Nodes a rule matches go to its group of workers (balanced within the group); the rest
+    are balanced over `everyone`."""
+    for _, target in rules:
+        if target not in groups:
+            known = ", ".join(map(str, groups)) or "none"
+            msg = f"{source}: {target!r} names no live worker (live: {known})"
             raise ZendynError(msg)
+    chosen: dict[Any, list[Node]] = {}
     rest: list[Node] = []
     for node in nodes:
-        hit = [r["worker"] for r in rules if _matches(node, str(r["match"]))]
-        if hit:
-            out[node.id] = workers[hit[0]]
-        else:
-            rest.append(node)
-    return out | (_balanced(rest, workers) if rest else {})
+        hit = [target for pattern, target in rules if _matches(node, pattern)]
+        (chosen.setdefault(hit[0], []) if hit else rest).append(node)
+    out: dict[NodeId, str] = {}
+    for target, group in chosen.items():
+        out |= _balanced(group, groups[target])
+    return out | (_balanced(rest, everyone) if rest else {})
 
 
 def place(
-    schema: Schema, workers: Sequence[str], policy: str = "balanced", version: int = 1
+    schema: Schema,
+    workers: Sequence[str],
+    policy: str = "balanced",
+    version: int = 1,
+    hosts: Mapping[str, str] | None = None,
 ) -> Placement:
-    """Assign every actor of `schema` to one of `workers` (sorted) by `policy`."""
+    """Assign every actor of `schema` to one of `workers` (sorted) by `policy`; `hosts`
+    (worker -> host name) serves the `host:FILE` policy."""
     if not workers:
         msg = "no live worker to place the actors on"
         raise ZendynError(msg)
@@ -121,13 +154,17 @@ def place(
         assign = _balanced(nodes, ws)
     elif policy == "level":
         assign = _by_level(nodes, ws)
+    elif policy.startswith("host:"):
+        path = Path(policy.removeprefix("host:"))
+        on: dict[Any, list[str]] = {}
+        for w in ws:
+            on.setdefault((hosts or {}).get(w, "?"), []).append(w)
+        assign = _by_rules(nodes, on, _load_rules(path, "host"), ws, f"placement {policy}")
     else:
         path = Path(policy.removeprefix("file:"))
-        try:
-            rules = json.loads(path.read_text())["rules"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            want = "balanced, level or a JSON file with 'rules'"
-            msg = f"placement {policy!r}: expected {want} ({exc})"
-            raise ZendynError(msg) from None
-        assign = _from_rules(nodes, ws, rules, str(path))
+        if not path.is_file():
+            msg = f"placement {policy!r}: expected balanced, level, host:FILE or a placement file"
+            raise ZendynError(msg)
+        groups = {i: [w] for i, w in enumerate(ws)}
+        assign = _by_rules(nodes, groups, _load_rules(path, "worker"), ws, f"placement {policy}")
     return Placement(version, tuple(ws), assign)

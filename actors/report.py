@@ -97,7 +97,17 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         "workers": [
             {
                 k: s[k]
-                for k in ("id", "pid", "actors", "frames", "sent", "published", "busy_s", "cpu_s")
+                for k in (
+                    "id",
+                    "host",
+                    "pid",
+                    "actors",
+                    "frames",
+                    "sent",
+                    "published",
+                    "busy_s",
+                    "cpu_s",
+                )
             }
             for s in stats
         ],

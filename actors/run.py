@@ -39,7 +39,7 @@ from .keys import RunKeys
 from .placement import Placement, place
 from .state import Duplicate, Release, Wiring, WorkerState
 from .trajectory import Trajectory
-from .transport import loopback_endpoint, zenoh_config
+from .transport import concrete_listen, config_value, loopback_endpoint, open_session, zenoh_config
 from .wire import decode, encode
 
 __all__ = ["Run", "RunOptions"]
@@ -64,6 +64,7 @@ class RunOptions:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config: Path | None = None
+    worker_config: Path | None = None  # local workers' Zenoh config (default: `config`)
     cfg: tuple[str, ...] = ()
     mode: str | None = None
     expect_workers: int | None = None
@@ -97,6 +98,7 @@ class Run:
         self.keys = RunKeys(self.id)
         self.inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self.live: dict[str, float] = {}
+        self.hosts: dict[str, str] = {}  # worker -> the host it announced
         self.ready: dict[str, dict[str, Any]] = {}
         self.processes: list[subprocess.Popen[bytes]] = []
         self.placement: Placement | None = None
@@ -129,10 +131,11 @@ class Run:
     def start(self) -> None:
         """Open the session, serve the run, start and place the workers."""
         opt = self.options
-        listen = list(opt.listen) or ([] if opt.mode == "client" else [loopback_endpoint()])
-        conf = zenoh_config(opt.config, opt.mode, opt.connect, listen, opt.cfg)
-        self.endpoint = listen[0] if listen else (opt.connect[0] if opt.connect else "")
-        self.session = zenoh.open(conf)
+        conf = zenoh_config(opt.config, opt.mode, opt.connect, opt.listen, opt.cfg)
+        self.client = config_value(conf, "mode") == "client"
+        connect = config_value(conf, "connect/endpoints") or []
+        self.endpoint = connect[0] if self.client else concrete_listen(conf)[0]
+        self.session = open_session(conf)
         s, put = self.session, self.inbox.put
         info = describe(
             self.schema, run=self.id, batch=opt.batch, window=opt.window,
@@ -146,6 +149,9 @@ class Run:
             s.declare_queryable(self.keys.description, lambda q: self._reply(q, description)),
             s.declare_queryable(self.keys.placement, self._reply_placement),
             s.liveliness().declare_subscriber(
+                self.keys.host(), lambda smp: put(("host", smp)), history=True
+            ),
+            s.liveliness().declare_subscriber(
                 self.keys.worker(), lambda smp: put(("live", smp)), history=True
             ),
             s.declare_subscriber(self.keys.ready(), lambda smp: put(("ready", smp))),
@@ -157,7 +163,10 @@ class Run:
         self._serve_constants()
         self._spawn(opt.workers)
         expect = opt.expect_workers if opt.expect_workers is not None else max(1, opt.workers)
-        self._wait(lambda: len(self.live) >= expect, f"{expect} workers to announce themselves")
+        self._wait(
+            lambda: len(self.live) >= expect and self.hosts.keys() >= self.live.keys(),
+            f"{expect} workers to announce themselves",
+        )
         self._place(sorted(self.live), version=1)
         self.sources = {
             k: s.declare_publisher(self.keys.node(NodeId(k)), congestion_control=BLOCK)
@@ -202,15 +211,18 @@ class Run:
         return reply
 
     def _spawn(self, count: int) -> None:
-        """Start `count` local workers connected to this run's endpoint."""
+        """Start `count` local workers connected to this run's endpoint: its listening
+        endpoint, or for a client of a router, that router (then they are its clients too)."""
         stderr = None if self.options.worker_log is None else open(self.options.worker_log, "ab")  # noqa: SIM115
         for i in range(count):
             cmd = [
                 sys.executable, "-m", "zendyn.actors.cli", "worker", "--run", self.id,
-                "--id", f"w{i}", "--connect", self.endpoint, "--listen", loopback_endpoint(),
+                "--id", f"w{i}", "--connect", self.endpoint,
             ]  # fmt: skip
-            if self.options.config is not None:
-                cmd += ["--config", str(self.options.config)]
+            cmd += [] if self.client else ["--listen", loopback_endpoint()]
+            config = self.options.worker_config or self.options.config
+            if config is not None:
+                cmd += ["--config", str(config)]
             self.processes.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=stderr))
 
     def _pump(self, timeout: float) -> bool:
@@ -226,6 +238,12 @@ class Run:
                 self.live[worker] = time.time()
             else:
                 self.live.pop(worker, None)
+        elif what == "host":
+            host, worker = str(item[1].key_expr).rsplit("/", 2)[1:]
+            if item[1].kind == zenoh.SampleKind.PUT:
+                self.hosts[worker] = host
+            else:
+                self.hosts.pop(worker, None)
         elif what == "ready":
             worker = str(item[1].key_expr).rsplit("/", 1)[1]
             self.ready[worker] = json.loads(item[1].payload.to_bytes())
@@ -251,7 +269,8 @@ class Run:
 
     def _place(self, workers: list[str], version: int) -> None:
         assert self.session is not None
-        self.placement = place(self.schema, workers, self.options.placement, version)
+        hosts = {w: self.hosts[w] for w in workers}
+        self.placement = place(self.schema, workers, self.options.placement, version, hosts)
         self.session.put(self.keys.placement, self.placement.to_json(), congestion_control=BLOCK)
         placed = [w for w in self.placement.workers]
 

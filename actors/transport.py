@@ -11,17 +11,27 @@ import json
 import socket
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import zenoh
 from zendyn.schema import ZendynError
 
-__all__ = ["add_transport_options", "free_port", "loopback_endpoint", "zenoh_config"]
+__all__ = [
+    "add_transport_options",
+    "concrete_listen",
+    "config_value",
+    "free_port",
+    "loopback_endpoint",
+    "open_session",
+    "zenoh_config",
+]
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on now (the OS picks it)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
+def free_port(address: str = "127.0.0.1") -> int:
+    """A TCP port on `address` that nothing listens on now (the OS picks it)."""
+    family = socket.AF_INET6 if ":" in address else socket.AF_INET
+    with socket.socket(family) as s:
+        s.bind((address.strip("[]"), 0))
         return int(s.getsockname()[1])
 
 
@@ -64,6 +74,10 @@ def zenoh_config(
         # (an ephemeral port, which gossip tells the other peers) unless told otherwise.
         default = [] if mode == "client" else ["tcp/127.0.0.1:0"]
         conf.insert_json5("listen/endpoints", json.dumps(list(listen) or default))
+        # A peer retries a failed connect forever by default, so a refused peer (wrong
+        # certificate or password) would wait silently. Fail after 10 s instead.
+        conf.insert_json5("connect/timeout_ms", "10000")
+        conf.insert_json5("connect/exit_on_failure", "true")
     if mode and config is not None:
         conf.insert_json5("mode", json.dumps(mode))
     if connect:
@@ -81,3 +95,49 @@ def zenoh_config(
             msg = f"--cfg {entry!r}: {exc}"
             raise ZendynError(msg) from None
     return conf
+
+
+def config_value(conf: zenoh.Config, key: str) -> Any:
+    """A config entry; for a mode-dependent one (`{"peer": ..., ...}`), the mode's value."""
+    value = json.loads(conf.get_json(key))
+    if isinstance(value, dict) and {"router", "peer", "client"} & value.keys():
+        return value.get(json.loads(conf.get_json("mode")) or "peer")
+    return value
+
+
+def concrete_listen(conf: zenoh.Config) -> list[str]:
+    """Make the config listen on ports known in advance (an endpoint others can be told):
+    `tcp/ADDR:0` gets a free port of ADDR; no endpoint at all becomes loopback."""
+    listen = config_value(conf, "listen/endpoints") or []
+    out = []
+    for endpoint in listen or ["tcp/127.0.0.1:0"]:
+        proto, _, rest = endpoint.partition("/")
+        address, _, port = rest.rpartition(":")
+        if port == "0" and proto in ("tcp", "tls") and address not in ("[::]", "0.0.0.0"):
+            endpoint = f"{proto}/{address}:{free_port(address)}"
+        out.append(endpoint)
+    conf.insert_json5("listen/endpoints", json.dumps(out))
+    return out
+
+
+def open_session(conf: zenoh.Config) -> zenoh.Session:
+    """`zenoh.open`, with a refused or unanswered connect turned into one clear line.
+
+    Zenoh reports a TLS handshake or authentication refusal only as a connect timeout, so
+    the message names the likely causes: nothing listening, certificates or credentials.
+    """
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        text = str(exc).split(" at /", 1)[0]
+        if "Unable to connect" in text:
+            endpoints = json.loads(conf.get_json("connect/endpoints"))
+            msg = (
+                f"cannot connect to {', '.join(endpoints)}: the connection was refused or timed"
+                " out; check that a router or peer listens there, and the TLS certificates"
+                " (root CA, client certificate and key) and the user name and password in"
+                " the Zenoh config, which a secured router checks before it answers"
+            )
+        else:
+            msg = f"cannot open a Zenoh session: {text}"
+        raise ZendynError(msg) from None

@@ -27,22 +27,26 @@ from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
 from .description import schema_from_description
 from .hosting import Hosting, host, link_nodes, pack, unpack
-from .keys import RunKeys
+from .keys import RunKeys, key_chunk
 from .levels import widen
 from .placement import Placement
 from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
 from .wire import decode, encode
 
-__all__ = ["Worker", "default_worker_id"]
+__all__ = ["Worker", "default_host", "default_worker_id"]
 
 log = logging.getLogger("zendyn.worker")
 BLOCK = zenoh.CongestionControl.BLOCK
 
 
+def default_host() -> str:
+    """This machine's host name, fit for a key expression."""
+    return key_chunk(socket.gethostname())
+
+
 def default_worker_id() -> str:
     """`<host>-<pid>`, with the characters a key expression cannot hold replaced."""
-    host = "".join(c if c.isalnum() or c in "-_." else "_" for c in socket.gethostname())
-    return f"{host}-{os.getpid()}"
+    return f"{default_host()}-{os.getpid()}"
 
 
 @dataclass
@@ -81,10 +85,12 @@ class Worker:
         record_events: bool = False,
         expire_after: float = 30.0,
         startup_timeout: float = 60.0,
+        host: str | None = None,
     ) -> None:
         self.session = session
         self.keys = RunKeys(run)
-        self.id = worker_id or default_worker_id()
+        self.id = key_chunk(worker_id) if worker_id else default_worker_id()
+        self.host = key_chunk(host) if host else default_host()
         self.record_events = record_events
         self.expire_after = expire_after
         self.startup_timeout = startup_timeout
@@ -111,8 +117,11 @@ class Worker:
 
     # --- set-up -------------------------------------------------------------------------
     def start(self) -> None:
-        """Announce, fetch the run, and listen for placements and the stop signal."""
-        self._declared.append(self.session.liveliness().declare_token(self.keys.worker(self.id)))
+        """Announce (host first, so a driver that sees the worker knows its host), fetch the
+        run, and listen for placements and the stop signal."""
+        tokens = self.session.liveliness()
+        self._declared.append(tokens.declare_token(self.keys.host(self.host, self.id)))
+        self._declared.append(tokens.declare_token(self.keys.worker(self.id)))
         self.schema, info = self._fetch_description()
         self.batch = int(info.get("batch", 1))
         self.expire_after = float(info.get("expire_after_s", self.expire_after))
@@ -465,6 +474,7 @@ class Worker:
         c = self.counters
         out: dict[str, Any] = {
             "id": self.id,
+            "host": self.host,
             "pid": os.getpid(),
             "actors": 0 if self.hosting is None else len(self.hosting.plan.computed),
             "version": None if self.hosting is None else self.hosting.version,

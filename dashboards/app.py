@@ -28,7 +28,7 @@ import zenoh
 from zendyn.actors.description import schema_from_description
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.placement import Placement
-from zendyn.actors.transport import add_transport_options, free_port, zenoh_config
+from zendyn.actors.transport import add_transport_options, free_port, open_session, zenoh_config
 from zendyn.actors.wire import decode
 from zendyn.schema import MalformedPayloadError, NodeId, RunError
 
@@ -93,7 +93,7 @@ def serve_dashboard(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     viewer: subprocess.Popen[bytes] | None = None
-    with zenoh.open(conf) as session:
+    with open_session(conf) as session:
         info = _query_json(session, keys.description, args.timeout)
         schema = schema_from_description(info)
         placement = Placement.from_json(

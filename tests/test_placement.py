@@ -57,7 +57,33 @@ def test_refusals(tmp_path: Path) -> None:
         place(SCHEMA, [])
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"rules": [{"match": "c", "worker": 7}]}))
-    with pytest.raises(ZendynError, match="not an index below 2"):
+    with pytest.raises(ZendynError, match=r"7 names no live worker \(live: 0, 1\)"):
         place(SCHEMA, ["a", "b"], str(bad))
-    with pytest.raises(ZendynError, match="expected balanced, level or a JSON file"):
+    with pytest.raises(ZendynError, match="expected balanced, level, host:FILE or a placement file"):
         place(SCHEMA, ["a"], "fastest")
+
+
+def test_host_rules_pin_actors_to_hosts_and_balance_the_rest(tmp_path: Path) -> None:
+    """`host:FILE` (TOML table, first match wins): level III on host b's two workers,
+    balanced between them; the rest spread over all workers of every host."""
+    rules = tmp_path / "hosts.toml"
+    rules.write_text('"QD/*" = "a"\n"level:III" = "b"\n')
+    hosts = {"w0": "a", "w1": "b", "w2": "b", "w3": "c"}
+    p = place(SCHEMA, sorted(hosts), f"host:{rules}", hosts=hosts)
+    level3 = [i for i in p.assign if SCHEMA.node(i).paper_level == "III"]
+    assert level3 and {p.assign[i] for i in level3} == {"w1", "w2"}
+    assert {p.assign[i] for i in p.assign if i.kind == "QD"} == {"w0"}
+    rest = {p.assign[i] for i in p.assign if i.kind != "QD" and i not in level3}
+    assert rest == set(hosts)  # balanced over all four workers
+    counts = [sum(1 for i in level3 if p.assign[i] == w) for w in ("w1", "w2")]
+    assert min(counts) > 0.3 * len(level3)
+
+
+def test_host_rules_refuse_a_host_without_workers(tmp_path: Path) -> None:
+    rules = tmp_path / "hosts.json"
+    rules.write_text(json.dumps({"rules": [{"match": "c", "host": "lab9"}]}))
+    with pytest.raises(ZendynError, match=r"'lab9' names no live worker \(live: a, b\)"):
+        place(SCHEMA, ["w0", "w1"], f"host:{rules}", hosts={"w0": "a", "w1": "b"})
+    rules.write_text(json.dumps({"rules": [{"match": "c", "worker": 0}]}))
+    with pytest.raises(ZendynError, match="each rule must be"):
+        place(SCHEMA, ["w0"], f"host:{rules}", hosts={"w0": "a"})
