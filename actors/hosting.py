@@ -6,6 +6,12 @@ keys) and `w:<worker>` (one coalesced message per batch from each worker that fe
 It sends one coalesced message per batch to every worker that reads its values, and to
 the `sink` for Q_D. A link's layout is the sorted list of the nodes it carries, each
 flattened, so sender and receiver agree on it from the placement alone.
+
+One message per link and batch needs the workers to form no cycle (A waits for B's
+message, which waits for A's). Where a placement does make one (rules that pin levels or
+kinds), every link inside the cycle is sent in parts, one per emerged depth (`dst~d`), and
+the workers of the cycle run their kernels depth by depth: a part of depth d then waits
+only for values of depth < d, so no wait can go round. Pipelines keep one message.
 """
 
 from __future__ import annotations
@@ -26,9 +32,11 @@ __all__ = [
     "Field",
     "Hosting",
     "Segment",
+    "cycle_links",
     "host",
     "link_nodes",
     "pack",
+    "part",
     "segments",
     "unpack",
 ]
@@ -67,6 +75,31 @@ def link_nodes(schema: Schema, placement: Placement, src: str) -> dict[str, list
     return {dst: sorted(ids) for dst, ids in sorted(out.items())}
 
 
+def cycle_links(schema: Schema, placement: Placement) -> set[tuple[str, str]]:
+    """The worker-to-worker links that lie on a cycle of the placement's worker graph."""
+    edges = {
+        w: {d for d in link_nodes(schema, placement, w) if d != SINK} for w in placement.workers
+    }
+
+    def reaches(a: str, b: str) -> bool:
+        seen, todo = {a}, [a]
+        while todo:
+            for nxt in edges.get(todo.pop(), ()):
+                if nxt == b:
+                    return True
+                if nxt not in seen:
+                    seen.add(nxt)
+                    todo.append(nxt)
+        return False
+
+    return {(a, b) for a, dsts in edges.items() for b in dsts if reaches(b, a)}
+
+
+def part(name: str, depth: int) -> str:
+    """The name of the depth-`depth` part of a link (to a worker, or from one)."""
+    return f"{name}~{depth}"
+
+
 @dataclass(frozen=True)
 class Hosting:
     worker: str
@@ -74,23 +107,34 @@ class Hosting:
     plan: Plan
     wiring: Wiring
     inputs: Mapping[str, tuple[Segment, ...]]  # channel -> what it fills
-    outputs: Mapping[str, tuple[Segment, ...]]  # destination -> what it carries
+    outputs: Mapping[str, tuple[Segment, ...]]  # destination (or dst~depth) -> its layout
+    links: Mapping[str, list[NodeId]]  # destination (or dst~depth) -> the nodes it carries
     constants: tuple[NodeId, ...]  # constant inputs, fetched once
 
 
 def host(schema: Schema, placement: Placement, worker: str, batch: int = 1) -> Hosting:
     """The hosting of `worker` under `placement`, laid out for batches of `batch` ticks."""
-    plan = Plan(schema, placement.hosted(worker), split=batch >= SPLIT_MIN_BATCH)
+    cyclic = cycle_links(schema, placement)
+    in_cycle = any(worker in pair for pair in cyclic)
+    plan = Plan(schema, placement.hosted(worker), split=batch >= SPLIT_MIN_BATCH, by_depth=in_cycle)
     channel_of: dict[NodeId, str | None] = {}
     inputs: dict[str, list[Field]] = {}
     for node_id in plan.external:
         who = owner(placement, node_id)
         channel = None if who is None else f"src:{node_id.kind}" if who == "src" else f"w:{who}"
+        if who is not None and (who, worker) in cyclic:
+            channel = f"w:{part(who, schema.node(node_id).depth)}"
         channel_of[node_id] = channel
         if channel is not None:
             field = Field(node_id, plan.slots[node_id], schema.node(node_id).shape)
             inputs.setdefault(channel, []).append(field)
-    links = link_nodes(schema, placement, worker)
+    links: dict[str, list[NodeId]] = {}
+    for dst, ids in link_nodes(schema, placement, worker).items():
+        for node_id in ids:
+            depth = schema.node(node_id).depth
+            links.setdefault(part(dst, depth) if (worker, dst) in cyclic else dst, []).append(
+                node_id
+            )
     outputs = {
         dst: segments(tuple(Field(i, plan.slots[i], schema.node(i).shape) for i in ids))
         for dst, ids in links.items()
@@ -104,6 +148,7 @@ def host(schema: Schema, placement: Placement, worker: str, batch: int = 1) -> H
         wiring,
         {c: segments(tuple(sorted(fs, key=lambda f: f.node))) for c, fs in inputs.items()},
         outputs,
+        links,
         constants,
     )
 

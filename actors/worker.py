@@ -26,7 +26,7 @@ import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
 from .description import schema_from_description
-from .hosting import Hosting, host, link_nodes, pack, unpack
+from .hosting import Hosting, host, pack, part, unpack
 from .keys import RunKeys, key_chunk
 from .levels import widen
 from .placement import Placement
@@ -226,7 +226,7 @@ class Worker:
         ]
         self._watched = {}
         producer = {i: g for g, (_, _, ids) in enumerate(self._group_info) for i in ids}
-        link_ids = link_nodes(self.schema, placement, self.id)
+        link_ids = hosting.links
         self._group_links = [
             sorted(dst for dst, ids in link_ids.items() if any(producer[i] == g for i in ids))
             for g in range(len(self._group_info))
@@ -235,7 +235,9 @@ class Worker:
         put = self.inbox.put
         for channel in hosting.wiring.channels:
             kind, name = channel.split(":", 1)
-            key = f"{self.keys.root}/{name}" if kind == "src" else self.keys.link(name, self.id)
+            src, _, depth = name.partition("~")  # a part of a link in a cycle: src~depth
+            me = part(self.id, int(depth)) if depth else self.id
+            key = f"{self.keys.root}/{name}" if kind == "src" else self.keys.link(src, me)
             cb = (lambda c: lambda s: put(("frame", c, s.payload.to_bytes(), time.time())))(channel)
             self._data.append(self.session.declare_subscriber(key, cb))
         self.links = {

@@ -96,14 +96,20 @@ class Plan:
 
     With `split`, kinds that declare `split_by` run as several groups whose inputs are
     views (fastest for large batches); without, every kind is one kernel call (fewest
-    calls, fastest for small batches).
+    calls, fastest for small batches). With `by_depth`, every group holds nodes of one
+    emerged depth (a worker in a cycle of workers needs that, see zendyn.actors.hosting).
     """
 
     def __init__(
-        self, schema: Schema, hosted: Iterable[NodeId] | None = None, split: bool = True
+        self,
+        schema: Schema,
+        hosted: Iterable[NodeId] | None = None,
+        split: bool = True,
+        by_depth: bool = False,
     ) -> None:
         self.schema = schema
         self.split = split
+        self.by_depth = by_depth
         chosen = [n.id for n in schema.nodes] if hosted is None else list(hosted)
         self.computed = [schema.node(i) for i in chosen if schema.node(i).kind.kernel is not None]
         computed_ids = {n.id for n in self.computed}
@@ -139,7 +145,7 @@ class Plan:
         batches: list[list[Node]] = []
         for kind in TopologicalSorter(deps).static_order():
             nodes = by_kind.get(kind, [])
-            if any(i.kind == kind for n in nodes for i in n.input_ids()):
+            if self.by_depth or any(i.kind == kind for n in nodes for i in n.input_ids()):
                 depths = sorted({n.depth for n in nodes})
                 batches += [[n for n in nodes if n.depth == d] for d in depths]
             elif nodes and self.split:

@@ -6,16 +6,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from zendyn.actors.hosting import SINK, SOURCE_KINDS, host, pack, unpack
+from zendyn.actors.hosting import SINK, SOURCE_KINDS, cycle_links, host, pack, unpack
 from zendyn.actors.placement import place
 from zendyn.actors.state import Duplicate, Fire, Release, Send, WorkerState
 from zendyn.actors.wire import decode, encode
 from zendyn.schema import Evaluator, Plan, build_schema, load_robot
 
 
-def simulate(robot: str, workers: int, policy: str, batch: int, ticks: int, seed: int) -> None:
+def simulate(
+    robot: str, workers: int, policy: str, batch: int, ticks: int, seed: int, cyclic: bool = False
+) -> None:
     schema = build_schema(load_robot(robot))
     placement = place(schema, [f"w{i}" for i in range(workers)], policy)
+    assert bool(cycle_links(schema, placement)) == cyclic
     consts = Plan(schema, [n.id for n in schema.nodes if n.kind.constant])
     cvals = consts.constants()
     rng = np.random.default_rng(seed)
@@ -63,7 +66,9 @@ def simulate(robot: str, workers: int, policy: str, batch: int, ticks: int, seed
                 h.plan.groups[ins.group].run(values)
             elif isinstance(ins, Send):
                 data = pack(values, h.outputs[ins.dst], frame.count)
-                inbox.append((ins.dst, f"w:{w}", encode("r", ins.batch, data, ticks_last=True)))
+                dst, _, depth = ins.dst.partition("~")  # a part of a link in a worker cycle
+                channel = f"w:{w}~{depth}" if depth else f"w:{w}"
+                inbox.append((dst, channel, encode("r", ins.batch, data, ticks_last=True)))
             elif isinstance(ins, Release):
                 del batches[ins.batch]
     assert all(not s[3] and not s[1].pending for s in sides.values())
@@ -85,3 +90,11 @@ def test_simulated_run_equals_the_reference(
     robot: str, workers: int, policy: str, batch: int
 ) -> None:
     simulate(robot, workers, policy, batch, ticks=3 * batch + 2, seed=workers)
+
+
+@pytest.mark.parametrize(("workers", "batch"), [(2, 1), (2, 5), (2, 130)])
+def test_a_placement_with_a_cycle_of_workers_completes(workers: int, batch: int) -> None:
+    """`level` on 2 workers puts II and IV on w0, III on w1: w0 -> w1 -> w0. The links of
+    the cycle go in parts by depth, the workers fire depth by depth, and nothing waits
+    for itself (one message per link would deadlock here)."""
+    simulate("panda", workers, "level", batch, ticks=2 * batch + 1, seed=batch, cyclic=True)

@@ -59,7 +59,9 @@ def test_refusals(tmp_path: Path) -> None:
     bad.write_text(json.dumps({"rules": [{"match": "c", "worker": 7}]}))
     with pytest.raises(ZendynError, match=r"7 names no live worker \(live: 0, 1\)"):
         place(SCHEMA, ["a", "b"], str(bad))
-    with pytest.raises(ZendynError, match="expected balanced, level, host:FILE or a placement file"):
+    with pytest.raises(
+        ZendynError, match="expected balanced, level, host:FILE or a placement file"
+    ):
         place(SCHEMA, ["a"], "fastest")
 
 
