@@ -102,12 +102,13 @@ class Run:
         self.ready: dict[str, dict[str, Any]] = {}
         self.processes: list[subprocess.Popen[bytes]] = []
         self.placement: Placement | None = None
+        self.sink: _Sink | None = None
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self.malformed = 0
         self.duplicates = 0
         self.messages = 0
-        self.publish_times: dict[int, float] = {}
+        self.publish_times: dict[int, tuple[float, int]] = {}  # first -> (time, count)
         self.latencies: list[tuple[int, int, float]] = []  # (first tick, count, seconds)
         self.results: list[tuple[int, np.ndarray]] = []  # (first tick, (count, n)) in order
         self.worker_stats: list[dict[str, Any]] = []
@@ -292,12 +293,16 @@ class Run:
         worker = key.split("/")[-2]
         channel = f"w:{worker}"
         sink = self.sink
-        if channel not in sink.columns:
+        if sink is None or channel not in sink.columns:
             self.malformed += 1
             log.warning("run %s: result from unplaced worker %s", self.id, worker)
             return
         try:
             frame = decode(payload, self.id, (len(sink.columns[channel]),))
+            sent = self.publish_times.get(frame.first)
+            if not self.serving and (sent is None or sent[1] != frame.count):
+                msg = f"ticks {frame.first}+{frame.count} were not published by this run"
+                raise MalformedPayloadError(msg)
         except MalformedPayloadError as exc:
             self.malformed += 1
             log.warning("run %s: malformed payload on %s: %s", self.id, key, exc)
@@ -313,7 +318,7 @@ class Run:
         tau[:, sink.columns[channel]] = frame.values
         if any(isinstance(t, Release) for t in todo):
             self.latencies.append(
-                (frame.first, frame.count, now - self.publish_times.pop(frame.first))
+                (frame.first, frame.count, now - self.publish_times.pop(frame.first)[0])
             )
             self._done[frame.first] = sink.pending.pop(frame.first)
 
@@ -323,7 +328,7 @@ class Run:
         for kind, values in zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True):
             self.sources[kind].put(encode(self.id, first, values))
         self.messages += len(SOURCE_KINDS)
-        self.publish_times[first] = now
+        self.publish_times[first] = (now, len(q))
         self.ticks_sent += len(q)
 
     def stream(

@@ -1,0 +1,167 @@
+"""The secured deployment: the shipped deploy/ configs with test certificates, a router with
+TLS + mTLS, user/password authentication and the access control `zendyn acl` generates.
+All on loopback; real router, real workers, real refused sessions."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from conftest import CLI
+from zendyn.actors.transport import free_port
+from zendyn.actors.wire import encode
+
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, str]]:
+    """(folder with the configs, router endpoint): deploy/zenoh/* pointed at test files."""
+    if shutil.which("openssl") is None:
+        pytest.fail("openssl is needed (Debian package openssl)")
+    root = tmp_path_factory.mktemp("secured")
+    subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), str(root / "certs")], check=True,
+                   capture_output=True)  # fmt: skip
+    for src in (DEPLOY / "zenoh").iterdir():
+        (root / src.name).write_text(src.read_text().replace("/etc/zendyn", str(root)))
+    subprocess.run([*CLI, "acl", "--out", str(root / "acl.json")], check=True)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    router = subprocess.Popen(
+        [*CLI, "router", "--config", str(root / "router.json5"), "--listen", endpoint,
+         "--acl", str(root / "acl.json")],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert router.stdout is not None
+        assert router.stdout.readline().startswith("zendyn router")
+        yield root, endpoint
+    finally:
+        router.terminate()
+        router.wait(timeout=10)
+
+
+def _session(root: Path, role: str, endpoint: str) -> zenoh.Session:
+    conf = zenoh.Config.from_file(str(root / f"{role}.json5"))
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return zenoh.open(conf)
+
+
+def test_roles_may_put_only_on_their_keys(secured: tuple[Path, str]) -> None:
+    """What reaches a listener (the driver's role may listen to everything): the source's
+    and a worker's own puts do; a dashboard's put, or a worker's on an input, do not."""
+    root, endpoint = secured
+    got: list[tuple[str, bytes]] = []
+    sessions = {r: _session(root, r, endpoint) for r in ("driver", "worker", "source", "dashboard")}
+    try:
+        for key in ("zendyn/probe/q", "zendyn/probe/@link/w0/sink", "zendyn/probe/A/1"):
+            sessions["driver"].declare_subscriber(
+                key, lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
+            )
+        time.sleep(1.0)
+        puts = [
+            ("source", "zendyn/probe/q"),  # allowed
+            ("worker", "zendyn/probe/@link/w0/sink"),  # allowed
+            ("worker", "zendyn/probe/A/1"),  # allowed: a computed node
+            ("worker", "zendyn/probe/q"),  # denied: workers never publish inputs
+            ("dashboard", "zendyn/probe/q"),  # denied: a dashboard only listens
+            ("dashboard", "zendyn/probe/@link/w0/sink"),
+            ("dashboard", "zendyn/probe/A/1"),
+        ]
+        for role, key in puts:
+            sessions[role].put(key, role.encode())
+        time.sleep(1.0)
+    finally:
+        for s in sessions.values():
+            s.close()
+    assert sorted(got) == sorted(
+        [
+            ("zendyn/probe/q", b"source"),
+            ("zendyn/probe/@link/w0/sink", b"worker"),
+            ("zendyn/probe/A/1", b"worker"),
+        ]
+    )
+
+
+def test_a_secured_run_stays_correct_under_a_rogue_session(
+    secured: tuple[Path, str], tmp_path: Path
+) -> None:
+    """A run through the secured router while a connected session with dashboard rights
+    (and one with worker rights, on the inputs) floods the run's keys with well-formed,
+    wrong frames: every put is denied, so no result changes and nothing is even seen."""
+    root, endpoint = secured
+    out = tmp_path / "summary.json"
+    run = subprocess.Popen([
+        *CLI, "run", "--run", "sec1", "--robot", "ur5", "--ticks", "600", "--batch", "1",
+        "--window", "4", "--config", str(root / "driver.json5"),
+        "--worker-config", str(root / "worker.json5"), "--connect", endpoint,
+        "--json", str(out), "--quiet",
+    ])  # fmt: skip
+    rogues = [_session(root, "dashboard", endpoint), _session(root, "worker", endpoint)]
+    wrong = np.full((1, 6), 1e6)
+    sent = 0
+
+    def flood() -> None:
+        nonlocal sent
+        deadline = time.monotonic() + 120
+        while run.poll() is None and time.monotonic() < deadline and sent < 20_000:
+            first = sent % 600
+            for kind in ("q", "dq", "ddq"):
+                rogues[sent % 2].put(f"zendyn/sec1/{kind}", encode("sec1", first, wrong))
+            rogues[0].put("zendyn/sec1/@link/w2/sink", encode("sec1", first, wrong))
+            rogues[0].put("zendyn/sec1/QD/1", encode("sec1", first, wrong[:, 0]))
+            sent += 1
+            time.sleep(0.002)
+
+    thread = threading.Thread(target=flood)
+    thread.start()
+    try:
+        assert run.wait(timeout=240) == 0
+    finally:
+        thread.join()
+        for s in rogues:
+            s.close()
+    s = json.loads(out.read_text())
+    assert sent > 50  # the rogues were connected and busy during the run
+    assert s["completed"] == 600 and s["max_abs_diff_pinocchio"] <= 1e-9
+    assert s["malformed_payloads"] == 0 and s["duplicates_suppressed"] == 0
+
+
+def _refused(root: Path, endpoint: str, config: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*CLI, "worker", "--run", "sec2", "--config", str(root / config), "--connect", endpoint,
+         "--cfg", "connect/timeout_ms:3000"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+
+
+def test_a_peer_without_a_certificate_is_refused(secured: tuple[Path, str]) -> None:
+    root, endpoint = secured
+    text = (root / "worker.json5").read_text()
+    lines = [line for line in text.splitlines() if "connect_certificate" not in line]
+    (root / "nocert.json5").write_text(
+        "\n".join(line for line in lines if "connect_private_key" not in line)
+    )
+    done = _refused(root, endpoint, "nocert.json5")
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and f"cannot connect to {endpoint}" in done.stderr
+    assert "certificates" in done.stderr and "password" in done.stderr
+
+
+def test_a_wrong_password_is_refused(secured: tuple[Path, str]) -> None:
+    root, endpoint = secured
+    text = (root / "worker.json5").read_text().replace("change-me-worker", "guess")
+    (root / "badpw.json5").write_text(text)
+    done = _refused(root, endpoint, "badpw.json5")
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "password" in done.stderr
+    # and the right one gets in: the refusal was the password's, not the set-up's
+    with _session(root, "worker", endpoint) as session:
+        assert session.zid()
