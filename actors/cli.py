@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from zendyn.actors import bench, router
 from zendyn.actors import commands as runtime_commands
 from zendyn.dashboards import app as dashboard_app
+from zendyn.deploy import spawn
 from zendyn.schema import ZendynError, commands
 from zendyn.schema.allocator import keep_temporaries_in_heap
 
@@ -41,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     runtime_commands.register(sub)
     bench.register(sub)
     router.register(sub)
+    spawn.register(sub)
     dashboard_app.register(sub)
     return parser
 

@@ -1,0 +1,176 @@
+"""`zendyn spawn`: start a lab's router and workers over SSH, check they announced
+themselves, and stop them all again (Ctrl-C, `--stop`, or when the run they serve ends).
+
+It uses the system `ssh` (OpenSSH: keys, agents, `~/.ssh/config` and jump hosts all work
+as they do for the user). Each remote process runs detached (`nohup`, its log in the
+host's `log_dir`); its PID comes back over SSH and goes into a state file, so `--stop`
+ends exactly the processes this spawn started.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from zendyn.actors.keys import RunKeys
+from zendyn.actors.transport import add_transport_options, open_session, zenoh_config
+from zendyn.schema import RunError
+
+from .inventory import Host, Inventory, load_inventory
+
+__all__ = ["register", "spawn", "stop"]
+
+
+def _ssh(host: Host, remote: str, timeout: float = 30) -> str:
+    cmd = ["ssh", "-o", "BatchMode=yes", "-o", "ConnectTimeout=10", "-p", str(host.port)]
+    cmd += ["-i", os.path.expanduser(host.identity)] if host.identity else []
+    for option in host.ssh_options:
+        cmd += ["-o", option]
+    cmd += [f"{host.user}@{host.address}", remote]
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+    except subprocess.TimeoutExpired:
+        msg = f"ssh to {host.name} ({host.user}@{host.address}:{host.port}) timed out"
+        raise RunError(msg) from None
+    if done.returncode != 0:
+        why = done.stderr.strip().splitlines()[-1:] or [f"exit code {done.returncode}"]
+        msg = f"ssh to {host.name} ({host.user}@{host.address}:{host.port}) failed: {why[0]}"
+        raise RunError(msg)
+    return done.stdout
+
+
+def _start(host: Host, args: list[str], log: str) -> int:
+    """Start `python -m zendyn.actors.cli ARGS` detached on `host`; its PID."""
+    cli = " ".join(shlex.quote(a) for a in [host.python, "-m", "zendyn.actors.cli", *args])
+    out = _ssh(host, f"nohup {cli} > {shlex.quote(log)} 2>&1 < /dev/null & echo $!")
+    try:
+        return int(out.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        msg = f"ssh to {host.name}: expected a PID, got {out!r}"
+        raise RunError(msg) from None
+
+
+def _state_path(inventory: Inventory, run: str, state: Path | None) -> Path:
+    return state or inventory.path.with_name(f".spawn-{run}.json")
+
+
+def stop(inventory: Inventory, run: str, state: Path | None = None) -> int:
+    """End the processes a spawn of `run` started (SIGTERM by PID); returns how many."""
+    path = _state_path(inventory, run, state)
+    if not path.exists():
+        msg = f"no spawn of run {run!r} recorded in {path}"
+        raise RunError(msg)
+    started = json.loads(path.read_text())
+    by_host: dict[str, list[int]] = {}
+    for entry in started:
+        by_host.setdefault(entry["host"], []).append(int(entry["pid"]))
+    for name, pids in by_host.items():
+        _ssh(inventory.host(name), f"kill {' '.join(map(str, pids))} 2>/dev/null; true")
+    path.unlink()
+    return sum(map(len, by_host.values()))
+
+
+def _announced(session: zenoh.Session, keys: RunKeys) -> set[str]:
+    return {
+        str(r.ok.key_expr).rsplit("/", 1)[1]
+        for r in session.liveliness().get(keys.worker(), timeout=2.0)
+        if r.ok is not None
+    }
+
+
+def spawn(
+    inventory: Inventory, run: str, conf: zenoh.Config, timeout: float = 60.0,
+    state: Path | None = None,
+) -> set[str]:  # fmt: skip
+    """Start the router (if the inventory has one) and every host's workers for `run`
+    (recorded in the state file as they start); wait until each worker announced itself.
+    Returns the worker ids."""
+    keys = RunKeys(run)
+    started: list[dict[str, Any]] = []
+    path = _state_path(inventory, run, state)
+
+    def record(host: Host, what: str, pid: int) -> None:
+        started.append({"host": host.name, "what": what, "pid": pid})
+        path.write_text(json.dumps(started))
+
+    if inventory.router is not None:
+        r = inventory.router
+        host = inventory.host(r.host)
+        args = ["router", *(a for ep in r.listen for a in ("--listen", ep))]
+        args += ["--config", r.config] if r.config else []
+        args += ["--acl", r.acl] if r.acl else []
+        record(host, "router", _start(host, args, f"{host.log_dir}/zendyn-router-{run}.log"))
+        time.sleep(1.0)  # the router listens before workers try to connect
+    expected = set()
+    for host in inventory.hosts:
+        for i in range(host.workers):
+            wid = f"{host.name}-w{i}"
+            args = ["worker", "--run", run, "--id", wid, "--host", host.name,
+                    "--startup-timeout", "86400"]  # fmt: skip
+            args += [a for ep in host.connect for a in ("--connect", ep)]
+            args += ["--config", host.config] if host.config else []
+            log = f"{host.log_dir}/zendyn-{run}-{wid}.log"
+            record(host, wid, _start(host, args, log))
+            expected.add(wid)
+    session = open_session(conf)
+    try:
+        deadline = time.monotonic() + timeout
+        while (live := _announced(session, keys)) < expected:
+            if time.monotonic() > deadline:
+                late = sorted(expected - live)
+                msg = f"workers {late} did not announce themselves within {timeout:.0f} s"
+                raise RunError(msg)
+            time.sleep(0.5)
+    finally:
+        session.close()
+    return expected
+
+
+def _spawn_command(args: argparse.Namespace) -> int:
+    inventory = load_inventory(args.hosts)
+    if args.stop:
+        print(f"stopped {stop(inventory, args.run, args.state)} processes", flush=True)
+        return 0
+    connect = args.connect or list(inventory.connect)
+    conf = zenoh_config(args.config, args.mode or "client", connect, args.listen, args.cfg)
+    try:
+        workers = spawn(inventory, args.run, conf, args.timeout, args.state)
+    except BaseException:
+        if _state_path(inventory, args.run, args.state).exists():
+            stop(inventory, args.run, args.state)
+        raise
+    names = ", ".join(sorted(workers))
+    print(f"spawned run {args.run}: {len(workers)} workers announced ({names})", flush=True)
+    if args.detach:
+        return 0
+    done = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: done.set())
+    with open_session(conf) as session:
+        keys = RunKeys(args.run)
+        while not done.wait(1.0) and _announced(session, keys):
+            pass  # until Ctrl-C, or until the run ends and its workers leave
+    print(f"stopped {stop(inventory, args.run, args.state)} processes", flush=True)
+    return 0
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add `spawn` to the CLI."""
+    p = commands.add_parser("spawn", help="start a lab's router and workers over SSH")
+    p.add_argument("--hosts", type=Path, required=True, help="the inventory (hosts.toml)")
+    p.add_argument("--run", required=True, help="the run id the workers serve")
+    p.add_argument("--stop", action="store_true", help="stop what a spawn of --run started")
+    p.add_argument("--detach", action="store_true", help="return once every worker announced")
+    p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for workers")
+    p.add_argument("--state", type=Path, help="state file (default: next to the inventory)")
+    add_transport_options(p)
+    p.set_defaults(func=_spawn_command)

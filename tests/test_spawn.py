@@ -1,0 +1,166 @@
+"""`zendyn spawn` against a real sshd on loopback (Debian's openssh-server, a host key and
+a client key made by the test): router and workers started over SSH, announced, used by a
+run, and stopped, by the spawn itself or by `--stop`."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from conftest import CLI, zendyn_json
+from zendyn.actors.transport import free_port
+
+SSHD = "/usr/sbin/sshd"
+pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="the test sshd runs as root")
+
+
+@pytest.fixture(scope="module")
+def sshd(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, int]]:
+    """(folder with the client key, port) of an sshd on 127.0.0.1 that takes that key."""
+    if not os.path.exists(SSHD) or shutil.which("ssh") is None:
+        pytest.fail("openssh-server and openssh-client are needed (.ci/run installs them)")
+    root = tmp_path_factory.mktemp("sshd")
+    for name in ("host_key", "client_key"):
+        subprocess.run(["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-f", str(root / name)],
+                       check=True)  # fmt: skip
+    shutil.copy(root / "client_key.pub", root / "authorized_keys")
+    port = free_port()
+    (root / "sshd_config").write_text(
+        f"Port {port}\nListenAddress 127.0.0.1\nHostKey {root}/host_key\n"
+        f"AuthorizedKeysFile {root}/authorized_keys\nPidFile {root}/sshd.pid\n"
+        "PermitRootLogin prohibit-password\nPasswordAuthentication no\n"
+        "KbdInteractiveAuthentication no\nUsePAM no\nStrictModes no\n"
+    )
+    Path("/run/sshd").mkdir(exist_ok=True)
+    proc = subprocess.Popen([SSHD, "-D", "-e", "-f", str(root / "sshd_config")],
+                            stderr=open(root / "sshd.log", "w"))  # noqa: SIM115  # fmt: skip
+    try:
+        deadline = time.monotonic() + 20
+        while socket.socket().connect_ex(("127.0.0.1", port)) != 0:
+            assert proc.poll() is None and time.monotonic() < deadline, (
+                root / "sshd.log"
+            ).read_text()
+            time.sleep(0.1)
+        yield root, port
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def _inventory(root: Path, port: int, router_port: int, ssh_port: int | None = None) -> Path:
+    ep = f"tcp/127.0.0.1:{router_port}"
+    text = f"""
+[router]
+host = "lab1"
+listen = ["{ep}"]
+
+[defaults]
+user = "root"
+address = "127.0.0.1"
+port = {ssh_port or port}
+identity = "{root}/client_key"
+python = "{sys.executable}"
+connect = ["{ep}"]
+log_dir = "{root}"
+ssh_options = ["StrictHostKeyChecking=no", "UserKnownHostsFile={root}/known_hosts"]
+
+[[hosts]]
+name = "lab1"
+workers = 1
+
+[[hosts]]
+name = "lab2"
+workers = 2
+"""
+    path = root / f"hosts-{router_port}.toml"
+    path.write_text(text)
+    return path
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _wait_gone(pids: list[int], seconds: float = 15) -> list[int]:
+    deadline = time.monotonic() + seconds
+    while (left := [p for p in pids if _alive(p)]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return left
+
+
+def test_spawn_starts_a_lab_a_run_uses_it_and_it_stops_itself(sshd: tuple[Path, int]) -> None:
+    root, port = sshd
+    router_port = free_port()
+    inventory = _inventory(root, port, router_port)
+    spawner = subprocess.Popen([*CLI, "spawn", "--hosts", str(inventory), "--run", "sp1"],
+                               stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert spawner.stdout is not None
+        line = spawner.stdout.readline()
+        assert line.startswith(
+            "spawned run sp1: 3 workers announced (lab1-w0, lab2-w0, lab2-w1)"
+        ), line
+        started = json.loads((root / ".spawn-sp1.json").read_text())
+        assert sorted(e["what"] for e in started) == ["lab1-w0", "lab2-w0", "lab2-w1", "router"]
+        pids = [int(e["pid"]) for e in started]
+        assert all(_alive(p) for p in pids)
+        s = zendyn_json("run", "--run", "sp1", "--workers", "0", "--expect-workers", "3",
+                        "--connect", f"tcp/127.0.0.1:{router_port}", "--ticks", "300", "--json", "-")  # fmt: skip
+        assert s["completed"] == 300 and s["max_abs_diff_pinocchio"] <= 1e-9
+        assert sorted(w["host"] for w in s["workers"]) == ["lab1", "lab2", "lab2"]
+        # the run is over, its workers leave, and the spawn stops the rest (the router)
+        assert spawner.wait(timeout=60) == 0
+        assert "stopped 4 processes" in spawner.stdout.read()
+    finally:
+        if spawner.poll() is None:
+            spawner.terminate()
+            spawner.wait(timeout=30)
+    assert _wait_gone(pids) == []
+    assert not (root / ".spawn-sp1.json").exists()
+
+
+def test_spawn_detach_then_stop(sshd: tuple[Path, int]) -> None:
+    root, port = sshd
+    inventory = _inventory(root, port, free_port())
+    out = subprocess.run([*CLI, "spawn", "--hosts", str(inventory), "--run", "sp2", "--detach"],
+                         capture_output=True, text=True, timeout=120, check=True)  # fmt: skip
+    assert "3 workers announced" in out.stdout
+    pids = [int(e["pid"]) for e in json.loads((root / ".spawn-sp2.json").read_text())]
+    assert len(pids) == 4 and all(_alive(p) for p in pids)
+    out = subprocess.run([*CLI, "spawn", "--hosts", str(inventory), "--run", "sp2", "--stop"],
+                         capture_output=True, text=True, timeout=60, check=True)  # fmt: skip
+    assert "stopped 4 processes" in out.stdout
+    assert _wait_gone(pids) == []
+
+
+def test_spawn_refusals_are_one_line_and_leave_nothing(
+    sshd: tuple[Path, int], tmp_path: Path
+) -> None:
+    root, port = sshd
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[hosts]]\nname = "a"\naddress = "127.0.0.1"\nuser = "root"\nworkers = "two"\n')
+    out = subprocess.run(
+        [*CLI, "spawn", "--hosts", str(bad), "--run", "x"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert "hosts[0].workers: expected int, got 'two'" in out.stderr
+    unreachable = _inventory(root, port, free_port(), ssh_port=free_port())
+    out = subprocess.run([*CLI, "spawn", "--hosts", str(unreachable), "--run", "sp3"],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert "ssh to lab1 (root@127.0.0.1" in out.stderr and "failed" in out.stderr
+    assert not (root / ".spawn-sp3.json").exists()
