@@ -120,3 +120,30 @@ def test_two_runs_on_one_router_do_not_interfere(tmp_path: Path) -> None:
         assert s["run"] == run and s["dof"] == dof and s["completed"] == 400
         assert s["max_abs_diff_pinocchio"] <= 1e-9 and s["malformed_payloads"] == 0
         assert s["duplicates_suppressed"] == 0
+
+
+@needs_root
+def test_workers_behind_two_routers_serve_one_run() -> None:
+    """Routers r1 and r2 (r2 connects to r1); a worker host behind each, the driver behind
+    r2, every session a client of its router: the run crosses both routers."""
+    with Lab(["r1", "r2", "h1", "h2", "driver"]) as lab:
+        r1, r2 = (f"tcp/{lab.address(r)}:7447" for r in ("r1", "r2"))
+        routers = [
+            lab.popen("r1", [*CLI, "router", "--listen", r1], stdout=subprocess.PIPE, text=True),
+            lab.popen("r2", [*CLI, "router", "--listen", r2, "--connect", r1],
+                      stdout=subprocess.PIPE, text=True),
+        ]  # fmt: skip
+        for proc in routers:
+            assert proc.stdout is not None and proc.stdout.readline().startswith("zendyn router")
+        for host, router in (("h1", r1), ("h2", r2)):
+            lab.popen(host, [*CLI, "worker", "--run", "rr", "--id", f"{host}-w0", "--host", host,
+                             "--mode", "client", "--connect", router])  # fmt: skip
+        out = subprocess.run(
+            ["ip", "netns", "exec", lab.namespace("driver"), *CLI, "run", "--run", "rr",
+             "--workers", "0", "--expect-workers", "2", "--mode", "client", "--connect", r2,
+             "--robot", "panda", "--ticks", "300", "--json", "-"],
+            capture_output=True, text=True, timeout=240, check=True,
+        )  # fmt: skip
+    s = json.loads(out.stdout)
+    assert s["completed"] == 300 and s["max_abs_diff_pinocchio"] <= 1e-9
+    assert sorted(w["host"] for w in s["workers"]) == ["h1", "h2"]
