@@ -134,7 +134,8 @@ def _options(args: argparse.Namespace) -> RunOptions:
         run_id=args.run, connect=tuple(args.connect), listen=tuple(args.listen), config=args.config,
         worker_config=args.worker_config,
         cfg=tuple(args.cfg), mode=args.mode, expect_workers=args.expect_workers,
-        startup_timeout=args.startup_timeout,
+        startup_timeout=args.startup_timeout, expire_after=args.expire_after,
+        rejoin_timeout=args.rejoin_timeout, chaos=args.chaos, chaos_seed=args.seed,
     )  # fmt: skip
 
 
@@ -162,8 +163,13 @@ def _run(args: argparse.Namespace) -> int:
     with Run(schema, options) as run:
         if args.rerun_save or args.dashboard:
             dashboard = _start_dashboard(run, args)
-        for _ in run.stream(trajectory, progress):
-            pass
+        try:
+            for _ in run.stream(trajectory, progress):
+                pass
+        except RunError:
+            if args.out:  # keep what was computed before the run failed
+                _write_results(Path(args.out), run, trajectory)
+            raise
         run.collect_stats()
     if dashboard is not None:
         try:
@@ -195,8 +201,9 @@ def _worker(args: argparse.Namespace) -> int:
     # single-tick latency by 6-14% in paired runs (UR5, batch 1, window 1, 3 workers).
     sys.setswitchinterval(WORKER_SWITCH_INTERVAL_S)
     worker = Worker(
-        session, args.run, args.id, startup_timeout=args.startup_timeout, host=args.host
-    )
+        session, args.run, args.id, startup_timeout=args.startup_timeout, host=args.host,
+        driver_grace=args.driver_grace,
+    )  # fmt: skip
     for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C: leave cleanly, like the stop key
         signal.signal(sig, lambda *_: worker.stopping.set())
     try:
@@ -234,6 +241,19 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--json", help="write the summary as JSON to FILE, or - for stdout")
     p.add_argument("--startup-timeout", type=float, default=60.0)
     p.add_argument(
+        "--expire-after", type=float, default=10.0, metavar="S",
+        help="drive a batch again if it has not completed S seconds after it was sent",
+    )  # fmt: skip
+    p.add_argument(
+        "--rejoin-timeout", type=float, default=10.0, metavar="S",
+        help="with no live worker left, wait this long for one before giving up",
+    )  # fmt: skip
+    p.add_argument(
+        "--chaos", type=int, default=0, metavar="N",
+        help="soak test: SIGKILL a random local worker N times at random ticks (--seed), "
+        "starting a replacement each time",
+    )  # fmt: skip
+    p.add_argument(
         "--progress", action="store_true", help="show the progress bar even without a tty"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
@@ -262,6 +282,10 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--run", required=True, help="the run id to serve")
     p.add_argument("--id", help="worker id (default <host>-<pid>)")
     p.add_argument("--host", help="the host's name for placement by host (default: hostname)")
+    p.add_argument(
+        "--driver-grace", type=float, default=10.0,
+        help="seconds to wait for a lost driver to come back (a router restart) before leaving",
+    )  # fmt: skip
     p.add_argument(
         "--startup-timeout", type=float, default=60.0,
         help="seconds to wait for the run's description (workers started before the run)",

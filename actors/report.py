@@ -3,7 +3,8 @@ per emerged level, message counts, malformed payloads and the results' accuracy.
 
 Level latency: for each batch and emerged depth, the time from the moment the inputs of
 that depth's actors were all available to the moment its last actor finished, both taken
-on the workers' clocks (one host: one clock) and merged over workers by maximum.
+on the workers' clocks (one host: one clock) and merged over workers by maximum; each
+worker keeps its most recent 8192 batches for it.
 """
 
 from __future__ import annotations
@@ -93,6 +94,10 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         "malformed_payloads": run.malformed + sum(s["malformed"] for s in stats),
         "duplicates_suppressed": run.duplicates + sum(s["duplicates"] for s in stats),
         "expired_batches": sum(s["expired"] for s in stats),
+        "stale_results": run.stale + sum(s.get("stale", 0) for s in stats),
+        "redriven_batches": run.redriven,
+        "ticks_replayed": run.ticks_replayed,
+        "recoveries": [r.summary() for r in run.recoveries],
         **check,
         "workers": [
             {

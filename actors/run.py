@@ -37,6 +37,7 @@ from .description import describe
 from .hosting import SINK, SOURCE_KINDS, link_nodes
 from .keys import RunKeys
 from .placement import Placement, place
+from .recovery import Chaos, Recovery, ticks_spans
 from .state import Duplicate, Release, Wiring, WorkerState
 from .trajectory import Trajectory
 from .transport import concrete_listen, config_value, loopback_endpoint, open_session, zenoh_config
@@ -70,7 +71,10 @@ class RunOptions:
     expect_workers: int | None = None
     startup_timeout: float = 60.0
     stall_timeout: float = 60.0
-    expire_after: float = 30.0
+    expire_after: float = 10.0  # a batch not completed this long after it was sent is re-driven
+    rejoin_timeout: float = 10.0  # how long a run with no live worker waits for one
+    chaos: int = 0  # faults to inject: SIGKILL of a random local worker, then a replacement
+    chaos_seed: int = 0
     record_events: bool = False
     telemetry: bool = True  # workers publish spans on @telemetry (the dashboard's data)
     worker_log: Path | None = None  # where local workers' stderr goes (default: inherited)
@@ -101,8 +105,10 @@ class Run:
         self.hosts: dict[str, str] = {}  # worker -> the host it announced
         self.ready: dict[str, dict[str, Any]] = {}
         self.processes: list[subprocess.Popen[bytes]] = []
+        self.local: dict[str, subprocess.Popen[bytes]] = {}  # local worker id -> process
         self.placement: Placement | None = None
         self.sink: _Sink | None = None
+        self._sink_tag = b""  # the placement version that results must carry
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self.malformed = 0
@@ -116,6 +122,17 @@ class Run:
         self.ticks_sent = 0
         self.serving = False
         self.served = 0  # batches completed for outside clients while serving
+        self.stale = 0  # results of an older placement, dropped
+        self.ticks_replayed = 0
+        self.redriven = 0  # batches driven again because they did not complete in time
+        self.recoveries: list[Recovery] = []
+        self._streaming = False
+        self._lost: list[tuple[str, float]] = []  # placed workers lost: (id, detected at)
+        self._joined: list[tuple[str, float]] = []
+        self._faults: dict[str, float] = {}  # worker -> when chaos killed it
+        self._seen: dict[str, float] = {}  # worker -> its last telemetry (driver's clock)
+        self._mending: list[Recovery] = []  # recoveries waiting for their first delivery
+        self._sent_at: dict[int, float] = {}  # first tick -> last (re)publish
 
     # --- set-up -------------------------------------------------------------------------
     def __enter__(self) -> Run:
@@ -140,7 +157,7 @@ class Run:
         s, put = self.session, self.inbox.put
         info = describe(
             self.schema, run=self.id, batch=opt.batch, window=opt.window,
-            expire_after_s=opt.expire_after, record_events=opt.record_events,
+            expire_after_s=opt.expire_after / 2, record_events=opt.record_events,
             telemetry=opt.telemetry, host=socket.gethostname(),
         )  # fmt: skip
         description = json.dumps(info)
@@ -153,13 +170,14 @@ class Run:
                 self.keys.host(), lambda smp: put(("host", smp)), history=True
             ),
             s.liveliness().declare_subscriber(
-                self.keys.worker(), lambda smp: put(("live", smp)), history=True
+                self.keys.worker(), lambda smp: put(("live", smp, time.time())), history=True
+            ),
+            s.declare_subscriber(
+                self.keys.telemetry("*", "counters"),
+                lambda smp: put(("seen", str(smp.key_expr).split("/")[-2], time.time())),
             ),
             s.declare_subscriber(self.keys.ready(), lambda smp: put(("ready", smp))),
-            s.declare_subscriber(
-                self.keys.link("*", SINK),
-                lambda smp: put(("sink", str(smp.key_expr), smp.payload.to_bytes(), time.time())),
-            ),
+            s.declare_subscriber(self.keys.link("*", SINK), self._on_sink),
         ]
         self._serve_constants()
         self._spawn(opt.workers)
@@ -173,6 +191,13 @@ class Run:
             k: s.declare_publisher(self.keys.node(NodeId(k)), congestion_control=BLOCK)
             for k in SOURCE_KINDS
         }
+
+    def _on_sink(self, sample: zenoh.Sample) -> None:
+        tag = sample.attachment
+        version = tag.to_bytes() if tag is not None else b""
+        self.inbox.put(
+            ("sink", str(sample.key_expr), sample.payload.to_bytes(), time.time(), version)
+        )
 
     def _reply(self, query: zenoh.Query, text: str) -> None:
         query.reply(query.key_expr, text)
@@ -215,16 +240,19 @@ class Run:
         """Start `count` local workers connected to this run's endpoint: its listening
         endpoint, or for a client of a router, that router (then they are its clients too)."""
         stderr = None if self.options.worker_log is None else open(self.options.worker_log, "ab")  # noqa: SIM115
-        for i in range(count):
+        for _ in range(count):
+            wid = f"w{len(self.processes)}"
             cmd = [
                 sys.executable, "-m", "zendyn.actors.cli", "worker", "--run", self.id,
-                "--id", f"w{i}", "--connect", self.endpoint,
+                "--id", wid, "--connect", self.endpoint,
             ]  # fmt: skip
             cmd += [] if self.client else ["--listen", loopback_endpoint()]
             config = self.options.worker_config or self.options.config
             if config is not None:
                 cmd += ["--config", str(config)]
-            self.processes.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=stderr))
+            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=stderr)
+            self.processes.append(proc)
+            self.local[wid] = proc
 
     def _pump(self, timeout: float) -> bool:
         """Handle one message if one arrives within `timeout`; True if one did."""
@@ -235,10 +263,17 @@ class Run:
         what = item[0]
         if what == "live":
             worker = str(item[1].key_expr).rsplit("/", 1)[1]
+            placed = self.placement is not None and worker in self.placement.workers
             if item[1].kind == zenoh.SampleKind.PUT:
-                self.live[worker] = time.time()
+                self.live[worker] = item[2]
+                if self._streaming and not placed:
+                    self._joined.append((worker, item[2]))
             else:
                 self.live.pop(worker, None)
+                if self._streaming and placed:
+                    self._lost.append((worker, item[2]))
+        elif what == "seen":
+            self._seen[item[1]] = item[2]
         elif what == "host":
             host, worker = str(item[1].key_expr).rsplit("/", 2)[1:]
             if item[1].kind == zenoh.SampleKind.PUT:
@@ -249,13 +284,19 @@ class Run:
             worker = str(item[1].key_expr).rsplit("/", 1)[1]
             self.ready[worker] = json.loads(item[1].payload.to_bytes())
         elif what == "sink":
-            self._on_result(item[1], item[2], item[3])
+            self._on_result(item[1], item[2], item[3], item[4])
         return True
 
-    def _wait(self, done: Callable[[], bool], what: str) -> None:
+    def _wait(
+        self, done: Callable[[], bool], what: str, abort: Callable[[], bool] = lambda: False
+    ) -> bool:
+        """Pump until `done()` (True) or `abort()` (False); a timeout, or before streaming a
+        local worker that exits, is an error."""
         deadline = time.monotonic() + self.options.startup_timeout
         while not done():
-            for p in self.processes:
+            if abort():
+                return False
+            for p in self.processes if not self._streaming else ():
                 if p.poll() is not None:
                     code = p.returncode
                     msg = f"local worker (pid {p.pid}) exited (code {code}) waiting for {what}"
@@ -267,8 +308,11 @@ class Run:
                 )
                 raise RunError(msg)
             self._pump(0.05)
+        return True
 
-    def _place(self, workers: list[str], version: int) -> None:
+    def _place(self, workers: list[str], version: int) -> bool:
+        """Publish a placement over `workers` and wait until each took it; False if one of
+        them was lost meanwhile (then the caller places again)."""
         assert self.session is not None
         hosts = {w: self.hosts[w] for w in workers}
         self.placement = place(self.schema, workers, self.options.placement, version, hosts)
@@ -278,7 +322,11 @@ class Run:
         def all_ready() -> bool:
             return all(self.ready.get(w, {}).get("version") == version for w in placed)
 
-        self._wait(all_ready, f"workers {placed} to take placement {version}")
+        def lost() -> bool:
+            return any(w not in self.live for w in placed)
+
+        if not self._wait(all_ready, f"workers {placed} to take placement {version}", lost):
+            return False
         channels, columns = [], {}
         for w in placed:
             ids = link_nodes(self.schema, self.placement, w).get(SINK, [])
@@ -287,12 +335,17 @@ class Run:
                 columns[f"w:{w}"] = np.array([i.index[0] - 1 for i in ids])
         wiring = Wiring(tuple(sorted(channels)), (), {})
         self.sink = _Sink(wiring, columns, WorkerState(wiring, expire_after=1e9))
+        self._sink_tag = str(version).encode()
+        return True
 
     # --- streaming ----------------------------------------------------------------------
-    def _on_result(self, key: str, payload: bytes, now: float) -> None:
+    def _on_result(self, key: str, payload: bytes, now: float, version: bytes) -> None:
         worker = key.split("/")[-2]
         channel = f"w:{worker}"
         sink = self.sink
+        if sink is not None and version != self._sink_tag:
+            self.stale += 1  # a result of an older placement: its batch is driven again
+            return
         if sink is None or channel not in sink.columns:
             self.malformed += 1
             log.warning("run %s: result from unplaced worker %s", self.id, worker)
@@ -320,16 +373,24 @@ class Run:
             self.latencies.append(
                 (frame.first, frame.count, now - self.publish_times.pop(frame.first)[0])
             )
+            self._sent_at.pop(frame.first, None)
             self._done[frame.first] = sink.pending.pop(frame.first)
 
-    def _publish(self, trajectory: Trajectory, first: int) -> None:
+    def _publish(self, trajectory: Trajectory, first: int, again: bool = False) -> int:
+        """Publish the batch at `first` (`again`: once more, after a fault); its tick count.
+        A batch's latency counts from its first publication."""
         q, dq, ddq, fext = trajectory.slice(first, first + self.options.batch)
         now = time.time()
         for kind, values in zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True):
             self.sources[kind].put(encode(self.id, first, values))
         self.messages += len(SOURCE_KINDS)
-        self.publish_times[first] = (now, len(q))
-        self.ticks_sent += len(q)
+        self._sent_at[first] = now
+        if again:
+            self.ticks_replayed += len(q)
+        else:
+            self.publish_times[first] = (now, len(q))
+            self.ticks_sent += len(q)
+        return len(q)
 
     def stream(
         self, trajectory: Trajectory, progress: Callable[[int, int], None] | None = None
@@ -342,23 +403,106 @@ class Run:
         batch, window = self.options.batch, self.options.window
         starts = range(0, trajectory.ticks, batch)
         sent, deliver = 0, 0
+        chaos = Chaos(self.options.chaos, len(starts), self.options.chaos_seed)
         last_progress = time.monotonic()
         t0 = time.perf_counter()
-        while deliver < len(starts):
-            while sent < len(starts) and sent - deliver < window:
-                self._publish(trajectory, starts[sent])
-                sent += 1
-            if self._pump(0.5):
-                last_progress = time.monotonic()
-            while deliver < len(starts) and starts[deliver] in self._done:
-                tau = self._done.pop(starts[deliver])
-                self.results.append((starts[deliver], tau))
-                yield starts[deliver], tau
-                deliver += 1
-                if progress is not None:
-                    progress(min(starts[deliver - 1] + batch, trajectory.ticks), trajectory.ticks)
-            self._check_stall(last_progress, starts, deliver, sent, trajectory.ticks)
+        self._streaming = True
+        try:
+            while deliver < len(starts):
+                while sent < len(starts) and sent - deliver < window:
+                    self._publish(trajectory, starts[sent])
+                    sent += 1
+                if self._pump(0.5):
+                    last_progress = time.monotonic()
+                inflight = [s for s in starts[deliver:sent] if s not in self._done]
+                if self._lost or self._joined:
+                    self._recover(trajectory, inflight)
+                    last_progress = time.monotonic()
+                while deliver < len(starts) and starts[deliver] in self._done:
+                    tau = self._done.pop(starts[deliver])
+                    self.results.append((starts[deliver], tau))
+                    self._mended()
+                    yield starts[deliver], tau
+                    deliver += 1
+                    if progress is not None:
+                        progress(
+                            min(starts[deliver - 1] + batch, trajectory.ticks), trajectory.ticks
+                        )
+                    if chaos.due(deliver):
+                        self._kill_a_local_worker()
+                self._redrive(trajectory, [s for s in starts[deliver:sent] if s not in self._done])
+                self._check_stall(last_progress, starts, deliver, sent, trajectory.ticks)
+        finally:
+            self._streaming = False
         self.stream_seconds += time.perf_counter() - t0
+
+    def _recover(self, trajectory: Trajectory, inflight: list[int]) -> None:
+        """Place again over the live workers after a loss or a join, then drive again the
+        batches in flight (see zendyn.actors.recovery)."""
+        assert self.placement is not None
+        events = [Recovery(w, "lost", at, self._faults.get(w, self._seen.get(w)))
+                  for w, at in self._lost]  # fmt: skip
+        events += [Recovery(w, "joined", at, None) for w, at in self._joined]
+        self._lost, self._joined = [], []
+        old = self.placement
+        deadline = time.monotonic() + self.options.rejoin_timeout
+        while True:
+            # a worker's host token may arrive just after its worker token
+            self._wait(lambda: self.hosts.keys() >= self.live.keys(), "the hosts of live workers")
+            live = sorted(self.live)
+            if live and self._place(live, self.placement.version + 1):
+                break
+            if not live and time.monotonic() > deadline:
+                lost = ", ".join(e.worker for e in events if e.event == "lost")
+                why = f"no worker left (lost: {lost}) for {self.options.rejoin_timeout:.0f} s"
+                spans = ticks_spans(inflight, self.options.batch, trajectory.ticks)
+                msg = f"run {self.id}: {why}; ticks not completed: {spans}"
+                raise RunError(msg)
+            self._pump(0.1)
+            events += [Recovery(w, "lost", at, self._faults.get(w, self._seen.get(w)))
+                       for w, at in self._lost if w in old.workers]  # fmt: skip
+            self._lost = []
+        moved = sum(1 for i, w in self.placement.assign.items() if old.assign.get(i) != w)
+        replayed = sum(self._publish(trajectory, first, again=True) for first in inflight
+                       if first not in self._done)  # fmt: skip
+        for e in events:
+            e.actors_moved, e.ticks_replayed = moved, replayed
+            log.warning(
+                "run %s: worker %s %s; placement %d moved %d actors, replayed %d ticks",
+                self.id, e.worker, e.event, self.placement.version, moved, replayed,
+            )  # fmt: skip
+        self.recoveries += events
+        self._mending += events
+
+    def _mended(self) -> None:
+        """A batch was delivered: recoveries waiting for one are complete."""
+        now = time.time()
+        for e in self._mending:
+            e.recovered_at = now
+        self._mending = []
+
+    def _redrive(self, trajectory: Trajectory, inflight: list[int]) -> None:
+        """Drive again the batches that did not complete within `expire_after` (lost on a
+        cut link, say); workers expire their half-filled state for them meanwhile."""
+        now = time.time()
+        for first in inflight:
+            if now - self._sent_at.get(first, now) > self.options.expire_after:
+                log.warning("run %s: batch %d not completed in %.0f s; driving it again",
+                            self.id, first, self.options.expire_after)  # fmt: skip
+                self.redriven += 1
+                self._publish(trajectory, first, again=True)
+
+    def _kill_a_local_worker(self) -> None:
+        """Chaos: SIGKILL a random live local worker and start a replacement."""
+        alive = sorted(w for w, p in self.local.items() if p.poll() is None)
+        if not alive:
+            return
+        victim = alive[int.from_bytes(os.urandom(2)) % len(alive)]
+        self._faults[victim] = time.time()
+        self.local[victim].kill()
+        log.warning("run %s: chaos killed worker %s (pid %d)", self.id, victim,
+                    self.local[victim].pid)  # fmt: skip
+        self._spawn(1)
 
     def serve(self, until: Callable[[], bool]) -> int:
         """Keep the run up for clients that publish its inputs themselves (any Zenoh
@@ -373,18 +517,11 @@ class Run:
         return self.served
 
     def _check_stall(self, last: float, starts: range, deliver: int, sent: int, ticks: int) -> None:
-        lost = [p.pid for p in self.processes if p.poll() is not None]
-        stalled = time.monotonic() - last > self.options.stall_timeout
-        if lost or stalled:
+        if time.monotonic() - last > self.options.stall_timeout:
             missing = [s for s in starts[deliver:sent] if s not in self._done]
-            spans = ", ".join(f"{s}-{min(s + self.options.batch, ticks) - 1}" for s in missing[:10])
-            why = (
-                f"worker process(es) {lost} exited"
-                if lost
-                else f"no progress for {self.options.stall_timeout:.0f} s"
-            )
-            more = " ..." if len(missing) > 10 else ""
-            msg = f"run {self.id}: {why}; ticks not completed: {spans}{more}"
+            spans = ticks_spans(missing, self.options.batch, ticks)
+            why = f"no progress for {self.options.stall_timeout:.0f} s"
+            msg = f"run {self.id}: {why}; ticks not completed: {spans}"
             raise RunError(msg)
 
     # --- stop and report ----------------------------------------------------------------

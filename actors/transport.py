@@ -39,8 +39,19 @@ def loopback_endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
 
 
+LEASE_MS = 1500  # a hung peer is declared lost within about this long (Zenoh's own: 10 s)
+
+
+class _Lease(argparse.Action):
+    """`--lease-ms N` is `--cfg transport/link/tx/lease:N`."""
+
+    def __call__(self, parser: Any, namespace: Any, value: Any, option: Any = None) -> None:
+        namespace.cfg = [*namespace.cfg, f"transport/link/tx/lease:{int(value)}"]
+
+
 def add_transport_options(parser: argparse.ArgumentParser) -> None:
-    """--mode, --connect, --listen, --config and --cfg KEY:VALUE, as zenoh's examples."""
+    """--mode, --connect, --listen, --config, --cfg KEY:VALUE (as zenoh's examples) and
+    --lease-ms."""
     parser.add_argument("--mode", choices=("peer", "client", "router"), default=None)
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
@@ -48,6 +59,10 @@ def add_transport_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--cfg", action="append", default=[], metavar="KEY:VALUE",
         help="a Zenoh config entry as json5, e.g. 'transport/link/tx/lease:2000'",
+    )  # fmt: skip
+    parser.add_argument(
+        "--lease-ms", action=_Lease, type=int, metavar="MS",
+        help=f"declare a silent peer lost after MS ms (default {LEASE_MS}; Zenoh's: 10000)",
     )  # fmt: skip
 
 
@@ -78,6 +93,7 @@ def zenoh_config(
         # certificate or password) would wait silently. Fail after 10 s instead.
         conf.insert_json5("connect/timeout_ms", "10000")
         conf.insert_json5("connect/exit_on_failure", "true")
+        conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     if mode and config is not None:
         conf.insert_json5("mode", json.dumps(mode))
     if connect:

@@ -18,12 +18,14 @@ import socket
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
+from zendyn.schema.allocator import release_free_memory
 
 from .description import schema_from_description
 from .hosting import Hosting, host, pack, part, unpack
@@ -58,8 +60,11 @@ class _Counters:
     fired: int = 0
     sent: int = 0
     published: int = 0
+    stale: int = 0  # frames of an older placement (queued before it changed, or a late peer)
     busy: dict[str, float] = field(default_factory=dict)  # seconds per phase (wall)
-    levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=50_000))
+    # per batch and emerged depth, (avail, end): the summary's level latencies, from the
+    # most recent batches only, so a long run's memory stays flat
+    levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=8192))
     events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
 
 
@@ -86,6 +91,7 @@ class Worker:
         expire_after: float = 30.0,
         startup_timeout: float = 60.0,
         host: str | None = None,
+        driver_grace: float = 10.0,
     ) -> None:
         self.session = session
         self.keys = RunKeys(run)
@@ -94,6 +100,9 @@ class Worker:
         self.record_events = record_events
         self.expire_after = expire_after
         self.startup_timeout = startup_timeout
+        self.driver_grace = driver_grace  # seconds the driver may be gone (a router restart)
+        self._driver_lost: float | None = None
+        self._tag = b"0"  # the placement version, attached to every link message
         self.inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self.counters = _Counters()
         self.stopping = threading.Event()
@@ -207,6 +216,9 @@ class Worker:
             d.undeclare()
         self._data.clear()
         self.batches.clear()
+        if self.pool:  # buffers laid out for the old placement
+            self.pool.clear()
+            release_free_memory()
         self.pool.clear()
         self.observed.clear()
         hosting = host(self.schema, placement, self.id, self.batch)
@@ -232,13 +244,14 @@ class Worker:
             for g in range(len(self._group_info))
         ]
         self.hosting, self.state = hosting, WorkerState(hosting.wiring, self.expire_after)
+        self._tag = str(placement.version).encode()
         put = self.inbox.put
         for channel in hosting.wiring.channels:
             kind, name = channel.split(":", 1)
             src, _, depth = name.partition("~")  # a part of a link in a cycle: src~depth
             me = part(self.id, int(depth)) if depth else self.id
             key = f"{self.keys.root}/{name}" if kind == "src" else self.keys.link(src, me)
-            cb = (lambda c: lambda s: put(("frame", c, s.payload.to_bytes(), time.time())))(channel)
+            cb = self._frame_callback(channel, placement.version)
             self._data.append(self.session.declare_subscriber(key, cb))
         self.links = {
             dst: self.session.declare_publisher(
@@ -281,6 +294,21 @@ class Worker:
             "worker %s hosts %d actors (placement %d)", self.id, ready["actors"], placement.version
         )
 
+    def _frame_callback(self, channel: str, version: int) -> Callable[[zenoh.Sample], None]:
+        """Queue a frame with the placement version it was received under, and the version
+        its sender attached (links only), so frames of an older placement are dropped."""
+        put = self.inbox.put
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            tag = sample.attachment
+            try:
+                sent = int(tag.to_bytes()) if tag is not None else version
+            except ValueError:
+                sent = -1  # not a version: dropped as stale
+            put(("frame", channel, sample.payload.to_bytes(), time.time(), version, sent))
+
+        return on_sample
+
     def _groups(self, hosting: Hosting) -> list[tuple[list[str], list[int], list[NodeId]]]:
         """Per group: the channels and earlier groups it waits for, and its node ids."""
         wiring, plan = hosting.wiring, hosting.plan
@@ -313,6 +341,10 @@ class Worker:
                 self._handle(item)
             if self.spans and time.monotonic() - self._last_flush > 0.1:
                 self._flush_spans()
+            lost = self._driver_lost
+            if lost is not None and time.monotonic() - lost > self.driver_grace:
+                log.warning("worker %s: the run's driver is gone; leaving", self.id)
+                break
             if time.monotonic() - last_expiry > 0.5 and self.state is not None:
                 last_expiry = time.monotonic()
                 self._execute(self.state.expire(time.time()))
@@ -322,6 +354,10 @@ class Worker:
     def _handle(self, item: tuple[Any, ...]) -> None:
         what = item[0]
         if what == "frame":
+            assert self.hosting is not None
+            if item[4] != self.hosting.version or item[5] != self.hosting.version:
+                self.counters.stale += 1
+                return
             self._on_frame(item[1], item[2], item[3])
         elif what == "placement":
             placement = Placement.from_json(item[1])
@@ -342,9 +378,9 @@ class Worker:
             item[1].drop()
         elif what == "stop":
             self.stopping.set()
-        elif what == "driver" and item[1] == zenoh.SampleKind.DELETE:
-            log.warning("worker %s: the run's driver is gone; leaving", self.id)
-            self.stopping.set()
+        elif what == "driver":
+            gone = item[1] == zenoh.SampleKind.DELETE
+            self._driver_lost = time.monotonic() if gone else None
 
     def _on_frame(self, channel: str, payload: bytes, now: float) -> None:
         assert self.hosting is not None and self.state is not None
@@ -402,7 +438,7 @@ class Worker:
                 if self.record_events:
                     self.counters.events.append([ins.batch, "send", ins.dst, now])
                 t0 = time.perf_counter()
-                self.links[ins.dst].put(payload)
+                self.links[ins.dst].put(payload, attachment=self._tag)
                 self._spent("put", t0)
                 self.counters.sent += 1
             elif isinstance(ins, Release):
@@ -490,6 +526,7 @@ class Worker:
                     "fired",
                     "sent",
                     "published",
+                    "stale",
                 )
             },
             "busy_s": dict(c.busy),

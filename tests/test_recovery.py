@@ -1,0 +1,205 @@
+"""Failure recovery with real processes and real signals: a worker killed or hung mid-run,
+workers lost until none is left, a router restarted and a link cut (namespace hosts), and
+a chaos soak whose processes must keep a flat resident memory."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CLI
+from zendyn.deploy.netns import Lab
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except FileNotFoundError:
+        return []
+
+
+def _workers(driver: subprocess.Popen[bytes], count: int, timeout: float = 60) -> list[int]:
+    """The PIDs of the driver's `count` local workers, once they are all started."""
+    deadline = time.monotonic() + timeout
+    while len(pids := _children(driver.pid)) < count:
+        assert driver.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    return pids
+
+
+def _check(summary: dict, tau_file: Path, ticks: int) -> None:
+    """Every tick exactly once, in order, and equal to Pinocchio."""
+    assert summary["completed"] == ticks
+    saved = np.load(tau_file)
+    assert (saved["tick"] == np.arange(ticks)).all()
+    assert summary["max_abs_diff_pinocchio"] <= 1e-9 and summary["malformed_payloads"] == 0
+
+
+def _run(tmp_path: Path, *args: str) -> tuple[subprocess.Popen[bytes], Path, Path]:
+    out, tau = tmp_path / "summary.json", tmp_path / "tau.npz"
+    proc = subprocess.Popen([*CLI, "run", "--json", str(out), "--out", str(tau), "--quiet", *args],
+                            stderr=open(tmp_path / "stderr.txt", "w"))  # noqa: SIM115  # fmt: skip
+    return proc, out, tau
+
+
+def test_sigkill_of_a_random_worker_at_a_random_tick(tmp_path: Path) -> None:
+    rng = random.Random(os.getpid())
+    proc, out, tau = _run(tmp_path, "--ticks", "20000", "--batch", "4", "--workers", "3")
+    victim = rng.choice(_workers(proc, 3))
+    time.sleep(rng.uniform(2.5, 4.0))  # the workers start, then stream for a while
+    assert proc.poll() is None, "the run ended before the fault"
+    os.kill(victim, signal.SIGKILL)
+    assert proc.wait(timeout=300) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
+    s = json.loads(out.read_text())
+    _check(s, tau, 20000)
+    lost = [r for r in s["recoveries"] if r["event"] == "lost"]
+    assert len(lost) == 1 and lost[0]["actors_moved"] > 0
+    assert lost[0]["detected_after_ms"] is not None and lost[0]["recovered_after_ms"] > 0
+    assert len(s["workers"]) == 2 and victim not in [w["pid"] for w in s["workers"]]
+
+
+def test_a_hung_worker_is_replaced_and_its_late_results_never_reach_the_sink(
+    tmp_path: Path,
+) -> None:
+    proc, out, tau = _run(tmp_path, "--ticks", "40000", "--batch", "8", "--workers", "3")
+    victim = _workers(proc, 3)[1]
+    time.sleep(3.0)
+    assert proc.poll() is None, "the run ended before the fault"
+    os.kill(victim, signal.SIGSTOP)
+    try:
+        time.sleep(4.0)  # longer than the lease (1.5 s): detected and re-placed meanwhile
+    finally:
+        os.kill(victim, signal.SIGCONT)  # it wakes with its old placement and queued frames
+    assert proc.wait(timeout=300) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
+    s = json.loads(out.read_text())
+    _check(s, tau, 40000)  # exactly once: nothing stale or doubled was delivered
+    lost = [r for r in s["recoveries"] if r["event"] == "lost"]
+    assert lost and lost[0]["detected_after_ms"] is not None
+    assert lost[0]["detected_after_ms"] < 10_000  # our lease, not Zenoh's default of 10 s
+    print(f"hung worker detected after {lost[0]['detected_after_ms']:.0f} ms, "
+          f"recovered after {lost[0]['recovered_after_ms']:.0f} ms")  # fmt: skip
+
+
+def test_workers_lost_one_by_one_until_none_is_left(tmp_path: Path) -> None:
+    """Two losses are survived; the third leaves no worker: the run names the ticks it could
+    not complete, exits non-zero, and keeps the results it had."""
+    proc, out, tau = _run(tmp_path, "--ticks", "200000", "--batch", "8", "--workers", "3",
+                          "--rejoin-timeout", "2")  # fmt: skip
+    pids = _workers(proc, 3)
+    time.sleep(2.5)
+    for pid in pids:
+        assert proc.poll() is None, "the run ended before the faults"
+        os.kill(pid, signal.SIGKILL)
+        time.sleep(1.5)
+    assert proc.wait(timeout=120) == 2
+    err = (tmp_path / "stderr.txt").read_text().strip().splitlines()[-1]
+    assert err.startswith("zendyn: error: run ") and "no worker left (lost: " in err
+    assert "ticks not completed: " in err and not out.exists()
+    saved = np.load(tau)  # what was delivered before: contiguous from tick 0
+    assert len(saved["tick"]) > 0 and (saved["tick"] == np.arange(len(saved["tick"]))).all()
+
+
+def _rss_kib(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except FileNotFoundError:
+        return None
+    return None
+
+
+def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None:
+    """100,000 ticks while --chaos kills three workers (replacements start): nothing lost,
+    and no process's resident memory grows after its warm-up by 10% or more.
+
+    Warm-up: a process's first third, and its first re-placement (a worker that takes a
+    lost worker's actors allocates for them once; that high-water mark is not a leak, and
+    the next faults must not raise it again)."""
+    proc, out, tau = _run(tmp_path, "--ticks", "100000", "--batch", "16", "--chaos", "3",
+                          "--seed", "7", "--progress")  # fmt: skip
+    samples: dict[int, list[tuple[float, int]]] = {}
+    replaced: list[float] = []  # when the driver published a new placement
+    deadline = time.monotonic() + 600
+    streamed = "100000/100000 ticks"  # the progress bar's end: then the summary is computed
+    while proc.poll() is None and time.monotonic() < deadline:
+        log = (tmp_path / "stderr.txt").read_text()
+        if streamed in log:
+            break
+        replaced += [time.monotonic()] * (log.count(" lost; placement ") - len(replaced))
+        for pid in [proc.pid, *_children(proc.pid)]:
+            rss = _rss_kib(pid)
+            if rss is not None:
+                samples.setdefault(pid, []).append((time.monotonic(), rss))
+        time.sleep(0.25)
+    assert proc.wait(timeout=300) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
+    s = json.loads(out.read_text())
+    _check(s, tau, 100000)
+    assert sum(r["event"] == "lost" for r in s["recoveries"]) >= 2  # a kill may hit a spare
+    assert len(replaced) >= 2
+    checked = 0
+    for pid, series in samples.items():
+        born, died = series[0][0], series[-1][0]
+        after = [t for t in replaced if t > born]
+        warm_end = max(born + (died - born) / 3, after[0] + 2.0 if after else 0.0)
+        later = [rss for t, rss in series if t >= warm_end]
+        if len(later) < 12:  # too short a life after its warm-up to say anything
+            continue
+        warm, end = np.median(later[:4]), np.median(later[-4:])
+        assert end < 1.10 * warm, (pid, warm, end, [rss for _, rss in series])
+        checked += 1
+    assert checked >= 2  # at least the driver and a worker that lived through the soak
+
+
+needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root")
+
+
+@needs_root
+def test_a_router_restart_and_a_cut_link_on_namespace_hosts(tmp_path: Path) -> None:
+    """Every session a client of the router: the router is killed and restarted, later
+    host h2's link is cut and restored. Clients reconnect, the run completes exactly."""
+    with Lab(["router", "driver", "h1", "h2"]) as lab:
+        router = f"tcp/{lab.address('router')}:7447"
+
+        def start_router() -> subprocess.Popen[str]:
+            p = lab.popen(
+                "router", [*CLI, "router", "--listen", router], stdout=subprocess.PIPE, text=True
+            )
+            assert p.stdout is not None and p.stdout.readline().startswith("zendyn router")
+            return p
+
+        r = start_router()
+        for host, count in (("h1", 1), ("h2", 2)):
+            for i in range(count):
+                lab.popen(host, [*CLI, "worker", "--run", "rec", "--id", f"{host}-w{i}", "--host", host,
+                                 "--mode", "client", "--connect", router], stdin=subprocess.DEVNULL)  # fmt: skip
+        out, tau = tmp_path / "summary.json", tmp_path / "tau.npz"
+        driver = lab.popen("driver", [
+            *CLI, "run", "--run", "rec", "--workers", "0", "--expect-workers", "3", "--mode", "client",
+            "--connect", router, "--ticks", "150000", "--batch", "16", "--json", str(out),
+            "--out", str(tau), "--quiet",
+        ], stderr=open(tmp_path / "stderr.txt", "w"))  # noqa: SIM115  # fmt: skip
+        time.sleep(6.0)
+        assert driver.poll() is None, "the run ended before the faults"
+        r.kill()
+        r.wait()
+        time.sleep(1.0)
+        start_router()
+        time.sleep(5.0)
+        assert driver.poll() is None, "the run ended before the link was cut"
+        lab.set_link("h2", up=False)
+        time.sleep(3.0)
+        lab.set_link("h2", up=True)
+        assert driver.wait(timeout=400) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
+    s = json.loads(out.read_text())
+    _check(s, tau, 150000)
+    lost = {r["worker"] for r in s["recoveries"] if r["event"] == "lost"}
+    assert {"h2-w0", "h2-w1"} <= lost  # lost on the cut (and on the router restart)
+    print("recoveries:", json.dumps(s["recoveries"]))
