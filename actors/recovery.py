@@ -30,13 +30,16 @@ class Recovery:
     ticks_replayed: int = 0
     recovered_at: float | None = None  # the first delivery after the re-placement
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self, started_at: float) -> dict[str, Any]:
+        """The summary's entry; `at_s`: detection, in seconds after streaming began."""
+
         def ms(a: float | None, b: float | None) -> float | None:
             return None if a is None or b is None else round(1e3 * (b - a), 3)
 
         return {
             "worker": self.worker,
             "event": self.event,
+            "at_s": round(self.detected_at - started_at, 3),
             "detected_after_ms": ms(self.fault_at, self.detected_at),
             "actors_moved": self.actors_moved,
             "ticks_replayed": self.ticks_replayed,

@@ -72,6 +72,17 @@ def accuracy(
     return {"max_abs_diff_reference": ref_diff, "max_abs_diff_pinocchio": pin_diff}
 
 
+def _timeline(run: Run, bin_s: float = 0.5) -> dict[str, Any]:
+    """Ticks delivered per second in bins of `bin_s` from the start of streaming: where a
+    fault's dip shows."""
+    bins: list[float] = []
+    for at, ticks in run.deliveries:
+        k = int((at - run.started_at) / bin_s)
+        bins += [0.0] * (k + 1 - len(bins))
+        bins[k] += ticks / bin_s
+    return {"bin_s": bin_s, "ticks_per_s": bins}
+
+
 def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict[str, Any]:
     """The run's summary object (a contract: keys are only ever added)."""
     completed = sum(len(tau) for _, tau in run.results)
@@ -97,7 +108,8 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         "stale_results": run.stale + sum(s.get("stale", 0) for s in stats),
         "redriven_batches": run.redriven,
         "ticks_replayed": run.ticks_replayed,
-        "recoveries": [r.summary() for r in run.recoveries],
+        "recoveries": [r.summary(run.started_at) for r in run.recoveries],
+        "timeline": _timeline(run),
         **check,
         "workers": [
             {

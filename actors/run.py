@@ -133,6 +133,8 @@ class Run:
         self._seen: dict[str, float] = {}  # worker -> its last telemetry (driver's clock)
         self._mending: list[Recovery] = []  # recoveries waiting for their first delivery
         self._sent_at: dict[int, float] = {}  # first tick -> last (re)publish
+        self.started_at = 0.0  # when streaming began (driver's clock)
+        self.deliveries: list[tuple[float, int]] = []  # (time, ticks) per delivered batch
 
     # --- set-up -------------------------------------------------------------------------
     def __enter__(self) -> Run:
@@ -407,6 +409,7 @@ class Run:
         last_progress = time.monotonic()
         t0 = time.perf_counter()
         self._streaming = True
+        self.started_at = self.started_at or time.time()
         try:
             while deliver < len(starts):
                 while sent < len(starts) and sent - deliver < window:
@@ -421,6 +424,7 @@ class Run:
                 while deliver < len(starts) and starts[deliver] in self._done:
                     tau = self._done.pop(starts[deliver])
                     self.results.append((starts[deliver], tau))
+                    self.deliveries.append((time.time(), len(tau)))
                     self._mended()
                     yield starts[deliver], tau
                     deliver += 1

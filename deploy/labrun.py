@@ -19,7 +19,15 @@ from zendyn.schema import RunError
 
 from .netns import Lab
 
-__all__ = ["ROUTER_PORT", "lab_hosts", "run_across"]
+__all__ = [
+    "ROUTER_PORT",
+    "driver_command",
+    "lab_hosts",
+    "router_endpoint",
+    "run_across",
+    "start_router",
+    "start_workers",
+]
 
 ROUTER_PORT = 7447
 CLI = [sys.executable, "-m", "zendyn.actors.cli"]
@@ -42,28 +50,59 @@ def _wait_line(proc: subprocess.Popen[str], prefix: str, timeout: float) -> None
     raise RunError(msg)
 
 
+def router_endpoint(lab: Lab, host: str = "router") -> str:
+    return f"tcp/{lab.address(host)}:{ROUTER_PORT}"
+
+
+def start_router(
+    lab: Lab, host: str = "router", connect: Sequence[str] = ()
+) -> subprocess.Popen[str]:
+    """`zendyn router` on `host`, listening on its address; returns once it listens."""
+    cmd = [*CLI, "router", "--listen", router_endpoint(lab, host)]
+    cmd += [a for ep in connect for a in ("--connect", ep)]
+    proc = lab.popen(host, cmd, stdout=subprocess.PIPE, text=True)
+    _wait_line(proc, "zendyn router", 30)
+    return proc
+
+
+def start_workers(
+    lab: Lab, run: str, workers: Mapping[str, int], router: str, mode: str = "peer"
+) -> dict[str, subprocess.Popen[bytes]]:
+    """`workers[h]` workers on each host h (ids `<h>-w<i>`), connected to `router`; in peer
+    mode they also listen on their host's address, so peers can reach each other."""
+    procs = {}
+    for host, count in workers.items():
+        listen = ["--listen", f"tcp/{lab.address(host)}:0"] if mode == "peer" else []
+        for i in range(count):
+            procs[f"{host}-w{i}"] = lab.popen(host, [
+                *CLI, "worker", "--run", run, "--id", f"{host}-w{i}", "--host", host,
+                "--mode", mode, "--connect", router, *listen,
+            ], stdin=subprocess.DEVNULL)  # fmt: skip
+    return procs
+
+
+def driver_command(
+    lab: Lab, run: str, workers: int, router: str, args: Sequence[str], mode: str = "peer"
+) -> list[str]:
+    """`zendyn run ARGS` on the host `driver`, for `workers` remote workers, as a command."""
+    listen = ["--listen", f"tcp/{lab.address('driver')}:0"] if mode == "peer" else []
+    return [
+        "ip", "netns", "exec", lab.namespace("driver"), *CLI, "run", "--run", run,
+        "--workers", "0", "--expect-workers", str(workers), "--mode", mode,
+        "--connect", router, *listen, *args,
+    ]  # fmt: skip
+
+
 def run_across(
     lab: Lab, run: str, workers: Mapping[str, int], args: Sequence[str], timeout: float = 300
 ) -> dict[str, Any]:
     """Start the router and the workers of `workers` (host -> count) in `lab`, drive run
     `run` with `zendyn run ARGS` on the driver host, and return its JSON summary."""
-    router = f"tcp/{lab.address('router')}:{ROUTER_PORT}"
-    proc = lab.popen(
-        "router", [*CLI, "router", "--listen", router], stdout=subprocess.PIPE, text=True
-    )
-    _wait_line(proc, "zendyn router", 30)
-    for host, count in workers.items():
-        for i in range(count):
-            lab.popen(host, [
-                *CLI, "worker", "--run", run, "--id", f"{host}-w{i}", "--host", host,
-                "--connect", router, "--listen", f"tcp/{lab.address(host)}:0",
-            ], stdin=subprocess.DEVNULL)  # fmt: skip
-    driver = [
-        "ip", "netns", "exec", lab.namespace("driver"), *CLI, "run", "--run", run,
-        "--workers", "0", "--expect-workers", str(sum(workers.values())),
-        "--connect", router, "--listen", f"tcp/{lab.address('driver')}:0", "--json", "-", *args,
-    ]  # fmt: skip
-    done = subprocess.run(driver, capture_output=True, text=True, timeout=timeout, check=False)
+    start_router(lab)
+    router = router_endpoint(lab)
+    start_workers(lab, run, workers, router)
+    cmd = driver_command(lab, run, sum(workers.values()), router, ["--json", "-", *args])
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
     if done.returncode != 0:
         msg = f"the driver exited {done.returncode}: {done.stderr.strip()[-2000:]}"
         raise RunError(msg)

@@ -15,6 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CLI
+from zendyn.deploy.labrun import (
+    driver_command,
+    lab_hosts,
+    router_endpoint,
+    start_router,
+    start_workers,
+)
 from zendyn.deploy.netns import Lab
 
 
@@ -165,39 +172,31 @@ needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces ne
 def test_a_router_restart_and_a_cut_link_on_namespace_hosts(tmp_path: Path) -> None:
     """Every session a client of the router: the router is killed and restarted, later
     host h2's link is cut and restored. Clients reconnect, the run completes exactly."""
-    with Lab(["router", "driver", "h1", "h2"]) as lab:
-        router = f"tcp/{lab.address('router')}:7447"
-
-        def start_router() -> subprocess.Popen[str]:
-            p = lab.popen(
-                "router", [*CLI, "router", "--listen", router], stdout=subprocess.PIPE, text=True
-            )
-            assert p.stdout is not None and p.stdout.readline().startswith("zendyn router")
-            return p
-
-        r = start_router()
-        for host, count in (("h1", 1), ("h2", 2)):
-            for i in range(count):
-                lab.popen(host, [*CLI, "worker", "--run", "rec", "--id", f"{host}-w{i}", "--host", host,
-                                 "--mode", "client", "--connect", router], stdin=subprocess.DEVNULL)  # fmt: skip
+    with Lab(lab_hosts({"h1": 1, "h2": 2})) as lab:
+        router = start_router(lab)
+        endpoint = router_endpoint(lab)
+        start_workers(lab, "rec", {"h1": 1, "h2": 2}, endpoint, mode="client")
         out, tau = tmp_path / "summary.json", tmp_path / "tau.npz"
-        driver = lab.popen("driver", [
-            *CLI, "run", "--run", "rec", "--workers", "0", "--expect-workers", "3", "--mode", "client",
-            "--connect", router, "--ticks", "150000", "--batch", "16", "--json", str(out),
-            "--out", str(tau), "--quiet",
-        ], stderr=open(tmp_path / "stderr.txt", "w"))  # noqa: SIM115  # fmt: skip
-        time.sleep(6.0)
-        assert driver.poll() is None, "the run ended before the faults"
-        r.kill()
-        r.wait()
-        time.sleep(1.0)
-        start_router()
-        time.sleep(5.0)
-        assert driver.poll() is None, "the run ended before the link was cut"
-        lab.set_link("h2", up=False)
-        time.sleep(3.0)
-        lab.set_link("h2", up=True)
-        assert driver.wait(timeout=400) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
+        cmd = driver_command(lab, "rec", 3, endpoint, [
+            "--ticks", "150000", "--batch", "16", "--json", str(out), "--out", str(tau), "--quiet",
+        ], mode="client")  # fmt: skip
+        driver = subprocess.Popen(cmd, stderr=open(tmp_path / "stderr.txt", "w"))  # noqa: SIM115
+        try:
+            time.sleep(6.0)
+            assert driver.poll() is None, "the run ended before the faults"
+            router.kill()
+            router.wait()
+            time.sleep(1.0)
+            start_router(lab)
+            time.sleep(5.0)
+            assert driver.poll() is None, "the run ended before the link was cut"
+            lab.set_link("h2", up=False)
+            time.sleep(3.0)
+            lab.set_link("h2", up=True)
+            assert driver.wait(timeout=400) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
+        finally:
+            if driver.poll() is None:
+                driver.kill()
     s = json.loads(out.read_text())
     _check(s, tau, 150000)
     lost = {r["worker"] for r in s["recoveries"] if r["event"] == "lost"}
