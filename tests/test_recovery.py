@@ -150,6 +150,8 @@ def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None
     s = json.loads(out.read_text())
     _check(s, tau, 100000)
     assert sum(r["event"] == "lost" for r in s["recoveries"]) >= 2  # a kill may hit a spare
+    joined = [r for r in s["recoveries"] if r["event"] == "joined"]
+    assert joined and all(r["actors_moved"] > 0 for r in joined)  # replacements take actors
     assert len(replaced) >= 2
     checked = 0
     for pid, series in samples.items():
