@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from zendyn.actors import bench, router
 from zendyn.actors import commands as runtime_commands
 from zendyn.dashboards import app as dashboard_app
-from zendyn.deploy import spawn
+from zendyn.deploy import scenario_run, spawn
 from zendyn.schema import ZendynError, commands
 from zendyn.schema.allocator import keep_temporaries_in_heap
 
@@ -43,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.register(sub)
     router.register(sub)
     spawn.register(sub)
+    scenario_run.register(sub)
     dashboard_app.register(sub)
     return parser
 

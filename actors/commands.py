@@ -23,7 +23,7 @@ from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
 from .transport import add_transport_options, open_session, zenoh_config
 from .worker import Worker
 
-__all__ = ["WORKER_SWITCH_INTERVAL_S", "register"]
+__all__ = ["WORKER_SWITCH_INTERVAL_S", "finish_dashboard", "register", "start_dashboard"]
 
 WORKER_SWITCH_INTERVAL_S = 0.0005
 
@@ -101,7 +101,10 @@ def _table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _start_dashboard(run: Run, args: argparse.Namespace) -> subprocess.Popen[str]:
+def start_dashboard(
+    run: Run, save: Path | None = None, web: bool = False, bind: str = "127.0.0.1",
+    port: int = 9090, quiet: bool = False,
+) -> subprocess.Popen[str]:  # fmt: skip
     """`zendyn dashboard` for this run, in its own process; returns once it is subscribed."""
     cmd = [
         sys.executable,
@@ -113,19 +116,30 @@ def _start_dashboard(run: Run, args: argparse.Namespace) -> subprocess.Popen[str
         "--connect",
         run.endpoint,
     ]
-    if args.rerun_save:
-        cmd += ["--save", str(args.rerun_save)]
-    if args.dashboard:
-        cmd += ["--web", "--bind", args.bind, "--port", str(args.port)]
+    if save:
+        cmd += ["--save", str(save)]
+    if web:
+        cmd += ["--web", "--bind", bind, "--port", str(port)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     for line in proc.stdout:
-        if not args.quiet:
+        if not quiet:
             print(line.rstrip(), file=sys.stderr)
         if line.startswith("dashboard ready"):
             return proc
     msg = f"the dashboard exited (code {proc.wait()}) before it was ready"
     raise RunError(msg)
+
+
+def finish_dashboard(proc: subprocess.Popen[str] | None) -> None:
+    """Let the dashboard write its last data and leave (it does when the run stops)."""
+    if proc is None:
+        return
+    try:
+        proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        proc.wait(timeout=10)
 
 
 def _options(args: argparse.Namespace) -> RunOptions:
@@ -162,7 +176,9 @@ def _run(args: argparse.Namespace) -> int:
     dashboard = None
     with Run(schema, options) as run:
         if args.rerun_save or args.dashboard:
-            dashboard = _start_dashboard(run, args)
+            dashboard = start_dashboard(
+                run, args.rerun_save, args.dashboard, args.bind, args.port, args.quiet
+            )
         try:
             for _ in run.stream(trajectory, progress):
                 pass
@@ -171,12 +187,7 @@ def _run(args: argparse.Namespace) -> int:
                 _write_results(Path(args.out), run, trajectory)
             raise
         run.collect_stats()
-    if dashboard is not None:
-        try:
-            dashboard.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            dashboard.terminate()
-            dashboard.wait(timeout=10)
+    finish_dashboard(dashboard)
     if args.out:
         _write_results(Path(args.out), run, trajectory)
     summary = summarize(run, trajectory, accuracy(run, trajectory))

@@ -101,23 +101,27 @@ def _range(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_trajectory(
-    robot: Robot, kind: str, ticks: int, rate_hz: float = 1000.0, seed: int = 0
-) -> Trajectory:
-    """A built-in trajectory of `ticks` states for `robot`."""
+    robot: Robot, kind: str, ticks: int, rate_hz: float = 1000.0, seed: int = 0,
+    amplitude: float = 0.8, frequency_hz: tuple[float, float] = (0.2, 1.0), waypoints: int = 4,
+) -> Trajectory:  # fmt: skip
+    """A built-in trajectory of `ticks` states for `robot`. `amplitude`: of the sinusoids, a
+    fraction of each joint's half range; `frequency_hz`: the range the sinusoids' frequencies
+    are drawn from; `waypoints`: of the minimum-jerk path (at least 2)."""
     if ticks < 1:
         msg = f"--ticks must be at least 1, got {ticks}"
         raise InputError(msg)
     centre, half = _range(robot)
     rng = np.random.default_rng(seed)
     if kind == "sinusoid":
-        freq = rng.uniform(0.2, 1.0, robot.n)
+        freq = rng.uniform(*frequency_hz, robot.n)
         return Trajectory(
-            kind, robot.n, ticks, rate_hz, seed, centre=centre, amplitude=0.8 * half, frequency=freq
-        )
+            kind, robot.n, ticks, rate_hz, seed, centre=centre, amplitude=amplitude * half,
+            frequency=freq,
+        )  # fmt: skip
     if kind == "random":
         return Trajectory(kind, robot.n, ticks, rate_hz, seed, centre=centre, amplitude=0.9 * half)
     if kind == "min-jerk":
-        points = centre + 0.8 * half * rng.uniform(-1, 1, (4, robot.n))
+        points = centre + 0.8 * half * rng.uniform(-1, 1, (max(2, waypoints), robot.n))
         return Trajectory(kind, robot.n, ticks, rate_hz, seed, waypoints=points)
     msg = (
         f"unknown trajectory {kind!r}: expected one of {', '.join(GENERATORS)} or a .npz/.csv file"

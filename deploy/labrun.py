@@ -23,6 +23,7 @@ __all__ = [
     "ROUTER_PORT",
     "driver_command",
     "lab_hosts",
+    "router_command",
     "router_endpoint",
     "run_across",
     "start_router",
@@ -54,13 +55,17 @@ def router_endpoint(lab: Lab, host: str = "router") -> str:
     return f"tcp/{lab.address(host)}:{ROUTER_PORT}"
 
 
+def router_command(lab: Lab, host: str = "router", connect: Sequence[str] = ()) -> list[str]:
+    """`zendyn router` listening on `host`'s address (run it on that host)."""
+    cmd = [*CLI, "router", "--listen", router_endpoint(lab, host)]
+    return cmd + [a for ep in connect for a in ("--connect", ep)]
+
+
 def start_router(
     lab: Lab, host: str = "router", connect: Sequence[str] = ()
 ) -> subprocess.Popen[str]:
     """`zendyn router` on `host`, listening on its address; returns once it listens."""
-    cmd = [*CLI, "router", "--listen", router_endpoint(lab, host)]
-    cmd += [a for ep in connect for a in ("--connect", ep)]
-    proc = lab.popen(host, cmd, stdout=subprocess.PIPE, text=True)
+    proc = lab.popen(host, router_command(lab, host, connect), stdout=subprocess.PIPE, text=True)
     _wait_line(proc, "zendyn router", 30)
     return proc
 

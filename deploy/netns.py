@@ -94,6 +94,15 @@ class Lab:
         self.processes: list[subprocess.Popen[Any]] = []
         self._made: list[str] = []
 
+    @classmethod
+    def attach(cls, tag: str, hosts: Sequence[str]) -> Lab:
+        """A handle on a lab another process made (to cut links, start processes on its
+        hosts); closing it ends only what it started, never the namespaces."""
+        lab = cls.__new__(cls)
+        lab.hosts, lab.tag, lab.hub = list(hosts), tag, f"{tag}-hub"
+        lab.processes, lab._made = [], []
+        return lab
+
     def namespace(self, host: str) -> str:
         return f"{self.tag}-{host}"
 

@@ -5,7 +5,6 @@ All on loopback; real router, real workers, real refused sessions."""
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import threading
 import time
@@ -18,21 +17,14 @@ import zenoh
 from conftest import CLI
 from zendyn.actors.transport import free_port
 from zendyn.actors.wire import encode
-
-DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+from zendyn.deploy.secure import secured_folder
+from zendyn.schema import build_schema, load_robot
 
 
 @pytest.fixture(scope="module")
 def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, str]]:
     """(folder with the configs, router endpoint): deploy/zenoh/* pointed at test files."""
-    if shutil.which("openssl") is None:
-        pytest.fail("openssl is needed (Debian package openssl)")
-    root = tmp_path_factory.mktemp("secured")
-    subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), str(root / "certs")], check=True,
-                   capture_output=True)  # fmt: skip
-    for src in (DEPLOY / "zenoh").iterdir():
-        (root / src.name).write_text(src.read_text().replace("/etc/zendyn", str(root)))
-    subprocess.run([*CLI, "acl", "--out", str(root / "acl.json")], check=True)
+    root = secured_folder(tmp_path_factory.mktemp("secured"), build_schema(load_robot("ur5")))
     endpoint = f"tls/127.0.0.1:{free_port()}"
     router = subprocess.Popen(
         [*CLI, "router", "--config", str(root / "router.json5"), "--listen", endpoint,

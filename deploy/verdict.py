@@ -1,0 +1,88 @@
+"""A scenario's expectations checked against what its run measured, and the verdict table."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from .scenario import Expect
+
+__all__ = ["check", "table"]
+
+
+def _row(name: str, budget: Any, measured: Any, passed: bool) -> dict[str, Any]:
+    return {"name": name, "budget": budget, "measured": measured, "passed": bool(passed)}
+
+
+def _at_most(name: str, budget: float | None, measured: float | None) -> list[dict[str, Any]]:
+    if budget is None:
+        return []
+    return [_row(name, budget, measured, measured is not None and measured <= budget)]
+
+
+def _at_least(name: str, budget: float | None, measured: float | None) -> list[dict[str, Any]]:
+    if budget is None:
+        return []
+    return [_row(name, budget, measured, measured is not None and measured >= budget)]
+
+
+def check(
+    expect: Expect, summary: dict[str, Any] | None, error: str | None, exactly_once: bool,
+    rogues: Sequence[dict[str, Any]],
+) -> list[dict[str, Any]]:  # fmt: skip
+    """One row per expectation: name, budget, measured, passed. `summary` is None when the
+    run failed (then `error` says why); `exactly_once`: the delivered ticks are 0..T-1."""
+    if expect.fails:
+        failed = error is not None and "ticks not completed" in error
+        return [_row("fails", True, error or "completed", failed)]
+    rows = [_row("completes", True, error or "completed", error is None)]
+    if summary is None:
+        return rows
+    if expect.all_ticks:
+        measured = f"{summary['completed']}/{summary['ticks']}"
+        rows.append(_row("all_ticks", True, measured, exactly_once))
+    lost = [r for r in summary["recoveries"] if r["event"] == "lost"]
+    recovered = [r["recovered_after_ms"] for r in summary["recoveries"]]
+    detected = [r["detected_after_ms"] for r in lost if r["detected_after_ms"] is not None]
+    latency = summary["latency_ms"]
+    rows += _at_most("max_abs_diff_pinocchio", expect.max_abs_diff_pinocchio,
+                     summary["max_abs_diff_pinocchio"])  # fmt: skip
+    rows += _at_most("max_recovery_ms", expect.max_recovery_ms,
+                     max(recovered) if recovered and None not in recovered else None)  # fmt: skip
+    rows += _at_most("max_detection_ms", expect.max_detection_ms, max(detected, default=None))
+    rows += _at_least("min_recoveries", expect.min_recoveries, len(lost))
+    rows += _at_least("min_throughput_ticks_per_s", expect.min_throughput_ticks_per_s,
+                      summary["throughput_ticks_per_s"])  # fmt: skip
+    rows += _at_most("max_latency_p50_ms", expect.max_latency_p50_ms, latency["p50"])
+    rows += _at_most("max_latency_p99_ms", expect.max_latency_p99_ms, latency["p99"])
+    levels = {str(lv["level"]): lv["p99_ms"] for lv in summary["levels"]}
+    for level, budget in sorted(expect.level_p99_ms.items()):
+        rows += _at_most(f"level_p99_ms.{level}", budget, levels.get(level))
+    rows += _at_least("min_malformed_payloads", expect.min_malformed_payloads,
+                      summary["malformed_payloads"])  # fmt: skip
+    if expect.rogue_refused is not None:
+        delivered = sum(r["delivered"] for r in rogues)
+        measured = f"{len(rogues)} rogue(s), {delivered} message(s) delivered"
+        refused = bool(rogues) and delivered == 0
+        rows.append(_row("rogue_refused", expect.rogue_refused, measured,
+                         refused == expect.rogue_refused))  # fmt: skip
+    return rows
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    return str(value)
+
+
+def table(name: str, rows: Sequence[dict[str, Any]]) -> str:
+    """The verdict of one scenario as a text table."""
+    verdict = "PASS" if all(r["passed"] for r in rows) else "FAIL"
+    width = max([len(r["name"]) for r in rows] + [11])
+    lines = [f"scenario {name}: {verdict}",
+             f"  {'expectation':<{width}}  {'budget':>10}  {'measured':<28}  result"]  # fmt: skip
+    for r in rows:
+        result = "pass" if r["passed"] else "FAIL"
+        measured = _text(r["measured"])[:60]
+        lines.append(f"  {r['name']:<{width}}  {_text(r['budget']):>10}  {measured:<28}  {result}")
+    return "\n".join(lines)
