@@ -9,7 +9,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from zendyn.actors import bench, router
+from zendyn.actors import analyze, bench, router
 from zendyn.actors import commands as runtime_commands
 from zendyn.dashboards import app as dashboard_app
 from zendyn.deploy import scenario_run, spawn
@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     runtime_commands.register(sub)
     bench.register(sub)
     router.register(sub)
+    analyze.register(sub)
     spawn.register(sub)
     scenario_run.register(sub)
     dashboard_app.register(sub)

@@ -4,7 +4,7 @@ per emerged level, message counts, malformed payloads and the results' accuracy.
 Level latency: for each batch and emerged depth, the time from the moment the inputs of
 that depth's actors were all available to the moment its last actor finished, both taken
 on the workers' clocks (one host: one clock) and merged over workers by maximum; each
-worker keeps its most recent 8192 batches for it.
+worker keeps its most recent 2048 batches for it.
 """
 
 from __future__ import annotations

@@ -64,7 +64,7 @@ class _Counters:
     busy: dict[str, float] = field(default_factory=dict)  # seconds per phase (wall)
     # per batch and emerged depth, (avail, end): the summary's level latencies, from the
     # most recent batches only, so a long run's memory stays flat
-    levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=8192))
+    levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=2048))
     events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
 
 

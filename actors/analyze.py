@@ -1,0 +1,202 @@
+"""`zendyn analyze`: the parallelism of a robot's schema, the paper's matrix-operation
+analysis, list schedules on fewer processors, and (`--measure`) real runs beside them.
+
+The figures come from zendyn.schema.analysis; this module adds the measured runs and the
+plots (Rerun `--rerun-save`, and a PNG with matplotlib, `pip install zendyn[plots]`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from zendyn.schema import InputError, Schema
+from zendyn.schema.analysis import (
+    closed_form,
+    dag_profile,
+    graph_figures,
+    list_schedule,
+    matmat_graph,
+    matvec_graph,
+    schema_dag,
+    slowdowns,
+)
+from zendyn.schema.commands import add_robot_options, schema_from_args
+
+from .run import Run, RunOptions
+from .trajectory import make_trajectory
+
+__all__ = ["analyze", "register"]
+
+PROCESSORS = (1, 2, 4, 8, 16, 32, 64)
+
+
+def _matrix(kind: str, sizes: list[int]) -> list[dict[str, Any]]:
+    graph = matvec_graph if kind == "matvec" else matmat_graph
+    out = []
+    for n in sizes:
+        out.append({**graph_figures(graph(n), n), "from": "graph"})
+        out.append({**closed_form(kind, n), "from": "formula"})
+    return out
+
+
+def measure(schema: Schema, workers: list[int], ticks: int = 4000) -> list[dict[str, Any]]:
+    """Throughput of real runs with each worker count (local processes, batch 16)."""
+    trajectory = make_trajectory(schema.robot, "sinusoid", ticks)
+    rates = []
+    for count in workers:
+        with Run(schema, RunOptions(workers=count, batch=16, window=8)) as run:
+            for _ in run.stream(trajectory):
+                pass
+        rates.append(ticks / run.stream_seconds)
+    return [{"workers": w, "ticks_per_s": r, "speedup": r / rates[0]}
+            for w, r in zip(workers, rates, strict=True)]  # fmt: skip
+
+
+def analyze(schema: Schema, processors: list[int], measured: list[int]) -> dict[str, Any]:
+    """The `zendyn analyze --json` object (a contract: keys are only ever added)."""
+    dag = schema_dag(schema)
+    profile = dag_profile(dag)
+    schedule = [
+        {k: v for k, v in list_schedule(dag, p).items() if k != "groups"} for p in processors
+    ]
+    slow = slowdowns(dag, processors)
+    for entry, s in zip(schedule, slow, strict=True):
+        entry["level_slowdown"] = s["slowdown"]
+    worst = {
+        e["processors"]: max(e["level_slowdown"], key=e["level_slowdown"].get) for e in schedule
+    }
+    sizes = sorted({4, schema.n})
+    out: dict[str, Any] = {
+        "robot": schema.robot.name, "dof": schema.n, **profile,
+        "matvec": _matrix("matvec", sizes), "matmat": _matrix("matmat", sizes),
+        "schedule": schedule, "slowest_level": worst,
+    }  # fmt: skip
+    if measured:
+        runs = measure(schema, measured)
+        for r in runs:
+            r["predicted_speedup"] = list_schedule(dag, r["workers"])["speedup"]
+        out["measured"] = runs
+    return out
+
+
+def _table(a: dict[str, Any]) -> str:
+    lines = [
+        f"zendyn analyze: {a['robot']} (n = {a['dof']})",
+        f"  work T1 {a['work']:.0f} scalar operations per tick, span T∞ {a['span']:.0f},"
+        f" parallelism T1/T∞ {a['parallelism']:.1f}",
+        "  level  nodes   work   span",
+        *(f"  {lv['level']:>5}  {lv['nodes']:>5}  {lv['work']:>5.0f}  {lv['span']:>5.0f}"
+          for lv in a["levels"]),
+        "  product       n     p     T1     Tp      Sp     Ep  from",
+    ]  # fmt: skip
+    for kind in ("matvec", "matmat"):
+        for m in a[kind]:
+            lines.append(f"  {kind:<10} {m['n']:>4}  {m['p']:>4}  {m['T1']:>5}  {m['Tp']:>5.2f}"
+                         f"  {m['Sp']:>6.1f}  {m['Ep']:>5.2f}  {m['from']}")  # fmt: skip
+    lines.append("  processors  makespan  speed-up  efficiency  slowest level (slowdown)")
+    for e in a["schedule"]:
+        worst = a["slowest_level"][e["processors"]]
+        slow = e["level_slowdown"][worst]
+        lines.append(f"  {e['processors']:>10}  {e['makespan']:>8.0f}  {e['speedup']:>8.2f}"
+                     f"  {e['efficiency']:>10.2f}  {worst} ({slow:.1f}x)")  # fmt: skip
+    for r in a.get("measured", []):
+        lines.append(f"  measured: {r['workers']} workers {r['ticks_per_s']:.0f} ticks/s, speed-up"
+                     f" {r['speedup']:.2f} (predicted {r['predicted_speedup']:.2f})")  # fmt: skip
+    return "\n".join(lines)
+
+
+def _rerun(a: dict[str, Any], path: Path) -> None:
+    """The figures as Rerun time series over `processors` and `level`."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("zendyn-analyze")
+    for e in a["schedule"]:
+        rec.set_time("processors", sequence=e["processors"])
+        rec.log("schedule/speedup", rr.Scalars(e["speedup"]))
+        rec.log("schedule/efficiency", rr.Scalars(e["efficiency"]))
+        for level, slow in e["level_slowdown"].items():
+            rec.log(f"schedule/slowdown/{level}", rr.Scalars(slow))
+    for r in a.get("measured", []):
+        rec.set_time("processors", sequence=r["workers"])
+        rec.log("schedule/measured_speedup", rr.Scalars(r["speedup"]))
+    for lv in a["levels"]:
+        rec.set_time("level", sequence=lv["level"])
+        rec.log("levels/work", rr.Scalars(lv["work"]))
+        rec.log("levels/nodes", rr.Scalars(lv["nodes"]))
+    rec.save(str(path))
+    rec.flush()
+
+
+def _png(a: dict[str, Any], path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        msg = "--png needs matplotlib: pip install 'zendyn[plots]'"
+        raise InputError(msg) from None
+    fig, (left, mid, right) = plt.subplots(1, 3, figsize=(15, 4.2))
+    levels = [lv["level"] for lv in a["levels"]]
+    left.bar(levels, [lv["work"] for lv in a["levels"]])
+    left.set(
+        title=f"{a['robot']}: work per emerged level", xlabel="level (depth)", ylabel="scalar ops"
+    )
+    ps = [e["processors"] for e in a["schedule"]]
+    mid.plot(ps, [e["speedup"] for e in a["schedule"]], "o-", label="list schedule")
+    mid.plot(ps, ps, ":", label="linear")
+    if a.get("measured"):
+        mid.plot([r["workers"] for r in a["measured"]], [r["speedup"] for r in a["measured"]],
+                 "s-", label="measured runs")  # fmt: skip
+    mid.set(title=f"speed-up (T1/T∞ = {a['parallelism']:.1f})", xlabel="processors",
+            xscale="log", yscale="log")  # fmt: skip
+    mid.legend()
+    for level in a["schedule"][0]["level_slowdown"]:
+        right.plot(
+            ps, [e["level_slowdown"][level] for e in a["schedule"]], "o-", label=f"level {level}"
+        )
+    right.set(title="slowdown per paper level", xlabel="processors", xscale="log", yscale="log")
+    right.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _command(args: argparse.Namespace) -> int:
+    if any(p < 1 for p in args.processors) or any(w < 1 for w in args.measure):
+        msg = "--processors and --measure take counts >= 1"
+        raise InputError(msg)
+    result = analyze(schema_from_args(args), sorted(set(args.processors)), args.measure)
+    if args.rerun_save:
+        _rerun(result, args.rerun_save)
+    if args.png:
+        _png(result, args.png)
+    if args.json == "-":
+        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        if args.json:
+            Path(args.json).write_text(json.dumps(result, indent=2))
+        print(_table(result))
+    return 0
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add `analyze` to the CLI."""
+    p = commands.add_parser(
+        "analyze", help="parallelism: work, span, schedules, the paper's analysis"
+    )
+    add_robot_options(p)
+    p.add_argument("--processors", type=int, nargs="+", default=list(PROCESSORS), metavar="P")
+    p.add_argument(
+        "--measure", type=int, nargs="*", default=[], metavar="N",
+        help="also time real runs with these worker counts (e.g. --measure 1 2 3)",
+    )  # fmt: skip
+    p.add_argument("--json", help="write the analysis as JSON to FILE, or - for stdout")
+    p.add_argument("--rerun-save", type=Path, metavar="FILE.rrd", help="the plots, for Rerun")
+    p.add_argument("--png", type=Path, metavar="FILE.png", help="the plots as an image")
+    p.set_defaults(func=_command)
