@@ -8,8 +8,6 @@ plots (Rerun `--rerun-save`, and a PNG with matplotlib, `pip install zendyn[plot
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +24,7 @@ from zendyn.schema.analysis import (
 )
 from zendyn.schema.commands import add_robot_options, schema_from_args
 
+from .output import emit
 from .run import Run, RunOptions
 from .trajectory import make_trajectory
 
@@ -175,13 +174,7 @@ def _command(args: argparse.Namespace) -> int:
         _rerun(result, args.rerun_save)
     if args.png:
         _png(result, args.png)
-    if args.json == "-":
-        json.dump(result, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        if args.json:
-            Path(args.json).write_text(json.dumps(result, indent=2))
-        print(_table(result))
+    emit(result, args.json, _table(result))
     return 0
 
 

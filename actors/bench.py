@@ -11,13 +11,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import pinocchio as pin
@@ -25,6 +23,7 @@ import zenoh
 from zendyn.schema import Evaluator, Schema
 from zendyn.schema.commands import add_robot_options, schema_from_args
 
+from .output import emit
 from .report import summarize
 from .run import Run, RunOptions
 from .trajectory import make_trajectory
@@ -199,12 +198,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     def run(args: argparse.Namespace) -> int:
         batches = tuple(int(b) for b in args.batches.split(","))
         result = bench(schema_from_args(args), args.workers, batches, args.seconds)
-        if args.json == "-":
-            print(json.dumps(result, indent=2))
-        else:
-            if args.json:
-                Path(args.json).write_text(json.dumps(result, indent=2))
-            print(table(result))
+        emit(result, args.json, table(result))
         return 0
 
     p.set_defaults(func=run)

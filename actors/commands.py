@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import subprocess
@@ -17,6 +16,7 @@ import numpy as np
 from zendyn.schema import InputError, RunError
 from zendyn.schema.commands import add_robot_options, schema_from_args
 
+from .output import emit
 from .report import accuracy, summarize
 from .run import Run, RunOptions
 from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
@@ -191,14 +191,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.out:
         _write_results(Path(args.out), run, trajectory)
     summary = summarize(run, trajectory, accuracy(run, trajectory))
-    if args.json == "-":
-        json.dump(summary, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        if args.json:
-            Path(args.json).write_text(json.dumps(summary, indent=2))
-        if not args.quiet:
-            print(_table(summary))
+    emit(summary, args.json, None if args.quiet else _table(summary))
     return 0
 
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from zendyn.actors.commands import finish_dashboard, start_dashboard
 from zendyn.actors.keys import key_chunk
+from zendyn.actors.output import emit
 from zendyn.actors.report import accuracy, summarize
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import Trajectory, load_trajectory, make_trajectory
@@ -252,11 +253,7 @@ def _run_command(args: argparse.Namespace) -> int:
             if args.json != "-" and not args.inside:
                 print(table(s.name, outcomes[-1]["expectations"]), flush=True)
     result = {"scenarios": outcomes}
-    if args.json == "-":
-        json.dump(result, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    elif args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2))
+    emit(result, args.json, None)
     return 0 if all(o["passed"] for o in outcomes) else 1
 
 
