@@ -34,6 +34,7 @@ def describe(schema: Schema, **settings: Any) -> dict[str, Any]:
         "armature": robot.armature.tolist(),
         "gravity": schema.gravity.tolist(),
         "extensions": [{"ref": e.ref, "params": dict(e.params)} for e in schema.extensions],
+        "granularity": schema.granularity,
         **settings,
     }
 
@@ -48,4 +49,4 @@ def schema_from_description(info: dict[str, Any]) -> Schema:
             model.armature[model.joints[k].idx_v] = armature[k - 1]
         robot = robot_from_model(model, robot.name, robot.urdf, None, robot.urdf_text, robot.locked)
     extensions = [Extension(e["ref"], e["params"]) for e in info.get("extensions", [])]
-    return build_schema(robot, info["gravity"], extensions)
+    return build_schema(robot, info["gravity"], extensions, info.get("granularity", "node"))

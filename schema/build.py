@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from . import assembly, elements, geometry, inertia, inputs
+from . import assembly, elements, geometry, inertia, inputs, products
 from .errors import InputError
 from .nodes import Kind, Node, NodeId, Ops, frozen_params
 from .robot import Robot
@@ -67,6 +67,7 @@ class Schema:
     nodes: tuple[Node, ...]
     by_id: MappingProxyType[NodeId, Node]
     extensions: tuple[Extension, ...] = ()
+    granularity: str = "node"  # or "element": level IV's products as information graphs
 
     @property
     def n(self) -> int:
@@ -204,7 +205,26 @@ def _elements(b: SchemaBuilder, robot: Robot) -> None:
         )  # fmt: skip
 
 
-def _assembly(b: SchemaBuilder, robot: Robot, drive: Mapping[int, Sequence[NodeId]]) -> None:
+def _element_products(b: SchemaBuilder, s: int, n: int) -> None:
+    """[M_s]{q̈}, {q̇}ᵀ[C_s]{q̇} and Q_s at element granularity (see zendyn.schema.products)."""
+    kinds = products.element_kinds(n)
+    mul = Ops(mul=1)
+    row = [b.add(kinds["Mp"], (s, j), [[NodeId("M", (s,))], [NodeId("ddq")]], (), mul,
+                 col=j - 1) for j in range(1, n + 1)]  # fmt: skip
+    mddq = products.cascade(b.add, kinds, "Ms", (s,), row)
+    form = []
+    for i in range(1, n + 1):
+        entries = [b.add(kinds["Cp"], (s, i, j), [[NodeId("C", (s,))], [NodeId("dq")]], (), mul,
+                         row=i - 1, col=j - 1) for j in range(1, n + 1)]  # fmt: skip
+        cdq = products.cascade(b.add, kinds, "Cs", (s, i), entries)
+        form.append(b.add(kinds["qp"], (s, i), [[cdq], [NodeId("dq")]], (), mul, row=i - 1))
+    dqcdq = products.cascade(b.add, kinds, "qs", (s,), form)
+    b.add(kinds["Q"], (s,), [[mddq], [dqcdq]], (), Ops(add=1))
+
+
+def _assembly(
+    b: SchemaBuilder, robot: Robot, drive: Mapping[int, Sequence[NodeId]], element: bool
+) -> None:
     """Level IV: [M_s], [C_s], the two products, Q_s and Q_Ds (+ extensions' drive terms)."""
     n = robot.n
     m_ids = [i for i in b.nodes if i.kind == "m"]
@@ -226,9 +246,13 @@ def _assembly(b: SchemaBuilder, robot: Robot, drive: Mapping[int, Sequence[NodeI
             assembly.C_MATRIX, (s,), [cs], (n, n), assembly.scatter_ops(entries),
             entry=np.array(entries, dtype=int).reshape(-1, 2), dof=n,
         )  # fmt: skip
-        b.add(assembly.MDDQ, (s,), [[NodeId("M", (s,))], [NodeId("ddq")]], (), mul_ops)
-        b.add(assembly.DQCDQ, (s,), [[NodeId("C", (s,))], [NodeId("dq")]], (), quad_ops)
-        b.add(assembly.Q, (s,), [[NodeId("Mddq", (s,))], [NodeId("dqCdq", (s,))]], (), Ops(add=1))
+        if element:
+            _element_products(b, s, n)
+        else:
+            b.add(assembly.MDDQ, (s,), [[NodeId("M", (s,))], [NodeId("ddq")]], (), mul_ops)
+            b.add(assembly.DQCDQ, (s,), [[NodeId("C", (s,))], [NodeId("dq")]], (), quad_ops)
+            b.add(assembly.Q, (s,), [[NodeId("Mddq", (s,))], [NodeId("dqCdq", (s,))]], (),
+                  Ops(add=1))  # fmt: skip
         extra = list(drive.get(s, ()))
         b.add(
             assembly.QD, (s,),
@@ -247,10 +271,15 @@ def _gravity_vector(gravity: Iterable[float]) -> np.ndarray:
 
 
 def build_schema(
-    robot: Robot, gravity: Iterable[float] = DEFAULT_GRAVITY, extensions: Sequence[Extension] = ()
-) -> Schema:
+    robot: Robot, gravity: Iterable[float] = DEFAULT_GRAVITY, extensions: Sequence[Extension] = (),
+    granularity: str = "node",
+) -> Schema:  # fmt: skip
     """The object schema of `robot`'s Lagrange-Euler model, gravity in the base frame,
-    with the nodes that `extensions` add."""
+    with the nodes that `extensions` add; `granularity` "element" builds level IV's
+    products as the paper's information graphs (zendyn.schema.products)."""
+    if granularity not in products.GRANULARITIES:
+        msg = f"granularity must be one of {', '.join(products.GRANULARITIES)}, got {granularity!r}"
+        raise InputError(msg)
     g = _gravity_vector(gravity)
     b = SchemaBuilder()
     n = robot.n
@@ -269,6 +298,7 @@ def build_schema(
     for ext in extensions:
         for s, ids in ext.resolve()(b, robot, **ext.params).items():
             drive.setdefault(int(s), []).extend(ids)
-    _assembly(b, robot, drive)
+    _assembly(b, robot, drive, granularity == "element")
     nodes = tuple(b.nodes.values())
-    return Schema(robot, g, nodes, MappingProxyType(dict(b.nodes)), tuple(extensions))
+    by_id = MappingProxyType(dict(b.nodes))
+    return Schema(robot, g, nodes, by_id, tuple(extensions), granularity)

@@ -16,6 +16,7 @@ import numpy as np
 from .build import DEFAULT_GRAVITY, Extension, Schema, build_schema
 from .crosscheck import pinocchio_dynamics
 from .errors import InputError
+from .products import GRANULARITIES
 from .reference import Evaluator
 from .robot import BUILTIN_ROBOTS, load_robot
 from .summary import schema_summary, summary_table
@@ -62,6 +63,11 @@ def add_robot_options(parser: argparse.ArgumentParser) -> None:
         "--extension", action="append", default=[], metavar="MODULE:FUNCTION[=JSON]",
         help="add a schema extension with JSON keyword parameters (repeatable)",
     )  # fmt: skip
+    parser.add_argument(
+        "--granularity", choices=GRANULARITIES, default="node",
+        help="node (the card's objects) or element: level IV's products as information "
+        "graphs, one actor per scalar product and a cascade of adders",
+    )  # fmt: skip
 
 
 def _extensions(args: argparse.Namespace) -> list[Extension]:
@@ -83,7 +89,7 @@ def schema_from_args(args: argparse.Namespace) -> Schema:
     robot = load_robot(args.robot)
     gravity = parse_vector("--gravity", args.gravity, 3)
     try:
-        return build_schema(robot, gravity, _extensions(args))
+        return build_schema(robot, gravity, _extensions(args), args.granularity)
     except (TypeError, ValueError) as exc:
         msg = f"extension parameters: {exc}"
         raise InputError(msg) from None

@@ -15,6 +15,7 @@ from .build import Schema
 from .errors import InputError
 from .nodes import NodeId
 from .plan import Plan, Values
+from .products import quadratic_form
 
 __all__ = [
     "SPLIT_MIN_BATCH",
@@ -88,10 +89,12 @@ class Evaluator:
         self.constants = {split: plan.constants() for split, plan in self.plans.items()}
         self._workspace: dict[int, Values] = {}  # batch size -> value arrays, reused
         n = schema.n
-        self._rows = {
+        rows = {k: [NodeId(k, (s,)) for s in range(1, n + 1)] for k in ("QD", "M", "QG", "QF", "Q")}
+        rows["dqCdq"] = [quadratic_form(schema, s) for s in range(1, n + 1)]
+        self._rows = {  # per layout: name -> (kind, slots of joints 1..n)
             split: {
-                kind: np.array([plan.slots[NodeId(kind, (s,))] for s in range(1, n + 1)])
-                for kind in ("QD", "M", "dqCdq", "QG", "QF", "Q")
+                name: (ids[0].kind, np.array([plan.slots[i] for i in ids]))
+                for name, ids in rows.items()
             }
             for split, plan in self.plans.items()
         }
@@ -138,7 +141,10 @@ class Evaluator:
         """Inverse dynamics of a batch: equivalent to Pinocchio's rnea, crba and nle."""
         v = self.values(q, dq, ddq, fext, reuse=True)
         split = self.plan_for(v["q"].shape[-1]).split
-        rows = {kind: np.moveaxis(v[kind][i], -1, 0) for kind, i in self._rows[split].items()}
+        rows = {
+            name: np.moveaxis(v[kind][slots], -1, 0)
+            for name, (kind, slots) in self._rows[split].items()
+        }
         return Dynamics(
             tau=rows["QD"], M=rows["M"], coriolis=rows["dqCdq"], QG=rows["QG"], QF=rows["QF"],
             Q=rows["Q"],
