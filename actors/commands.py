@@ -65,7 +65,7 @@ class _Progress:
     """A one-line progress bar on stderr, at most ten updates a second."""
 
     def __init__(self, enabled: bool) -> None:
-        self.enabled, self.last = enabled, 0.0
+        self.enabled, self.last, self.open = enabled, 0.0, False
 
     def __call__(self, done: int, total: int) -> None:
         now = time.monotonic()
@@ -73,9 +73,16 @@ class _Progress:
             self.last = now
             bar = "#" * int(30 * done / total)
             sys.stderr.write(f"\r[{bar:<30}] {done}/{total} ticks")
-            if done == total:
+            self.open = done < total
+            if not self.open:
                 sys.stderr.write("\n")
             sys.stderr.flush()
+
+    def close(self) -> None:
+        """End an unfinished bar's line, so what follows starts on its own."""
+        if self.open:
+            sys.stderr.write("\n")
+            self.open = False
 
 
 def _table(summary: dict[str, Any]) -> str:
@@ -183,6 +190,7 @@ def _run(args: argparse.Namespace) -> int:
             for _ in run.stream(trajectory, progress):
                 pass
         except RunError:
+            progress.close()
             if args.out:  # keep what was computed before the run failed
                 _write_results(Path(args.out), run, trajectory)
             raise

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import time
@@ -49,9 +50,17 @@ def _check(summary: dict, tau_file: Path, ticks: int) -> None:
     assert summary["max_abs_diff_pinocchio"] <= 1e-9 and summary["malformed_payloads"] == 0
 
 
+def _streaming(proc: subprocess.Popen[bytes], tmp_path: Path, timeout: float = 180) -> None:
+    """Wait until the run streams (its progress bar shows delivered ticks)."""
+    deadline = time.monotonic() + timeout
+    while not re.search(r"\] [1-9]\d*/\d+ ticks", (tmp_path / "stderr.txt").read_text()):
+        assert proc.poll() is None and time.monotonic() < deadline, "the run never streamed"
+        time.sleep(0.1)
+
+
 def _run(tmp_path: Path, *args: str) -> tuple[subprocess.Popen[bytes], Path, Path]:
     out, tau = tmp_path / "summary.json", tmp_path / "tau.npz"
-    proc = subprocess.Popen([*CLI, "run", "--json", str(out), "--out", str(tau), "--quiet", *args],
+    proc = subprocess.Popen([*CLI, "run", "--json", str(out), "--out", str(tau), "--quiet", "--progress", *args],
                             stderr=open(tmp_path / "stderr.txt", "w"))  # noqa: SIM115  # fmt: skip
     return proc, out, tau
 
@@ -60,7 +69,8 @@ def test_sigkill_of_a_random_worker_at_a_random_tick(tmp_path: Path) -> None:
     rng = random.Random(os.getpid())
     proc, out, tau = _run(tmp_path, "--ticks", "20000", "--batch", "4", "--workers", "3")
     victim = rng.choice(_workers(proc, 3))
-    time.sleep(rng.uniform(2.5, 4.0))  # the workers start, then stream for a while
+    _streaming(proc, tmp_path)
+    time.sleep(rng.uniform(0.2, 1.5))  # a random tick, a while into the stream
     assert proc.poll() is None, "the run ended before the fault"
     os.kill(victim, signal.SIGKILL)
     assert proc.wait(timeout=300) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
@@ -77,7 +87,8 @@ def test_a_hung_worker_is_replaced_and_its_late_results_never_reach_the_sink(
 ) -> None:
     proc, out, tau = _run(tmp_path, "--ticks", "40000", "--batch", "8", "--workers", "3")
     victim = _workers(proc, 3)[1]
-    time.sleep(3.0)
+    _streaming(proc, tmp_path)
+    time.sleep(1.0)
     assert proc.poll() is None, "the run ended before the fault"
     os.kill(victim, signal.SIGSTOP)
     try:
@@ -100,7 +111,8 @@ def test_workers_lost_one_by_one_until_none_is_left(tmp_path: Path) -> None:
     proc, out, tau = _run(tmp_path, "--ticks", "200000", "--batch", "8", "--workers", "3",
                           "--rejoin-timeout", "2")  # fmt: skip
     pids = _workers(proc, 3)
-    time.sleep(2.5)
+    _streaming(proc, tmp_path)
+    time.sleep(0.5)
     for pid in pids:
         assert proc.poll() is None, "the run ended before the faults"
         os.kill(pid, signal.SIGKILL)
@@ -132,7 +144,7 @@ def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None
     (about +10-15% here); what must not grow is the memory between faults, tick after
     tick."""
     proc, out, tau = _run(tmp_path, "--ticks", "100000", "--batch", "16", "--chaos", "3",
-                          "--seed", "7", "--progress")  # fmt: skip
+                          "--seed", "7")  # fmt: skip
     samples: dict[int, list[tuple[float, int]]] = {}
     replaced: list[float] = []  # when the driver published a new placement
     deadline = time.monotonic() + 600
