@@ -540,11 +540,17 @@ class Run:
         return self.worker_stats
 
     def stop(self) -> None:
-        """Tell the workers to leave, wait for local ones (then end them by PID), close."""
+        """Tell the workers to leave, wait for local ones (then end them by PID), close.
+
+        The session stays open until the workers' tokens go (5 s at most): closed at once,
+        it could lose the stop message, and remote workers would wait out their grace."""
         if self.session is None:
             return
         with contextlib.suppress(zenoh.ZError):
             self.session.put(self.keys.stop, b"", congestion_control=BLOCK)
+        deadline = time.monotonic() + 5.0
+        while self.live and time.monotonic() < deadline:
+            self._pump(0.05)
         deadline = time.monotonic() + 10.0
         for p in self.processes:
             try:
