@@ -49,8 +49,8 @@ class Recovery:
 
 @dataclass
 class Chaos:
-    """`count` faults at random batches (a seeded schedule), each killing a random local
-    worker with SIGKILL; the run starts a replacement, as a supervisor would."""
+    """`count` faults at random batches, each killing a random local worker with SIGKILL
+    (both drawn from `rng`, seeded); the run starts a replacement, as a supervisor would."""
 
     count: int
     batches: int

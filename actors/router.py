@@ -19,7 +19,7 @@ from zendyn.schema import InputError
 from zendyn.schema.commands import add_robot_options, schema_from_args
 
 from .acl import access_control
-from .transport import add_transport_options, open_session, zenoh_config
+from .transport import add_transport_options, config_value, open_session, zenoh_config
 
 __all__ = ["register"]
 
@@ -40,7 +40,7 @@ def _router(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     with open_session(conf) as session:
-        endpoints = json.loads(conf.get_json("listen/endpoints"))
+        endpoints = config_value(conf, "listen/endpoints") or []
         print(f"zendyn router {session.zid()} listening on {', '.join(endpoints)}", flush=True)
         deadline = time.monotonic() + args.seconds if args.seconds else float("inf")
         while not stop.wait(0.2) and time.monotonic() < deadline:

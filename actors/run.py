@@ -104,7 +104,6 @@ class Run:
         self.live: dict[str, float] = {}
         self.hosts: dict[str, str] = {}  # worker -> the host it announced
         self.ready: dict[str, dict[str, Any]] = {}
-        self.processes: list[subprocess.Popen[bytes]] = []
         self.local: dict[str, subprocess.Popen[bytes]] = {}  # local worker id -> process
         self.placement: Placement | None = None
         self.sink: _Sink | None = None
@@ -243,7 +242,7 @@ class Run:
         endpoint, or for a client of a router, that router (then they are its clients too)."""
         stderr = None if self.options.worker_log is None else open(self.options.worker_log, "ab")  # noqa: SIM115
         for _ in range(count):
-            wid = f"w{len(self.processes)}"
+            wid = f"w{len(self.local)}"
             cmd = [
                 sys.executable, "-m", "zendyn.actors.cli", "worker", "--run", self.id,
                 "--id", wid, "--connect", self.endpoint,
@@ -252,9 +251,7 @@ class Run:
             config = self.options.worker_config or self.options.config
             if config is not None:
                 cmd += ["--config", str(config)]
-            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=stderr)
-            self.processes.append(proc)
-            self.local[wid] = proc
+            self.local[wid] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=stderr)
 
     def _pump(self, timeout: float) -> bool:
         """Handle one message if one arrives within `timeout`; True if one did."""
@@ -298,7 +295,7 @@ class Run:
         while not done():
             if abort():
                 return False
-            for p in self.processes if not self._streaming else ():
+            for p in self.local.values() if not self._streaming else ():
                 if p.poll() is not None:
                     code = p.returncode
                     msg = f"local worker (pid {p.pid}) exited (code {code}) waiting for {what}"
@@ -433,7 +430,7 @@ class Run:
                             min(starts[deliver - 1] + batch, trajectory.ticks), trajectory.ticks
                         )
                     if chaos.due(deliver):
-                        self._kill_a_local_worker()
+                        self._kill_a_local_worker(chaos)
                 self._redrive(trajectory, [s for s in starts[deliver:sent] if s not in self._done])
                 self._check_stall(last_progress, starts, deliver, sent, trajectory.ticks)
         finally:
@@ -444,8 +441,7 @@ class Run:
         """Place again over the live workers after a loss or a join, then drive again the
         batches in flight (see zendyn.actors.recovery)."""
         assert self.placement is not None
-        events = [Recovery(w, "lost", at, self._faults.get(w, self._seen.get(w)))
-                  for w, at in self._lost]  # fmt: skip
+        events = [self._lost_event(w, at) for w, at in self._lost]
         events += [Recovery(w, "joined", at, None) for w, at in self._joined]
         self._lost, self._joined = [], []
         old = self.placement
@@ -463,8 +459,7 @@ class Run:
                 msg = f"run {self.id}: {why}; ticks not completed: {spans}"
                 raise RunError(msg)
             self._pump(0.1)
-            events += [Recovery(w, "lost", at, self._faults.get(w, self._seen.get(w)))
-                       for w, at in self._lost if w in old.workers]  # fmt: skip
+            events += [self._lost_event(w, at) for w, at in self._lost if w in old.workers]
             self._lost = []
         moved = sum(1 for i, w in self.placement.assign.items() if old.assign.get(i) != w)
         replayed = sum(self._publish(trajectory, first, again=True) for first in inflight
@@ -477,6 +472,12 @@ class Run:
             )  # fmt: skip
         self.recoveries += events
         self._mending += events
+
+    def _lost_event(self, worker: str, detected_at: float) -> Recovery:
+        """A lost worker's recovery; its fault time: the chaos kill, else its last telemetry."""
+        return Recovery(
+            worker, "lost", detected_at, self._faults.get(worker, self._seen.get(worker))
+        )
 
     def _mended(self) -> None:
         """A batch was delivered: recoveries waiting for one are complete."""
@@ -496,12 +497,13 @@ class Run:
                 self.redriven += 1
                 self._publish(trajectory, first, again=True)
 
-    def _kill_a_local_worker(self) -> None:
-        """Chaos: SIGKILL a random live local worker and start a replacement."""
+    def _kill_a_local_worker(self, chaos: Chaos) -> None:
+        """Chaos: SIGKILL a live local worker (drawn from the seeded schedule's generator)
+        and start a replacement."""
         alive = sorted(w for w, p in self.local.items() if p.poll() is None)
         if not alive:
             return
-        victim = alive[int.from_bytes(os.urandom(2)) % len(alive)]
+        victim = chaos.rng.choice(alive)
         self._faults[victim] = time.time()
         self.local[victim].kill()
         log.warning("run %s: chaos killed worker %s (pid %d)", self.id, victim,
@@ -514,7 +516,7 @@ class Run:
         self.serving = True
         while not until():
             self._pump(0.2)
-            lost = [p.pid for p in self.processes if p.poll() is not None]
+            lost = [p.pid for p in self.local.values() if p.poll() is not None]
             if lost:
                 msg = f"run {self.id}: worker process(es) {lost} exited while serving"
                 raise RunError(msg)
@@ -552,7 +554,7 @@ class Run:
         while self.live and time.monotonic() < deadline:
             self._pump(0.05)
         deadline = time.monotonic() + 10.0
-        for p in self.processes:
+        for p in self.local.values():
             try:
                 p.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:

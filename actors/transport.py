@@ -147,7 +147,7 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     except zenoh.ZError as exc:
         text = str(exc).split(" at /", 1)[0]
         if "Unable to connect" in text:
-            endpoints = json.loads(conf.get_json("connect/endpoints"))
+            endpoints = config_value(conf, "connect/endpoints") or []
             msg = (
                 f"cannot connect to {', '.join(endpoints)}: the connection was refused or timed"
                 " out; check that a router or peer listens there, and the TLS certificates"

@@ -296,16 +296,12 @@ class Worker:
 
     def _frame_callback(self, channel: str, version: int) -> Callable[[zenoh.Sample], None]:
         """Queue a frame with the placement version it was received under, and the version
-        its sender attached (links only), so frames of an older placement are dropped."""
+        tag its sender attached (links only), so frames of an older placement are dropped."""
         put = self.inbox.put
 
         def on_sample(sample: zenoh.Sample) -> None:
-            tag = sample.attachment
-            try:
-                sent = int(tag.to_bytes()) if tag is not None else version
-            except ValueError:
-                sent = -1  # not a version: dropped as stale
-            put(("frame", channel, sample.payload.to_bytes(), time.time(), version, sent))
+            tag = None if sample.attachment is None else sample.attachment.to_bytes()
+            put(("frame", channel, sample.payload.to_bytes(), time.time(), version, tag))
 
         return on_sample
 
@@ -355,7 +351,7 @@ class Worker:
         what = item[0]
         if what == "frame":
             assert self.hosting is not None
-            if item[4] != self.hosting.version or item[5] != self.hosting.version:
+            if item[4] != self.hosting.version or item[5] not in (None, self._tag):
                 self.counters.stale += 1
                 return
             self._on_frame(item[1], item[2], item[3])

@@ -23,10 +23,11 @@ import zenoh
 from zendyn.actors.run import Run
 from zendyn.actors.wire import MalformedPayloadError, decode, encode
 
+from .labrun import wait_for_router
 from .netns import Lab
 from .scenario import Fault
 
-__all__ = ["ROGUE_TICK", "Injector", "Worker"]
+__all__ = ["ROGUE_TICK", "Injector", "Worker", "local_workers", "popen_router"]
 
 ROGUE_TICK = 1 << 40  # the first tick of a rogue's frames: well formed, never a real tick
 
@@ -167,8 +168,5 @@ def local_workers(run: Run) -> list[Worker]:
 def popen_router(cmd: list[str]) -> subprocess.Popen[str]:
     """Start a router command and return once it listens."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    if not proc.stdout.readline().startswith("zendyn router"):
-        msg = f"the router did not start (exit code {proc.wait()})"
-        raise RuntimeError(msg)
+    wait_for_router(proc)
     return proc

@@ -28,6 +28,7 @@ __all__ = [
     "run_across",
     "start_router",
     "start_workers",
+    "wait_for_router",
 ]
 
 ROUTER_PORT = 7447
@@ -37,6 +38,11 @@ CLI = [sys.executable, "-m", "zendyn.actors.cli"]
 def lab_hosts(workers: Mapping[str, int]) -> list[str]:
     """The lab's hosts for a layout: the router, the driver, then the worker hosts."""
     return ["router", "driver", *workers]
+
+
+def wait_for_router(proc: subprocess.Popen[str], timeout: float = 30) -> None:
+    """Return once `zendyn router` (started with stdout=PIPE, text) says it listens."""
+    _wait_line(proc, "zendyn router", timeout)
 
 
 def _wait_line(proc: subprocess.Popen[str], prefix: str, timeout: float) -> None:
@@ -66,7 +72,7 @@ def start_router(
 ) -> subprocess.Popen[str]:
     """`zendyn router` on `host`, listening on its address; returns once it listens."""
     proc = lab.popen(host, router_command(lab, host, connect), stdout=subprocess.PIPE, text=True)
-    _wait_line(proc, "zendyn router", 30)
+    wait_for_router(proc)
     return proc
 
 

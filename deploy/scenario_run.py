@@ -31,7 +31,14 @@ from zendyn.actors.transport import free_port
 from zendyn.schema import RunError, Schema, build_schema, load_robot
 
 from .faults import Injector, Worker, local_workers, popen_router
-from .labrun import lab_hosts, router_command, router_endpoint, start_router, start_workers
+from .labrun import (
+    lab_hosts,
+    router_command,
+    router_endpoint,
+    start_router,
+    start_workers,
+    wait_for_router,
+)
 from .netns import Lab
 from .scenario import Host, Scenario, ScenarioError, load_scenario
 from .secure import secured_folder
@@ -80,14 +87,6 @@ def _secured(s: Scenario, schema: Schema) -> Iterator[dict[str, Any]]:
         return
     with tempfile.TemporaryDirectory() as tmp:
         folder = secured_folder(Path(tmp), schema)
-        text = (folder / "dashboard.json5").read_text().splitlines()
-        (folder / "none.json5").write_text(
-            "\n".join(
-                line
-                for line in text
-                if "connect_certificate" not in line and "connect_private_key" not in line
-            )
-        )
         endpoint = f"tls/127.0.0.1:{free_port()}"
         cmd = [*CLI, "router", "--config", str(folder / "router.json5"), "--listen", endpoint,
                "--acl", str(folder / "acl.json")]  # fmt: skip
@@ -200,7 +199,7 @@ def _inside(s: Scenario, topology_file: Path, save: Path | None) -> dict[str, An
         # its own output only: an inherited pipe of ours would keep our caller waiting
         proc = lab.popen("router", topo["router_command"], stdout=subprocess.PIPE,
                          stderr=subprocess.DEVNULL, text=True)  # fmt: skip
-        assert proc.stdout is not None and proc.stdout.readline().startswith("zendyn router")
+        wait_for_router(proc)
         router["pid"] = proc.pid
 
     peer = topo["mode"] == "peer"

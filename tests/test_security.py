@@ -136,12 +136,8 @@ def _refused(root: Path, endpoint: str, config: str) -> subprocess.CompletedProc
 
 def test_a_peer_without_a_certificate_is_refused(secured: tuple[Path, str]) -> None:
     root, endpoint = secured
-    text = (root / "worker.json5").read_text()
-    lines = [line for line in text.splitlines() if "connect_certificate" not in line]
-    (root / "nocert.json5").write_text(
-        "\n".join(line for line in lines if "connect_private_key" not in line)
-    )
-    done = _refused(root, endpoint, "nocert.json5")
+    assert "connect_certificate" not in (root / "none.json5").read_text()
+    done = _refused(root, endpoint, "none.json5")
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and f"cannot connect to {endpoint}" in done.stderr
     assert "certificates" in done.stderr and "password" in done.stderr
