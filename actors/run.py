@@ -351,6 +351,9 @@ class Run:
             return
         try:
             frame = decode(payload, self.id, (len(sink.columns[channel]),))
+            if frame.first in sink.state.released:  # a late second result of a delivered batch
+                self.duplicates += 1
+                return
             sent = self.publish_times.get(frame.first)
             if not self.serving and (sent is None or sent[1] != frame.count):
                 msg = f"ticks {frame.first}+{frame.count} were not published by this run"

@@ -143,6 +143,33 @@ def test_malformed_payloads_are_counted_and_every_tick_still_completes() -> None
     assert summary["max_abs_diff_reference"] <= 1e-12 and summary["max_abs_diff_pinocchio"] <= 1e-9
 
 
+def test_a_result_replayed_after_its_batch_was_delivered_is_a_duplicate() -> None:
+    """A late second copy of a worker's result (same placement) is suppressed as a
+    duplicate, not counted as malformed, and changes nothing delivered."""
+    schema = build_schema(load_robot("ur5"))
+    traj = make_trajectory(schema.robot, "sinusoid", 200)
+    seen: list[tuple[str, bytes, bytes | None]] = []
+    with Run(schema, RunOptions(workers=3, batch=4, window=2)) as run:
+        with zenoh.open(zenoh_config(connect=[run.endpoint])) as rogue:
+
+            def keep(sample: zenoh.Sample) -> None:
+                att = None if sample.attachment is None else sample.attachment.to_bytes()
+                seen.append((str(sample.key_expr), sample.payload.to_bytes(), att))
+
+            sub = rogue.declare_subscriber(run.keys.link("*", "sink"), keep)
+            for first, _ in run.stream(traj):
+                if first == 100 and seen:
+                    key, payload, att = seen[0]
+                    rogue.put(key, payload, attachment=att)
+            sub.undeclare()
+        time.sleep(0.5)
+        run.collect_stats()
+    summary = summarize(run, traj, accuracy(run, traj))
+    assert seen and summary["completed"] == 200
+    assert summary["malformed_payloads"] == 0 and run.duplicates == 1
+    assert summary["max_abs_diff_reference"] <= 1e-12
+
+
 def test_two_runs_on_one_machine_do_not_interfere(tmp_path: Path) -> None:
     procs = []
     for robot in ("ur5", "panda"):
