@@ -16,15 +16,18 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import pinocchio as pin
 import zenoh
-from zendyn.schema import Evaluator, Schema
+from zendyn.schema import Evaluator, Schema, ZendynError
 from zendyn.schema.commands import add_robot_options, schema_from_args
 
 from .output import emit
-from .report import summarize
+from .peers import PEERS, check_engines, measure_peers
+from .peers.compare import compare, peers_table
+from .report import percentiles, summarize
 from .run import Run, RunOptions
 from .trajectory import make_trajectory
 from .transport import loopback_endpoint, zenoh_config
@@ -34,28 +37,36 @@ __all__ = ["BATCHES", "bench"]
 BATCHES = (1, 16, 64, 256, 1024)
 
 
-def _reference(schema: Schema, batch: int, seconds: float) -> float:
+def _timed(call: Callable[[], object], batch: int, seconds: float) -> dict[str, Any]:
+    """Ticks/s and per-call latency of `call` (one batch) repeated for about `seconds`."""
+    call()
+    durations: list[float] = []
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds or len(durations) < 3:
+        started = time.perf_counter()
+        call()
+        durations.append(time.perf_counter() - started)
+    return {"ticks_per_s": batch * len(durations) / sum(durations),
+            "latency_ms": percentiles(durations)}  # fmt: skip
+
+
+def _reference(schema: Schema, batch: int, seconds: float) -> dict[str, Any]:
     ev = Evaluator(schema)
     q = make_trajectory(schema.robot, "random", batch).slice(0, batch)
-    ev(*q)
-    done, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        ev(*q)
-        done += batch
-    return done / (time.perf_counter() - t0)
+    return _timed(lambda: ev(*q), batch, seconds)
 
 
-def _pinocchio(schema: Schema, seconds: float) -> float:
+def _pinocchio(schema: Schema, batch: int, seconds: float) -> dict[str, Any]:
     model = schema.robot.model
     data = model.createData()
-    q, dq, ddq, _ = make_trajectory(schema.robot, "random", 256).slice(0, 256)
+    q, dq, ddq, _ = make_trajectory(schema.robot, "random", batch).slice(0, batch)
     qp = [schema.robot.pin_configuration(x) for x in q]
-    done, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+
+    def ticks() -> None:
         for a, b, c in zip(qp, dq, ddq, strict=True):
             pin.rnea(model, data, a, b, c)
-        done += len(qp)
-    return done / (time.perf_counter() - t0)
+
+    return _timed(ticks, batch, seconds)
 
 
 def _runtime(
@@ -110,30 +121,44 @@ def _zenoh_rate(seconds: float) -> float:
 
 
 def bench(
-    schema: Schema, workers: int = 3, batches: tuple[int, ...] = BATCHES, seconds: float = 2.0
+    schema: Schema,
+    workers: int = 3,
+    batches: tuple[int, ...] = BATCHES,
+    seconds: float = 2.0,
+    peers: tuple[str, ...] = (),
+    window: int = 8,
 ) -> dict[str, Any]:
-    """Every figure of the benchmark, measured now, side by side."""
-    rows = []
+    """Every figure of the benchmark, measured now, side by side; with `peers`, the
+    same schema on those engines too (see `zendyn.actors.peers`)."""
+    rows, entries = [], []
     for batch in batches:
         ticks = max(batch * 24, int(800 * seconds)) if batch > 1 else int(400 * seconds)
         ref = _reference(schema, batch, seconds / 2)
-        ours = _runtime(schema, workers, batch, 8, ticks)
+        ours = _runtime(schema, workers, batch, window, ticks)
         rows.append(
             {
                 "batch": batch,
-                "reference_ticks_per_s": ref,
+                "reference_ticks_per_s": ref["ticks_per_s"],
                 "zendyn_ticks_per_s": ours["ticks_per_s"],
-                "ratio_vs_reference": ours["ticks_per_s"] / ref,
+                "ratio_vs_reference": ours["ticks_per_s"] / ref["ticks_per_s"],
                 "zendyn_msgs_per_s": ours["msgs_per_s"],
             }
         )
+        if peers:  # the same protocol as the peers': ticks/s at `window`, latency at 1
+            single = _runtime(schema, workers, batch, 1, batch * 30 if batch > 1 else 300)
+            entries += [
+                {"engine": "zendyn", "batch": batch, "window": window,
+                 "ticks_per_s": ours["ticks_per_s"], "latency_ms": single["latency_ms"]},
+                {"engine": "reference", "batch": batch, **ref},
+                {"engine": "pinocchio", "batch": batch, **_pinocchio(schema, batch, seconds / 2)},
+            ]  # fmt: skip
     best = max(rows, key=lambda r: r["ratio_vs_reference"])
     latency = _runtime(schema, workers, 1, 1, 300)["latency_ms"]
     b = best["batch"]
     ticks = max(b * 24, int(800 * seconds))
-    with_telemetry = _runtime(schema, workers, b, 8, ticks)["ticks_per_s"]
-    without = _runtime(schema, workers, b, 8, ticks, telemetry=False)["ticks_per_s"]
-    return {
+    with_telemetry = _runtime(schema, workers, b, window, ticks)["ticks_per_s"]
+    without = _runtime(schema, workers, b, window, ticks, telemetry=False)["ticks_per_s"]
+    result = {
         "robot": schema.robot.name,
         "workers": workers,
         "machine": {
@@ -142,13 +167,14 @@ def bench(
             "python": platform.python_version(),
         },
         "best_batch": best["batch"],
+        "window": window,
         "reference_ticks_per_s": best["reference_ticks_per_s"],
         "zendyn_ticks_per_s": best["zendyn_ticks_per_s"],
         "ratio_vs_reference": best["ratio_vs_reference"],
         "zendyn_msgs_per_s": best["zendyn_msgs_per_s"],
         "latency_ms": latency,
         "zenoh_msgs_per_s": _zenoh_rate(seconds / 2),
-        "pinocchio_ticks_per_s": _pinocchio(schema, seconds / 2),
+        "pinocchio_ticks_per_s": _pinocchio(schema, 256, seconds / 2)["ticks_per_s"],
         "telemetry": {
             "batch": b,
             "ticks_per_s_with": with_telemetry,
@@ -157,6 +183,10 @@ def bench(
         },
         "by_batch": rows,
     }
+    if peers:
+        measured = measure_peers(schema, list(peers), workers, batches, window, seconds)
+        result |= compare(entries, measured)
+    return result
 
 
 def table(result: dict[str, Any]) -> str:
@@ -193,12 +223,29 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=3)
     p.add_argument("--batches", default=",".join(map(str, BATCHES)), help="batch sizes to measure")
     p.add_argument("--seconds", type=float, default=2.0, help="time per measurement (about)")
+    p.add_argument("--window", type=int, default=8, help="batches in flight for ticks/s")
+    p.add_argument(
+        "--peers", default="", metavar="ENGINES",
+        help=f"also run the schema on {','.join(PEERS)} (pip install zendyn[peers]), inside "
+        "a loopback-only network namespace",
+    )  # fmt: skip
     p.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
 
     def run(args: argparse.Namespace) -> int:
         batches = tuple(int(b) for b in args.batches.split(","))
-        result = bench(schema_from_args(args), args.workers, batches, args.seconds)
-        emit(result, args.json, table(result))
+        peers = tuple(e for e in args.peers.split(",") if e)
+        check_engines(list(peers))
+        if peers and (1 not in batches or max(batches) > 1024):
+            msg = f"--batches {args.batches}: with --peers, batch 1 and none above 1024"
+            raise ZendynError(msg)
+        schema = schema_from_args(args)
+        result = bench(schema, args.workers, batches, args.seconds, peers, args.window)
+        text = table(result) + ("\n" + peers_table(result) if peers else "")
+        emit(result, args.json, text)
+        if peers and not result["peers_equal_reference"]:
+            worst = result["peers_max_abs_diff_reference"]
+            msg = f"peer results differ from the reference by {worst:.1e} (scaled): unequal work"
+            raise ZendynError(msg)
         return 0
 
     p.set_defaults(func=run)

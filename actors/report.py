@@ -20,10 +20,11 @@ from .placement import actors
 from .run import Run
 from .trajectory import Trajectory
 
-__all__ = ["accuracy", "summarize"]
+__all__ = ["accuracy", "percentiles", "summarize"]
 
 
-def _percentiles(seconds: list[float]) -> dict[str, float]:
+def percentiles(seconds: list[float]) -> dict[str, float]:
+    """p50 and p99 of durations in seconds, in milliseconds (NaN for none)."""
     if not seconds:
         return {"p50": float("nan"), "p99": float("nan")}
     ms = np.asarray(seconds) * 1e3
@@ -41,7 +42,7 @@ def _levels(run: Run) -> list[dict[str, Any]]:
     out = []
     for depth in sorted(placed):
         spans = [per[depth][1] - per[depth][0] for per in merged.values() if depth in per]
-        p = _percentiles(spans)
+        p = percentiles(spans)
         out.append(
             {"level": depth, "p50_ms": p["p50"], "p99_ms": p["p99"], "actors": placed[depth]}
         )
@@ -99,7 +100,7 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         "placement": run.options.placement,
         "seconds": run.stream_seconds,
         "throughput_ticks_per_s": completed / run.stream_seconds if run.stream_seconds else 0.0,
-        "latency_ms": _percentiles(per_tick),
+        "latency_ms": percentiles(per_tick),
         "levels": _levels(run),
         "messages": run.messages + sum(s["sent"] + s["published"] for s in stats),
         "malformed_payloads": run.malformed + sum(s["malformed"] for s in stats),
