@@ -65,9 +65,10 @@ def peers_table(result: dict[str, Any]) -> str:
         )
     for engine, r in result["peer_ratios"].items():
         lines.append(
-            f"zendyn / {engine}: {r['ticks_per_s_ratio']:.1f}x ticks/s at batch {r['batch']},"
-            f" {r['best_ticks_per_s_ratio']:.1f}x at best batches {r['best_batch']['zendyn']}"
-            f" / {r['best_batch'][engine]}, p50 latency {r['latency_p50_ratio']:.1f}x lower"
+            f"zendyn over {engine}: ticks/s {r['ticks_per_s_ratio']:.3g}x at batch {r['batch']},"
+            f" {r['best_ticks_per_s_ratio']:.3g}x at the best batches"
+            f" ({r['best_batch']['zendyn']} / {r['best_batch'][engine]});"
+            f" {engine}'s p50 latency {r['latency_p50_ratio']:.3g}x zendyn's"
         )
     verdict = "equal" if result["peers_equal_reference"] else "NOT equal"
     lines.append(

@@ -65,14 +65,14 @@ def measure(
     engine: Engine, schema: Schema, batch: int, window: int, seconds: float
 ) -> dict[str, Any]:
     """Ticks/s with `window` batches in flight for about `seconds`, then the latency of
-    single batches (window 1) for about half that; at least 3 batches each."""
+    single batches (window 1) for about half that; at least 3 and 5 batches."""
     traj = make_trajectory(schema.robot, "sinusoid", batch * CYCLE)
     batches = [traj.slice(k * batch, (k + 1) * batch) for k in range(CYCLE)]
     evaluator = Evaluator(schema)
     refs = [evaluator(*b).tau.copy() for b in batches]
     _stream(engine, batches, refs, 1, 0.0, 1)  # warm-up: first calls build caches
     done, elapsed, _, worst = _stream(engine, batches, refs, window, seconds, 3)
-    _, _, latencies, worst_single = _stream(engine, batches, refs, 1, seconds / 2, 3)
+    _, _, latencies, worst_single = _stream(engine, batches, refs, 1, seconds / 2, 5)
     return {
         "batch": batch,
         "window": window,
