@@ -27,10 +27,11 @@ def test_node_tasks_one_call_per_node_equal_the_reference() -> None:
     assert np.array_equal(tau, Evaluator(schema)(*q).tau)  # the same kernels: bit for bit
 
 
-def test_peer_benchmark_in_a_loopback_namespace() -> None:
+def test_peer_benchmark_in_a_loopback_namespace(random_robot) -> None:
     before = set(Path(tempfile.gettempdir()).glob("zendyn-peers-*"))
+    urdf = str(random_robot(3, seed=5).urdf)  # a small chain (64 actors) keeps the test short
     r = zendyn_json(
-        "bench", "--robot", "ur3", "--workers", "2", "--batches", "1,8", "--seconds", "0.3",
+        "bench", "--robot", urdf, "--workers", "2", "--batches", "1,8", "--seconds", "0.3",
         "--peers", "dask,ray", "--json", "-", timeout=900,
     )  # fmt: skip
     assert {(e["engine"], e["batch"]) for e in r["peers"]} == {
