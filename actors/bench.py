@@ -27,6 +27,7 @@ from zendyn.schema.commands import add_robot_options, schema_from_args
 from .output import emit
 from .peers import PEERS, check_engines, measure_peers
 from .peers.compare import compare, peers_table
+from .placement import place
 from .report import percentiles, summarize
 from .run import Run, RunOptions
 from .trajectory import make_trajectory
@@ -70,10 +71,13 @@ def _pinocchio(schema: Schema, batch: int, seconds: float) -> dict[str, Any]:
 
 
 def _runtime(
-    schema: Schema, workers: int, batch: int, window: int, ticks: int, telemetry: bool = True
-) -> dict[str, Any]:
+    schema: Schema, workers: int, batch: int, window: int, ticks: int, telemetry: bool = True,
+    placement: str = "balanced",
+) -> dict[str, Any]:  # fmt: skip
     traj = make_trajectory(schema.robot, "sinusoid", ticks)
-    options = RunOptions(workers=workers, batch=batch, window=window, telemetry=telemetry)
+    options = RunOptions(
+        workers=workers, batch=batch, window=window, telemetry=telemetry, placement=placement
+    )
     with Run(schema, options) as run:
         for _ in run.stream(traj):
             pass
@@ -127,37 +131,56 @@ def bench(
     seconds: float = 2.0,
     peers: tuple[str, ...] = (),
     window: int = 8,
+    placements: tuple[str, ...] = ("balanced",),
 ) -> dict[str, Any]:
-    """Every figure of the benchmark, measured now, side by side; with `peers`, the
-    same schema on those engines too (see `zendyn.actors.peers`)."""
+    """Every figure of the benchmark, measured now, side by side; the top-level zendyn
+    figures are of the first placement, `placements` has each one's, measured batch by
+    batch beside the same reference; with `peers`, the same schema on those engines too
+    (see `zendyn.actors.peers`)."""
     rows, entries = [], []
+    per: dict[str, list[dict[str, Any]]] = {p: [] for p in placements}
     for batch in batches:
         ticks = max(batch * 24, int(800 * seconds)) if batch > 1 else int(400 * seconds)
         ref = _reference(schema, batch, seconds / 2)
-        ours = _runtime(schema, workers, batch, window, ticks)
-        rows.append(
-            {
-                "batch": batch,
-                "reference_ticks_per_s": ref["ticks_per_s"],
-                "zendyn_ticks_per_s": ours["ticks_per_s"],
-                "ratio_vs_reference": ours["ticks_per_s"] / ref["ticks_per_s"],
-                "zendyn_msgs_per_s": ours["msgs_per_s"],
-            }
-        )
+        for p in placements:
+            ours = _runtime(schema, workers, batch, window, ticks, placement=p)
+            per[p].append(
+                {
+                    "batch": batch,
+                    "reference_ticks_per_s": ref["ticks_per_s"],
+                    "zendyn_ticks_per_s": ours["ticks_per_s"],
+                    "ratio_vs_reference": ours["ticks_per_s"] / ref["ticks_per_s"],
+                    "zendyn_msgs_per_s": ours["msgs_per_s"],
+                }
+            )
+        rows.append(per[placements[0]][-1])
         if peers:  # the same protocol as the peers': ticks/s at `window`, latency at 1
-            single = _runtime(schema, workers, batch, 1, batch * 30 if batch > 1 else 300)
+            single = _runtime(schema, workers, batch, 1, batch * 30 if batch > 1 else 300,
+                              placement=placements[0])  # fmt: skip
             entries += [
                 {"engine": "zendyn", "batch": batch, "window": window,
-                 "ticks_per_s": ours["ticks_per_s"], "latency_ms": single["latency_ms"]},
+                 "ticks_per_s": rows[-1]["zendyn_ticks_per_s"], "latency_ms": single["latency_ms"]},
                 {"engine": "reference", "batch": batch, **ref},
                 {"engine": "pinocchio", "batch": batch, **_pinocchio(schema, batch, seconds / 2)},
             ]  # fmt: skip
+    compared = []
+    for p in placements:
+        top = max(per[p], key=lambda r: r["ratio_vs_reference"])
+        compared.append(
+            {
+                "placement": p,
+                "best_batch": top["batch"],
+                "ratio_vs_reference": top["ratio_vs_reference"],
+                "latency_ms": _runtime(schema, workers, 1, 1, 300, placement=p)["latency_ms"],
+                "by_batch": per[p],
+            }
+        )
     best = max(rows, key=lambda r: r["ratio_vs_reference"])
-    latency = _runtime(schema, workers, 1, 1, 300)["latency_ms"]
     b = best["batch"]
     ticks = max(b * 24, int(800 * seconds))
-    with_telemetry = _runtime(schema, workers, b, window, ticks)["ticks_per_s"]
-    without = _runtime(schema, workers, b, window, ticks, telemetry=False)["ticks_per_s"]
+    first = placements[0]
+    with_telemetry = _runtime(schema, workers, b, window, ticks, placement=first)["ticks_per_s"]
+    without = _runtime(schema, workers, b, window, ticks, False, first)["ticks_per_s"]
     result = {
         "robot": schema.robot.name,
         "workers": workers,
@@ -166,13 +189,14 @@ def bench(
             "processor": platform.processor() or platform.machine(),
             "python": platform.python_version(),
         },
+        "placement": first,
         "best_batch": best["batch"],
         "window": window,
         "reference_ticks_per_s": best["reference_ticks_per_s"],
         "zendyn_ticks_per_s": best["zendyn_ticks_per_s"],
         "ratio_vs_reference": best["ratio_vs_reference"],
         "zendyn_msgs_per_s": best["zendyn_msgs_per_s"],
-        "latency_ms": latency,
+        "latency_ms": compared[0]["latency_ms"],
         "zenoh_msgs_per_s": _zenoh_rate(seconds / 2),
         "pinocchio_ticks_per_s": _pinocchio(schema, 256, seconds / 2)["ticks_per_s"],
         "telemetry": {
@@ -182,6 +206,7 @@ def bench(
             "overhead": 1.0 - with_telemetry / without,
         },
         "by_batch": rows,
+        "placements": compared,
     }
     if peers:
         measured = measure_peers(schema, list(peers), workers, batches, window, seconds)
@@ -203,7 +228,8 @@ def table(result: dict[str, Any]) -> str:
         )
     lat, tel = result["latency_ms"], result["telemetry"]
     lines += [
-        f"best ratio {result['ratio_vs_reference']:.2f} at batch {result['best_batch']}",
+        f"best ratio {result['ratio_vs_reference']:.2f} at batch {result['best_batch']}"
+        f" (placement {result['placement']})",
         f"single-tick latency (window 1, batch 1): p50 {lat['p50']:.2f} ms,"
         f" p99 {lat['p99']:.2f} ms",
         f"raw Zenoh 64 B puts between two processes: {result['zenoh_msgs_per_s']:.0f} msg/s",
@@ -211,6 +237,14 @@ def table(result: dict[str, Any]) -> str:
         f"telemetry at batch {tel['batch']}: {tel['ticks_per_s_with']:.0f} ticks/s with,"
         f" {tel['ticks_per_s_without']:.0f} without ({100 * tel['overhead']:.1f}% cost)",
     ]
+    for p in result["placements"][1:]:
+        ratios = ", ".join(f"{r['ratio_vs_reference']:.2f}" for r in p["by_batch"])
+        lines.append(
+            f"placement {p['placement']}: ratio by batch {ratios};"
+            f" best {p['ratio_vs_reference']:.2f} at batch {p['best_batch']};"
+            f" latency p50 {p['latency_ms']['p50']:.2f} ms,"
+            f" p99 {p['latency_ms']['p99']:.2f} ms"
+        )
     return "\n".join(lines)
 
 
@@ -224,6 +258,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--batches", default=",".join(map(str, BATCHES)), help="batch sizes to measure")
     p.add_argument("--seconds", type=float, default=2.0, help="time per measurement (about)")
     p.add_argument("--window", type=int, default=8, help="batches in flight for ticks/s")
+    p.add_argument(
+        "--placement", default="balanced", metavar="P[,P...]",
+        help="placement policies to measure side by side (the first gives the top-level "
+        "figures), e.g. balanced,replicas",
+    )  # fmt: skip
     p.add_argument(
         "--peers", default="", metavar="ENGINES",
         help=f"also run the schema on {','.join(PEERS)} (pip install zendyn[peers]), inside "
@@ -239,7 +278,10 @@ def register(commands: argparse._SubParsersAction) -> None:
             msg = f"--batches {args.batches}: with --peers, batch 1 and none above 1024"
             raise ZendynError(msg)
         schema = schema_from_args(args)
-        result = bench(schema, args.workers, batches, args.seconds, peers, args.window)
+        placements = tuple(p for p in args.placement.split(",") if p) or ("balanced",)
+        for policy in placements:  # a wrong name fails now, not after minutes of measuring
+            place(schema, ["w0"], policy)
+        result = bench(schema, args.workers, batches, args.seconds, peers, args.window, placements)
         text = table(result) + ("\n" + peers_table(result) if peers else "")
         emit(result, args.json, text)
         if peers and not result["peers_equal_reference"]:

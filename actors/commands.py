@@ -246,7 +246,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--batch", type=int, default=16, help="ticks per message (default 16)")
     p.add_argument("--window", type=int, default=8, help="batches in flight at most (default 8)")
     p.add_argument(
-        "--placement", default="balanced", help="balanced, level or a JSON placement file"
+        "--placement",
+        default="balanced",
+        help="balanced, level, replicas, lanes:K, host:FILE or a placement file (docs/runtime.md)",
     )
     p.add_argument("--run", help="run id (default: a fresh one)")
     p.add_argument("--out", help="write Q_D per tick to a .npz or .csv file")

@@ -13,6 +13,10 @@ run itself; every other node is an actor placed on a worker. Policies:
   ...]}` or a plain table `{"c": 1, ...}`, first match wins; `match` is a kind (`c`), a node
   (`A/3`), a glob (`ddA/6/*`) or a paper level (`level:III`); `worker` an index into the
   sorted worker ids. Unmatched nodes are placed `balanced`.
+- `replicas` and `lanes:K`: data parallelism over batches. The workers form K lanes
+  (`replicas`: one per worker), each hosting the whole schema `balanced` over its
+  workers; the run's batch b goes to lane b mod K. Fewer messages and hops per tick, at
+  the cost of every lane holding every actor.
 - `host:FILE`: the same rules with host names (`{"level:III": "lab2"}`, or `"host": NAME` in
   a rule); what a rule matches is balanced over that host's workers, the rest over all.
 """
@@ -34,24 +38,53 @@ __all__ = ["Placement", "place"]
 
 @dataclass(frozen=True)
 class Placement:
-    """A versioned assignment of actors to workers."""
+    """A versioned assignment of actors to workers.
+
+    With `lanes`, each lane (a group of workers, itself a `Placement`) hosts the whole
+    schema and the run's b-th batch goes to lane b mod len(lanes): data parallelism over
+    batches on top of the node parallelism within a lane. `assign` is then empty.
+    """
 
     version: int
     workers: tuple[str, ...]
     assign: Mapping[NodeId, str]
+    lanes: tuple[Placement, ...] = ()
+
+    def lane(self, worker: str) -> tuple[int, Placement]:
+        """The lane `worker` belongs to, and its placement (the whole one without lanes)."""
+        for at, lane in enumerate(self.lanes):
+            if worker in lane.workers:
+                return at, lane
+        return 0, self
+
+    def lane_for(self, batch_index: int) -> int:
+        """The lane that computes the run's `batch_index`-th batch (first tick // batch)."""
+        return batch_index % max(1, len(self.lanes))
 
     def hosted(self, worker: str) -> list[NodeId]:
-        return sorted(i for i, w in self.assign.items() if w == worker)
+        lane = self.lane(worker)[1]
+        return sorted(i for i, w in lane.assign.items() if w == worker)
 
     def to_json(self) -> str:
         nodes = {w: [str(i) for i in self.hosted(w)] for w in self.workers}
-        return json.dumps({"version": self.version, "workers": list(self.workers), "nodes": nodes})
+        data: dict[str, Any] = {"version": self.version, "workers": list(self.workers)}
+        if self.lanes:
+            data["lanes"] = [list(lane.workers) for lane in self.lanes]
+        return json.dumps(data | {"nodes": nodes})
 
     @classmethod
     def from_json(cls, text: str | bytes) -> Placement:
         data = json.loads(text)
-        assign = {NodeId.parse(i): w for w, ids in data["nodes"].items() for i in ids}
-        return cls(int(data["version"]), tuple(data["workers"]), assign)
+        version = int(data["version"])
+
+        def one(workers: list[str]) -> Placement:
+            ids = {NodeId.parse(i): w for w in workers for i in data["nodes"][w]}
+            return cls(version, tuple(workers), ids)
+
+        if "lanes" in data:
+            lanes = tuple(one(ws) for ws in data["lanes"])
+            return cls(version, tuple(data["workers"]), {}, lanes)
+        return one(list(data["workers"]))
 
 
 _LINK_OF = {"A": 0, "dA": 0, "ddA": 0, "dAH": 0, "m": -1, "c": -1}  # index of k
@@ -78,6 +111,14 @@ def _balanced(nodes: Sequence[Node], workers: Sequence[str]) -> dict[NodeId, str
         out[node.id] = workers[share]
         acc += w
     return out
+
+
+def _lane_count(policy: str) -> int:
+    text = policy.removeprefix("lanes:")
+    if not text.isdigit() or int(text) < 1:
+        msg = f"placement {policy!r}: lanes:K needs a whole number K >= 1"
+        raise ZendynError(msg)
+    return int(text)
 
 
 def _by_level(nodes: Sequence[Node], workers: Sequence[str]) -> dict[NodeId, str]:
@@ -150,6 +191,14 @@ def place(
         raise ZendynError(msg)
     ws = sorted(workers)
     nodes = actors(schema)
+    if policy == "replicas" or policy.startswith("lanes:"):
+        count = len(ws) if policy == "replicas" else _lane_count(policy)
+        every = min(count, len(ws))
+        lanes = tuple(
+            Placement(version, tuple(ws[at::every]), _balanced(nodes, ws[at::every]))
+            for at in range(every)
+        )
+        return Placement(version, tuple(ws), {}, lanes) if len(lanes) > 1 else lanes[0]
     if policy == "balanced":
         assign = _balanced(nodes, ws)
     elif policy == "level":
@@ -163,7 +212,10 @@ def place(
     else:
         path = Path(policy.removeprefix("file:"))
         if not path.is_file():
-            msg = f"placement {policy!r}: expected balanced, level, host:FILE or a placement file"
+            msg = (
+                f"placement {policy!r}: expected balanced, level, replicas, lanes:K, host:FILE"
+                " or a placement file"
+            )
             raise ZendynError(msg)
         groups = {i: [w] for i, w in enumerate(ws)}
         assign = _by_rules(nodes, groups, _load_rules(path, "worker"), ws, f"placement {policy}")

@@ -85,6 +85,7 @@ class _Sink:
     wiring: Wiring
     columns: dict[str, np.ndarray]  # channel -> QD columns (0-based joints) in its layout
     state: WorkerState
+    placement: Placement  # the one it was built for: results are checked against it
     pending: dict[int, np.ndarray] = field(default_factory=dict)
 
 
@@ -106,7 +107,7 @@ class Run:
         self.ready: dict[str, dict[str, Any]] = {}
         self.local: dict[str, subprocess.Popen[bytes]] = {}  # local worker id -> process
         self.placement: Placement | None = None
-        self.sink: _Sink | None = None
+        self.sinks: dict[str, _Sink] = {}  # placed worker -> the sink of its lane
         self._sink_tag = b""  # the placement version that results must carry
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
@@ -326,14 +327,18 @@ class Run:
 
         if not self._wait(all_ready, f"workers {placed} to take placement {version}", lost):
             return False
-        channels, columns = [], {}
-        for w in placed:
-            ids = link_nodes(self.schema, self.placement, w).get(SINK, [])
-            if ids:
-                channels.append(f"w:{w}")
-                columns[f"w:{w}"] = np.array([i.index[0] - 1 for i in ids])
-        wiring = Wiring(tuple(sorted(channels)), (), {})
-        self.sink = _Sink(wiring, columns, WorkerState(wiring, expire_after=1e9))
+        self.sinks = {}
+        placement = self.placement
+        for lane in placement.lanes or (placement,):
+            channels, columns = [], {}
+            for w in lane.workers:
+                ids = link_nodes(self.schema, lane, w).get(SINK, [])
+                if ids:
+                    channels.append(f"w:{w}")
+                    columns[f"w:{w}"] = np.array([i.index[0] - 1 for i in ids])
+            wiring = Wiring(tuple(sorted(channels)), (), {})
+            sink = _Sink(wiring, columns, WorkerState(wiring, expire_after=1e9), placement)
+            self.sinks |= dict.fromkeys(lane.workers, sink)
         self._sink_tag = str(version).encode()
         return True
 
@@ -341,10 +346,10 @@ class Run:
     def _on_result(self, key: str, payload: bytes, now: float, version: bytes) -> None:
         worker = key.split("/")[-2]
         channel = f"w:{worker}"
-        sink = self.sink
-        if sink is not None and version != self._sink_tag:
+        if self.sinks and version != self._sink_tag:
             self.stale += 1  # a result of an older placement: its batch is driven again
             return
+        sink = self.sinks.get(worker)
         if sink is None or channel not in sink.columns:
             self.malformed += 1
             log.warning("run %s: result from unplaced worker %s", self.id, worker)
@@ -357,6 +362,10 @@ class Run:
             sent = self.publish_times.get(frame.first)
             if not self.serving and (sent is None or sent[1] != frame.count):
                 msg = f"ticks {frame.first}+{frame.count} were not published by this run"
+                raise MalformedPayloadError(msg)
+            lane = sink.placement.lane_for(frame.first // self.options.batch)
+            if sink.placement.lane(worker)[0] != lane:
+                msg = f"ticks {frame.first}+{frame.count} belong to another lane than {worker}'s"
                 raise MalformedPayloadError(msg)
         except MalformedPayloadError as exc:
             self.malformed += 1
@@ -464,7 +473,9 @@ class Run:
             self._pump(0.1)
             events += [self._lost_event(w, at) for w, at in self._lost if w in old.workers]
             self._lost = []
-        moved = sum(1 for i, w in self.placement.assign.items() if old.assign.get(i) != w)
+        moved = sum(
+            len(set(self.placement.hosted(w)) - set(old.hosted(w))) for w in self.placement.workers
+        )
         replayed = sum(self._publish(trajectory, first, again=True) for first in inflight
                        if first not in self._done)  # fmt: skip
         for e in events:

@@ -33,7 +33,7 @@ from .keys import RunKeys, key_chunk
 from .levels import widen
 from .placement import Placement
 from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
-from .wire import decode, encode
+from .wire import decode, encode, first_tick
 
 __all__ = ["Worker", "default_host", "default_worker_id"]
 
@@ -108,6 +108,8 @@ class Worker:
         self.stopping = threading.Event()
         self.schema: Schema | None = None
         self.batch = 1
+        self._lane = 0  # this worker's lane, and which lane computes a batch (see Placement)
+        self._lane_for: Callable[[int], int] = lambda _batch: 0
         self.hosting: Hosting | None = None
         self.state: WorkerState | None = None
         self.batches: dict[int, _Batch] = {}
@@ -221,7 +223,9 @@ class Worker:
             release_free_memory()
         self.pool.clear()
         self.observed.clear()
-        hosting = host(self.schema, placement, self.id, self.batch)
+        self._lane, lane = placement.lane(self.id)  # with lanes: this worker's batches only
+        self._lane_for = placement.lane_for
+        hosting = host(self.schema, lane, self.id, self.batch)
         constants = self._fetch_constants(hosting.constants)
         plan = hosting.plan
         self.constant_values = {}
@@ -296,12 +300,18 @@ class Worker:
 
     def _frame_callback(self, channel: str, version: int) -> Callable[[zenoh.Sample], None]:
         """Queue a frame with the placement version it was received under, and the version
-        tag its sender attached (links only), so frames of an older placement are dropped."""
+        tag its sender attached (links only), so frames of an older placement are dropped;
+        with lanes, source frames of other lanes' batches are dropped here."""
         put = self.inbox.put
+        lane, lane_for, batch = self._lane, self._lane_for, self.batch
 
         def on_sample(sample: zenoh.Sample) -> None:
             tag = None if sample.attachment is None else sample.attachment.to_bytes()
-            put(("frame", channel, sample.payload.to_bytes(), time.time(), version, tag))
+            payload = sample.payload.to_bytes()
+            first = first_tick(payload) if channel.startswith("src:") else None
+            if first is not None and lane_for(first // batch) != lane:
+                return  # a source frame of a batch another lane computes: not even queued
+            put(("frame", channel, payload, time.time(), version, tag))
 
         return on_sample
 

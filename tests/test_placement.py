@@ -60,9 +60,11 @@ def test_refusals(tmp_path: Path) -> None:
     with pytest.raises(ZendynError, match=r"7 names no live worker \(live: 0, 1\)"):
         place(SCHEMA, ["a", "b"], str(bad))
     with pytest.raises(
-        ZendynError, match="expected balanced, level, host:FILE or a placement file"
+        ZendynError, match="expected balanced, level, replicas, lanes:K, host:FILE or a placement"
     ):
         place(SCHEMA, ["a"], "fastest")
+    with pytest.raises(ZendynError, match="lanes:K needs a whole number K >= 1"):
+        place(SCHEMA, ["a"], "lanes:0")
 
 
 def test_host_rules_pin_actors_to_hosts_and_balance_the_rest(tmp_path: Path) -> None:
@@ -89,3 +91,20 @@ def test_host_rules_refuse_a_host_without_workers(tmp_path: Path) -> None:
     rules.write_text(json.dumps({"rules": [{"match": "c", "worker": 0}]}))
     with pytest.raises(ZendynError, match="each rule must be"):
         place(SCHEMA, ["w0"], f"host:{rules}", hosts={"w0": "a"})
+
+
+def test_replicas_and_lanes_host_the_whole_schema_once_per_lane() -> None:
+    every = {n.id for n in actors(SCHEMA)}
+    r = place(SCHEMA, ["w2", "w0", "w1"], "replicas", version=3)
+    assert [lane.workers for lane in r.lanes] == [("w0",), ("w1",), ("w2",)]
+    assert all(set(r.hosted(w)) == every for w in r.workers)
+    assert [r.lane_for(b) for b in range(5)] == [0, 1, 2, 0, 1]
+    two = place(SCHEMA, ["w0", "w1", "w2"], "lanes:2")
+    assert [lane.workers for lane in two.lanes] == [("w0", "w2"), ("w1",)]
+    assert set(two.hosted("w0")) | set(two.hosted("w2")) == every
+    assert not set(two.hosted("w0")) & set(two.hosted("w2"))  # balanced within the lane
+    assert two.lane("w2")[0] == 0 and two.lane("w1")[0] == 1
+    for p in (r, two):
+        assert Placement.from_json(p.to_json()) == p
+    one = place(SCHEMA, ["w0"], "replicas")  # a single lane is a plain placement
+    assert not one.lanes and set(one.assign) == every

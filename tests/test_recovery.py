@@ -82,6 +82,22 @@ def test_sigkill_of_a_random_worker_at_a_random_tick(tmp_path: Path) -> None:
     assert len(s["workers"]) == 2 and victim not in [w["pid"] for w in s["workers"]]
 
 
+def test_a_lost_replica_leaves_its_batches_to_the_other_lanes(tmp_path: Path) -> None:
+    """With `replicas`, a killed worker's lane goes; its batches in flight are replayed on
+    the remaining lanes, every tick exactly once."""
+    proc, out, tau = _run(tmp_path, "--ticks", "20000", "--batch", "4", "--placement", "replicas")
+    victim = random.Random(os.getpid()).choice(_workers(proc, 3))
+    _streaming(proc, tmp_path)
+    time.sleep(0.5)
+    assert proc.poll() is None, "the run ended before the fault"
+    os.kill(victim, signal.SIGKILL)
+    assert proc.wait(timeout=300) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
+    s = json.loads(out.read_text())
+    _check(s, tau, 20000)
+    assert [r["event"] for r in s["recoveries"]] == ["lost"]
+    assert len(s["workers"]) == 2 and all(w["actors"] == 474 for w in s["workers"])
+
+
 def test_a_hung_worker_is_replaced_and_its_late_results_never_reach_the_sink(
     tmp_path: Path,
 ) -> None:

@@ -60,6 +60,28 @@ def test_multi_process_run_equals_reference_and_pinocchio(robot: str, batch: int
     assert not processes_of(run.id)
 
 
+@pytest.mark.parametrize("placement", ["replicas", "lanes:2"])
+def test_lanes_split_the_batches_and_stay_exact(placement: str) -> None:
+    """With lanes, each batch is computed by one lane only, and the run stays exact."""
+    schema, traj, run, delivered = run_schema("panda", 8, 400, placement=placement)
+    assert delivered == list(range(0, 400, 8))
+    q, dq, ddq, fext = traj.slice(0, 400)
+    tau = np.concatenate([t for _, t in run.results])
+    ref = Evaluator(schema)(q, dq, ddq, fext).tau
+    assert np.max(np.abs(tau - ref) / np.maximum(1.0, np.abs(ref))) <= 1e-12
+    summary = summarize(run, traj, accuracy(run, traj))
+    assert summary["malformed_payloads"] == 0 and summary["max_abs_diff_pinocchio"] <= 1e-9
+    lanes = run.placement.lanes
+    assert len(lanes) == (3 if placement == "replicas" else 2)
+    frames = {w["id"]: w["frames"] for w in run.worker_stats}
+    for at, lane in enumerate(lanes):  # a lane's workers take its share of batches only
+        share = sum(1 for b in range(50) if b % len(lanes) == at)
+        for w in lane.workers:
+            assert frames[w] % share == 0 and frames[w] >= share, (w, frames[w], share)
+        if placement == "replicas":  # the four sources of each of its batches, nothing else
+            assert frames[lane.workers[0]] == 4 * share
+
+
 def test_actors_fire_only_after_all_their_inputs() -> None:
     schema, _traj, run, _ = run_schema("ur5", 4, 40, record_events=True)
     ends: dict[tuple[int, str], float] = {}  # (batch, node) -> time its value existed
