@@ -123,6 +123,7 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
                     "frames",
                     "sent",
                     "published",
+                    "malformed",
                     "busy_s",
                     "cpu_s",
                 )

@@ -42,12 +42,15 @@ def _workers(driver: subprocess.Popen[bytes], count: int, timeout: float = 60) -
     return pids
 
 
-def _check(summary: dict, tau_file: Path, ticks: int) -> None:
-    """Every tick exactly once, in order, and equal to Pinocchio."""
+def _check(summary: dict, tau_file: Path, ticks: int, torn_at: int | None = None) -> None:
+    """Every tick exactly once, in order, and equal to Pinocchio; no malformed frame, but
+    at the worker `torn_at` (a PID) when a fault may have cut frames in flight to it."""
     assert summary["completed"] == ticks
     saved = np.load(tau_file)
     assert (saved["tick"] == np.arange(ticks)).all()
-    assert summary["max_abs_diff_pinocchio"] <= 1e-9 and summary["malformed_payloads"] == 0
+    assert summary["max_abs_diff_pinocchio"] <= 1e-9
+    torn = sum(w["malformed"] for w in summary["workers"] if w["pid"] == torn_at)
+    assert summary["malformed_payloads"] == torn, summary["workers"]
 
 
 def _streaming(proc: subprocess.Popen[bytes], tmp_path: Path, timeout: float = 180) -> None:
@@ -113,7 +116,10 @@ def test_a_hung_worker_is_replaced_and_its_late_results_never_reach_the_sink(
         os.kill(victim, signal.SIGCONT)  # it wakes with its old placement and queued frames
     assert proc.wait(timeout=300) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
     s = json.loads(out.read_text())
-    _check(s, tau, 40000)  # exactly once: nothing stale or doubled was delivered
+    # exactly once: nothing stale or doubled was delivered. The resumed worker may find a
+    # link frame cut in flight while it was stopped (seen once: a zeroed header); its wire
+    # check drops it, and only there may a malformed frame be counted
+    _check(s, tau, 40000, torn_at=victim)
     lost = [r for r in s["recoveries"] if r["event"] == "lost"]
     assert lost and lost[0]["detected_after_ms"] is not None
     assert lost[0]["detected_after_ms"] < 10_000  # our lease, not Zenoh's default of 10 s
