@@ -33,9 +33,10 @@ from .run import Run, RunOptions
 from .trajectory import make_trajectory
 from .transport import loopback_endpoint, zenoh_config
 
-__all__ = ["BATCHES", "bench"]
+__all__ = ["BATCHES", "PLACEMENTS", "bench"]
 
 BATCHES = (1, 16, 64, 256, 1024)
+PLACEMENTS = ("balanced", "replicas")  # node parallelism, and data parallelism over batches
 
 
 def _timed(call: Callable[[], object], batch: int, seconds: float) -> dict[str, Any]:
@@ -131,13 +132,13 @@ def bench(
     seconds: float = 2.0,
     peers: tuple[str, ...] = (),
     window: int = 8,
-    placements: tuple[str, ...] = ("balanced",),
+    placements: tuple[str, ...] = PLACEMENTS,
 ) -> dict[str, Any]:
-    """Every figure of the benchmark, measured now, side by side; the top-level zendyn
-    figures are of the first placement, `placements` has each one's, measured batch by
-    batch beside the same reference; with `peers`, the same schema on those engines too
-    (see `zendyn.actors.peers`)."""
-    rows, entries = [], []
+    """Every figure of the benchmark, measured now, side by side. Each placement is
+    measured batch by batch beside the same reference (`placements`); the top-level
+    zendyn figures are those of the placement with the best ratio (named in `placement`).
+    With `peers`, the same schema on those engines too (see `zendyn.actors.peers`)."""
+    entries = []
     per: dict[str, list[dict[str, Any]]] = {p: [] for p in placements}
     for batch in batches:
         ticks = max(batch * 24, int(800 * seconds)) if batch > 1 else int(400 * seconds)
@@ -153,13 +154,8 @@ def bench(
                     "zendyn_msgs_per_s": ours["msgs_per_s"],
                 }
             )
-        rows.append(per[placements[0]][-1])
-        if peers:  # the same protocol as the peers': ticks/s at `window`, latency at 1
-            single = _runtime(schema, workers, batch, 1, batch * 30 if batch > 1 else 300,
-                              placement=placements[0])  # fmt: skip
+        if peers:
             entries += [
-                {"engine": "zendyn", "batch": batch, "window": window,
-                 "ticks_per_s": rows[-1]["zendyn_ticks_per_s"], "latency_ms": single["latency_ms"]},
                 {"engine": "reference", "batch": batch, **ref},
                 {"engine": "pinocchio", "batch": batch, **_pinocchio(schema, batch, seconds / 2)},
             ]  # fmt: skip
@@ -175,10 +171,11 @@ def bench(
                 "by_batch": per[p],
             }
         )
+    lead = max(compared, key=lambda c: c["ratio_vs_reference"])
+    rows = lead["by_batch"]
     best = max(rows, key=lambda r: r["ratio_vs_reference"])
-    b = best["batch"]
+    b, first = best["batch"], lead["placement"]
     ticks = max(b * 24, int(800 * seconds))
-    first = placements[0]
     with_telemetry = _runtime(schema, workers, b, window, ticks, placement=first)["ticks_per_s"]
     without = _runtime(schema, workers, b, window, ticks, False, first)["ticks_per_s"]
     result = {
@@ -196,7 +193,7 @@ def bench(
         "zendyn_ticks_per_s": best["zendyn_ticks_per_s"],
         "ratio_vs_reference": best["ratio_vs_reference"],
         "zendyn_msgs_per_s": best["zendyn_msgs_per_s"],
-        "latency_ms": compared[0]["latency_ms"],
+        "latency_ms": lead["latency_ms"],
         "zenoh_msgs_per_s": _zenoh_rate(seconds / 2),
         "pinocchio_ticks_per_s": _pinocchio(schema, 256, seconds / 2)["ticks_per_s"],
         "telemetry": {
@@ -208,7 +205,16 @@ def bench(
         "by_batch": rows,
         "placements": compared,
     }
-    if peers:
+    if peers:  # zendyn at each batch in its fastest placement there, latency at window 1
+        for at, batch in enumerate(batches):
+            p = max(placements, key=lambda p: per[p][at]["zendyn_ticks_per_s"])
+            single = _runtime(schema, workers, batch, 1, batch * 30 if batch > 1 else 300,
+                              placement=p)  # fmt: skip
+            entries.append(
+                {"engine": "zendyn", "placement": p, "batch": batch, "window": window,
+                 "ticks_per_s": per[p][at]["zendyn_ticks_per_s"],
+                 "latency_ms": single["latency_ms"]}
+            )  # fmt: skip
         measured = measure_peers(schema, list(peers), workers, batches, window, seconds)
         result |= compare(entries, measured)
     return result
@@ -218,7 +224,9 @@ def table(result: dict[str, Any]) -> str:
     """The results as text, one row per batch size."""
     cpus = result["machine"]["cpus"]
     lines = [
-        f"zendyn bench: {result['robot']}, {result['workers']} workers, {cpus} CPUs",
+        f"zendyn bench: {result['robot']}, {result['workers']} workers, {cpus} CPUs;"
+        f" placement {result['placement']}, the best of"
+        f" {', '.join(p['placement'] for p in result['placements'])}",
         f"{'batch':>6} {'reference t/s':>14} {'zendyn t/s':>11} {'ratio':>6} {'zendyn msg/s':>13}",
     ]
     for r in result["by_batch"]:
@@ -228,8 +236,7 @@ def table(result: dict[str, Any]) -> str:
         )
     lat, tel = result["latency_ms"], result["telemetry"]
     lines += [
-        f"best ratio {result['ratio_vs_reference']:.2f} at batch {result['best_batch']}"
-        f" (placement {result['placement']})",
+        f"best ratio {result['ratio_vs_reference']:.2f} at batch {result['best_batch']}",
         f"single-tick latency (window 1, batch 1): p50 {lat['p50']:.2f} ms,"
         f" p99 {lat['p99']:.2f} ms",
         f"raw Zenoh 64 B puts between two processes: {result['zenoh_msgs_per_s']:.0f} msg/s",
@@ -237,7 +244,7 @@ def table(result: dict[str, Any]) -> str:
         f"telemetry at batch {tel['batch']}: {tel['ticks_per_s_with']:.0f} ticks/s with,"
         f" {tel['ticks_per_s_without']:.0f} without ({100 * tel['overhead']:.1f}% cost)",
     ]
-    for p in result["placements"][1:]:
+    for p in result["placements"]:
         ratios = ", ".join(f"{r['ratio_vs_reference']:.2f}" for r in p["by_batch"])
         lines.append(
             f"placement {p['placement']}: ratio by batch {ratios};"
@@ -259,9 +266,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--seconds", type=float, default=2.0, help="time per measurement (about)")
     p.add_argument("--window", type=int, default=8, help="batches in flight for ticks/s")
     p.add_argument(
-        "--placement", default="balanced", metavar="P[,P...]",
-        help="placement policies to measure side by side (the first gives the top-level "
-        "figures), e.g. balanced,replicas",
+        "--placement", default=",".join(PLACEMENTS), metavar="P[,P...]",
+        help="placement policies to measure side by side; the top-level figures are the "
+        "best one's (default balanced,replicas)",
     )  # fmt: skip
     p.add_argument(
         "--peers", default="", metavar="ENGINES",
@@ -278,7 +285,7 @@ def register(commands: argparse._SubParsersAction) -> None:
             msg = f"--batches {args.batches}: with --peers, batch 1 and none above 1024"
             raise ZendynError(msg)
         schema = schema_from_args(args)
-        placements = tuple(p for p in args.placement.split(",") if p) or ("balanced",)
+        placements = tuple(p for p in args.placement.split(",") if p) or PLACEMENTS
         for policy in placements:  # a wrong name fails now, not after minutes of measuring
             place(schema, ["w0"], policy)
         result = bench(schema, args.workers, batches, args.seconds, peers, args.window, placements)

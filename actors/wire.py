@@ -24,6 +24,7 @@ reaches a kernel.
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 
@@ -102,8 +103,8 @@ def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None
     if shape is not None and tuple(dims) != tuple(shape):
         msg = f"value shape {tuple(dims)}, expected {tuple(shape)}"
         raise MalformedPayloadError(msg)
-    body = payload[at + rlen :]
-    expected = 8 * count * int(np.prod(dims, dtype=np.int64))
+    body = memoryview(payload)[at + rlen :]  # a view: the values are not copied
+    expected = 8 * count * math.prod(dims)
     if len(body) != expected:
         msg = f"{len(body)} bytes of values, expected {expected} for {count} ticks of {dims}"
         raise MalformedPayloadError(msg)

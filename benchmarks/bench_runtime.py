@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from zendyn.actors.bench import BATCHES, bench, table
+from zendyn.actors.bench import BATCHES, PLACEMENTS, bench, table
 from zendyn.schema import build_schema, load_robot
 from zendyn.schema.allocator import keep_temporaries_in_heap
 
@@ -24,7 +24,7 @@ def main() -> None:
     parser.add_argument("--robot", default="ur5")
     parser.add_argument("--workers", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=2.0)
-    parser.add_argument("--placement", default="balanced,replicas", help="measured side by side")
+    parser.add_argument("--placement", default=",".join(PLACEMENTS), help="side by side")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     keep_temporaries_in_heap()

@@ -13,6 +13,12 @@ def test_bench_json_contract() -> None:
                 "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s"):  # fmt: skip
         assert r[key] if key != "latency_ms" else {"p50", "p99"} <= set(r[key]), key
     assert [row["batch"] for row in r["by_batch"]] == [1, 16]
+    assert [p["placement"] for p in r["placements"]] == ["balanced", "replicas"]
+    lead = max(r["placements"], key=lambda p: p["ratio_vs_reference"])
+    assert (
+        r["placement"] == lead["placement"]
+        and r["ratio_vs_reference"] == lead["ratio_vs_reference"]
+    )
     assert all(
         row["zendyn_ticks_per_s"] > 0 and row["reference_ticks_per_s"] > 0 for row in r["by_batch"]
     )

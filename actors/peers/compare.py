@@ -58,9 +58,9 @@ def peers_table(result: dict[str, Any]) -> str:
         f"{'engine':<10} {'mode':<9} {'batch':>5} {'ticks/s':>10} {'p50 ms':>9} {'p99 ms':>9}",
     ]
     for e in result["peers"]:
-        lat = e["latency_ms"]
+        lat, how = e["latency_ms"], e.get("mode", e.get("placement", ""))
         lines.append(
-            f"{e['engine']:<10} {e.get('mode', ''):<9} {e['batch']:>5} {e['ticks_per_s']:>10.1f}"
+            f"{e['engine']:<10} {how:<9} {e['batch']:>5} {e['ticks_per_s']:>10.1f}"
             f" {lat['p50']:>9.2f} {lat['p99']:>9.2f}"
         )
     for engine, r in result["peer_ratios"].items():
