@@ -108,6 +108,7 @@ class Worker:
         self.stopping = threading.Event()
         self.schema: Schema | None = None
         self.batch = 1
+        self._constants: dict[NodeId, np.ndarray] = {}  # fetched once per run (see below)
         self._lane = 0  # this worker's lane, and which lane computes a batch (see Placement)
         self._lane_for: Callable[[int], int] = lambda _batch: 0
         self.hosting: Hosting | None = None
@@ -192,24 +193,29 @@ class Worker:
             )
 
     def _fetch_constants(self, ids: tuple[NodeId, ...]) -> dict[NodeId, np.ndarray]:
+        """The constants `ids` from the run's queryables; a run's constants never change, so
+        each is fetched once (a re-placement needs no query), with three tries of 5 s."""
         assert self.schema is not None
-        out: dict[NodeId, np.ndarray] = {}
-        kinds = sorted({i.kind for i in ids})
-        for kind in kinds:
-            selector = f"{self.keys.root}/{kind}" + (
-                "/**" if any(i.index for i in ids if i.kind == kind) else ""
-            )
-            for reply in self.session.get(selector, timeout=5.0):
-                if reply.ok is None:
-                    continue
-                node_id = NodeId.parse(str(reply.ok.key_expr).split("/", 2)[2])
-                shape = self.schema.node(node_id).shape
-                out[node_id] = decode(reply.ok.payload.to_bytes(), self.keys.run, shape).values[0]
-        missing = [str(i) for i in ids if i not in out]
+        known = self._constants
+        for _ in range(3):
+            want = [i for i in ids if i not in known]
+            if not want:
+                break
+            for kind in sorted({i.kind for i in want}):
+                indexed = any(i.index for i in want if i.kind == kind)
+                selector = f"{self.keys.root}/{kind}" + ("/**" if indexed else "")
+                for reply in self.session.get(selector, timeout=5.0):
+                    if reply.ok is None:
+                        continue
+                    node_id = NodeId.parse(str(reply.ok.key_expr).split("/", 2)[2])
+                    shape = self.schema.node(node_id).shape
+                    payload = reply.ok.payload.to_bytes()
+                    known[node_id] = decode(payload, self.keys.run, shape).values[0].copy()
+        missing = [str(i) for i in ids if i not in known]
         if missing:
             msg = f"constants not served by the run: {missing}"
             raise RunError(msg)
-        return out
+        return {i: known[i] for i in ids}
 
     def _take(self, placement: Placement) -> None:
         """Build the actors this worker hosts under `placement` and declare their I/O."""
