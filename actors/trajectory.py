@@ -38,6 +38,11 @@ class Trajectory:
     amplitude: np.ndarray | None = None
     frequency: np.ndarray | None = None
 
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
+            msg = f"--rate must be a positive number of ticks per second, got {self.rate_hz}"
+            raise InputError(msg)
+
     @property
     def has_loads(self) -> bool:
         return self.data is not None and len(self.data) == 4

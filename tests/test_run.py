@@ -232,6 +232,7 @@ def test_cli_run_default_writes_results_and_the_summary_contract(tmp_path: Path)
         (["--trajectory", "{bad}"], "columns, expected 18 (q, dq, ddq) or 54 (with fext)"),
         (["--trajectory", "spline"], "unknown trajectory 'spline'"),
         (["--batch", "0"], "--batch and --window must be at least 1"),
+        (["--rate", "0"], "--rate must be a positive number of ticks per second, got 0.0"),
     ],
 )
 def test_bad_input_one_line_exit_2_nothing_left_running(
