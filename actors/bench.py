@@ -160,6 +160,7 @@ def bench(
                 {"engine": "pinocchio", "batch": batch, **_pinocchio(schema, batch, seconds / 2)},
             ]  # fmt: skip
     compared = []
+    single = {p: _runtime(schema, workers, 1, 1, 300, placement=p) for p in placements}
     for p in placements:
         top = max(per[p], key=lambda r: r["ratio_vs_reference"])
         compared.append(
@@ -167,7 +168,7 @@ def bench(
                 "placement": p,
                 "best_batch": top["batch"],
                 "ratio_vs_reference": top["ratio_vs_reference"],
-                "latency_ms": _runtime(schema, workers, 1, 1, 300, placement=p)["latency_ms"],
+                "latency_ms": single[p]["latency_ms"],
                 "by_batch": per[p],
             }
         )
@@ -208,12 +209,15 @@ def bench(
     if peers:  # zendyn at each batch in its fastest placement there, latency at window 1
         for at, batch in enumerate(batches):
             p = max(placements, key=lambda p: per[p][at]["zendyn_ticks_per_s"])
-            single = _runtime(schema, workers, batch, 1, batch * 30 if batch > 1 else 300,
-                              placement=p)  # fmt: skip
+            one = (
+                single[p]
+                if batch == 1
+                else _runtime(schema, workers, batch, 1, batch * 30, placement=p)
+            )
             entries.append(
                 {"engine": "zendyn", "placement": p, "batch": batch, "window": window,
                  "ticks_per_s": per[p][at]["zendyn_ticks_per_s"],
-                 "latency_ms": single["latency_ms"]}
+                 "latency_ms": one["latency_ms"]}
             )  # fmt: skip
         measured = measure_peers(schema, list(peers), workers, batches, window, seconds)
         result |= compare(entries, measured)

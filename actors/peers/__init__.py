@@ -9,7 +9,7 @@ with `pip install zendyn[peers]`.
 from __future__ import annotations
 
 import contextlib
-import importlib.util
+import importlib.metadata
 import json
 import os
 import shutil
@@ -24,9 +24,10 @@ from zendyn.schema import Schema, ZendynError
 
 from ..description import describe
 
-__all__ = ["PEERS", "check_engines", "measure_peers"]
+__all__ = ["PEERS", "check_engines", "installed", "measure_peers"]
 
 PEERS = ("dask", "ray")
+DISTRIBUTIONS = {"dask": "distributed", "ray": "ray"}  # engine -> the package it needs
 TIMEOUT_S = 1800.0  # the whole peer measurement, at most
 
 
@@ -36,10 +37,19 @@ def check_engines(engines: list[str]) -> None:
     if unknown:
         msg = f"--peers: unknown engine {', '.join(unknown)} (known: {', '.join(PEERS)})"
         raise ZendynError(msg)
-    for engine, module in (("dask", "distributed"), ("ray", "ray")):
-        if engine in engines and importlib.util.find_spec(module) is None:
-            msg = f"--peers {engine}: {module} is not installed (pip install zendyn[peers])"
+    for engine in engines:
+        if installed(DISTRIBUTIONS[engine]) is None:
+            package = DISTRIBUTIONS[engine]
+            msg = f"--peers {engine}: {package} is not installed (pip install zendyn[peers])"
             raise ZendynError(msg)
+
+
+def installed(distribution: str) -> str | None:
+    """The installed version of `distribution`, None if it is not installed."""
+    try:
+        return importlib.metadata.version(distribution)
+    except importlib.metadata.PackageNotFoundError:
+        return None
 
 
 def _isolated() -> list[str]:

@@ -7,7 +7,6 @@ writes the results to `<folder>/peers.json`. Not meant to be started by hand.
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import os
 import socket
@@ -19,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ..description import schema_from_description
+from . import DISTRIBUTIONS, installed
 from .measure import measure
 from .tasks import NodeTasks
 
@@ -85,18 +85,10 @@ def main() -> int:
                 start = lambda m=mode: RayEngine(tasks, description, args.workers, m, args.window)  # noqa: E731
                 record(_measure("ray", start, args, schema))
     interfaces = sorted(name for _, name in socket.if_nameindex())
-    versions = {m: importlib.metadata.version(m) for m in ("distributed", "ray") if _has(m)}
+    versions = {m: v for m in DISTRIBUTIONS.values() if (v := installed(m)) is not None}
     out = {"interfaces": interfaces, "versions": versions, "rows": results}
     (args.folder / "peers.json").write_text(json.dumps(out))
     return 0
-
-
-def _has(distribution: str) -> bool:
-    try:
-        importlib.metadata.version(distribution)
-    except importlib.metadata.PackageNotFoundError:
-        return False
-    return True
 
 
 if __name__ == "__main__":
