@@ -22,7 +22,7 @@ from typing import Any
 
 from zendyn.schema import Schema
 
-from .hosting import SOURCE_KINDS
+from .hosting import SOURCE, SOURCE_KINDS
 from .keys import RunKeys
 
 __all__ = ["ROLES", "access_control"]
@@ -57,7 +57,7 @@ def _role_rules(schema: Schema, k: RunKeys) -> dict[str, list[tuple[tuple[str, .
     return {
         "driver": [
             listen,
-            (("put", "delete"), [*inputs, k.placement, k.stop]),
+            (("put", "delete"), [*inputs, k.link(SOURCE, "*"), k.placement, k.stop]),
             (("declare_queryable", "reply"), served),
             (("liveliness_token",), [k.driver]),
         ],

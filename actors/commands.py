@@ -16,6 +16,7 @@ import numpy as np
 from zendyn.schema import InputError, RunError
 from zendyn.schema.commands import add_robot_options, schema_from_args
 
+from .hosting import SOURCES
 from .output import emit
 from .report import accuracy, summarize
 from .run import Run, RunOptions
@@ -157,6 +158,7 @@ def _options(args: argparse.Namespace) -> RunOptions:
         cfg=tuple(args.cfg), mode=args.mode, expect_workers=args.expect_workers,
         startup_timeout=args.startup_timeout, expire_after=args.expire_after,
         rejoin_timeout=args.rejoin_timeout, chaos=args.chaos, chaos_seed=args.seed,
+        sources=args.sources or ("keys" if args.serve or args.serve_seconds else "link"),
     )  # fmt: skip
 
 
@@ -277,6 +279,11 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="set the run up for outside clients that publish its inputs; no trajectory",
     )
     p.add_argument("--serve-seconds", type=float, help="with --serve: stop after this long")
+    p.add_argument(
+        "--sources", choices=SOURCES,
+        help="how workers get the inputs: link (one message per batch from the driver; the "
+        "default) or keys (the public q, dq, ddq, fext keys; the default with --serve)",
+    )  # fmt: skip
     p.add_argument(
         "--rerun-save", type=Path, metavar="FILE.rrd", help="record the run's dashboard to a file"
     )

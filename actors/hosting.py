@@ -1,8 +1,10 @@
 """What one worker does under one placement: its plan, channels and link layouts. No I/O.
 
 A worker computes the actors placed on it with one `Plan` (kinds vectorised together).
-Its inputs come on channels: `src:q`, `src:dq`, `src:ddq`, `src:fext` (the run's source
-keys) and `w:<worker>` (one coalesced message per batch from each worker that feeds it).
+Its inputs come on channels: `w:<worker>` (one coalesced message per batch from each worker
+that feeds it) and the sources, which come one of two ways (`SOURCES`): `link`, the run's
+driver sends each worker one message per batch with the sources it reads (`w:src`), or
+`keys`, the public source keys q, dq, ddq and fext (`src:q`, ...), for outside clients.
 It sends one coalesced message per batch to every worker that reads its values, and to
 the `sink` for Q_D. A link's layout is the sorted list of the nodes it carries, each
 flattened, so sender and receiver agree on it from the placement alone.
@@ -28,6 +30,8 @@ from .state import Wiring, wire
 
 __all__ = [
     "SINK",
+    "SOURCE",
+    "SOURCES",
     "SOURCE_KINDS",
     "Field",
     "Hosting",
@@ -42,7 +46,9 @@ __all__ = [
 ]
 
 SINK = "sink"
+SOURCE = "src"  # the driver, as the sender of the sources' link (`link` mode)
 SOURCE_KINDS = ("q", "dq", "ddq", "fext")
+SOURCES = ("link", "keys")  # how sources reach the workers (see the module docstring)
 
 
 @dataclass(frozen=True)
@@ -55,19 +61,23 @@ class Field:
 
 
 def owner(placement: Placement, node_id: NodeId) -> str | None:
-    """The worker hosting a node, `src` for sources, None for constants."""
+    """The worker hosting a node, `SOURCE` for sources, None for constants."""
     if node_id.kind in SOURCE_KINDS:
-        return "src"
-    return placement.assign.get(node_id)
+        return SOURCE
+    return placement.worker_of(node_id)
 
 
 def link_nodes(schema: Schema, placement: Placement, src: str) -> dict[str, list[NodeId]]:
-    """Destination -> sorted nodes hosted by `src` that the destination reads."""
+    """Destination -> sorted nodes hosted by `src` (a worker, or `SOURCE`) that it reads."""
     consumers = schema.consumers()
     out: dict[str, set[NodeId]] = {}
-    for node_id in placement.hosted(src):
+    if src == SOURCE:
+        hosted = [NodeId(k) for k in SOURCE_KINDS if NodeId(k) in consumers]
+    else:
+        hosted = placement.hosted(src)
+    for node_id in hosted:
         for reader in consumers[node_id]:
-            dst = placement.assign.get(reader)
+            dst = placement.worker_of(reader)
             if dst is not None and dst != src:
                 out.setdefault(dst, set()).add(node_id)
         if node_id.kind == "QD":
@@ -112,8 +122,11 @@ class Hosting:
     constants: tuple[NodeId, ...]  # constant inputs, fetched once
 
 
-def host(schema: Schema, placement: Placement, worker: str, batch: int = 1) -> Hosting:
-    """The hosting of `worker` under `placement`, laid out for batches of `batch` ticks."""
+def host(
+    schema: Schema, placement: Placement, worker: str, batch: int = 1, sources: str = "link"
+) -> Hosting:
+    """The hosting of `worker` under `placement`, laid out for batches of `batch` ticks, with
+    its sources on the driver's link or on their public keys (`sources`, one of `SOURCES`)."""
     cyclic = cycle_links(schema, placement)
     in_cycle = any(worker in pair for pair in cyclic)
     plan = Plan(schema, placement.hosted(worker), split=batch >= SPLIT_MIN_BATCH, by_depth=in_cycle)
@@ -121,7 +134,9 @@ def host(schema: Schema, placement: Placement, worker: str, batch: int = 1) -> H
     inputs: dict[str, list[Field]] = {}
     for node_id in plan.external:
         who = owner(placement, node_id)
-        channel = None if who is None else f"src:{node_id.kind}" if who == "src" else f"w:{who}"
+        channel = None if who is None else f"w:{who}"
+        if who == SOURCE and sources == "keys":
+            channel = f"src:{node_id.kind}"
         if who is not None and (who, worker) in cyclic:
             channel = f"w:{part(who, schema.node(node_id).depth)}"
         channel_of[node_id] = channel

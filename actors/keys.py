@@ -9,6 +9,7 @@
                                       when it goes)
     zendyn/<run>/@ready/<worker>      a worker's put once it has built its actors
     zendyn/<run>/@link/<src>/<dst>    coalesced values one worker sends another per batch
+                                      (`src` = the driver: a worker's sources, per batch)
     zendyn/<run>/@stats/<worker>      a worker's counters and timings (JSON), on request
     zendyn/<run>/@telemetry/<worker>  spans of its actors' firings, batched (wire format)
     zendyn/<run>/@telemetry/<worker>/counters   its counters, with every span batch (JSON)
@@ -16,7 +17,8 @@
     zendyn/<run>/@stop                put by the driver: workers of the run leave
     zendyn/<run>/@clock               queryable: the driver's wall clock (clock offsets)
 
-Inputs are the node keys q, dq, ddq and fext; results are QD/<s>. Constants (H, FG, base)
+Inputs are the node keys q, dq, ddq and fext (published by the driver when something
+subscribes; its workers get them on @link/src/<worker>); results are QD/<s>. Constants (H, FG, base)
 answer queries on their node keys, so a late actor still gets them.
 """
 

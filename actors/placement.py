@@ -15,8 +15,9 @@ run itself; every other node is an actor placed on a worker. Policies:
   sorted worker ids. Unmatched nodes are placed `balanced`.
 - `replicas` and `lanes:K`: data parallelism over batches. The workers form K lanes
   (`replicas`: one per worker), each hosting the whole schema `balanced` over its
-  workers; the run's batch b goes to lane b mod K. Fewer messages and hops per tick, at
-  the cost of every lane holding every actor.
+  workers; the driver sends each batch to the lane with the fewest in flight (with
+  sources on their public keys, batch b to lane b mod K: `lane_for`). Fewer messages and
+  hops per tick, at the cost of every lane holding every actor.
 - `host:FILE`: the same rules with host names (`{"level:III": "lab2"}`, or `"host": NAME` in
   a rule); what a rule matches is balanced over that host's workers, the rest over all.
 """
@@ -41,8 +42,9 @@ class Placement:
     """A versioned assignment of actors to workers.
 
     With `lanes`, each lane (a group of workers, itself a `Placement`) hosts the whole
-    schema and the run's b-th batch goes to lane b mod len(lanes): data parallelism over
-    batches on top of the node parallelism within a lane. `assign` is then empty.
+    schema and computes the batches the driver sends it (see `lane_for`): data parallelism
+    over batches on top of the node parallelism within a lane. `assign` is then empty,
+    and `worker_of` refuses.
     """
 
     version: int
@@ -58,8 +60,17 @@ class Placement:
         return 0, self
 
     def lane_for(self, batch_index: int) -> int:
-        """The lane that computes the run's `batch_index`-th batch (first tick // batch)."""
+        """The lane that computes the run's `batch_index`-th batch (first tick // batch) when
+        the sources come on their public keys; the driver's links pick the least busy."""
         return batch_index % max(1, len(self.lanes))
+
+    def worker_of(self, node_id: NodeId) -> str | None:
+        """The worker hosting `node_id` (None: a source or constant). A laned placement has
+        one per lane, so it refuses: ask `lane(worker)` or `lanes[i]` instead."""
+        if self.lanes:
+            msg = "a placement with lanes hosts every node once per lane; ask a lane"
+            raise ValueError(msg)
+        return self.assign.get(node_id)
 
     def hosted(self, worker: str) -> list[NodeId]:
         lane = self.lane(worker)[1]

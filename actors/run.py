@@ -11,6 +11,12 @@ It starts the local workers (processes, Zenoh peers on loopback), serves the run
 description and constants (queryables, so late workers still get them), places the
 actors on the live workers, streams the trajectory in batches with at most `window`
 batches in flight, and collects Q_D from the workers' coalesced messages to the sink.
+
+Sources (`RunOptions.sources`): with `link` (the default) the driver sends each worker that
+reads sources one message per batch holding all it reads (only to the lane computing the
+batch), and publishes the public keys q, dq, ddq and fext when something subscribes to
+them; with `keys`, for outside clients that publish the inputs (`serve`), workers read the
+public keys themselves.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
 from .description import describe
-from .hosting import SINK, SOURCE_KINDS, link_nodes
+from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes
 from .keys import RunKeys
 from .placement import Placement, place
 from .recovery import Chaos, Recovery, ticks_spans
@@ -61,6 +67,7 @@ class RunOptions:
     batch: int = 1
     window: int = 8
     placement: str = "balanced"
+    sources: str = "link"  # one of SOURCES: the driver's links to workers, or the public keys
     run_id: str | None = None
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
@@ -99,6 +106,9 @@ class Run:
             got = f"{self.options.batch} and {self.options.window}"
             msg = f"--batch and --window must be at least 1, got {got}"
             raise RunError(msg)
+        if self.options.sources not in SOURCES:
+            msg = f"sources must be one of {', '.join(SOURCES)}, got {self.options.sources!r}"
+            raise RunError(msg)
         self.id = self.options.run_id or new_run_id()
         self.keys = RunKeys(self.id)
         self.inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
@@ -109,6 +119,11 @@ class Run:
         self.placement: Placement | None = None
         self.sinks: dict[str, _Sink] = {}  # placed worker -> the sink of its lane
         self._sink_tag = b""  # the placement version that results must carry
+        self.sources: dict[str, zenoh.Publisher] = {}  # source kind -> its public key
+        self._observed: set[str] = set()  # source kinds something subscribes to
+        self._feed_pubs: dict[str, zenoh.Publisher] = {}  # worker -> its sources' link
+        self._feeds: list[list[tuple[zenoh.Publisher, list[NodeId]]]] = []  # per lane
+        self._sent_to: dict[int, list[int]] = {}  # first tick -> the lanes it went to (link)
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self.malformed = 0
@@ -160,7 +175,7 @@ class Run:
         info = describe(
             self.schema, run=self.id, batch=opt.batch, window=opt.window,
             expire_after_s=opt.expire_after / 2, record_events=opt.record_events,
-            telemetry=opt.telemetry, host=socket.gethostname(),
+            telemetry=opt.telemetry, host=socket.gethostname(), sources=opt.sources,
         )  # fmt: skip
         description = json.dumps(info)
         self._declared += [
@@ -188,11 +203,35 @@ class Run:
             lambda: len(self.live) >= expect and self.hosts.keys() >= self.live.keys(),
             f"{expect} workers to announce themselves",
         )
+        for kind in SOURCE_KINDS:
+            pub = s.declare_publisher(self.keys.node(NodeId(kind)), congestion_control=BLOCK)
+            listener = pub.declare_matching_listener(self._observer(kind))
+            self.sources[kind] = pub
+            self._declared.append(listener)
         self._place(sorted(self.live), version=1)
-        self.sources = {
-            k: s.declare_publisher(self.keys.node(NodeId(k)), congestion_control=BLOCK)
-            for k in SOURCE_KINDS
-        }
+
+    def _in_flight(self) -> list[int]:
+        """Per lane, the batches in flight that it was last sent (link sources)."""
+        counts = [0] * len(self._feeds)
+        for lanes in self._sent_to.values():
+            counts[lanes[-1]] += 1
+        return counts
+
+    def _lanes_of(self, first: int) -> list[int]:
+        """The lanes that may send the result of batch `first`: those it went to, or with
+        keys sources, the one `Placement.lane_for` names (outside clients feed every lane)."""
+        if self.options.sources == "link":
+            return self._sent_to.get(first, [])
+        assert self.placement is not None
+        return [self.placement.lane_for(first // self.options.batch)]
+
+    def _observer(self, kind: str) -> Callable[[zenoh.MatchingStatus], None]:
+        """Track whether something subscribes to source `kind`'s public key."""
+
+        def on_status(status: zenoh.MatchingStatus) -> None:
+            (self._observed.add if status.matching else self._observed.discard)(kind)
+
+        return on_status
 
     def _on_sink(self, sample: zenoh.Sample) -> None:
         tag = sample.attachment
@@ -328,6 +367,7 @@ class Run:
         if not self._wait(all_ready, f"workers {placed} to take placement {version}", lost):
             return False
         self.sinks = {}
+        self._sent_to = {}  # lanes of the old placement; batches in flight go out again
         placement = self.placement
         for lane in placement.lanes or (placement,):
             channels, columns = [], {}
@@ -340,14 +380,36 @@ class Run:
             sink = _Sink(wiring, columns, WorkerState(wiring, expire_after=1e9), placement)
             self.sinks |= dict.fromkeys(lane.workers, sink)
         self._sink_tag = str(version).encode()
+        self._feed(placement)
         return True
+
+    def _feed(self, placement: Placement) -> None:
+        """With `link` sources: per lane, each worker reading sources, with what it reads."""
+        assert self.session is not None
+        if self.options.sources != "link":
+            return
+        self._feeds = []
+        for lane in placement.lanes or (placement,):
+            reads = link_nodes(self.schema, lane, SOURCE)
+            for w in reads.keys() - self._feed_pubs.keys():
+                key = self.keys.link(SOURCE, w)
+                self._feed_pubs[w] = self.session.declare_publisher(key, congestion_control=BLOCK)
+            self._feeds.append([(self._feed_pubs[w], ids) for w, ids in reads.items()])
+        fed = {w for lane in placement.lanes or (placement,) for w in lane.workers}
+        for w in self._feed_pubs.keys() - fed:
+            with contextlib.suppress(zenoh.ZError):
+                self._feed_pubs.pop(w).undeclare()
 
     # --- streaming ----------------------------------------------------------------------
     def _on_result(self, key: str, payload: bytes, now: float, version: bytes) -> None:
         worker = key.split("/")[-2]
         channel = f"w:{worker}"
         if self.sinks and version != self._sink_tag:
-            self.stale += 1  # a result of an older placement: its batch is driven again
+            if version.isdigit() and int(version) < int(self._sink_tag):
+                self.stale += 1  # a result of an older placement: its batch is driven again
+            else:  # no placement tag, or one this run never published
+                self.malformed += 1
+                log.warning("run %s: result on %s without a placement tag", self.id, key)
             return
         sink = self.sinks.get(worker)
         if sink is None or channel not in sink.columns:
@@ -363,8 +425,7 @@ class Run:
             if not self.serving and (sent is None or sent[1] != frame.count):
                 msg = f"ticks {frame.first}+{frame.count} were not published by this run"
                 raise MalformedPayloadError(msg)
-            lane = sink.placement.lane_for(frame.first // self.options.batch)
-            if sink.placement.lane(worker)[0] != lane:
+            if sink.placement.lane(worker)[0] not in self._lanes_of(frame.first):
                 msg = f"ticks {frame.first}+{frame.count} belong to another lane than {worker}'s"
                 raise MalformedPayloadError(msg)
         except MalformedPayloadError as exc:
@@ -385,6 +446,7 @@ class Run:
                 (frame.first, frame.count, now - self.publish_times.pop(frame.first)[0])
             )
             self._sent_at.pop(frame.first, None)
+            self._sent_to.pop(frame.first, None)
             self._done[frame.first] = sink.pending.pop(frame.first)
 
     def _publish(self, trajectory: Trajectory, first: int, again: bool = False) -> int:
@@ -392,9 +454,18 @@ class Run:
         A batch's latency counts from its first publication."""
         q, dq, ddq, fext = trajectory.slice(first, first + self.options.batch)
         now = time.time()
-        for kind, values in zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True):
-            self.sources[kind].put(encode(self.id, first, values))
-        self.messages += len(SOURCE_KINDS)
+        values = dict(zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True))
+        if self.options.sources == "link" and self.placement is not None:
+            lane = min(range(len(self._feeds)), key=self._in_flight().__getitem__)
+            self._sent_to.setdefault(first, []).append(lane)
+            for pub, ids in self._feeds[lane]:
+                data = np.concatenate([values[i.kind].reshape(len(q), -1) for i in ids], axis=1)
+                pub.put(encode(self.id, first, data), attachment=self._sink_tag)
+                self.messages += 1
+        for kind, pub in self.sources.items():
+            if self.options.sources == "keys" or kind in self._observed:
+                pub.put(encode(self.id, first, values[kind]))
+                self.messages += 1
         self._sent_at[first] = now
         if again:
             self.ticks_replayed += len(q)
@@ -526,7 +597,11 @@ class Run:
 
     def serve(self, until: Callable[[], bool]) -> int:
         """Keep the run up for clients that publish its inputs themselves (any Zenoh
-        client, see docs/runtime.md) until `until()`; returns the batches they completed."""
+        client, see docs/runtime.md) until `until()`; returns the batches they completed.
+        The run must read its sources from their keys (`RunOptions(sources="keys")`)."""
+        if self.options.sources != "keys":
+            msg = f"run {self.id}: serving outside clients needs sources='keys', not 'link'"
+            raise RunError(msg)
         self.serving = True
         while not until():
             self._pump(0.2)
@@ -578,7 +653,7 @@ class Run:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
-        for d in self._declared + list(getattr(self, "sources", {}).values()):
+        for d in [*self._declared, *self.sources.values(), *self._feed_pubs.values()]:
             with contextlib.suppress(zenoh.ZError):
                 d.undeclare()
         self.session.close()

@@ -28,7 +28,7 @@ from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 from zendyn.schema.allocator import release_free_memory
 
 from .description import schema_from_description
-from .hosting import Hosting, host, pack, part, unpack
+from .hosting import SINK, SOURCE, Hosting, host, pack, part, unpack
 from .keys import RunKeys, key_chunk
 from .levels import widen
 from .placement import Placement
@@ -96,6 +96,9 @@ class Worker:
         self.session = session
         self.keys = RunKeys(run)
         self.id = key_chunk(worker_id) if worker_id else default_worker_id()
+        if self.id in (SOURCE, SINK):
+            msg = f"worker id {self.id!r} is reserved (the driver's links); choose another"
+            raise RunError(msg)
         self.host = key_chunk(host) if host else default_host()
         self.record_events = record_events
         self.expire_after = expire_after
@@ -108,6 +111,7 @@ class Worker:
         self.stopping = threading.Event()
         self.schema: Schema | None = None
         self.batch = 1
+        self.sources = "link"  # how the sources come: the driver's link or their keys
         self._constants: dict[NodeId, np.ndarray] = {}  # fetched once per run (see below)
         self._lane = 0  # this worker's lane, and which lane computes a batch (see Placement)
         self._lane_for: Callable[[int], int] = lambda _batch: 0
@@ -136,6 +140,7 @@ class Worker:
         self._declared.append(tokens.declare_token(self.keys.worker(self.id)))
         self.schema, info = self._fetch_description()
         self.batch = int(info.get("batch", 1))
+        self.sources = str(info.get("sources", self.sources))
         self.expire_after = float(info.get("expire_after_s", self.expire_after))
         self.record_events = self.record_events or bool(info.get("record_events", False))
         self.telemetry = bool(info.get("telemetry", True))
@@ -231,7 +236,7 @@ class Worker:
         self.observed.clear()
         self._lane, lane = placement.lane(self.id)  # with lanes: this worker's batches only
         self._lane_for = placement.lane_for
-        hosting = host(self.schema, lane, self.id, self.batch)
+        hosting = host(self.schema, lane, self.id, self.batch, self.sources)
         constants = self._fetch_constants(hosting.constants)
         plan = hosting.plan
         self.constant_values = {}

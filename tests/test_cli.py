@@ -114,3 +114,10 @@ def test_error_unsupported_joint(tmp_path: Path) -> None:
 )
 def test_error_bad_vectors(args: list[str], pattern: str) -> None:
     _one_line_error(zendyn("dynamics", "--robot", "ur5", *args), pattern)
+
+
+@pytest.mark.parametrize("worker_id", ["src", "sink"])
+def test_error_reserved_worker_id(worker_id: str) -> None:
+    """`src` and `sink` name the driver's ends of the links: a worker cannot take them."""
+    out = zendyn("worker", "--run", "reserved1", "--id", worker_id)
+    _one_line_error(out, f"worker id {worker_id!r} is reserved")

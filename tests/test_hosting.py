@@ -6,7 +6,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from zendyn.actors.hosting import SINK, SOURCE_KINDS, cycle_links, host, pack, unpack
+from zendyn.actors.hosting import (
+    SINK,
+    SOURCE,
+    SOURCE_KINDS,
+    cycle_links,
+    host,
+    link_nodes,
+    pack,
+    unpack,
+)
 from zendyn.actors.placement import place
 from zendyn.actors.state import Duplicate, Fire, Release, Send, WorkerState
 from zendyn.actors.wire import decode, encode
@@ -14,8 +23,9 @@ from zendyn.schema import Evaluator, Plan, build_schema, load_robot
 
 
 def simulate(
-    robot: str, workers: int, policy: str, batch: int, ticks: int, seed: int, cyclic: bool = False
-) -> None:
+    robot: str, workers: int, policy: str, batch: int, ticks: int, seed: int,
+    cyclic: bool = False, sources: str = "link",
+) -> None:  # fmt: skip
     schema = build_schema(load_robot(robot))
     placement = place(schema, [f"w{i}" for i in range(workers)], policy)
     assert bool(cycle_links(schema, placement)) == cyclic
@@ -26,7 +36,7 @@ def simulate(
     fext = rng.normal(size=(ticks, schema.n, 6))
     sides = {}
     for w in placement.workers:
-        h = host(schema, placement, w, batch)
+        h = host(schema, placement, w, batch, sources)
         const = {}
         for kind in {i.kind for i in h.constants}:
             arr = np.zeros((h.plan.sizes[kind] + 1, *h.plan.shapes[kind], 1))
@@ -36,9 +46,19 @@ def simulate(
             const[kind] = arr
         sides[w] = (h, WorkerState(h.wiring), const, {})
     inbox = []
+    feeds = link_nodes(schema, placement, SOURCE)  # what the driver sends each worker
+    assert all(f"w:{SOURCE}" in sides[w][0].wiring.channels for w in feeds) == (sources == "link")
     for first in range(0, ticks, batch):
         part = slice(first, first + batch)
-        for kind, arr in zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True):
+        arrays = dict(zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True))
+        if sources == "link":
+            for w, ids in feeds.items():
+                frame = np.concatenate(
+                    [arrays[i.kind][part].reshape(len(q[part]), -1) for i in ids], 1
+                )
+                inbox.append((w, f"w:{SOURCE}", encode("r", first, frame)))
+            continue
+        for kind, arr in arrays.items():
             for w, (h, *_rest) in sides.items():
                 if f"src:{kind}" in h.wiring.channels:
                     inbox.append((w, f"src:{kind}", encode("r", first, arr[part])))
@@ -78,18 +98,18 @@ def simulate(
 
 
 @pytest.mark.parametrize(
-    ("robot", "workers", "policy", "batch"),
+    ("robot", "workers", "policy", "batch", "sources"),
     [
-        ("ur5", 3, "balanced", 1),
-        ("ur5", 3, "level", 4),
-        ("panda", 2, "balanced", 7),
-        ("panda", 5, "balanced", 130),
+        ("ur5", 3, "balanced", 1, "link"),
+        ("ur5", 3, "level", 4, "keys"),
+        ("panda", 2, "balanced", 7, "keys"),
+        ("panda", 5, "balanced", 130, "link"),
     ],
 )
 def test_simulated_run_equals_the_reference(
-    robot: str, workers: int, policy: str, batch: int
+    robot: str, workers: int, policy: str, batch: int, sources: str
 ) -> None:
-    simulate(robot, workers, policy, batch, ticks=3 * batch + 2, seed=workers)
+    simulate(robot, workers, policy, batch, ticks=3 * batch + 2, seed=workers, sources=sources)
 
 
 @pytest.mark.parametrize(("workers", "batch"), [(2, 1), (2, 5), (2, 130)])

@@ -108,3 +108,12 @@ def test_replicas_and_lanes_host_the_whole_schema_once_per_lane() -> None:
         assert Placement.from_json(p.to_json()) == p
     one = place(SCHEMA, ["w0"], "replicas")  # a single lane is a plain placement
     assert not one.lanes and set(one.assign) == every
+
+
+def test_a_laned_placement_names_no_single_worker_per_node() -> None:
+    schema = build_schema(load_robot("ur5"))
+    laned = place(schema, ["w0", "w1"], "replicas")
+    node = NodeId("QD", (1,))
+    with pytest.raises(ValueError, match="hosts every node once per lane"):
+        laned.worker_of(node)
+    assert {lane.worker_of(node) for lane in laned.lanes} == {"w0", "w1"}

@@ -12,11 +12,20 @@ import numpy as np
 import pytest
 import zenoh
 from conftest import CLI, zendyn_json
+from zendyn.actors.hosting import SOURCE, host, link_nodes
 from zendyn.actors.report import accuracy, summarize
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import make_trajectory
 from zendyn.actors.transport import loopback_endpoint, zenoh_config
-from zendyn.schema import Evaluator, NodeId, build_schema, load_robot, pinocchio_dynamics
+from zendyn.actors.wire import decode
+from zendyn.schema import (
+    Evaluator,
+    NodeId,
+    RunError,
+    build_schema,
+    load_robot,
+    pinocchio_dynamics,
+)
 
 
 def processes_of(run_id: str) -> list[int]:
@@ -36,7 +45,8 @@ def processes_of(run_id: str) -> list[int]:
 def run_schema(robot: str, batch: int, ticks: int, **kw):
     schema = build_schema(load_robot(robot))
     traj = make_trajectory(schema.robot, "random", ticks, seed=batch)
-    with Run(schema, RunOptions(workers=3, batch=batch, window=4, **kw)) as run:
+    kw.setdefault("window", 4)
+    with Run(schema, RunOptions(workers=3, batch=batch, **kw)) as run:
         delivered = [first for first, _ in run.stream(traj)]
         run.collect_stats()
     return schema, traj, run, delivered
@@ -60,10 +70,12 @@ def test_multi_process_run_equals_reference_and_pinocchio(robot: str, batch: int
     assert not processes_of(run.id)
 
 
-@pytest.mark.parametrize("placement", ["replicas", "lanes:2"])
-def test_lanes_split_the_batches_and_stay_exact(placement: str) -> None:
+@pytest.mark.parametrize(
+    ("placement", "sources"), [("replicas", "link"), ("replicas", "keys"), ("lanes:2", "link")]
+)
+def test_lanes_split_the_batches_and_stay_exact(placement: str, sources: str) -> None:
     """With lanes, each batch is computed by one lane only, and the run stays exact."""
-    schema, traj, run, delivered = run_schema("panda", 8, 400, placement=placement)
+    schema, traj, run, delivered = run_schema("panda", 8, 400, placement=placement, sources=sources)
     assert delivered == list(range(0, 400, 8))
     q, dq, ddq, fext = traj.slice(0, 400)
     tau = np.concatenate([t for _, t in run.results])
@@ -74,12 +86,28 @@ def test_lanes_split_the_batches_and_stay_exact(placement: str) -> None:
     lanes = run.placement.lanes
     assert len(lanes) == (3 if placement == "replicas" else 2)
     frames = {w["id"]: w["frames"] for w in run.worker_stats}
-    for at, lane in enumerate(lanes):  # a lane's workers take its share of batches only
-        share = sum(1 for b in range(50) if b % len(lanes) == at)
-        for w in lane.workers:
-            assert frames[w] % share == 0 and frames[w] >= share, (w, frames[w], share)
-        if placement == "replicas":  # the four sources of each of its batches, nothing else
-            assert frames[lane.workers[0]] == 4 * share
+    if sources == "keys":  # lane b mod K; its workers drop other lanes' source frames
+        for at, lane in enumerate(lanes):
+            share = sum(1 for b in range(50) if b % len(lanes) == at)
+            assert frames[lane.workers[0]] == 4 * share  # the four sources of its batches
+    else:  # each batch went to one lane (the least busy): every channel of its workers
+        # (its sources on one link, the links inside the lane) carried it once
+        shares = []
+        for lane in lanes:
+            per = {frames[w] / len(host(schema, lane, w).wiring.channels) for w in lane.workers}
+            assert len(per) == 1, (lane.workers, frames)
+            shares.append(per.pop())
+        assert sum(shares) == 50 and min(shares) > 0, shares
+
+
+def test_at_window_1_one_lane_takes_every_batch() -> None:
+    """Link sources go to the lane with the fewest batches in flight, the lowest on a tie:
+    one tick at a time, the first lane computes all and the others stay idle."""
+    _schema, _traj, run, delivered = run_schema("ur5", 1, 30, placement="replicas", window=1)
+    assert len(delivered) == 30
+    first, *others = run.placement.lanes
+    frames = {w["id"]: w["frames"] for w in run.worker_stats}
+    assert frames[first.workers[0]] == 30 and all(frames[lane.workers[0]] == 0 for lane in others)
 
 
 def test_actors_fire_only_after_all_their_inputs() -> None:
@@ -154,7 +182,7 @@ def test_malformed_payloads_are_counted_and_every_tick_still_completes() -> None
         with zenoh.open(conf) as rogue:
             for first, _ in run.stream(traj):
                 if first == 40:
-                    for key in (run.keys.node(NodeId("q")),
+                    for key in (run.keys.link("src", "w0"),
                                 run.keys.link("w0", "w1"), run.keys.link("w2", "sink")):  # fmt: skip
                         rogue.put(key, b"\x00garbage\xff" * 3)
         time.sleep(0.5)
@@ -163,6 +191,39 @@ def test_malformed_payloads_are_counted_and_every_tick_still_completes() -> None
     assert summary["completed"] == 200
     assert summary["malformed_payloads"] >= 3
     assert summary["max_abs_diff_reference"] <= 1e-12 and summary["max_abs_diff_pinocchio"] <= 1e-9
+
+
+def test_source_keys_are_published_while_something_subscribes() -> None:
+    """Workers get their sources on the driver's links; the public keys q and fext carry
+    the same values to an outside subscriber, and only while it subscribes."""
+    schema = build_schema(load_robot("ur5"))
+    traj = make_trajectory(schema.robot, "random", 160)
+    got: dict[str, list[bytes]] = {"q": [], "fext": []}
+    with (
+        Run(schema, RunOptions(workers=2, batch=4, window=2)) as run,
+        zenoh.open(zenoh_config(connect=[run.endpoint])) as observer,
+    ):
+        fed = len(link_nodes(schema, run.placement, SOURCE))  # workers reading sources
+        subs = [
+            observer.declare_subscriber(
+                run.keys.node(NodeId(k)), lambda smp, k=k: got[k].append(smp.payload.to_bytes())
+            )
+            for k in got
+        ]
+        time.sleep(0.5)  # the driver learns of the subscribers (matching status)
+        for first, _ in run.stream(traj):
+            if first == 76:  # unsubscribe half-way: the driver stops publishing the keys
+                for sub in subs:
+                    sub.undeclare()
+                time.sleep(0.5)
+    q, _dq, _ddq, fext = traj.slice(0, 160)
+    for kind, want in (("q", q), ("fext", fext)):
+        frames = [decode(p, run.id) for p in got[kind]]
+        firsts = sorted(f.first for f in frames)
+        assert firsts == list(range(0, firsts[-1] + 4, 4)) and 80 <= firsts[-1] < 100, kind
+        for f in frames:
+            np.testing.assert_array_equal(f.values, want[f.first : f.first + f.count])
+    assert run.messages == 40 * fed + len(got["q"]) + len(got["fext"])
 
 
 def test_a_result_replayed_after_its_batch_was_delivered_is_a_duplicate() -> None:
@@ -253,3 +314,11 @@ def test_bad_input_one_line_exit_2_nothing_left_running(
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], out.stderr
     assert not processes_of(run_id)
+
+
+def test_serving_outside_clients_needs_their_source_keys() -> None:
+    schema = build_schema(load_robot("ur5"))
+    with pytest.raises(RunError, match="serving outside clients needs sources='keys'"):
+        Run(schema, RunOptions(sources="link")).serve(lambda: True)
+    with pytest.raises(RunError, match="sources must be one of link, keys, got 'wire'"):
+        Run(schema, RunOptions(sources="wire"))
