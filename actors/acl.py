@@ -4,11 +4,12 @@ A router enforces it on every session that connects to it (all sessions of a sec
 deployment are its clients). Default deny. Each role may *inject* only what its job needs;
 what a session may *receive* is not restricted (every role may be sent anything of the run):
 
-- driver: the inputs and the control keys (@placement, @stop), the queryables of the run's
-  description, clock and constants, the @driver token;
+- driver: the inputs, its source links (@link/src/*) and the control keys (@placement,
+  @stop), the queryables of the run's description, clock and constants, the @driver token;
 - worker: the computed nodes' keys and its own @link, @ready, @telemetry, @stats and
   liveliness keys; never an input, a constant or a control key;
-- source: only the input keys (q, dq, ddq, fext), as an outside client that drives a run;
+- source: only the input keys (q, dq, ddq, fext), as an outside client that drives a run
+  (one started with `--sources keys` or `--serve`, whose workers read those keys);
 - dashboard: nothing; it subscribes and queries.
 
 Roles are matched by user name (user/password authentication) or by the common name of

@@ -91,6 +91,13 @@ def _runtime(
     }
 
 
+def _ticks(batch: int, reference_ticks_per_s: float, seconds: float) -> int:
+    """Ticks for one runtime measurement: about `seconds / 2` of work at the reference's
+    rate (a fixed count made runs at middle batches last 0.1 s, mostly start-up), and 24
+    batches at least."""
+    return max(batch * 24, int(reference_ticks_per_s * seconds / 2))
+
+
 def _count_messages(endpoint: str, key: str, seconds: float) -> None:
     """The receiving side of the raw Zenoh measurement (run in its own process)."""
     count = [0]
@@ -141,8 +148,8 @@ def bench(
     entries = []
     per: dict[str, list[dict[str, Any]]] = {p: [] for p in placements}
     for batch in batches:
-        ticks = max(batch * 24, int(800 * seconds)) if batch > 1 else int(400 * seconds)
         ref = _reference(schema, batch, seconds / 2)
+        ticks = _ticks(batch, ref["ticks_per_s"], seconds)
         for p in placements:
             ours = _runtime(schema, workers, batch, window, ticks, placement=p)
             per[p].append(
@@ -176,7 +183,7 @@ def bench(
     rows = lead["by_batch"]
     best = max(rows, key=lambda r: r["ratio_vs_reference"])
     b, first = best["batch"], lead["placement"]
-    ticks = max(b * 24, int(800 * seconds))
+    ticks = _ticks(b, best["reference_ticks_per_s"], seconds)
     with_telemetry = _runtime(schema, workers, b, window, ticks, placement=first)["ticks_per_s"]
     without = _runtime(schema, workers, b, window, ticks, False, first)["ticks_per_s"]
     result = {
