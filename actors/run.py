@@ -481,6 +481,9 @@ class Run:
         if trajectory.n != self.schema.n:
             msg = f"trajectory has {trajectory.n} joints, the robot {self.schema.n}"
             raise RunError(msg)
+        if self.ticks_sent:  # ticks are the run's ids: a second trajectory would reuse them
+            msg = f"run {self.id} has streamed a trajectory already; start another Run"
+            raise RunError(msg)
         self._done: dict[int, np.ndarray] = {}
         batch, window = self.options.batch, self.options.window
         starts = range(0, trajectory.ticks, batch)

@@ -216,6 +216,8 @@ def test_source_keys_are_published_while_something_subscribes() -> None:
                 for sub in subs:
                     sub.undeclare()
                 time.sleep(0.5)
+        with pytest.raises(RunError, match="has streamed a trajectory already"):
+            next(run.stream(traj))  # ticks are the run's ids: one trajectory per run
     q, _dq, _ddq, fext = traj.slice(0, 160)
     for kind, want in (("q", q), ("fext", fext)):
         frames = [decode(p, run.id) for p in got[kind]]
