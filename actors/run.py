@@ -210,6 +210,10 @@ class Run:
             self._declared.append(listener)
         self._place(sorted(self.live), version=1)
 
+    def _lane_sinks(self) -> list[_Sink]:
+        """One sink per lane (`sinks` maps every placed worker to its lane's)."""
+        return list({id(sink): sink for sink in self.sinks.values()}.values())
+
     def _in_flight(self) -> list[int]:
         """Per lane, the batches in flight that it was last sent (link sources)."""
         counts = [0] * len(self._feeds)
@@ -418,7 +422,9 @@ class Run:
             return
         try:
             frame = decode(payload, self.id, (len(sink.columns[channel]),))
-            if frame.first in sink.state.released:  # a late second result of a delivered batch
+            # a late second result of a delivered batch (with lanes, a batch driven again
+            # may have gone to another lane, whose sink released it)
+            if any(frame.first in other.state.released for other in self._lane_sinks()):
                 self.duplicates += 1
                 return
             sent = self.publish_times.get(frame.first)

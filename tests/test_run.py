@@ -228,13 +228,15 @@ def test_source_keys_are_published_while_something_subscribes() -> None:
     assert run.messages == 40 * fed + len(got["q"]) + len(got["fext"])
 
 
-def test_a_result_replayed_after_its_batch_was_delivered_is_a_duplicate() -> None:
+@pytest.mark.parametrize("placement", ["balanced", "replicas"])
+def test_a_result_replayed_after_its_batch_was_delivered_is_a_duplicate(placement: str) -> None:
     """A late second copy of a worker's result (same placement) is suppressed as a
-    duplicate, not counted as malformed, and changes nothing delivered."""
+    duplicate, not counted as malformed, and changes nothing delivered. With replicas it
+    comes from another lane (a batch driven again may go to another lane than the first)."""
     schema = build_schema(load_robot("ur5"))
     traj = make_trajectory(schema.robot, "sinusoid", 200)
     seen: list[tuple[str, bytes, bytes | None]] = []
-    with Run(schema, RunOptions(workers=3, batch=4, window=2)) as run:
+    with Run(schema, RunOptions(workers=3, batch=4, window=2, placement=placement)) as run:
         with zenoh.open(zenoh_config(connect=[run.endpoint])) as rogue:
 
             def keep(sample: zenoh.Sample) -> None:
@@ -245,6 +247,10 @@ def test_a_result_replayed_after_its_batch_was_delivered_is_a_duplicate() -> Non
             for first, _ in run.stream(traj):
                 if first == 100 and seen:
                     key, payload, att = seen[0]
+                    if placement == "replicas":  # the same result from another lane
+                        worker = key.split("/")[-2]
+                        other = next(w for w in run.placement.workers if w != worker)
+                        key = run.keys.link(other, "sink")
                     rogue.put(key, payload, attachment=att)
             sub.undeclare()
         time.sleep(0.5)
