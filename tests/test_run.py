@@ -213,6 +213,10 @@ def test_source_keys_are_published_while_something_subscribes() -> None:
         time.sleep(0.5)  # the driver learns of the subscribers (matching status)
         for first, _ in run.stream(traj):
             if first == 76:  # unsubscribe half-way: the driver stops publishing the keys
+                deadline = time.monotonic() + 5.0  # once what it published so far is here
+                while min(map(len, got.values())) < run.ticks_sent // 4:
+                    assert time.monotonic() < deadline, "published source frames missing"
+                    time.sleep(0.01)
                 for sub in subs:
                     sub.undeclare()
                 time.sleep(0.5)
