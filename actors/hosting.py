@@ -40,6 +40,7 @@ __all__ = [
     "host",
     "link_nodes",
     "pack",
+    "pack_sources",
     "part",
     "segments",
     "unpack",
@@ -203,6 +204,13 @@ def pack(values: Mapping[str, np.ndarray], segs: tuple[Segment, ...], ticks: int
         np.take(values[s.kind], s.slots, axis=0, out=block)
         at += s.width
     return out
+
+
+def pack_sources(arrays: Mapping[str, np.ndarray], ids: list[NodeId]) -> np.ndarray:
+    """A source link's values, ticks first (ticks, L): the driver's per-kind arrays (q of
+    (ticks, n), fext of (ticks, n, 6), ...) of the sources `ids`, each flattened, in order."""
+    ticks = len(next(iter(arrays.values())))
+    return np.concatenate([arrays[i.kind].reshape(ticks, -1) for i in ids], axis=1)
 
 
 def unpack(values: dict[str, np.ndarray], segs: tuple[Segment, ...], frame: np.ndarray) -> None:

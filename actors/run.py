@@ -40,7 +40,7 @@ import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
 from .description import describe
-from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes
+from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes, pack_sources
 from .keys import RunKeys
 from .placement import Placement, place
 from .recovery import Chaos, Recovery, ticks_spans
@@ -88,11 +88,15 @@ class RunOptions:
 
 
 @dataclass
-class _Sink:
+class _Lane:
+    """A lane's ends at the driver (the whole placement without lanes): the links that feed
+    its workers their sources (`link` sources), and the sink of its results."""
+
     wiring: Wiring
     columns: dict[str, np.ndarray]  # channel -> QD columns (0-based joints) in its layout
     state: WorkerState
     placement: Placement  # the one it was built for: results are checked against it
+    feeds: list[tuple[zenoh.Publisher, list[NodeId]]]  # per fed worker: its link, its sources
     pending: dict[int, np.ndarray] = field(default_factory=dict)
 
 
@@ -117,12 +121,12 @@ class Run:
         self.ready: dict[str, dict[str, Any]] = {}
         self.local: dict[str, subprocess.Popen[bytes]] = {}  # local worker id -> process
         self.placement: Placement | None = None
-        self.sinks: dict[str, _Sink] = {}  # placed worker -> the sink of its lane
+        self.lanes: list[_Lane] = []  # of the current placement, in its order
+        self.sinks: dict[str, _Lane] = {}  # placed worker -> its lane
         self._sink_tag = b""  # the placement version that results must carry
         self.sources: dict[str, zenoh.Publisher] = {}  # source kind -> its public key
         self._observed: set[str] = set()  # source kinds something subscribes to
         self._feed_pubs: dict[str, zenoh.Publisher] = {}  # worker -> its sources' link
-        self._feeds: list[list[tuple[zenoh.Publisher, list[NodeId]]]] = []  # per lane
         self._sent_to: dict[int, list[int]] = {}  # first tick -> the lanes it went to (link)
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
@@ -210,13 +214,9 @@ class Run:
             self._declared.append(listener)
         self._place(sorted(self.live), version=1)
 
-    def _lane_sinks(self) -> list[_Sink]:
-        """One sink per lane (`sinks` maps every placed worker to its lane's)."""
-        return list({id(sink): sink for sink in self.sinks.values()}.values())
-
     def _in_flight(self) -> list[int]:
         """Per lane, the batches in flight that it was last sent (link sources)."""
-        counts = [0] * len(self._feeds)
+        counts = [0] * len(self.lanes)
         for lanes in self._sent_to.values():
             counts[lanes[-1]] += 1
         return counts
@@ -370,7 +370,7 @@ class Run:
 
         if not self._wait(all_ready, f"workers {placed} to take placement {version}", lost):
             return False
-        self.sinks = {}
+        self.sinks, self.lanes = {}, []
         self._sent_to = {}  # lanes of the old placement; batches in flight go out again
         placement = self.placement
         for lane in placement.lanes or (placement,):
@@ -381,28 +381,27 @@ class Run:
                     channels.append(f"w:{w}")
                     columns[f"w:{w}"] = np.array([i.index[0] - 1 for i in ids])
             wiring = Wiring(tuple(sorted(channels)), (), {})
-            sink = _Sink(wiring, columns, WorkerState(wiring, expire_after=1e9), placement)
-            self.sinks |= dict.fromkeys(lane.workers, sink)
-        self._sink_tag = str(version).encode()
-        self._feed(placement)
-        return True
-
-    def _feed(self, placement: Placement) -> None:
-        """With `link` sources: per lane, each worker reading sources, with what it reads."""
-        assert self.session is not None
-        if self.options.sources != "link":
-            return
-        self._feeds = []
-        for lane in placement.lanes or (placement,):
-            reads = link_nodes(self.schema, lane, SOURCE)
-            for w in reads.keys() - self._feed_pubs.keys():
-                key = self.keys.link(SOURCE, w)
-                self._feed_pubs[w] = self.session.declare_publisher(key, congestion_control=BLOCK)
-            self._feeds.append([(self._feed_pubs[w], ids) for w, ids in reads.items()])
-        fed = {w for lane in placement.lanes or (placement,) for w in lane.workers}
-        for w in self._feed_pubs.keys() - fed:
+            state = WorkerState(wiring, expire_after=1e9)
+            end = _Lane(wiring, columns, state, placement, self._feeds(lane))
+            self.lanes.append(end)
+            self.sinks |= dict.fromkeys(lane.workers, end)
+        for w in self._feed_pubs.keys() - self.sinks.keys():  # links to workers now unplaced
             with contextlib.suppress(zenoh.ZError):
                 self._feed_pubs.pop(w).undeclare()
+        self._sink_tag = str(version).encode()
+        return True
+
+    def _feeds(self, lane: Placement) -> list[tuple[zenoh.Publisher, list[NodeId]]]:
+        """With `link` sources: each worker of `lane` that reads sources, with its link (one
+        publisher per worker, kept across placements) and the sources it reads."""
+        assert self.session is not None
+        if self.options.sources != "link":
+            return []
+        reads = link_nodes(self.schema, lane, SOURCE)
+        for w in reads.keys() - self._feed_pubs.keys():
+            key = self.keys.link(SOURCE, w)
+            self._feed_pubs[w] = self.session.declare_publisher(key, congestion_control=BLOCK)
+        return [(self._feed_pubs[w], ids) for w, ids in reads.items()]
 
     # --- streaming ----------------------------------------------------------------------
     def _on_result(self, key: str, payload: bytes, now: float, version: bytes) -> None:
@@ -424,7 +423,7 @@ class Run:
             frame = decode(payload, self.id, (len(sink.columns[channel]),))
             # a late second result of a delivered batch (with lanes, a batch driven again
             # may have gone to another lane, whose sink released it)
-            if any(frame.first in other.state.released for other in self._lane_sinks()):
+            if any(frame.first in lane.state.released for lane in self.lanes):
                 self.duplicates += 1
                 return
             sent = self.publish_times.get(frame.first)
@@ -462,10 +461,10 @@ class Run:
         now = time.time()
         values = dict(zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True))
         if self.options.sources == "link" and self.placement is not None:
-            lane = min(range(len(self._feeds)), key=self._in_flight().__getitem__)
+            lane = min(range(len(self.lanes)), key=self._in_flight().__getitem__)
             self._sent_to.setdefault(first, []).append(lane)
-            for pub, ids in self._feeds[lane]:
-                data = np.concatenate([values[i.kind].reshape(len(q), -1) for i in ids], axis=1)
+            for pub, ids in self.lanes[lane].feeds:
+                data = pack_sources(values, ids)
                 pub.put(encode(self.id, first, data), attachment=self._sink_tag)
                 self.messages += 1
         for kind, pub in self.sources.items():

@@ -14,6 +14,7 @@ from zendyn.actors.hosting import (
     host,
     link_nodes,
     pack,
+    pack_sources,
     unpack,
 )
 from zendyn.actors.placement import place
@@ -50,18 +51,16 @@ def simulate(
     assert all(f"w:{SOURCE}" in sides[w][0].wiring.channels for w in feeds) == (sources == "link")
     for first in range(0, ticks, batch):
         part = slice(first, first + batch)
-        arrays = dict(zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True))
+        arrays = {k: a[part] for k, a in zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True)}
         if sources == "link":
             for w, ids in feeds.items():
-                frame = np.concatenate(
-                    [arrays[i.kind][part].reshape(len(q[part]), -1) for i in ids], 1
-                )
+                frame = pack_sources(arrays, ids)
                 inbox.append((w, f"w:{SOURCE}", encode("r", first, frame)))
             continue
         for kind, arr in arrays.items():
             for w, (h, *_rest) in sides.items():
                 if f"src:{kind}" in h.wiring.channels:
-                    inbox.append((w, f"src:{kind}", encode("r", first, arr[part])))
+                    inbox.append((w, f"src:{kind}", encode("r", first, arr)))
     tau = np.full((ticks, schema.n), np.nan)
     while inbox:
         w, channel, payload = inbox.pop(rng.integers(len(inbox)))
