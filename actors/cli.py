@@ -1,11 +1,14 @@
 """The `zendyn` command: one CLI with subcommands; each layer registers its own.
 
-Every `ZendynError` becomes one line on stderr and exit code 2.
+Every `ZendynError` becomes one line on stderr and exit code 2. SIGTERM (a service manager,
+a closing terminal) is raised like Ctrl-C, as `Terminated`, so that every `with` block ends
+what it started (workers, viewers, routers) on the way out; exit code 143 (130 for Ctrl-C).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -16,7 +19,16 @@ from zendyn.deploy import scenario_run, spawn
 from zendyn.schema import ZendynError, commands
 from zendyn.schema.allocator import keep_temporaries_in_heap
 
-__all__ = ["main"]
+__all__ = ["Terminated", "main"]
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C (commands that wait on a stop event of
+    their own, such as `zendyn worker`, replace this handler)."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated
 
 
 def _join_values(argv: list[str]) -> list[str]:
@@ -52,11 +64,15 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(_join_values(list(sys.argv[1:] if argv is None else argv)))
     keep_temporaries_in_heap()
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.func(args))
     except ZendynError as exc:
         print(f"zendyn: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("zendyn: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("zendyn: interrupted", file=sys.stderr)
         return 130

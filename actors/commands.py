@@ -21,7 +21,7 @@ from .output import emit
 from .report import accuracy, summarize
 from .run import Run, RunOptions
 from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
-from .transport import add_transport_options, open_session, zenoh_config
+from .transport import add_transport_options, describe_transport, open_session, zenoh_config
 from .worker import Worker
 
 __all__ = ["WORKER_SWITCH_INTERVAL_S", "finish_dashboard", "register", "start_dashboard"]
@@ -139,15 +139,20 @@ def start_dashboard(
     raise RunError(msg)
 
 
-def finish_dashboard(proc: subprocess.Popen[str] | None) -> None:
-    """Let the dashboard write its last data and leave (it does when the run stops)."""
+def finish_dashboard(proc: subprocess.Popen[str] | None, timeout: float = 60.0) -> None:
+    """Let the dashboard write its last data and leave (it does when the run stops); after
+    `timeout` s (at once with 0, when the run failed), SIGTERM it: it then ends its viewer."""
     if proc is None:
         return
     try:
-        proc.wait(timeout=60)
+        proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.terminate()
-        proc.wait(timeout=10)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def _options(args: argparse.Namespace) -> RunOptions:
@@ -183,20 +188,24 @@ def _run(args: argparse.Namespace) -> int:
     options = _options(args)
     progress = _Progress(args.progress or (sys.stderr.isatty() and not args.quiet))
     dashboard = None
-    with Run(schema, options) as run:
-        if args.rerun_save or args.dashboard:
-            dashboard = start_dashboard(
-                run, args.rerun_save, args.dashboard, args.bind, args.port, args.quiet
-            )
-        try:
-            for _ in run.stream(trajectory, progress):
-                pass
-        except RunError:
-            progress.close()
-            if args.out:  # keep what was computed before the run failed
-                _write_results(Path(args.out), run, trajectory)
-            raise
-        run.collect_stats()
+    try:
+        with Run(schema, options) as run:
+            if args.rerun_save or args.dashboard:
+                dashboard = start_dashboard(
+                    run, args.rerun_save, args.dashboard, args.bind, args.port, args.quiet
+                )
+            try:
+                for _ in run.stream(trajectory, progress):
+                    pass
+            except (RunError, KeyboardInterrupt):
+                progress.close()
+                if args.out:  # keep what was computed before the run failed or was stopped
+                    _write_results(Path(args.out), run, trajectory)
+                raise
+            run.collect_stats()
+    except BaseException:
+        finish_dashboard(dashboard, timeout=0)
+        raise
     finish_dashboard(dashboard)
     if args.out:
         _write_results(Path(args.out), run, trajectory)
@@ -207,16 +216,15 @@ def _run(args: argparse.Namespace) -> int:
 
 def _worker(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
-    session = open_session(
-        zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
-    )
+    conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
+    session = open_session(conf)
     # A link that arrives while the main thread computes waits for the GIL in Zenoh's
     # callback thread; Python hands the GIL over every 5 ms by default. 0.5 ms cut the
     # single-tick latency by 6-14% in paired runs (UR5, batch 1, window 1, 3 workers).
     sys.setswitchinterval(WORKER_SWITCH_INTERVAL_S)
     worker = Worker(
         session, args.run, args.id, startup_timeout=args.startup_timeout, host=args.host,
-        driver_grace=args.driver_grace,
+        driver_grace=args.driver_grace, transport=describe_transport(conf),
     )  # fmt: skip
     for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C: leave cleanly, like the stop key
         signal.signal(sig, lambda *_: worker.stopping.set())

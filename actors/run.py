@@ -46,7 +46,15 @@ from .placement import Placement, place
 from .recovery import Chaos, Recovery, ticks_spans
 from .state import Duplicate, Release, Wiring, WorkerState
 from .trajectory import Trajectory
-from .transport import concrete_listen, config_value, loopback_endpoint, open_session, zenoh_config
+from .transport import (
+    concrete_listen,
+    config_value,
+    describe_transport,
+    loopback_endpoint,
+    open_session,
+    zenoh_config,
+)
+from .waiting import Waiting
 from .wire import decode, encode
 
 __all__ = ["Run", "RunOptions"]
@@ -174,6 +182,7 @@ class Run:
         self.client = config_value(conf, "mode") == "client"
         connect = config_value(conf, "connect/endpoints") or []
         self.endpoint = connect[0] if self.client else concrete_listen(conf)[0]
+        self.transport = describe_transport(conf)
         self.session = open_session(conf)
         s, put = self.session, self.inbox.put
         info = describe(
@@ -206,6 +215,11 @@ class Run:
         self._wait(
             lambda: len(self.live) >= expect and self.hosts.keys() >= self.live.keys(),
             f"{expect} workers to announce themselves",
+            seen=lambda: f"{len(self.live)} announced {sorted(self.live)}",
+            hint=(
+                f"check that each worker runs `zendyn worker --run {self.id}` and connects to"
+                f" {self.endpoint} (or the same router), and that no firewall is in between"
+            ),
         )
         for kind in SOURCE_KINDS:
             pub = s.declare_publisher(self.keys.node(NodeId(kind)), congestion_control=BLOCK)
@@ -331,11 +345,18 @@ class Run:
         return True
 
     def _wait(
-        self, done: Callable[[], bool], what: str, abort: Callable[[], bool] = lambda: False
+        self,
+        done: Callable[[], bool],
+        what: str,
+        abort: Callable[[], bool] = lambda: False,
+        seen: Callable[[], str] = lambda: "",
+        hint: str = "",
     ) -> bool:
         """Pump until `done()` (True) or `abort()` (False); a timeout, or before streaming a
-        local worker that exits, is an error."""
+        local worker that exits, is an error. With a `hint`, say every few seconds what is
+        `seen` so far (and say it again on timing out)."""
         deadline = time.monotonic() + self.options.startup_timeout
+        waiting = Waiting(log, f"run {self.id}", what, self.transport, hint) if hint else None
         while not done():
             if abort():
                 return False
@@ -349,7 +370,11 @@ class Run:
                 msg = (
                     f"timed out after {limit:.0f} s waiting for {what} (live: {sorted(self.live)})"
                 )
+                if waiting is not None:
+                    msg = f"run {self.id}: timed out after {limit:.0f} s {waiting.line(seen())}"
                 raise RunError(msg)
+            if waiting is not None:
+                waiting.poll(seen)
             self._pump(0.05)
         return True
 

@@ -1,12 +1,17 @@
 """The one place that builds a Zenoh configuration: a file plus command-line overrides.
 
 Defaults are the embedded loopback set-up: peer mode, multicast scouting off, explicit
-endpoints. Every zendyn command takes the same options (`add_transport_options`).
+endpoints. A session told only to `--connect` to another host (no `--mode`, `--listen` or
+`--config`) is a client of it instead: a peer listening on loopback could not be reached
+from there, and through a router every process reaches every other one. Every zendyn
+command takes the same options (`add_transport_options`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ipaddress
 import json
 import socket
 from collections.abc import Sequence
@@ -20,7 +25,9 @@ __all__ = [
     "add_transport_options",
     "concrete_listen",
     "config_value",
+    "describe_transport",
     "free_port",
+    "is_loopback",
     "loopback_endpoint",
     "open_session",
     "zenoh_config",
@@ -39,6 +46,25 @@ def loopback_endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
 
 
+def _address(endpoint: str) -> str:
+    """The host part of `proto/address:port[?...]` (brackets of IPv6 removed)."""
+    rest = endpoint.partition("/")[2].split("?", 1)[0].split("#", 1)[0]
+    return rest.rpartition(":")[0].strip("[]") or rest
+
+
+def is_loopback(endpoint: str) -> bool:
+    """True if `endpoint` names this machine's loopback (127.0.0.0/8, ::1, localhost, or a
+    name that resolves only to those)."""
+    address = _address(endpoint)
+    with contextlib.suppress(ValueError):
+        return ipaddress.ip_address(address).is_loopback
+    try:
+        infos = socket.getaddrinfo(address, None)
+    except OSError:
+        return False  # an unknown name is not known to be local
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
+
+
 LEASE_MS = 1500  # a hung peer is declared lost within about this long (Zenoh's own: 10 s)
 
 
@@ -52,7 +78,10 @@ class _Lease(argparse.Action):
 def add_transport_options(parser: argparse.ArgumentParser) -> None:
     """--mode, --connect, --listen, --config, --cfg KEY:VALUE (as zenoh's examples) and
     --lease-ms."""
-    parser.add_argument("--mode", choices=("peer", "client", "router"), default=None)
+    parser.add_argument(
+        "--mode", choices=("peer", "client", "router"), default=None,
+        help="Zenoh mode (default: peer on loopback; client when --connect names another host)",
+    )  # fmt: skip
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--config", type=Path, help="a Zenoh json5 configuration file")
@@ -74,7 +103,10 @@ def zenoh_config(
     cfg: Sequence[str] = (),
 ) -> zenoh.Config:
     """A Zenoh config: the file (if any), else the loopback defaults (peer mode, multicast
-    scouting off, listening only where `listen` says), then the overrides."""
+    scouting off, listening only where `listen` says; client mode when the only thing said
+    is to connect to another host), then the overrides."""
+    if config is None and mode is None and not listen and not all(map(is_loopback, connect)):
+        mode = "client"
     if config is not None:
         try:
             conf = zenoh.Config.from_file(str(config))
@@ -134,6 +166,18 @@ def concrete_listen(conf: zenoh.Config) -> list[str]:
         out.append(endpoint)
     conf.insert_json5("listen/endpoints", json.dumps(out))
     return out
+
+
+def describe_transport(conf: zenoh.Config) -> str:
+    """`mode peer, listening on A, connecting to B`: what a waiting process says it does."""
+    mode = config_value(conf, "mode") or "peer"
+    listen = config_value(conf, "listen/endpoints") or []
+    connect = config_value(conf, "connect/endpoints") or []
+    parts = [f"mode {mode}"]
+    if mode != "client":
+        parts.append(f"listening on {', '.join(listen) or 'nothing'}")
+    parts.append(f"connecting to {', '.join(connect) or 'nothing'}")
+    return ", ".join(parts)
 
 
 def open_session(conf: zenoh.Config) -> zenoh.Session:

@@ -33,6 +33,7 @@ from .keys import RunKeys, key_chunk
 from .levels import widen
 from .placement import Placement
 from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
+from .waiting import Waiting
 from .wire import decode, encode, first_tick
 
 __all__ = ["Worker", "default_host", "default_worker_id"]
@@ -92,8 +93,10 @@ class Worker:
         startup_timeout: float = 60.0,
         host: str | None = None,
         driver_grace: float = 10.0,
+        transport: str = "",
     ) -> None:
         self.session = session
+        self.transport = transport  # how the session is connected, for the waiting line
         self.keys = RunKeys(run)
         self.id = key_chunk(worker_id) if worker_id else default_worker_id()
         if self.id in (SOURCE, SINK):
@@ -163,16 +166,26 @@ class Worker:
 
     def _fetch_description(self) -> tuple[Schema, dict[str, Any]]:
         deadline = time.monotonic() + self.startup_timeout
+        waiting = Waiting(
+            log, f"worker {self.id}", f"run {self.keys.run}",
+            self.transport or "transport not described",
+            f"check that `zendyn run --run {self.keys.run}` is up and that both connect to the"
+            " same router (or this worker to the driver's endpoint)",
+        )  # fmt: skip
+        seen = f"no answer on {self.keys.description} yet"
         while time.monotonic() < deadline and not self.stopping.is_set():
             for reply in self.session.get(self.keys.description, timeout=2.0):
                 if reply.ok is not None:
                     info = json.loads(reply.ok.payload.to_bytes())
                     return schema_from_description(info), info
+            waiting.poll(lambda: seen)
             time.sleep(0.2)
         limit = self.startup_timeout
         msg = (
             f"run {self.keys.run!r}: no description on {self.keys.description} within {limit:.0f} s"
         )
+        if self.transport:
+            msg += f" ({self.transport})"
         raise RunError(msg)
 
     def _measure_clock(self) -> None:

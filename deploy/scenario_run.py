@@ -145,6 +145,9 @@ def _drive(
             run.collect_stats()
         except RunError as exc:
             error = str(exc)
+        except BaseException:
+            finish_dashboard(dashboard, timeout=0)
+            raise
         finally:
             injector.release()
     finish_dashboard(dashboard)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -54,3 +55,50 @@ def zendyn_json(*args: str, timeout: float = 300) -> dict:
     """Run `zendyn ARGS` (which must print one JSON object) and return the object."""
     out = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, check=True)
     return json.loads(out.stdout)
+
+
+def listening(pids: set[int]) -> set[tuple[str, int]]:
+    """(address, port) of every listening TCP socket owned by one of `pids`."""
+    inodes = set()
+    for pid in pids:
+        for fd in Path(f"/proc/{pid}/fd").glob("*"):
+            try:
+                target = fd.readlink().as_posix()
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+    out = set()
+    for table, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and fields[9] in inodes:  # LISTEN
+                addr, port = fields[1].split(":")
+                if width == 8:
+                    ip = ".".join(str(int(addr[i : i + 2], 16)) for i in (6, 4, 2, 0))
+                else:
+                    ip = "::1" if addr == "0" * 24 + "01000000" else addr
+                out.add((ip, int(port, 16)))
+    return out
+
+
+def children(pid: int) -> set[int]:
+    """`pid` and every process below it (from /proc: this machine's own processes)."""
+    found, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        found.add(p)
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            with contextlib.suppress(OSError):
+                todo += [int(c) for c in (task / "children").read_text().split()]
+    return found
+
+
+def running(pids: set[int]) -> list[int]:
+    """Those of `pids` that still run (neither gone nor a zombie waiting for its parent)."""
+    left = []
+    for pid in sorted(pids):
+        with contextlib.suppress(OSError):
+            if "zombie" not in Path(f"/proc/{pid}/status").read_text():
+                left.append(pid)
+    return left

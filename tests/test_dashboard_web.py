@@ -3,58 +3,20 @@ dashboard --web`; the screenshot is not blank, and nothing listens outside loopb
 
 from __future__ import annotations
 
-import contextlib
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CLI, children, listening, running
 from PIL import Image
 from playwright.sync_api import sync_playwright
 from zendyn.actors.transport import free_port, loopback_endpoint
 
-CLI = [sys.executable, "-m", "zendyn.actors.cli"]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-def listening(pids: set[int]) -> set[tuple[str, int]]:
-    """(address, port) of every listening TCP socket owned by one of `pids`."""
-    inodes = set()
-    for pid in pids:
-        for fd in Path(f"/proc/{pid}/fd").glob("*"):
-            try:
-                target = fd.readlink().as_posix()
-            except OSError:
-                continue
-            if target.startswith("socket:["):
-                inodes.add(target[8:-1])
-    out = set()
-    for table, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
-        for line in Path(table).read_text().splitlines()[1:]:
-            fields = line.split()
-            if fields[3] == "0A" and fields[9] in inodes:  # LISTEN
-                addr, port = fields[1].split(":")
-                if width == 8:
-                    ip = ".".join(str(int(addr[i : i + 2], 16)) for i in (6, 4, 2, 0))
-                else:
-                    ip = "::1" if addr == "0" * 24 + "01000000" else addr
-                out.add((ip, int(port, 16)))
-    return out
-
-
-def children(pid: int) -> set[int]:
-    found, todo = set(), [pid]
-    while todo:
-        p = todo.pop()
-        found.add(p)
-        for task in Path(f"/proc/{p}/task").glob("*"):
-            with contextlib.suppress(OSError):
-                todo += [int(c) for c in (task / "children").read_text().split()]
-    return found
 
 
 def screenshot(url: str, path: Path) -> Image.Image:
@@ -129,9 +91,5 @@ def test_web_viewer_renders_and_binds_loopback_only(
                 proc.send_signal(signal.SIGINT)
                 proc.wait(timeout=30)
     time.sleep(1.0)
-    left = [
-        pid
-        for pid in started
-        if Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text()
-    ]
+    left = running(started)
     assert not left, f"processes left running: {left}"

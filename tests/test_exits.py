@@ -1,0 +1,101 @@
+"""Clean exits: SIGTERM or SIGINT to a zendyn process ends everything it started (workers,
+the Rerun viewer, routers and namespace hosts of a scenario) within 10 s, and no listener
+of its tree is left."""
+
+from __future__ import annotations
+
+import os
+import selectors
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from conftest import CLI, children, listening, running
+from zendyn.actors.transport import free_port
+from zendyn.deploy.netns import _namespaces
+
+ROOT = Path(__file__).resolve().parent.parent
+EXIT_WITHIN_S = 10.0
+
+
+def _wait_for(proc: subprocess.Popen[bytes], marker: bytes, timeout: float) -> bytes:
+    """Read `proc`'s stderr until `marker` appears; returns what was read."""
+    assert proc.stderr is not None
+    seen = b""
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stderr, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout
+    while marker not in seen:
+        assert time.monotonic() < deadline, f"no {marker!r} within {timeout} s: {seen[-2000:]!r}"
+        assert proc.poll() is None, f"exited early ({proc.returncode}): {seen[-2000:]!r}"
+        if sel.select(timeout=0.5):
+            seen += os.read(proc.stderr.fileno(), 65536)
+    return seen
+
+
+def _ends_everything(proc: subprocess.Popen[bytes], sig: signal.Signals) -> tuple[set, set]:
+    """Send `sig` to `proc` alone; assert that it and every process it started are gone
+    within EXIT_WITHIN_S; returns the tree and its listeners as they were before."""
+    tree = children(proc.pid)
+    sockets = listening(tree)
+    sent = time.monotonic()
+    proc.send_signal(sig)
+    proc.wait(timeout=EXIT_WITHIN_S + 20)
+    while running(tree) and time.monotonic() - sent < EXIT_WITHIN_S:
+        time.sleep(0.1)
+    took = time.monotonic() - sent
+    left = running(tree)
+    assert not left, f"{sig.name}: processes of the tree left after {took:.1f} s: {left}"
+    assert took <= EXIT_WITHIN_S, f"{sig.name}: the tree took {took:.1f} s to end"
+    assert proc.returncode == (143 if sig == signal.SIGTERM else 130)
+    return tree, sockets
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_to_run_with_the_dashboard_ends_workers_viewer_and_listeners(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sig: signal.Signals
+) -> None:
+    for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
+        monkeypatch.setenv(var, str(tmp_path / var.lower()))
+    port = free_port()
+    out = tmp_path / "tau.npz"
+    cmd = [*CLI, "run", "--dashboard", "--port", str(port), "--ticks", "400000", "--batch", "1",
+           "--progress", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)  # fmt: skip
+    try:
+        _wait_for(proc, b"ticks", timeout=120)  # the progress bar: the run streams
+        time.sleep(1.0)
+        tree, sockets = _ends_everything(proc, sig)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert len(tree) >= 6, tree  # driver, 3 workers, the dashboard, its viewer
+    assert ("127.0.0.1", port) in sockets, sockets
+    assert not listening(tree)
+    assert out.is_file(), "what was computed before the signal is written (--out)"
+
+
+def test_sigterm_to_a_lab_scenario_ends_its_router_workers_and_namespaces(tmp_path: Path) -> None:
+    if os.geteuid() != 0:
+        pytest.skip("namespace hosts need root")
+    before = set(_namespaces())
+    scenario = ROOT / "tests" / "scenarios" / "hosts-three.toml"
+    proc = subprocess.Popen([*CLI, "scenario", "run", str(scenario)], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not any("-driver" in ns for ns in set(_namespaces()) - before):
+            assert time.monotonic() < deadline and proc.poll() is None, "no lab came up"
+            time.sleep(0.2)
+        time.sleep(3.0)  # the router and workers start on their hosts
+        tree, _ = _ends_everything(proc, signal.SIGTERM)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert len(tree) >= 5, tree  # scenario, router, 3 workers (and the driver)
+    assert set(_namespaces()) <= before, "the lab's namespaces are removed"

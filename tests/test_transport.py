@@ -1,0 +1,84 @@
+"""The transport defaults: loopback peers, a client of another host when only told to
+connect there, and waiting processes that say what they see."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+from conftest import CLI
+from zendyn.actors.transport import (
+    config_value,
+    describe_transport,
+    is_loopback,
+    loopback_endpoint,
+    zenoh_config,
+)
+
+
+@pytest.mark.parametrize(
+    ("endpoint", "loopback"),
+    [
+        ("tcp/127.0.0.1:7447", True),
+        ("tcp/127.3.2.1:7447", True),
+        ("tcp/[::1]:7447", True),
+        ("tcp/localhost:7447", True),
+        ("tls/127.0.0.1:7447?iface=lo", True),
+        ("tcp/10.77.0.1:7447", False),
+        ("tcp/[fd00::1]:7447", False),
+    ],
+)
+def test_loopback_endpoints_are_told_apart(endpoint: str, loopback: bool) -> None:
+    assert is_loopback(endpoint) is loopback
+
+
+def test_connecting_only_to_another_host_makes_a_client() -> None:
+    conf = zenoh_config(connect=["tcp/10.77.0.1:7447"])
+    assert config_value(conf, "mode") == "client"
+    assert describe_transport(conf) == "mode client, connecting to tcp/10.77.0.1:7447"
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"connect": ["tcp/127.0.0.1:7447"]},  # the local default: a peer on loopback
+        {"connect": ["tcp/10.77.0.1:7447"], "listen": ["tcp/10.77.0.2:0"]},  # direct peers
+        {"connect": ["tcp/10.77.0.1:7447"], "mode": "peer"},
+        {},
+    ],
+)
+def test_peer_mode_stays_where_asked_or_local(kwargs: dict) -> None:
+    assert config_value(zenoh_config(**kwargs), "mode") == "peer"
+
+
+def test_a_driver_waiting_for_workers_says_what_it_sees() -> None:
+    done = subprocess.run(
+        [*CLI, "run", "--run", "wait1", "--workers", "0", "--expect-workers", "2",
+         "--startup-timeout", "6.5"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    waiting = [ln for ln in lines if ln.startswith("run wait1: waiting for 2 workers")]
+    assert waiting, done.stderr
+    for line in [*waiting, lines[-1]]:
+        assert "0 announced" in line and "mode peer, listening on tcp/127.0.0.1:" in line
+        assert "zendyn worker --run wait1" in line
+    assert lines[-1].startswith("zendyn: error: run wait1: timed out after 6 s waiting for")
+
+
+def test_a_worker_waiting_for_its_run_says_what_it_sees() -> None:
+    endpoint = loopback_endpoint()
+    done = subprocess.run(
+        [*CLI, "worker", "--run", "nobody1", "--id", "wq", "--listen", endpoint,
+         "--startup-timeout", "6.5"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert any(
+        ln.startswith("zendyn.worker: worker wq: waiting for run nobody1: no answer on")
+        and "zendyn run --run nobody1" in ln
+        for ln in lines
+    ), done.stderr
+    assert f"(mode peer, listening on {endpoint}, connecting to nothing)" in lines[-1]
