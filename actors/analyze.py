@@ -22,7 +22,7 @@ from zendyn.schema.analysis import (
     schema_dag,
     slowdowns,
 )
-from zendyn.schema.commands import add_robot_options, schema_from_args
+from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
 from .output import emit
 from .run import Run, RunOptions
@@ -181,8 +181,12 @@ def _command(args: argparse.Namespace) -> int:
 def register(commands: argparse._SubParsersAction) -> None:
     """Add `analyze` to the CLI."""
     p = commands.add_parser(
-        "analyze", help="parallelism: work, span, schedules, the paper's analysis"
-    )
+        "analyze", help="parallelism: work, span, schedules, the paper's analysis",
+        **examples(
+            "zendyn analyze --robot ur5",
+            "zendyn analyze --robot ur5 --processors 1 2 3 --measure 1 2 3 --png analysis.png",
+        ),
+    )  # fmt: skip
     add_robot_options(p)
     p.add_argument("--processors", type=int, nargs="+", default=list(PROCESSORS), metavar="P")
     p.add_argument(

@@ -22,7 +22,7 @@ from typing import Any
 import pinocchio as pin
 import zenoh
 from zendyn.schema import Evaluator, Schema, ZendynError
-from zendyn.schema.commands import add_robot_options, schema_from_args
+from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
 from .output import emit
 from .peers import PEERS, check_engines, measure_peers
@@ -269,8 +269,13 @@ def table(result: dict[str, Any]) -> str:
 def register(commands: argparse._SubParsersAction) -> None:
     """Add `bench` to the CLI."""
     p = commands.add_parser(
-        "bench", help="the actor runtime beside the reference, raw Zenoh and Pinocchio"
-    )
+        "bench", help="the actor runtime beside the reference, raw Zenoh and Pinocchio",
+        **examples(
+            "zendyn bench",
+            "zendyn bench --batches 1,64 --placement replicas --json bench.json",
+            "zendyn bench --robot ur5 --workers 3 --peers dask,ray --json bench.json",
+        ),
+    )  # fmt: skip
     add_robot_options(p)
     p.add_argument("--workers", type=int, default=3)
     p.add_argument("--batches", default=",".join(map(str, BATCHES)), help="batch sizes to measure")

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 from zendyn.schema import InputError, RunError
-from zendyn.schema.commands import add_robot_options, schema_from_args
+from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
 from .hosting import SOURCES
 from .output import emit
@@ -239,7 +239,14 @@ def _worker(args: argparse.Namespace) -> int:
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add `run` and `worker` to the CLI."""
-    p = commands.add_parser("run", help="run the schema's actors on workers (the main job)")
+    p = commands.add_parser(
+        "run", help="run the schema's actors on workers (the main job)",
+        **examples(
+            "zendyn run",
+            "zendyn run --robot panda --workers 2 --placement replicas --ticks 5000 --json -",
+            "zendyn run --rerun-save run.rrd --ticks 1000",
+        ),
+    )  # fmt: skip
     add_robot_options(p)
     p.add_argument("--workers", type=int, default=3, help="local worker processes (default 3)")
     p.add_argument(
@@ -307,7 +314,13 @@ def register(commands: argparse._SubParsersAction) -> None:
     add_transport_options(p)
     p.set_defaults(func=_run)
 
-    p = commands.add_parser("worker", help="a worker process that hosts actors of a run")
+    p = commands.add_parser(
+        "worker", help="a worker process that hosts actors of a run",
+        **examples(
+            "zendyn worker --run lab-1 --connect tcp/10.77.0.1:7447 --host lab2",
+            "zendyn worker --run lab-1 --host lab2 --config /etc/zendyn/worker.json5",
+        ),
+    )  # fmt: skip
     p.add_argument("--run", required=True, help="the run id to serve")
     p.add_argument("--id", help="worker id (default <host>-<pid>)")
     p.add_argument("--host", help="the host's name for placement by host (default: hostname)")

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from zendyn.schema import InputError
-from zendyn.schema.commands import add_robot_options, schema_from_args
+from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
 from .acl import access_control
 from .transport import add_transport_options, config_value, open_session, zenoh_config
@@ -65,7 +65,13 @@ def _acl(args: argparse.Namespace) -> int:
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add `router` and `acl` to the CLI."""
-    p = commands.add_parser("router", help="a Zenoh router for workers on several hosts")
+    p = commands.add_parser(
+        "router", help="a Zenoh router for workers on several hosts",
+        **examples(
+            "zendyn router --listen tcp/0.0.0.0:7447",
+            "zendyn router --config /etc/zendyn/router.json5 --acl /etc/zendyn/acl.json",
+        ),
+    )  # fmt: skip
     p.add_argument(
         "--acl", type=Path, metavar="FILE", help="access control JSON (from `zendyn acl`)"
     )
@@ -73,7 +79,10 @@ def register(commands: argparse._SubParsersAction) -> None:
     add_transport_options(p)
     p.set_defaults(func=_router)
 
-    p = commands.add_parser("acl", help="print the access control of a secured router")
+    p = commands.add_parser(
+        "acl", help="print the access control of a secured router",
+        **examples("zendyn acl --out acl.json", "zendyn acl --run lab-1 --match cert_common_names"),
+    )  # fmt: skip
     add_robot_options(p)
     p.add_argument("--run", default="*", help="restrict to this run id (default: every run)")
     p.add_argument(

@@ -31,6 +31,7 @@ from zendyn.actors.placement import Placement
 from zendyn.actors.transport import add_transport_options, free_port, open_session, zenoh_config
 from zendyn.actors.wire import decode
 from zendyn.schema import MalformedPayloadError, NodeId, RunError
+from zendyn.schema.commands import examples
 
 from .blueprint import blueprint
 from .recorder import Recorder
@@ -228,7 +229,13 @@ def serve_dashboard(args: argparse.Namespace) -> int:
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add `dashboard` to the CLI."""
-    p = commands.add_parser("dashboard", help="log a run's telemetry and values to Rerun")
+    p = commands.add_parser(
+        "dashboard", help="log a run's telemetry and values to Rerun",
+        **examples(
+            "zendyn dashboard --run lab-1 --connect tcp/10.77.0.1:7447 --web",
+            "zendyn dashboard --run r1 --connect tcp/127.0.0.1:7447 --save run.rrd",
+        ),
+    )  # fmt: skip
     p.add_argument("--run", required=True, help="the run id")
     p.add_argument("--save", type=Path, help="write the recording to this .rrd file")
     p.add_argument("--web", action="store_true", help="serve Rerun's web viewer")

@@ -29,6 +29,7 @@ from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import Trajectory, load_trajectory, make_trajectory
 from zendyn.actors.transport import free_port
 from zendyn.schema import RunError, Schema, build_schema, load_robot
+from zendyn.schema.commands import examples
 
 from .faults import Injector, Worker, local_workers, popen_router
 from .labrun import (
@@ -270,15 +271,25 @@ def _check_command(args: argparse.Namespace) -> int:
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add `scenario run` and `scenario check` to the CLI."""
-    p = commands.add_parser("scenario", help="run or check scenario files (TOML)")
+    run_examples = (
+        "zendyn scenario run tests/scenarios/ur5-kill-one-worker.toml",
+        "zendyn scenario run tests/scenarios/ur5-baseline.toml --json - --rerun-save run.rrd",
+    )
+    check_examples = ("zendyn scenario check tests/scenarios/*.toml",)
+    p = commands.add_parser(
+        "scenario", help="run or check scenario files (TOML)",
+        **examples(*run_examples, *check_examples),
+    )  # fmt: skip
     sub = p.add_subparsers(dest="scenario_command", required=True, metavar="ACTION")
-    r = sub.add_parser("run", help="run scenarios and check their expectations")
+    r = sub.add_parser(
+        "run", help="run scenarios and check their expectations", **examples(*run_examples)
+    )
     r.add_argument("files", nargs="+", type=Path, metavar="FILE")
     r.add_argument("--json", help="write the outcomes as JSON to FILE, or - for stdout")
     r.add_argument("--dashboard", action="store_true", help="serve each run's live dashboard")
     r.add_argument("--rerun-save", type=Path, metavar="FILE.rrd", help="record each run")
     r.add_argument("--inside", type=Path, help=argparse.SUPPRESS)  # the lab's driver side
     r.set_defaults(func=_run_command)
-    c = sub.add_parser("check", help="validate scenario files only")
+    c = sub.add_parser("check", help="validate scenario files only", **examples(*check_examples))
     c.add_argument("files", nargs="+", type=Path, metavar="FILE")
     c.set_defaults(func=_check_command)

@@ -24,6 +24,7 @@ import zenoh
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.transport import add_transport_options, open_session, zenoh_config
 from zendyn.schema import RunError
+from zendyn.schema.commands import examples
 
 from .inventory import Host, Inventory, load_inventory
 
@@ -165,7 +166,14 @@ def _spawn_command(args: argparse.Namespace) -> int:
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add `spawn` to the CLI."""
-    p = commands.add_parser("spawn", help="start a lab's router and workers over SSH")
+    p = commands.add_parser(
+        "spawn", help="start a lab's router and workers over SSH",
+        **examples(
+            "zendyn spawn --hosts hosts.toml --run lab-1",
+            "zendyn spawn --hosts hosts.toml --run lab-1 --detach",
+            "zendyn spawn --hosts hosts.toml --run lab-1 --stop",
+        ),
+    )  # fmt: skip
     p.add_argument("--hosts", type=Path, required=True, help="the inventory (hosts.toml)")
     p.add_argument("--run", required=True, help="the run id the workers serve")
     p.add_argument("--stop", action="store_true", help="stop what a spawn of --run started")

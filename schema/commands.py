@@ -21,7 +21,14 @@ from .reference import Evaluator
 from .robot import BUILTIN_ROBOTS, load_robot
 from .summary import schema_summary, summary_table
 
-__all__ = ["VECTOR_OPTIONS", "add_robot_options", "parse_vector", "register", "schema_from_args"]
+__all__ = [
+    "VECTOR_OPTIONS",
+    "add_robot_options",
+    "examples",
+    "parse_vector",
+    "register",
+    "schema_from_args",
+]
 
 VECTOR_OPTIONS = ("--q", "--dq", "--ddq", "--tau", "--fext", "--gravity", "--friction")
 FRICTION_REF = "zendyn.schema.friction:joint_friction"
@@ -153,14 +160,32 @@ def _dynamics(args: argparse.Namespace) -> int:
     return 0
 
 
+def examples(*lines: str) -> dict[str, Any]:
+    """`add_parser` keywords that end a subcommand's `--help` with these example command
+    lines (the docs tests check that each still parses)."""
+    return {
+        "epilog": "examples:\n" + "\n".join(f"  {line}" for line in lines),
+        "formatter_class": argparse.RawDescriptionHelpFormatter,
+    }
+
+
 def register(commands: argparse._SubParsersAction) -> None:
     """Add `schema` and `dynamics` to the CLI."""
-    p = commands.add_parser("schema", help="the object schema of a robot, by level")
+    p = commands.add_parser(
+        "schema", help="the object schema of a robot, by level",
+        **examples("zendyn schema --robot ur5", "zendyn schema --robot panda --json"),
+    )  # fmt: skip
     add_robot_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_schema)
 
-    p = commands.add_parser("dynamics", help="the reference evaluator for one state")
+    p = commands.add_parser(
+        "dynamics", help="the reference evaluator for one state",
+        **examples(
+            "zendyn dynamics --robot ur5 --q 0,-1.57,1.57,0,0,0 --dq 0.1,0,0,0,0,0 --json",
+            "zendyn dynamics --robot ur5 --q 0,-1.57,1.57,0,0,0 --tau 0,0,0,0,0,0",
+        ),
+    )  # fmt: skip
     add_robot_options(p)
     p.add_argument("--q", required=True, help="joint positions q1,...,qn")
     p.add_argument("--dq", help="joint velocities (default zeros)")
