@@ -275,10 +275,13 @@ def register(commands: argparse._SubParsersAction) -> None:
         "zendyn scenario run tests/scenarios/ur5-kill-one-worker.toml",
         "zendyn scenario run tests/scenarios/ur5-baseline.toml --json - --rerun-save run.rrd",
     )
-    check_examples = ("zendyn scenario check tests/scenarios/*.toml",)
+    check_examples = (
+        "zendyn scenario check tests/scenarios/*.toml",
+        "zendyn scenario check tests/scenarios/ur5-baseline.toml tests/scenarios/z1-min-jerk.toml",
+    )
     p = commands.add_parser(
         "scenario", help="run or check scenario files (TOML)",
-        **examples(*run_examples, *check_examples),
+        **examples(*run_examples, check_examples[0]),
     )  # fmt: skip
     sub = p.add_subparsers(dest="scenario_command", required=True, metavar="ACTION")
     r = sub.add_parser(

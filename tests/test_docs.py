@@ -170,7 +170,7 @@ def test_every_help_example_parses() -> None:
         if (p is not parser and not subs) or p.epilog:
             assert p.epilog and p.epilog.startswith("examples:"), f"{p.prog}: no examples"
             lines = [ln.strip() for ln in p.epilog.splitlines()[1:] if ln.strip()]
-            assert 2 <= len(lines) <= 3 or (lines and p.prog.endswith("check")), p.prog
+            assert 2 <= len(lines) <= 3, f"{p.prog}: {len(lines)} examples"
             examples += lines
     for line in examples:
         try:
