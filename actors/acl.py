@@ -48,7 +48,7 @@ def _role_rules(schema: Schema, k: RunKeys) -> dict[str, list[tuple[tuple[str, .
         {
             n.kind.name
             for n in schema.nodes
-            if n.kind.kernel is not None and not n.kind.constant and n.id.kind not in SOURCE_KINDS
+            if n.kind.computed and not n.kind.constant and n.id.kind not in SOURCE_KINDS
         }
     )
     inputs = keys(SOURCE_KINDS)

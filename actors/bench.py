@@ -5,7 +5,11 @@
   (window 1, batch 1);
 - raw Zenoh: 64-byte puts from this process to a subscriber in another, the message-rate
   ceiling of this machine;
-- Pinocchio's rnea per tick.
+- Pinocchio per tick, computing what zendyn computes (rnea, crba, computeCoriolisMatrix,
+  computeGeneralizedGravity), and rnea alone.
+
+Every runtime result is checked against the reference evaluator (`max_abs_diff_reference`;
+above 1e-9 the command writes its output and exits 2).
 """
 
 from __future__ import annotations
@@ -19,16 +23,16 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import pinocchio as pin
 import zenoh
 from zendyn.schema import Evaluator, Schema, ZendynError
 from zendyn.schema.commands import add_robot_options, examples, schema_from_args
+from zendyn.schema.crosscheck import pinocchio_ticks
 
 from .output import emit
 from .peers import PEERS, check_engines, measure_peers
 from .peers.compare import compare, peers_table
 from .placement import place
-from .report import percentiles, summarize
+from .report import accuracy, percentiles, summarize
 from .run import Run, RunOptions
 from .trajectory import make_trajectory
 from .transport import loopback_endpoint, zenoh_config
@@ -37,6 +41,7 @@ __all__ = ["BATCHES", "PLACEMENTS", "bench"]
 
 BATCHES = (1, 16, 64, 256, 1024)
 PLACEMENTS = ("balanced", "replicas")  # node parallelism, and data parallelism over batches
+ACCURACY = 1e-9  # the most a runtime result may differ from the reference
 
 
 def _timed(call: Callable[[], object], batch: int, seconds: float) -> dict[str, Any]:
@@ -58,17 +63,12 @@ def _reference(schema: Schema, batch: int, seconds: float) -> dict[str, Any]:
     return _timed(lambda: ev(*q), batch, seconds)
 
 
-def _pinocchio(schema: Schema, batch: int, seconds: float) -> dict[str, Any]:
-    model = schema.robot.model
-    data = model.createData()
+def _pinocchio(
+    schema: Schema, batch: int, seconds: float, rnea_only: bool = False
+) -> dict[str, Any]:
+    """Pinocchio on a batch of states, tick by tick: every output zendyn has, or rnea."""
     q, dq, ddq, _ = make_trajectory(schema.robot, "random", batch).slice(0, batch)
-    qp = [schema.robot.pin_configuration(x) for x in q]
-
-    def ticks() -> None:
-        for a, b, c in zip(qp, dq, ddq, strict=True):
-            pin.rnea(model, data, a, b, c)
-
-    return _timed(ticks, batch, seconds)
+    return _timed(pinocchio_ticks(schema, q, dq, ddq, rnea_only), batch, seconds)
 
 
 def _runtime(
@@ -83,11 +83,13 @@ def _runtime(
         for _ in run.stream(traj):
             pass
         run.collect_stats()
-    s = summarize(run, traj, {"max_abs_diff_reference": 0.0, "max_abs_diff_pinocchio": 0.0})
+    checked = accuracy(run, traj, pinocchio_ticks=0)  # every tick against the reference
+    s = summarize(run, traj, checked)
     return {
         "ticks_per_s": s["throughput_ticks_per_s"],
         "msgs_per_s": s["messages"] / s["seconds"],
         "latency_ms": s["latency_ms"],
+        "max_abs_diff_reference": checked["max_abs_diff_reference"],
     }
 
 
@@ -159,6 +161,7 @@ def bench(
                     "zendyn_ticks_per_s": ours["ticks_per_s"],
                     "ratio_vs_reference": ours["ticks_per_s"] / ref["ticks_per_s"],
                     "zendyn_msgs_per_s": ours["msgs_per_s"],
+                    "max_abs_diff_reference": ours["max_abs_diff_reference"],
                 }
             )
         if peers:
@@ -184,8 +187,12 @@ def bench(
     best = max(rows, key=lambda r: r["ratio_vs_reference"])
     b, first = best["batch"], lead["placement"]
     ticks = _ticks(b, best["reference_ticks_per_s"], seconds)
-    with_telemetry = _runtime(schema, workers, b, window, ticks, placement=first)["ticks_per_s"]
-    without = _runtime(schema, workers, b, window, ticks, False, first)["ticks_per_s"]
+    telemetry_runs = [
+        _runtime(schema, workers, b, window, ticks, on, first) for on in (True, False)
+    ]
+    with_telemetry, without = (r["ticks_per_s"] for r in telemetry_runs)
+    every_run = [*(r for p in per.values() for r in p), *single.values(), *telemetry_runs]
+    full = _pinocchio(schema, b, seconds / 2)["ticks_per_s"]
     result = {
         "robot": schema.robot.name,
         "workers": workers,
@@ -203,7 +210,10 @@ def bench(
         "zendyn_msgs_per_s": best["zendyn_msgs_per_s"],
         "latency_ms": lead["latency_ms"],
         "zenoh_msgs_per_s": _zenoh_rate(seconds / 2),
-        "pinocchio_ticks_per_s": _pinocchio(schema, 256, seconds / 2)["ticks_per_s"],
+        "pinocchio_ticks_per_s": full,
+        "pinocchio_rnea_ticks_per_s": _pinocchio(schema, b, seconds / 2, True)["ticks_per_s"],
+        "reference_vs_pinocchio": best["reference_ticks_per_s"] / full,
+        "max_abs_diff_reference": max(r["max_abs_diff_reference"] for r in every_run),
         "telemetry": {
             "batch": b,
             "ticks_per_s_with": with_telemetry,
@@ -251,7 +261,12 @@ def table(result: dict[str, Any]) -> str:
         f"single-tick latency (window 1, batch 1): p50 {lat['p50']:.2f} ms,"
         f" p99 {lat['p99']:.2f} ms",
         f"raw Zenoh 64 B puts between two processes: {result['zenoh_msgs_per_s']:.0f} msg/s",
-        f"Pinocchio rnea: {result['pinocchio_ticks_per_s']:.0f} ticks/s",
+        f"Pinocchio (rnea, crba, Coriolis matrix, gravity) at batch {result['best_batch']}:"
+        f" {result['pinocchio_ticks_per_s']:.0f} ticks/s (rnea alone"
+        f" {result['pinocchio_rnea_ticks_per_s']:.0f}); the reference evaluator at"
+        f" {result['reference_vs_pinocchio']:.2f}x Pinocchio",
+        f"every runtime result against the reference: max |diff|"
+        f" {result['max_abs_diff_reference']:.1e}",
         f"telemetry at batch {tel['batch']}: {tel['ticks_per_s_with']:.0f} ticks/s with,"
         f" {tel['ticks_per_s_without']:.0f} without ({100 * tel['overhead']:.1f}% cost)",
     ]
@@ -307,6 +322,12 @@ def register(commands: argparse._SubParsersAction) -> None:
         result = bench(schema, args.workers, batches, args.seconds, peers, args.window, placements)
         text = table(result) + ("\n" + peers_table(result) if peers else "")
         emit(result, args.json, text)
+        if result["max_abs_diff_reference"] > ACCURACY:
+            msg = (
+                f"runtime results differ from the reference by"
+                f" {result['max_abs_diff_reference']:.1e} (more than {ACCURACY:g})"
+            )
+            raise ZendynError(msg)
         if peers and not result["peers_equal_reference"]:
             worst = result["peers_max_abs_diff_reference"]
             msg = f"peer results differ from the reference by {worst:.1e} (scaled): unequal work"

@@ -1,6 +1,6 @@
 """What one worker does under one placement: its plan, channels and link layouts. No I/O.
 
-A worker computes the actors placed on it with one `Plan` (kinds vectorised together).
+A worker computes the actors placed on it with one `Plan` (a group per kind and depth).
 Its inputs come on channels: `w:<worker>` (one coalesced message per batch from each worker
 that feeds it) and the sources, which come one of two ways (`SOURCES`): `link`, the run's
 driver sends each worker one message per batch with the sources it reads (`w:src`), or
@@ -11,9 +11,9 @@ flattened, so sender and receiver agree on it from the placement alone.
 
 One message per link and batch needs the workers to form no cycle (A waits for B's
 message, which waits for A's). Where a placement does make one (rules that pin levels or
-kinds), every link inside the cycle is sent in parts, one per emerged depth (`dst~d`), and
-the workers of the cycle run their kernels depth by depth: a part of depth d then waits
-only for values of depth < d, so no wait can go round. Pipelines keep one message.
+kinds), every link inside the cycle is sent in parts, one per emerged depth (`dst~d`); as
+every worker runs its kernels depth by depth, a part of depth d then waits only for values
+of depth < d, so no wait can go round. Pipelines keep one message.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from zendyn.schema import NodeId, Plan, Schema
-from zendyn.schema.reference import SPLIT_MIN_BATCH
 
 from .placement import Placement
 from .state import Wiring, wire
@@ -123,14 +122,11 @@ class Hosting:
     constants: tuple[NodeId, ...]  # constant inputs, fetched once
 
 
-def host(
-    schema: Schema, placement: Placement, worker: str, batch: int = 1, sources: str = "link"
-) -> Hosting:
-    """The hosting of `worker` under `placement`, laid out for batches of `batch` ticks, with
-    its sources on the driver's link or on their public keys (`sources`, one of `SOURCES`)."""
+def host(schema: Schema, placement: Placement, worker: str, sources: str = "link") -> Hosting:
+    """The hosting of `worker` under `placement`, with its sources on the driver's link or
+    on their public keys (`sources`, one of `SOURCES`)."""
     cyclic = cycle_links(schema, placement)
-    in_cycle = any(worker in pair for pair in cyclic)
-    plan = Plan(schema, placement.hosted(worker), split=batch >= SPLIT_MIN_BATCH, by_depth=in_cycle)
+    plan = Plan(schema, placement.hosted(worker))
     channel_of: dict[NodeId, str | None] = {}
     inputs: dict[str, list[Field]] = {}
     for node_id in plan.external:

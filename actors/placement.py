@@ -110,7 +110,7 @@ def _link(node: Node) -> int:
 def actors(schema: Schema) -> list[Node]:
     """The nodes placed on workers, link-major (see `balanced`), by depth within a link."""
     order = {node.id: at for at, node in enumerate(schema.nodes)}
-    nodes = [n for n in schema.nodes if n.kind.kernel is not None and not n.kind.constant]
+    nodes = [n for n in schema.nodes if n.kind.computed and not n.kind.constant]
     return sorted(nodes, key=lambda n: (_link(n), n.depth, order[n.id]))
 
 

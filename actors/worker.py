@@ -249,16 +249,9 @@ class Worker:
         self.observed.clear()
         self._lane, lane = placement.lane(self.id)  # with lanes: this worker's batches only
         self._lane_for = placement.lane_for
-        hosting = host(self.schema, lane, self.id, self.batch, self.sources)
+        hosting = host(self.schema, lane, self.id, self.sources)
         constants = self._fetch_constants(hosting.constants)
-        plan = hosting.plan
-        self.constant_values = {}
-        for kind in {i.kind for i in hosting.constants}:
-            arr = np.zeros((plan.sizes[kind] + 1, *plan.shapes[kind], 1))
-            for node_id in hosting.constants:
-                if node_id.kind == kind:
-                    arr[plan.slots[node_id], ..., 0] = constants[node_id]
-            self.constant_values[kind] = arr
+        self.constant_values = hosting.plan.constant_arrays(constants)
         self._group_info = self._groups(hosting)
         self._group_depths = [
             tuple(sorted({self.schema.node(i).depth for i in ids}))
@@ -301,7 +294,7 @@ class Worker:
                 "worker": self.id,
                 "version": placement.version,
                 "groups": [[str(i) for i in ids] for _, _, ids in self._group_info],
-                "kinds": [g.kind.name for g in plan.groups],
+                "kinds": [g.kind.name for g in hosting.plan.groups],
                 "depths": [list(d) for d in self._group_depths],
                 "deps": [deps for _, deps, _ in self._group_info],
                 "channels": [chans for chans, _, _ in self._group_info],
@@ -448,8 +441,8 @@ class Worker:
         if first not in self.batches:
             assert self.hosting is not None
             free = self.pool.get(count)
-            values = free.pop() if free else self.hosting.plan.allocate(count)
-            values.update(self.constant_values)
+            plan = self.hosting.plan
+            values = free.pop() if free else plan.fill(plan.allocate(count), self.constant_values)
             self.batches[first] = _Batch(count, values)
         return self.batches[first]
 

@@ -3,8 +3,10 @@
     python benchmarks/bench_reference.py [--json FILE] [--repeat R]
 
 Batches 1, 64 and 1024 for n = 6 (UR5), 7 (Panda) and 12 (a random revolute chain),
-beside Pinocchio's rnea + crba + nonLinearEffects per tick, plus the schema's scalar
-operation count beside the classic counts. Target: UR5 at batch 1024 <= 25 us per tick.
+beside Pinocchio computing the same outputs per tick (rnea, crba, computeCoriolisMatrix,
+computeGeneralizedGravity), plus the schema's scalar operation count beside the classic
+counts. Targets (issue 15): UR5 at batch 1024 at most 4 us per tick (reference_vs_pinocchio
+>= 1), at batch 1 at most 100 us; Panda and the chain the same ratio or better.
 """
 
 from __future__ import annotations
@@ -17,10 +19,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 from zendyn.schema import Evaluator, Schema, build_schema, load_robot
 from zendyn.schema.allocator import keep_temporaries_in_heap
 from zendyn.schema.chains import random_urdf, write_urdf
+from zendyn.schema.crosscheck import pinocchio_ticks
 
 BATCHES = (1, 64, 1024)
 CLASSIC = {"lagrange_euler_4x4_n6": {"mul": 66_271, "add": 51_548}, "rnea_n6": {"mul": 852}}
@@ -37,17 +39,7 @@ def _median_seconds(fn, repeat: int) -> float:
 
 
 def _pinocchio_per_tick(schema: Schema, q, dq, ddq, repeat: int) -> float:
-    model = schema.robot.model
-    data = model.createData()
-    qp = [schema.robot.pin_configuration(x) for x in q]
-
-    def run() -> None:
-        for a, b, c in zip(qp, dq, ddq, strict=True):
-            pin.rnea(model, data, a, b, c)
-            pin.crba(model, data, a)
-            pin.nonLinearEffects(model, data, a, b)
-
-    return _median_seconds(run, repeat) / len(q)
+    return _median_seconds(pinocchio_ticks(schema, q, dq, ddq), repeat) / len(q)
 
 
 def measure(repeat: int) -> list[dict]:
@@ -70,7 +62,7 @@ def measure(repeat: int) -> list[dict]:
                     "batch": batch,
                     "zendyn_us_per_tick": ours * 1e6,
                     "pinocchio_us_per_tick": ref * 1e6,
-                    "ratio_zendyn_over_pinocchio": ours / ref,
+                    "reference_vs_pinocchio": ref / ours,
                     "ops": {"mul": schema.ops().mul, "add": schema.ops().add},
                 }
             )
@@ -86,11 +78,12 @@ def main() -> None:
     rows = measure(args.repeat)
     print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
     print(f"malloc thresholds raised: {tuned}")
-    print(f"{'robot':<8} {'n':>2} {'batch':>5} {'zendyn us/tick':>15} {'pinocchio us/tick':>18}")
+    print(f"{'robot':<8} {'n':>2} {'batch':>5} {'zendyn us/tick':>15} {'pinocchio us/tick':>18}"
+          f" {'reference_vs_pinocchio':>23}")  # fmt: skip
     for r in rows:
         print(
             f"{r['robot']:<8} {r['n']:>2} {r['batch']:>5} {r['zendyn_us_per_tick']:>15.1f}"
-            f" {r['pinocchio_us_per_tick']:>18.2f}"
+            f" {r['pinocchio_us_per_tick']:>18.2f} {r['reference_vs_pinocchio']:>23.2f}"
         )
     print("\nscalar operations per tick (schema) beside the classic counts:")
     for r in rows[:: len(BATCHES)]:

@@ -66,7 +66,7 @@ class Dag:
 def schema_dag(schema: Schema) -> Dag:
     """The schema's computed nodes (inputs and constants excluded: they are given), each
     costing its scalar operations per tick, grouped by paper level."""
-    nodes = [n for n in schema.nodes if n.kind.kernel is not None and not n.kind.constant]
+    nodes = [n for n in schema.nodes if n.kind.computed and not n.kind.constant]
     ids = {n.id for n in nodes}
     return Dag(
         tuple(n.id for n in nodes),

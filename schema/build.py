@@ -4,11 +4,13 @@ its object schema".
 `build_schema` creates only the non-zero objects: a derivative of A_0k exists only for
 joints on the path from the base to link k, and m, c, QG and QF elements only where k is at
 or beyond every differentiated joint. Each node's depth is computed from its inputs
-(inputs are always created before their consumers), never declared.
+(inputs are always created before their consumers), never declared; its scalar
+operations per tick are counted from its compiled kernel (zendyn.schema.counting).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -19,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from . import assembly, elements, geometry, inertia, inputs, products
+from .counting import count_ops
 from .errors import InputError
 from .nodes import Kind, Node, NodeId, Ops, frozen_params
 from .robot import Robot
@@ -145,7 +148,7 @@ def _geometry(b: SchemaBuilder, robot: Robot) -> None:
         pri = bool(robot.prismatic[k - 1])
         b.add(
             geometry.A, (k,), [[NodeId("A", (parent,)) if parent else NodeId("base")], [q]],
-            (4, 4), geometry.A_ops(pri), placement=robot.placements[k - 1],
+            (4, 4), placement=robot.placements[k - 1],
             axis=robot.axes[k - 1], prismatic=pri, joint=k - 1,
         )  # fmt: skip
     for k in range(1, robot.n + 1):
@@ -153,7 +156,7 @@ def _geometry(b: SchemaBuilder, robot: Robot) -> None:
             pri = bool(robot.prismatic[s - 1])
             b.add(
                 geometry.DA, (k, s), [[NodeId("A", (s,))], [NodeId("A", (k,))]], (3, 4),
-                geometry.dA_ops(pri), axis=robot.axes[s - 1], prismatic=pri,
+                axis=robot.axes[s - 1], prismatic=pri,
             )  # fmt: skip
         path = robot.supports(k)
         for a, i in enumerate(path):
@@ -162,7 +165,7 @@ def _geometry(b: SchemaBuilder, robot: Robot) -> None:
             for j in path[a:]:
                 b.add(
                     geometry.DDA, (k, i, j), [[NodeId("A", (i,))], [NodeId("dA", (k, j))]],
-                    (3, 4), geometry.ddA_ops(), axis=robot.axes[i - 1],
+                    (3, 4), axis=robot.axes[i - 1],
                 )  # fmt: skip
 
 
@@ -171,16 +174,13 @@ def _elements(b: SchemaBuilder, robot: Robot) -> None:
     for k in range(1, robot.n + 1):
         path = robot.supports(k)
         for s in path:
-            b.add(
-                elements.DAH, (k, s), [[NodeId("dA", (k, s))], [NodeId("H", (k,))]], (3, 4),
-                elements.DAH_OPS,
-            )  # fmt: skip
+            b.add(elements.DAH, (k, s), [[NodeId("dA", (k, s))], [NodeId("H", (k,))]], (3, 4))
         for s in path:
             for j in path:
                 if j >= s:
                     b.add(
                         elements.M_ELEMENT, (s, j, k),
-                        [[NodeId("dAH", (k, s))], [NodeId("dA", (k, j))]], (), elements.TRACE_OPS,
+                        [[NodeId("dAH", (k, s))], [NodeId("dA", (k, j))]], (),
                     )  # fmt: skip
             for i in path:
                 for j in path:
@@ -188,19 +188,15 @@ def _elements(b: SchemaBuilder, robot: Robot) -> None:
                         b.add(
                             elements.C_ELEMENT, (s, i, j, k),
                             [[NodeId("dAH", (k, s))], [NodeId("ddA", (k, i, j))]], (),
-                            elements.TRACE_OPS,
                         )  # fmt: skip
     for s in range(1, robot.n + 1):
         links = [k for k in range(1, robot.n + 1) if s in robot.supports(k)]
         dA = [NodeId("dA", (k, s)) for k in links]
-        b.add(
-            elements.QG, (s,), [dA, [NodeId("FG", (k,)) for k in links]], (),
-            elements.QG_ops(len(links)),
-        )  # fmt: skip
+        b.add(elements.QG, (s,), [dA, [NodeId("FG", (k,)) for k in links]], ())
         pri = bool(robot.prismatic[s - 1])
         b.add(
             elements.QF, (s,), [[NodeId("fext")], [NodeId("A", (s,))], dA], (),
-            elements.QF_ops(len(links), pri), link=np.array(links) - 1, axis=robot.axes[s - 1],
+            link=np.array(links) - 1, axis=robot.axes[s - 1],
             prismatic=pri,
         )  # fmt: skip
 
@@ -208,18 +204,17 @@ def _elements(b: SchemaBuilder, robot: Robot) -> None:
 def _element_products(b: SchemaBuilder, s: int, n: int) -> None:
     """[M_s]{q̈}, {q̇}ᵀ[C_s]{q̇} and Q_s at element granularity (see zendyn.schema.products)."""
     kinds = products.element_kinds(n)
-    mul = Ops(mul=1)
-    row = [b.add(kinds["Mp"], (s, j), [[NodeId("M", (s,))], [NodeId("ddq")]], (), mul,
-                 col=j - 1) for j in range(1, n + 1)]  # fmt: skip
+    row = [b.add(kinds["Mp"], (s, j), [[NodeId("M", (s,))], [NodeId("ddq")]], (), col=j - 1)
+           for j in range(1, n + 1)]  # fmt: skip
     mddq = products.cascade(b.add, kinds, "Ms", (s,), row)
     form = []
     for i in range(1, n + 1):
-        entries = [b.add(kinds["Cp"], (s, i, j), [[NodeId("C", (s,))], [NodeId("dq")]], (), mul,
-                         row=i - 1, col=j - 1) for j in range(1, n + 1)]  # fmt: skip
+        entries = [b.add(kinds["Cp"], (s, i, j), [[NodeId("C", (s,))], [NodeId("dq")]], (),
+                         row=i - 1, col=j - 1, dof=n) for j in range(1, n + 1)]  # fmt: skip
         cdq = products.cascade(b.add, kinds, "Cs", (s, i), entries)
-        form.append(b.add(kinds["qp"], (s, i), [[cdq], [NodeId("dq")]], (), mul, row=i - 1))
+        form.append(b.add(kinds["qp"], (s, i), [[cdq], [NodeId("dq")]], (), row=i - 1))
     dqcdq = products.cascade(b.add, kinds, "qs", (s,), form)
-    b.add(kinds["Q"], (s,), [[mddq], [dqcdq]], (), Ops(add=1))
+    b.add(kinds["Q"], (s,), [[mddq], [dqcdq]], ())
 
 
 def _assembly(
@@ -229,35 +224,31 @@ def _assembly(
     n = robot.n
     m_ids = [i for i in b.nodes if i.kind == "m"]
     c_ids = [i for i in b.nodes if i.kind == "c"]
-    mul_ops, quad_ops = assembly.product_ops(n)
     for s in range(1, n + 1):
         row = [(i, i.index[1]) for i in m_ids if i.index[0] == s]
         row += [(i, i.index[0]) for i in m_ids if i.index[1] == s and i.index[0] != s]
         columns = [col - 1 for _, col in row]
         arm = float(robot.armature[s - 1])
         b.add(
-            assembly.M_ROW, (s,), [[i for i, _ in row]], (n,),
-            assembly.scatter_ops(columns, extra=int(arm != 0.0)), column=np.array(columns),
+            assembly.M_ROW, (s,), [[i for i, _ in row]], (n,), column=np.array(columns),
             row=s - 1, armature=arm, dof=n,
         )  # fmt: skip
         cs = [i for i in c_ids if i.index[0] == s]
         entries = [(i.index[1] - 1, i.index[2] - 1) for i in cs]
         b.add(
-            assembly.C_MATRIX, (s,), [cs], (n, n), assembly.scatter_ops(entries),
+            assembly.C_MATRIX, (s,), [cs], (n, n),
             entry=np.array(entries, dtype=int).reshape(-1, 2), dof=n,
         )  # fmt: skip
         if element:
             _element_products(b, s, n)
         else:
-            b.add(assembly.MDDQ, (s,), [[NodeId("M", (s,))], [NodeId("ddq")]], (), mul_ops)
-            b.add(assembly.DQCDQ, (s,), [[NodeId("C", (s,))], [NodeId("dq")]], (), quad_ops)
-            b.add(assembly.Q, (s,), [[NodeId("Mddq", (s,))], [NodeId("dqCdq", (s,))]], (),
-                  Ops(add=1))  # fmt: skip
+            b.add(assembly.MDDQ, (s,), [[NodeId("M", (s,))], [NodeId("ddq")]], (), dof=n)
+            b.add(assembly.DQCDQ, (s,), [[NodeId("C", (s,))], [NodeId("dq")]], (), dof=n)
+            b.add(assembly.Q, (s,), [[NodeId("Mddq", (s,))], [NodeId("dqCdq", (s,))]], ())
         extra = list(drive.get(s, ()))
         b.add(
             assembly.QD, (s,),
-            [[NodeId("Q", (s,))], [NodeId("QG", (s,))], [NodeId("QF", (s,))], extra],
-            (), Ops(add=2 + len(extra)),
+            [[NodeId("Q", (s,))], [NodeId("QG", (s,))], [NodeId("QF", (s,))], extra], (),
         )  # fmt: skip
 
 
@@ -299,6 +290,10 @@ def build_schema(
         for s, ids in ext.resolve()(b, robot, **ext.params).items():
             drive.setdefault(int(s), []).extend(ids)
     _assembly(b, robot, drive, granularity == "element")
-    nodes = tuple(b.nodes.values())
-    by_id = MappingProxyType(dict(b.nodes))
+    counted = count_ops(list(b.nodes.values()))
+    nodes = tuple(
+        dataclasses.replace(n, ops=counted[n.id]) if n.id in counted else n
+        for n in b.nodes.values()
+    )
+    by_id = MappingProxyType({n.id: n for n in nodes})
     return Schema(robot, g, nodes, by_id, tuple(extensions), granularity)

@@ -7,6 +7,7 @@ link origin) become Pinocchio `Force`s in each joint's local frame.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,7 +15,7 @@ import pinocchio as pin
 
 from .build import Schema
 
-__all__ = ["PinocchioDynamics", "max_rel_diff", "pinocchio_dynamics"]
+__all__ = ["PinocchioDynamics", "max_rel_diff", "pinocchio_dynamics", "pinocchio_ticks"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,31 @@ def pinocchio_dynamics(
         for key, val in zip(out, (tau, M, g, nle - g, ddq_aba), strict=True):
             out[key].append(val)
     return PinocchioDynamics(**{k: np.array(v) for k, v in out.items()})
+
+
+def pinocchio_ticks(
+    schema: Schema, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, rnea_only: bool = False
+) -> Callable[[], None]:
+    """A call that computes, tick by tick, what the schema computes per tick: tau (rnea), M
+    (crba), the Coriolis matrix (computeCoriolisMatrix) and gravity
+    (computeGeneralizedGravity); with `rnea_only`, tau alone. For timing Pinocchio beside
+    the schema like for like."""
+    model = schema.robot.model
+    data = model.createData()
+    states = [(schema.robot.pin_configuration(a), b, c) for a, b, c in zip(q, dq, ddq, strict=True)]
+
+    def every_output() -> None:
+        for a, b, c in states:
+            pin.rnea(model, data, a, b, c)
+            pin.crba(model, data, a)
+            pin.computeCoriolisMatrix(model, data, a, b)
+            pin.computeGeneralizedGravity(model, data, a)
+
+    def tau_only() -> None:
+        for a, b, c in states:
+            pin.rnea(model, data, a, b, c)
+
+    return tau_only if rnea_only else every_output
 
 
 def max_rel_diff(value: np.ndarray, ref: np.ndarray) -> float:

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .nodes import Kind, Params
+from .nodes import Kind, Lowered, Node, RowOf
 
 __all__ = ["BASE", "DDQ", "DQ", "FEXT", "SOURCES", "Q"]
 
 
-def _base(p: Params) -> np.ndarray:
-    return np.asarray(p["placement"])
+def _lower_base(node: Node, row: RowOf) -> Lowered:
+    return "constant", [], [*np.asarray(node.params["placement"], dtype=float).ravel()]
 
 
 Q = Kind("q", "0", "{q}: generalised coordinates, one per joint (rad or m)")
@@ -25,7 +25,7 @@ BASE = Kind(
     "base",
     "0",
     "A_00: the base frame in the world (identity by default)",
-    kernel=_base,
+    lower=_lower_base,
     constant=True,
 )
 SOURCES = (Q, DQ, DDQ, FEXT)

@@ -1,25 +1,38 @@
 """The vocabulary of the object schema: node ids, kinds, roles, operation counts, nodes.
 
-A `Kind` is a class of object of the paper (H, A, dA, m, c, ...) with a batched kernel;
-a `Node` is one object of the schema: a kind, its indices, its typed inputs and its
-per-node constants. References between nodes are `NodeId`s, never loose strings.
+A `Kind` is a class of object of the paper (H, A, dA, m, c, ...) and how its nodes are
+computed; a `Node` is one object of the schema: a kind, its indices, its typed inputs and
+its per-node constants. References between nodes are `NodeId`s, never loose strings.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
-__all__ = ["PAPER_LEVELS", "Kind", "Node", "NodeId", "Ops", "Params", "Role", "frozen_params"]
+__all__ = [
+    "PAPER_LEVELS",
+    "Kind",
+    "Lowered",
+    "Node",
+    "NodeId",
+    "Ops",
+    "Params",
+    "Role",
+    "RowOf",
+    "frozen_params",
+]
 
 PAPER_LEVELS = ("0", "I", "II", "III", "IV")
 
 Params = Mapping[str, np.ndarray]
 Kernel = Callable[..., np.ndarray]
+RowOf = Callable[["NodeId"], int]  # a node's first row in a plan's buffer
+Lowered = tuple[str, list[int], list[float]]  # a compiled kernel's name, its rows, constants
 
 
 @dataclass(frozen=True, order=True)
@@ -76,31 +89,35 @@ class Role:
 
 @dataclass(frozen=True)
 class Kind:
-    """A class of schema objects: its paper level, output shape rule, roles and kernel.
+    """A class of schema objects: its paper level, output shape rule, roles and computation.
 
-    `kernel(params, *inputs)` is pure and batched: nodes on the first axis, ticks on the
-    last, so every elementwise step runs over contiguous tick vectors. Each input is
-    (N, *shape, B) for a single role, or (N, K, *shape, B) for a `many` role (padded with
-    zeros, with a `mask_<role>` param of shape (N, K, 1)); params are stacked over the nodes
-    as (N, *pshape, 1), per-input ones as (N, K, *pshape, 1). It returns (N, *shape, B).
-    Constant kinds (H, FG, base) are evaluated once per run with B = 1.
+    A built-in kind is `lower`ed: `lower(node, row)` gives the compiled kernel of
+    zendyn.schema.kernels that computes the node, the rows it reads (`row(node_id)` is a
+    node's first row in the plan's buffer) and its constants. An extension's kind has a
+    `kernel(params, *inputs)` instead, pure and batched: nodes on the first axis, ticks on
+    the last. Each input is (N, *shape, B) for a single role, or (N, K, *shape, B) for a
+    `many` role (padded with zeros, with a `mask_<role>` param of shape (N, K, 1)); params
+    are stacked over the nodes as (N, *pshape, 1), per-input ones as (N, K, *pshape, 1).
+    It returns (N, *shape, B). A kind with neither is a source, given per tick. Constant
+    kinds (H, FG, base) are evaluated once per run.
     """
 
     name: str
     paper_level: str
     doc: str
     roles: tuple[Role, ...] = ()
-    kernel: Kernel | None = None  # None: a source, its values are given per tick
+    kernel: Kernel | None = None  # an extension's batched numpy kernel
     constant: bool = False
     per_input_params: tuple[str, ...] = ()  # params listed per input of the many role
-    # Derived constants of a group, computed once from its stacked params (e.g. index tables)
-    prepare: Callable[[Params], dict[str, np.ndarray]] | None = None
-    # Nodes with equal split keys are evaluated as one group (so inputs are views); None:
-    # all nodes of the kind together.
-    split_by: Callable[[NodeId], Hashable] | None = None
+    lower: Callable[[Node, RowOf], Lowered] | None = None  # a built-in kind's compiled kernel
 
     def __post_init__(self) -> None:
         assert self.paper_level in PAPER_LEVELS, self.paper_level
+
+    @property
+    def computed(self) -> bool:
+        """True for a kind whose nodes are computed (not a source)."""
+        return self.lower is not None or self.kernel is not None
 
 
 @dataclass(frozen=True, eq=False)

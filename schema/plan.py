@@ -1,64 +1,83 @@
-"""Evaluation plans: run a set of schema nodes kind by kind, vectorised across nodes.
+"""Evaluation plans: a set of schema nodes laid out in one buffer and run group by group.
 
 A `Plan` lays out the values of a set of nodes (all of a schema, or the actors one worker
-hosts) as one array per kind, (slots + 1, *shape, B): slot-major and ticks last, so
-gathering a node is one contiguous copy, and a run of consecutive slots is read as a view
-with no copy at all. The last slot stays zero to pad variable-length inputs. Its `groups`
-run in dependency order; a kind is split by depth only where its nodes read each other
-(A_0k reads A_0,parent). Values of nodes outside the set, and of sources, are given from
-outside ("external").
+hosts) as rows of one buffer (rows, B), ticks last; per kind, `Values` gives a view of
+shape (slots + 1, *shape, B) (the last slot stays zero: padding for extension kernels).
+Its `groups` hold the nodes of one kind at one emerged depth each, constants first, then
+by depth, so a group can run as soon as the groups and inputs of lower depths are there.
+Built-in kinds are lowered to the compiled kernels of zendyn.schema.kernels; an
+extension's kind runs its own batched kernel on its gathered inputs. Values of nodes
+outside the set, and of sources, are given from outside ("external").
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from graphlib import TopologicalSorter
 
 import numpy as np
 
+from . import kernels
 from .build import Schema
-from .errors import InputError
 from .nodes import Kind, Node, NodeId, Params
 
-__all__ = ["Group", "Plan", "Values"]
+__all__ = ["Group", "Plan", "Program", "Values"]
 
-Values = dict[str, np.ndarray]
+
+class Values(dict[str, np.ndarray]):
+    """Per kind, a view (slots + 1, *shape, B) of the one buffer `flat`, (rows, padded B):
+    its first `ticks` columns."""
+
+    def __init__(self, flat: np.ndarray, ticks: int, views: Mapping[str, np.ndarray]) -> None:
+        super().__init__(views)
+        self.flat, self.ticks = flat, ticks
+
+
+@dataclass(frozen=True, eq=False)
+class Program:
+    """A plan's compiled nodes, lowered (see zendyn.schema.kernels): per node its operation
+    code, first output row and where its rows and constants start in `args` and `pars`."""
+
+    ops: np.ndarray
+    outs: np.ndarray
+    arg_at: np.ndarray
+    args: np.ndarray
+    par_at: np.ndarray
+    pars: np.ndarray
+    tile: int
 
 
 @dataclass(frozen=True, eq=False)
 class Group:
-    """Nodes of one kind evaluated by one kernel call, into slots start:stop of the kind."""
+    """Nodes of one kind at one emerged depth, in slots start:stop of the kind: nodes
+    first:last of the plan's program, or for an extension's kind, one call of its kernel
+    on the gathered inputs."""
 
     kind: Kind
     ids: tuple[NodeId, ...]
+    depth: int
     start: int
     stop: int
-    gathers: tuple[tuple[str, np.ndarray | slice], ...]  # per role: (input kind, slots)
-    params: Params
+    program: Program
+    first: int = 0
+    last: int = 0
+    gathers: tuple[tuple[str, np.ndarray], ...] = ()  # extension kinds: per role, its slots
+    params: Params | None = None
 
     def run(self, values: Values) -> np.ndarray:
-        """Evaluate the kernel on the gathered inputs and store the result in `values`."""
-        assert self.kind.kernel is not None
-        args = [
-            values[kind][idx] if isinstance(idx, slice) else np.take(values[kind], idx, axis=0)
-            for kind, idx in self.gathers
-        ]
-        out = self.kind.kernel(self.params, *args)
-        values[self.kind.name][self.start : self.stop] = out
-        return out
-
-
-def _as_view(idx: np.ndarray) -> np.ndarray | slice:
-    """A slice for one repeated slot (broadcast) or a run of consecutive slots, else idx."""
-    if idx.ndim == 1 and (idx == idx[0]).all():
-        return slice(int(idx[0]), int(idx[0]) + 1)
-    if idx.ndim == 1 and (np.diff(idx) == 1).all():
-        return slice(int(idx[0]), int(idx[-1]) + 1)
-    return idx
+        """Evaluate the group into `values`; returns its slots' view (N, *shape, B)."""
+        if self.kind.lower is not None:
+            kernels.run(values.flat, values.ticks, self.first, self.last, self.program)
+        else:
+            assert self.kind.kernel is not None and self.params is not None
+            args = [np.take(values[kind], idx, axis=0) for kind, idx in self.gathers]
+            values[self.kind.name][self.start : self.stop] = self.kind.kernel(self.params, *args)
+        return values[self.kind.name][self.start : self.stop]
 
 
 def _stack_params(kind: Kind, nodes: list[Node], gathers: list[tuple[str, np.ndarray]]) -> Params:
+    """An extension kernel's params, stacked over its nodes as (N, ..., 1); per-input
+    params and masks of `many` roles as (N, K, ..., 1)."""
     params: dict[str, np.ndarray] = {}
     for name in nodes[0].params:
         rows = [np.asarray(node.params[name]) for node in nodes]
@@ -76,42 +95,16 @@ def _stack_params(kind: Kind, nodes: list[Node], gathers: list[tuple[str, np.nda
             for at, node in enumerate(nodes):
                 mask[at, : len(node.inputs[r])] = 1.0
             params[f"mask_{role.name}"] = mask[:, :, None]
-    if kind.prepare is not None:
-        params.update(kind.prepare(params))
     return params
 
 
-def _split(kind: Kind, nodes: list[Node]) -> dict[object, list[Node]]:
-    """Nodes of one kind in groups: all together, or by the key `kind.split_by` gives."""
-    if kind.split_by is None:
-        return {None: nodes}
-    groups: dict[object, list[Node]] = {}
-    for node in nodes:
-        groups.setdefault(kind.split_by(node.id), []).append(node)
-    return groups
-
-
 class Plan:
-    """Layout and evaluation order of `hosted` nodes of `schema` (default: all of them).
+    """Layout and evaluation order of `hosted` nodes of `schema` (default: all of them)."""
 
-    With `split`, kinds that declare `split_by` run as several groups whose inputs are
-    views (fastest for large batches); without, every kind is one kernel call (fewest
-    calls, fastest for small batches). With `by_depth`, every group holds nodes of one
-    emerged depth (a worker in a cycle of workers needs that, see zendyn.actors.hosting).
-    """
-
-    def __init__(
-        self,
-        schema: Schema,
-        hosted: Iterable[NodeId] | None = None,
-        split: bool = True,
-        by_depth: bool = False,
-    ) -> None:
+    def __init__(self, schema: Schema, hosted: Iterable[NodeId] | None = None) -> None:
         self.schema = schema
-        self.split = split
-        self.by_depth = by_depth
         chosen = [n.id for n in schema.nodes] if hosted is None else list(hosted)
-        self.computed = [schema.node(i) for i in chosen if schema.node(i).kind.kernel is not None]
+        self.computed = [schema.node(i) for i in chosen if schema.node(i).kind.computed]
         computed_ids = {n.id for n in self.computed}
         self.external = sorted(
             {i for n in self.computed for i in n.input_ids() if i not in computed_ids}
@@ -126,62 +119,121 @@ class Plan:
                 self._slot(node.id)
         for node_id in self.external:
             self._slot(node_id)
-        self.groups = [self._group(batch) for batch in batches]
+        self.rows: dict[str, int] = {}  # kind -> its first row in the buffer
+        self.height = 0
+        for kind, size in self.sizes.items():
+            self.rows[kind] = self.height
+            self.height += (size + 1) * int(np.prod(self.shapes[kind], dtype=np.int64))
+        self.program = self._lower([n for b in batches for n in b if n.kind.lower is not None])
+        self.groups = self._groups(batches)
+        self.constant_kinds = {g.kind.name for g in self.groups if g.kind.constant} | {
+            i.kind for i in self.external if schema.node(i).kind.constant
+        }
+        self._segments = self._runs()
 
     def _slot(self, node_id: NodeId) -> None:
         self.slots[node_id] = self.sizes.get(node_id.kind, 0)
         self.sizes[node_id.kind] = self.slots[node_id] + 1
         self.shapes[node_id.kind] = self.schema.node(node_id).shape
 
-    def _batches(self) -> list[list[Node]]:
-        """Computed nodes split into kernel calls, in an order that respects every edge."""
-        by_kind: dict[str, list[Node]] = {}
-        deps: dict[str, set[str]] = {}
-        for node in self.computed:
-            by_kind.setdefault(node.kind.name, []).append(node)
-            deps.setdefault(node.kind.name, set()).update(
-                i.kind for i in node.input_ids() if i.kind != node.kind.name
-            )
-        batches: list[list[Node]] = []
-        for kind in TopologicalSorter(deps).static_order():
-            nodes = by_kind.get(kind, [])
-            if self.by_depth or any(i.kind == kind for n in nodes for i in n.input_ids()):
-                depths = sorted({n.depth for n in nodes})
-                batches += [[n for n in nodes if n.depth == d] for d in depths]
-            elif nodes and self.split:
-                batches += list(_split(nodes[0].kind, nodes).values())
-            elif nodes:
-                batches.append(nodes)
-        return [b for b in batches if b]
+    def row(self, node_id: NodeId) -> int:
+        """The first row of a node's value in the plan's buffer."""
+        size = int(np.prod(self.shapes[node_id.kind], dtype=np.int64))
+        return self.rows[node_id.kind] + self.slots[node_id] * size
 
-    def _group(self, nodes: list[Node]) -> Group:
-        kind = nodes[0].kind
+    def _batches(self) -> list[list[Node]]:
+        """Computed nodes by (kind, emerged depth): constants first, then by depth, which
+        respects every edge (an input's depth is always lower)."""
+        by_key: dict[tuple[bool, int, str], list[Node]] = {}
+        order = {kind: at for at, kind in enumerate(self.schema.kinds())}
+        for node in self.computed:
+            by_key.setdefault((not node.kind.constant, node.depth, node.kind.name), []).append(node)
+        keys = sorted(by_key, key=lambda k: (k[0], k[1], order[k[2]]))
+        return [by_key[k] for k in keys]
+
+    def _lower(self, nodes: list[Node]) -> Program:
+        ops, outs, arg_at, par_at = [], [], [], []
+        args: list[int] = []
+        pars: list[float] = []
+        for node in nodes:
+            assert node.kind.lower is not None
+            op, a, p = node.kind.lower(node, self.row)
+            ops.append(kernels.OPS[op])
+            outs.append(self.row(node.id))
+            arg_at.append(len(args))
+            par_at.append(len(pars))
+            args += a
+            pars += p
+
+        def ints(x: list[int]) -> np.ndarray:
+            return np.asarray(x, dtype=np.int64)
+
+        return Program(
+            ints(ops), ints(outs), ints(arg_at), ints(args), ints(par_at),
+            np.asarray(pars, dtype=float), kernels.TILE,
+        )  # fmt: skip
+
+    def _groups(self, batches: list[list[Node]]) -> list[Group]:
+        groups, at = [], 0
+        for nodes in batches:
+            kind = nodes[0].kind
+            start = self.slots[nodes[0].id]
+            assert [self.slots[n.id] for n in nodes] == list(range(start, start + len(nodes)))
+            ids = tuple(n.id for n in nodes)
+            if kind.lower is not None:
+                group = Group(kind, ids, nodes[0].depth, start, start + len(nodes), self.program,
+                              at, at + len(nodes))  # fmt: skip
+                at += len(nodes)
+            else:
+                gathers = self._gathers(kind, nodes)
+                params = _stack_params(kind, nodes, gathers)
+                group = Group(kind, ids, nodes[0].depth, start, start + len(nodes), self.program,
+                              gathers=tuple(gathers), params=params)  # fmt: skip
+            groups.append(group)
+        return groups
+
+    def _gathers(self, kind: Kind, nodes: list[Node]) -> list[tuple[str, np.ndarray]]:
+        """Per role of an extension's kind: the input kind and the slots to gather (a
+        `many` role padded with the kind's zero slot)."""
         gathers = []
         for r, role in enumerate(kind.roles):
             src_kinds = {i.kind for n in nodes for i in n.inputs[r]}
-            if len(src_kinds) > 1:
-                msg = f"{kind.name}: role {role.name} reads {sorted(src_kinds)}; one kind only"
-                raise InputError(msg)
-            src = src_kinds.pop() if src_kinds else role.kinds[0]
-            if src not in self.sizes:  # a kind with no nodes (no c in a prismatic chain)
-                self.sizes[src], self.shapes[src] = 0, ()  # only feeds empty many-roles
+            src = src_kinds.pop() if len(src_kinds) == 1 else role.kinds[0]
             if role.many:
                 width = max(len(n.inputs[r]) for n in nodes)
-                idx = np.full((len(nodes), width), self.sizes[src], dtype=np.intp)
+                idx = np.full((len(nodes), width), self.sizes.get(src, 0), dtype=np.intp)
                 for at, n in enumerate(nodes):
                     idx[at, : len(n.inputs[r])] = [self.slots[i] for i in n.inputs[r]]
             else:
                 idx = np.array([self.slots[n.inputs[r][0]] for n in nodes], dtype=np.intp)
             gathers.append((src, idx))
-        start = self.slots[nodes[0].id]
-        assert [self.slots[n.id] for n in nodes] == list(range(start, start + len(nodes)))
-        params = _stack_params(kind, nodes, gathers)
-        views = tuple((src, _as_view(idx)) for src, idx in gathers)
-        return Group(kind, tuple(n.id for n in nodes), start, start + len(nodes), views, params)
+        return gathers
+
+    def _runs(self) -> list[Group | tuple[int, int]]:
+        """The per-tick groups as runs: consecutive compiled groups merged into one node
+        range (one compiled call), extension groups on their own."""
+        out: list[Group | tuple[int, int]] = []
+        for g in self.groups:
+            if g.kind.constant:
+                continue
+            if g.kind.lower is None:
+                out.append(g)
+            elif out and isinstance(out[-1], tuple) and out[-1][1] == g.first:
+                out[-1] = (out[-1][0], g.last)
+            else:
+                out.append((g.first, g.last))
+        return out
 
     def allocate(self, batch: int) -> Values:
-        """Zeroed value arrays for `batch` ticks: (slots + 1, *shape, batch) per kind."""
-        return {k: np.zeros((n + 1, *self.shapes[k], batch)) for k, n in self.sizes.items()}
+        """Zeroed values for `batch` ticks: one buffer, a view per kind."""
+        flat = np.zeros((self.height, kernels.padded(batch)))
+        views = {}
+        for kind, size in self.sizes.items():
+            rows = (size + 1) * int(np.prod(self.shapes[kind], dtype=np.int64))
+            block = flat[self.rows[kind] : self.rows[kind] + rows, :batch]
+            views[kind] = block.reshape(size + 1, *self.shapes[kind], batch)
+            assert np.shares_memory(views[kind], flat)  # a view, never a copy
+        return Values(flat, batch, views)
 
     def constants(self) -> Values:
         """Values of the plan's constant nodes (H, FG, base), evaluated once with B = 1."""
@@ -191,11 +243,33 @@ class Plan:
                 group.run(values)
         return values
 
-    def run(self, values: Values, constants: Mapping[str, np.ndarray]) -> Values:
-        """Evaluate every per-tick group in order; constants come from `constants()`."""
-        for group in self.groups:
-            if group.kind.constant:
-                values[group.kind.name] = constants[group.kind.name]
+    def constant_arrays(self, given: Mapping[NodeId, np.ndarray]) -> dict[str, np.ndarray]:
+        """Per kind, an array (slots + 1, *shape, 1) of the constant nodes' values `given`
+        one by one (a worker fetches them from the driver), for `fill`."""
+        out: dict[str, np.ndarray] = {}
+        for node_id, value in given.items():
+            kind = node_id.kind
+            if kind not in out:
+                out[kind] = np.zeros((self.sizes[kind] + 1, *self.shapes[kind], 1))
+            out[kind][self.slots[node_id], ..., 0] = np.reshape(value, self.shapes[kind])
+        return out
+
+    def fill(self, values: Values, constants: Mapping[str, np.ndarray]) -> Values:
+        """Copy per-kind constants (slots + 1, *shape, 1), e.g. `constants()`, into every
+        tick of `values` (once per buffer: kernels never write them)."""
+        for kind, arr in constants.items():
+            if kind in self.constant_kinds and kind in values:
+                values[kind][...] = arr
+        return values
+
+    def run(self, values: Values, constants: Mapping[str, np.ndarray] | None = None) -> Values:
+        """Evaluate every per-tick group in order (compiled runs in one call each); with
+        `constants`, copy them in first (see `fill`)."""
+        if constants is not None:
+            self.fill(values, constants)
+        for segment in self._segments:
+            if isinstance(segment, Group):
+                segment.run(values)
             else:
-                group.run(values)
+                kernels.run(values.flat, values.ticks, segment[0], segment[1], self.program)
         return values

@@ -19,10 +19,8 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-import numpy as np
-
-from .assembly import _Q
-from .nodes import Kind, NodeId, Ops, Params, Role
+from .assembly import lower_Q, signed_sum
+from .nodes import Kind, Lowered, Node, NodeId, Role, RowOf
 
 if TYPE_CHECKING:
     from .build import Schema
@@ -37,28 +35,31 @@ def cascade_levels(n: int) -> int:
     return max(1, math.ceil(math.log2(n))) if n > 1 else 1
 
 
-def _pick(values: np.ndarray, *index: np.ndarray) -> np.ndarray:
-    """values[node, index...] per node: (N, ...) gathered inputs -> (N, B)."""
-    return values[(np.arange(len(values)), *index)]
+def _lower_row_product(node: Node, row: RowOf) -> Lowered:
+    """[M_s]_j q̈_j."""
+    (M,), (ddq,) = node.inputs
+    j = int(node.params["col"])
+    return "dot", [1, row(M) + j, row(ddq) + j], []
 
 
-def _row_product(p: Params, M: np.ndarray, ddq: np.ndarray) -> np.ndarray:
-    j = p["col"][:, 0].astype(int)
-    return _pick(M, j) * _pick(ddq, j)
+def _lower_entry_product(node: Node, row: RowOf) -> Lowered:
+    """[C_s]_ij q̇_j."""
+    (C,), (dq,) = node.inputs
+    i, j, n = int(node.params["row"]), int(node.params["col"]), int(node.params["dof"])
+    return "dot", [1, row(C) + i * n + j, row(dq) + j], []
 
 
-def _entry_product(p: Params, C: np.ndarray, dq: np.ndarray) -> np.ndarray:
-    i, j = p["row"][:, 0].astype(int), p["col"][:, 0].astype(int)
-    return _pick(C, i, j) * _pick(dq, j)
+def _lower_form_product(node: Node, row: RowOf) -> Lowered:
+    """q̇_i ([C_s]{q̇})_i."""
+    (Cdq,), (dq,) = node.inputs
+    return "dot", [1, row(Cdq), row(dq) + int(node.params["row"])], []
 
 
-def _form_product(p: Params, Cdq: np.ndarray, dq: np.ndarray) -> np.ndarray:
-    return Cdq * _pick(dq, p["row"][:, 0].astype(int))
-
-
-def _sum(p: Params, terms: np.ndarray) -> np.ndarray:
-    """One adder: its one or two terms (N, K, B) summed; padding is zero."""
-    return terms.sum(axis=1)
+def _lower_sum(node: Node, row: RowOf) -> Lowered:
+    """One adder: its one or two terms summed."""
+    (terms,) = node.inputs
+    args, pars = signed_sum([(row(t), 1.0) for t in terms])
+    return "linear", [1, *args], pars
 
 
 def _adders(prefix: str, first: str, levels: int, what: str) -> list[Kind]:
@@ -66,7 +67,7 @@ def _adders(prefix: str, first: str, levels: int, what: str) -> list[Kind]:
     for level in range(1, levels + 1):
         kinds.append(Kind(
             f"{prefix}{level}", "IV", f"{what}: cascade level {level} of {levels}",
-            roles=(Role("terms", (below,), many=True),), kernel=_sum,
+            roles=(Role("terms", (below,), many=True),), lower=_lower_sum,
         ))  # fmt: skip
         below = kinds[-1].name
     return kinds
@@ -78,19 +79,20 @@ def element_kinds(n: int) -> dict[str, Kind]:
     levels = cascade_levels(n)
     products = [
         Kind("Mp", "IV", "[M_s]_j q̈_j: one product of [M_s]{q̈}",
-             roles=(Role("M", ("M",)), Role("ddq", ("ddq",))), kernel=_row_product),
+             roles=(Role("M", ("M",)), Role("ddq", ("ddq",))), lower=_lower_row_product),
         Kind("Cp", "IV", "[C_s]_ij q̇_j: one product of [C_s]{q̇}",
-             roles=(Role("C", ("C",)), Role("dq", ("dq",))), kernel=_entry_product),
+             roles=(Role("C", ("C",)), Role("dq", ("dq",))), lower=_lower_entry_product),
     ]  # fmt: skip
     m_sums = _adders("Ms", "Mp", levels, "[M_s]{q̈}")
     c_sums = _adders("Cs", "Cp", levels, "([C_s]{q̇})_i")
     form = Kind("qp", "IV", "q̇_i ([C_s]{q̇})_i: one product of {q̇}ᵀ[C_s]{q̇}",
                 roles=(Role("Cdq", (c_sums[-1].name,)), Role("dq", ("dq",))),
-                kernel=_form_product)  # fmt: skip
+                lower=_lower_form_product)  # fmt: skip
     q_sums = _adders("qs", "qp", levels, "{q̇}ᵀ[C_s]{q̇}")
     q = Kind(
         "Q", "IV", "Q_s, eq. (1), from the cascades' roots",
-        roles=(Role("Mddq", (m_sums[-1].name,)), Role("dqCdq", (q_sums[-1].name,))), kernel=_Q,
+        roles=(Role("Mddq", (m_sums[-1].name,)), Role("dqCdq", (q_sums[-1].name,))),
+        lower=lower_Q,
     )  # fmt: skip
     return {k.name: k for k in [*products, *m_sums, *c_sums, form, *q_sums, q]}
 
@@ -104,10 +106,7 @@ def cascade(
     for level in range(1, cascade_levels(len(terms)) + 1):
         kind = kinds[f"{prefix}{level}"]
         pairs = [terms[k : k + 2] for k in range(0, len(terms), 2)]
-        terms = [
-            add(kind, (*index, at + 1), [pair], (), Ops(add=len(pair) - 1))
-            for at, pair in enumerate(pairs)
-        ]
+        terms = [add(kind, (*index, at + 1), [pair], ()) for at, pair in enumerate(pairs)]
     return terms[0]
 
 

@@ -18,7 +18,6 @@ from .plan import Plan, Values
 from .products import quadratic_form
 
 __all__ = [
-    "SPLIT_MIN_BATCH",
     "Dynamics",
     "Evaluator",
     "as_batch",
@@ -73,35 +72,21 @@ class Dynamics:
         return -self.QG
 
 
-SPLIT_MIN_BATCH = 128  # from this batch size on, view-split groups beat one call per kind
-
-
 class Evaluator:
-    """A workspace for one schema (Pinocchio's `Data`): plans, constants and buffers.
-
-    Two layouts of the same schema are kept: one kernel call per kind for small batches,
-    view-split groups for batches of `SPLIT_MIN_BATCH` ticks or more.
-    """
+    """A workspace for one schema (Pinocchio's `Data`): its plan, constants and buffers."""
 
     def __init__(self, schema: Schema) -> None:
         self.schema = schema
-        self.plans = {split: Plan(schema, split=split) for split in (False, True)}
-        self.constants = {split: plan.constants() for split, plan in self.plans.items()}
+        self.plan = Plan(schema)
+        self.constants = self.plan.constants()
         self._workspace: dict[int, Values] = {}  # batch size -> value arrays, reused
         n = schema.n
         rows = {k: [NodeId(k, (s,)) for s in range(1, n + 1)] for k in ("QD", "M", "QG", "QF", "Q")}
         rows["dqCdq"] = [quadratic_form(schema, s) for s in range(1, n + 1)]
-        self._rows = {  # per layout: name -> (kind, slots of joints 1..n)
-            split: {
-                name: (ids[0].kind, np.array([plan.slots[i] for i in ids]))
-                for name, ids in rows.items()
-            }
-            for split, plan in self.plans.items()
+        self._rows = {  # name -> (kind, slots of joints 1..n)
+            name: (ids[0].kind, np.array([self.plan.slots[i] for i in ids]))
+            for name, ids in rows.items()
         }
-
-    def plan_for(self, batch: int) -> Plan:
-        """The layout used for `batch` ticks."""
-        return self.plans[batch >= SPLIT_MIN_BATCH]
 
     def values(
         self, q: object, dq: object, ddq: object, fext: object | None = None, reuse: bool = False
@@ -126,25 +111,23 @@ class Evaluator:
         if loads.shape[0] != batch:
             msg = f"fext has {loads.shape[0]} ticks, q has {batch}"
             raise InputError(msg)
-        plan = self.plan_for(batch)
-        if reuse:
-            if batch not in self._workspace:
-                self._workspace[batch] = plan.allocate(batch)
-            values = self._workspace[batch]
-        else:
-            values = plan.allocate(batch)
+        plan = self.plan
+        values = self._workspace.get(batch) if reuse else None
+        if values is None:
+            values = plan.fill(plan.allocate(batch), self.constants)
+            if reuse:
+                self._workspace[batch] = values
         for name, arr in (*given.items(), ("fext", loads)):
-            values[name][0] = np.moveaxis(arr, 0, -1)
-        return plan.run(values, self.constants[plan.split])
+            values[name][0] = arr.transpose(*range(1, arr.ndim), 0)  # ticks last
+        return plan.run(values)
 
     def __call__(self, q: object, dq: object, ddq: object, fext: object | None = None) -> Dynamics:
         """Inverse dynamics of a batch: equivalent to Pinocchio's rnea, crba and nle."""
         v = self.values(q, dq, ddq, fext, reuse=True)
-        split = self.plan_for(v["q"].shape[-1]).split
-        rows = {
-            name: np.moveaxis(v[kind][slots], -1, 0)
-            for name, (kind, slots) in self._rows[split].items()
-        }
+        rows = {}
+        for name, (kind, slots) in self._rows.items():
+            arr = v[kind][slots]
+            rows[name] = arr.transpose(arr.ndim - 1, *range(arr.ndim - 1))  # ticks first
         return Dynamics(
             tau=rows["QD"], M=rows["M"], coriolis=rows["dqCdq"], QG=rows["QG"], QF=rows["QF"],
             Q=rows["Q"],

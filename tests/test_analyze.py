@@ -63,9 +63,7 @@ def test_list_schedule_on_a_known_graph() -> None:
 def test_schedules_and_the_level_that_slows_down_most(robot: str) -> None:
     schema = build_schema(load_robot(robot))
     dag = schema_dag(schema)
-    work = sum(
-        n.ops.total for n in schema.nodes if n.kind.kernel is not None and not n.kind.constant
-    )
+    work = sum(n.ops.total for n in schema.nodes if n.kind.computed and not n.kind.constant)
     spans = [list_schedule(dag, p) for p in (1, 2, 4, 8, 1000)]
     assert spans[0]["makespan"] == work
     assert all(a["makespan"] >= b["makespan"] for a, b in itertools.pairwise(spans))

@@ -10,8 +10,20 @@ def test_bench_json_contract() -> None:
         "bench", "--workers", "2", "--batches", "1,16", "--seconds", "0.4", "--json", "-"
     )
     for key in ("reference_ticks_per_s", "zendyn_ticks_per_s", "ratio_vs_reference", "latency_ms",
-                "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s"):  # fmt: skip
+                "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s",
+                "pinocchio_rnea_ticks_per_s", "reference_vs_pinocchio"):  # fmt: skip
         assert r[key] if key != "latency_ms" else {"p50", "p99"} <= set(r[key]), key
+    # Pinocchio computes four algorithms per tick where rnea alone is one of them
+    assert r["pinocchio_rnea_ticks_per_s"] > r["pinocchio_ticks_per_s"]
+    ratio = r["reference_ticks_per_s"] / r["pinocchio_ticks_per_s"]
+    assert abs(r["reference_vs_pinocchio"] - ratio) <= 1e-12 * ratio
+    # every runtime result was checked against the reference, and equals it
+    assert 0.0 <= r["max_abs_diff_reference"] <= 1e-9
+    assert all(
+        0.0 <= row["max_abs_diff_reference"] <= 1e-9
+        for p in r["placements"]
+        for row in p["by_batch"]
+    )
     assert [row["batch"] for row in r["by_batch"]] == [1, 16]
     assert [p["placement"] for p in r["placements"]] == ["balanced", "replicas"]
     lead = max(r["placements"], key=lambda p: p["ratio_vs_reference"])

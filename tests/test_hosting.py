@@ -37,14 +37,8 @@ def simulate(
     fext = rng.normal(size=(ticks, schema.n, 6))
     sides = {}
     for w in placement.workers:
-        h = host(schema, placement, w, batch, sources)
-        const = {}
-        for kind in {i.kind for i in h.constants}:
-            arr = np.zeros((h.plan.sizes[kind] + 1, *h.plan.shapes[kind], 1))
-            for i in h.constants:
-                if i.kind == kind:
-                    arr[h.plan.slots[i]] = cvals[kind][consts.slots[i]]
-            const[kind] = arr
+        h = host(schema, placement, w, sources)
+        const = h.plan.constant_arrays({i: cvals[i.kind][consts.slots[i]] for i in h.constants})
         sides[w] = (h, WorkerState(h.wiring), const, {})
     inbox = []
     feeds = link_nodes(schema, placement, SOURCE)  # what the driver sends each worker
@@ -78,7 +72,9 @@ def simulate(
         frame = decode(payload, "r")
         todo = state.arrived(frame.first, channel, 0.0)
         assert not any(isinstance(t, Duplicate) for t in todo)
-        values = batches.setdefault(frame.first, {**h.plan.allocate(frame.count), **const})
+        if frame.first not in batches:
+            batches[frame.first] = h.plan.fill(h.plan.allocate(frame.count), const)
+        values = batches[frame.first]
         unpack(values, h.inputs[channel], frame.values)
         for ins in todo:
             if isinstance(ins, Fire):

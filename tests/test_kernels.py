@@ -1,16 +1,30 @@
 """Kernels called directly, without a runtime: analytic derivatives against finite
-differences, the pseudo-inertia against point masses, and a hand-picked plan subset."""
+differences, the pseudo-inertia against point masses, a hand-picked plan subset, the
+operation counts taken from the kernels, and a kernel that fails to compile."""
 
 from __future__ import annotations
 
+import numba
 import numpy as np
-from zendyn.schema import Evaluator, NodeId, Plan, build_schema, load_robot
-from zendyn.schema.inertia import pseudo_inertia
+import pytest
+from conftest import zendyn_json
+from zendyn.schema import (
+    Evaluator,
+    InputError,
+    NodeId,
+    Ops,
+    Plan,
+    build_schema,
+    kernels,
+    load_robot,
+)
+from zendyn.schema.counting import count_ops
+from zendyn.schema.kernels import inertia
 
 
 def _A_of(ev: Evaluator, q: np.ndarray) -> np.ndarray:
     v = ev.values(q, np.zeros_like(q), np.zeros_like(q))
-    plan = ev.plan_for(1)
+    plan = ev.plan
     n = ev.schema.n
     return np.array([v["A"][plan.slots[NodeId("A", (k,))], ..., 0] for k in range(1, n + 1)])
 
@@ -21,7 +35,7 @@ def test_derivatives_are_the_derivatives_of_A(random_robot) -> None:
     ev = Evaluator(schema)
     q = np.random.default_rng(0).uniform(-1, 1, robot.n)
     v = ev.values(q, 0 * q, 0 * q)
-    plan, h = ev.plan_for(1), 1e-6
+    plan, h = ev.plan, 1e-6
     for node in schema.nodes:
         if node.kind.name == "dA":
             k, s = node.id.index
@@ -48,7 +62,10 @@ def test_pseudo_inertia_is_the_second_moment_of_the_mass() -> None:
     I_c = sum(mi * (r @ r * np.eye(3) - np.outer(r, r)) for mi, r in zip(masses, rel, strict=True))
     r4 = np.hstack([points, np.ones((50, 1))])
     H = (masses[:, None, None] * r4[:, :, None] * r4[:, None, :]).sum(0)
-    np.testing.assert_allclose(pseudo_inertia(np.array([m]), c[None], I_c[None])[0], H, atol=1e-12)
+    V, S = np.zeros((16, 1)), np.zeros((2, 1))
+    pars = np.array([m, *c, *I_c.ravel()])
+    inertia(V, 0, 1, 0, np.zeros(0, dtype=np.int64), 0, pars, 0, S)  # the kernel's source
+    np.testing.assert_allclose(V[:, 0].reshape(4, 4), H, atol=1e-12)
 
 
 def test_a_plan_over_a_subset_takes_its_inputs_from_outside() -> None:
@@ -61,7 +78,7 @@ def test_a_plan_over_a_subset_takes_its_inputs_from_outside() -> None:
     plan = Plan(schema, hosted)
     assert {i.kind for i in plan.external} == {"dAH", "dA", "ddA"}
     values = plan.allocate(3)
-    src = ev.plan_for(3)
+    src = ev.plan
     for node_id in plan.external:
         values[node_id.kind][plan.slots[node_id]] = full[node_id.kind][src.slots[node_id]]
     plan.run(values, plan.constants())
@@ -69,3 +86,41 @@ def test_a_plan_over_a_subset_takes_its_inputs_from_outside() -> None:
         np.testing.assert_array_equal(
             values[node_id.kind][plan.slots[node_id]], full[node_id.kind][src.slots[node_id]]
         )
+
+
+def test_operation_counts_are_the_kernels_own(random_robot) -> None:
+    """`zendyn schema --json` reports what an instrumented evaluation of one tick counts,
+    and for UR5 that is the count the old hand-written formulas gave."""
+    chain = random_robot(5, seed=3)  # revolute and prismatic joints
+    for robot, total in ((load_robot("ur5"), Ops(8412, 6878)), (chain, None)):
+        schema = build_schema(robot)
+        counted = count_ops(list(schema.nodes))
+        assert set(counted) == {n.id for n in schema.nodes if n.kind.lower and not n.kind.constant}
+        measured = sum(counted.values(), Ops())
+        if total is not None:
+            assert measured == total
+        summary = zendyn_json("schema", "--robot", str(robot.urdf), "--json")
+        assert summary["ops"] == {"mul": measured.mul, "add": measured.add}
+        for level in summary["levels"]:
+            ops = sum(
+                (c for i, c in counted.items() if schema.node(i).depth == level["level"]), Ops()
+            )
+            assert level["ops"] == {"mul": ops.mul, "add": ops.add}
+    by_kind = {n.kind.name: counted[n.id] for n in build_schema(load_robot("ur5")).nodes
+               if n.id in counted}  # fmt: skip
+    assert by_kind["m"] == by_kind["c"] == Ops(12, 11)  # a trace of two 3x4 blocks
+    assert by_kind["dAH"] == Ops(48, 36)  # (3x4) @ (4x4)
+    assert by_kind["A"] == Ops(54, 46)  # Rodrigues with premultiplied constants, then compose
+
+
+def test_a_kernel_that_does_not_compile_is_one_line_naming_it(monkeypatch) -> None:
+    def broken(V, t0, t1, out, args, a, pars, p, S):
+        V[out, t0] = "not a number"
+
+    compiled = list(kernels._COMPILED)
+    compiled[kernels.OPS["dot"]] = numba.njit(broken)
+    monkeypatch.setattr(kernels, "_COMPILED", tuple(compiled))
+    monkeypatch.setattr(kernels, "_compiled", False)
+    with pytest.raises(InputError, match=r"^compiling kernel dot failed: ") as err:
+        kernels.compile_kernels(progress=lambda _text: None)
+    assert "\n" not in str(err.value)

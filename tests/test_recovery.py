@@ -158,14 +158,14 @@ def _rss_kib(pid: int) -> int | None:
 
 
 def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None:
-    """100,000 ticks while --chaos kills three workers (replacements start): nothing lost,
-    and no process's resident memory grows after its warm-up by 10% or more.
+    """100,000 ticks at batch 8 while --chaos kills three workers (replacements start):
+    nothing lost, and no process's resident memory grows after its warm-up by 10% or more.
 
-    Warm-up: a process's first third, and every re-placement it lives through: a worker
-    that takes a lost worker's actors allocates for them, and keeps that high-water mark
-    (about +10-15% here); what must not grow is the memory between faults, tick after
-    tick."""
-    proc, out, tau = _run(tmp_path, "--ticks", "100000", "--batch", "16", "--chaos", "3",
+    Warm-up: a process's first third, and 2 s after every placement it lives through (the
+    first, and each re-placement): a worker that takes a lost worker's actors allocates for
+    them, and keeps that high-water mark (about +10-15% here); what must not grow is the
+    memory between faults, tick after tick."""
+    proc, out, tau = _run(tmp_path, "--ticks", "100000", "--batch", "8", "--chaos", "3",
                           "--seed", "7")  # fmt: skip
     samples: dict[int, list[tuple[float, int]]] = {}
     replaced: list[float] = []  # when the driver published a new placement
@@ -175,7 +175,9 @@ def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None
         log = (tmp_path / "stderr.txt").read_text()
         if streamed in log:
             break
-        replaced += [time.monotonic()] * (log.count(" lost; placement ") - len(replaced))
+        if " ticks" in log:  # streaming (the first placement was taken), then every
+            # re-placement: a worker lost, or a replacement joined (it takes actors)
+            replaced += [time.monotonic()] * (1 + log.count("; placement ") - len(replaced))
         for pid in [proc.pid, *_children(proc.pid)]:
             rss = _rss_kib(pid)
             if rss is not None:
@@ -187,7 +189,7 @@ def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None
     assert sum(r["event"] == "lost" for r in s["recoveries"]) >= 2  # a kill may hit a spare
     joined = [r for r in s["recoveries"] if r["event"] == "joined"]
     assert joined and all(r["actors_moved"] > 0 for r in joined)  # replacements take actors
-    assert len(replaced) >= 2
+    assert len(replaced) >= 3  # the first placement and two re-placements at least
     checked = 0
     for pid, series in samples.items():
         born, died = series[0][0], series[-1][0]

@@ -18,7 +18,6 @@ from zendyn.schema import (
     max_rel_diff,
     pinocchio_dynamics,
 )
-from zendyn.schema.reference import SPLIT_MIN_BATCH
 from zendyn.schema.robot import robot_from_model
 
 TOL = 1e-9
@@ -85,12 +84,12 @@ def test_armature_is_honoured() -> None:
 
 def test_batches_of_any_size_give_the_same_answers_as_single_ticks() -> None:
     schema = build_schema(load_robot("panda"))
-    q, dq, ddq, fext = random_state(schema.robot, seed=9, ticks=SPLIT_MIN_BATCH + 3)
     ev = Evaluator(schema)
-    big = ev(q, dq, ddq, fext)  # view-split plan
-    small = ev(q[:5], dq[:5], ddq[:5], fext[:5])  # one call per kind
+    tile = ev.plan.program.tile
+    q, dq, ddq, fext = random_state(schema.robot, seed=9, ticks=2 * tile + 3)
+    big = ev(q, dq, ddq, fext)  # two whole tiles and a part of one
+    small = ev(q[:5], dq[:5], ddq[:5], fext[:5])  # part of one tile
     one = ev(q[2], dq[2], ddq[2], fext[2])
-    assert ev.plan_for(len(q)).split and not ev.plan_for(5).split
     np.testing.assert_allclose(small.tau, big.tau[:5], rtol=0, atol=1e-12)
     np.testing.assert_allclose(one.M[0], big.M[2], rtol=0, atol=1e-12)
     assert STATES >= 200

@@ -32,7 +32,7 @@ class NodeTasks:
         self.nodes = [n.id for n in schema.nodes if n.id in placed]  # topological
         self.sink = [NodeId("QD", (s,)) for s in range(1, schema.n + 1)]
         self.sources_ids = [NodeId(k) for k in SOURCE_KINDS]
-        whole = Plan(schema, split=False)
+        whole = Plan(schema)
         constants = whole.constants()
         self._constants = {
             n.id: constants[n.id.kind][whole.slots[n.id]] for n in schema.nodes if n.kind.constant
@@ -48,7 +48,7 @@ class NodeTasks:
         """The node's value (*shape, B) from its `inputs` values, each (*shape, B)."""
         plan = self._plans.get(node_id)
         if plan is None:
-            plan = self._plans[node_id] = Plan(self.schema, [node_id], split=False)
+            plan = self._plans[node_id] = Plan(self.schema, [node_id])
         slots = plan.allocate(values[0].shape[-1])
         for i, value in zip(self.inputs(node_id), values, strict=True):
             slots[i.kind][plan.slots[i]] = value
