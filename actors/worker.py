@@ -26,6 +26,7 @@ import numpy as np
 import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 from zendyn.schema.allocator import release_free_memory
+from zendyn.schema.kernels import compile_kernels
 
 from .description import schema_from_description
 from .hosting import SINK, SOURCE, Hosting, host, pack, part, unpack
@@ -137,7 +138,9 @@ class Worker:
     # --- set-up -------------------------------------------------------------------------
     def start(self) -> None:
         """Announce (host first, so a driver that sees the worker knows its host), fetch the
-        run, and listen for placements and the stop signal."""
+        run, and listen for placements and the stop signal. The compiled kernels load from
+        numba's cache meanwhile, in a thread (their first use waits for it)."""
+        threading.Thread(target=compile_kernels, daemon=True).start()
         tokens = self.session.liveliness()
         self._declared.append(tokens.declare_token(self.keys.host(self.host, self.id)))
         self._declared.append(tokens.declare_token(self.keys.worker(self.id)))

@@ -372,6 +372,22 @@ _compiled = False
 COMPILE_NOTICE_S = 1.0  # say that the kernels compile if it takes longer than this
 
 
+def _name_the_failure() -> None:
+    """Compile the kernels one by one and raise `InputError` naming the first that fails
+    (or the dispatcher, if they all compile)."""
+    current = "the dispatcher"
+    try:
+        for (name, _), kernel in zip(PYTHON_KERNELS, _COMPILED, strict=True):
+            current = name
+            kernel.compile(_SIG)
+        current = "the dispatcher"
+        _run.compile(_RUN_SIG)
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = f"compiling kernel {current} failed: {first}"
+        raise InputError(msg) from None
+
+
 def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
     """Compile (or load from numba's on-disk cache) every kernel and the dispatcher, once
     per process; returns the seconds it took. If that takes longer than COMPILE_NOTICE_S
@@ -390,17 +406,11 @@ def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
                 say("compiling the kernels (the first run on this machine; cached after)")
 
         threading.Thread(target=notice, daemon=True).start()
-        names = [name for name, _ in PYTHON_KERNELS]
         try:
-            for name, kernel in zip(names, _COMPILED, strict=True):
-                current = name
-                kernel.compile(_SIG)
-            current = "the dispatcher"
-            _run.compile(_RUN_SIG)
-        except Exception as exc:  # numba's errors are many classes; each is one line here
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            msg = f"compiling kernel {current} failed: {first}"
-            raise InputError(msg) from None
+            _run.compile(_RUN_SIG)  # with its kernels; from the cache, in one load
+        except Exception:  # numba's errors are many classes: find the kernel, say it in a line
+            _name_the_failure()
+            raise
         finally:
             done.set()
         took = time.monotonic() - started

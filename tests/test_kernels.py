@@ -117,9 +117,13 @@ def test_a_kernel_that_does_not_compile_is_one_line_naming_it(monkeypatch) -> No
     def broken(V, t0, t1, out, args, a, pars, p, S):
         V[out, t0] = "not a number"
 
+    def broken_run(V, ticks, first, last, ops, outs, arg_at, args, par_at, pars, tile):
+        broken(V, 0, 1, 0, args, 0, pars, 0, V)  # what the dispatcher would call
+
     compiled = list(kernels._COMPILED)
     compiled[kernels.OPS["dot"]] = numba.njit(broken)
     monkeypatch.setattr(kernels, "_COMPILED", tuple(compiled))
+    monkeypatch.setattr(kernels, "_run", numba.njit(broken_run))
     monkeypatch.setattr(kernels, "_compiled", False)
     with pytest.raises(InputError, match=r"^compiling kernel dot failed: ") as err:
         kernels.compile_kernels(progress=lambda _text: None)
