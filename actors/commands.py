@@ -18,6 +18,7 @@ from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
 from .hosting import SOURCES
 from .output import emit
+from .processes import end_process
 from .report import accuracy, summarize
 from .run import Run, RunOptions
 from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
@@ -142,17 +143,8 @@ def start_dashboard(
 def finish_dashboard(proc: subprocess.Popen[str] | None, timeout: float = 60.0) -> None:
     """Let the dashboard write its last data and leave (it does when the run stops); after
     `timeout` s (at once with 0, when the run failed), SIGTERM it: it then ends its viewer."""
-    if proc is None:
-        return
-    try:
-        proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    if proc is not None:
+        end_process(proc, timeout, grace_s=10.0)
 
 
 def _options(args: argparse.Namespace) -> RunOptions:

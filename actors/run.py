@@ -43,6 +43,7 @@ from .description import describe
 from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes, pack_sources
 from .keys import RunKeys
 from .placement import Placement, place
+from .processes import end_process
 from .recovery import Chaos, Recovery, ticks_spans
 from .state import Duplicate, Release, Wiring, WorkerState
 from .trajectory import Trajectory
@@ -677,15 +678,7 @@ class Run:
             self._pump(0.05)
         deadline = time.monotonic() + 10.0
         for p in self.local.values():
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.terminate()
-                try:
-                    p.wait(timeout=3.0)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            end_process(p, max(0.1, deadline - time.monotonic()), grace_s=3.0)
         for d in [*self._declared, *self.sources.values(), *self._feed_pubs.values()]:
             with contextlib.suppress(zenoh.ZError):
                 d.undeclare()

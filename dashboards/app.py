@@ -103,126 +103,110 @@ def serve_dashboard(args: argparse.Namespace) -> int:
     conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
     keys = RunKeys(args.run)
     stop = threading.Event()
-    viewer: subprocess.Popen[bytes] | None = None
-    try:
-        with open_session(conf) as session:
-            info = _query_json(session, keys.description, args.timeout)
-            schema = schema_from_description(info)
-            placement = Placement.from_json(
-                json.dumps(_query_json(session, keys.placement, args.timeout))
-            )
-            rec = rr.RecordingStream("zendyn", recording_id=args.run)
-            sinks: list[Any] = []
-            if args.save:
-                sinks.append(rr.FileSink(str(args.save)))
-            if args.web:
-                viewer, url = _web_viewer(args.bind, args.port)
-                sinks.append(rr.GrpcSink(url))
-                print(f"web viewer: http://{args.bind}:{args.port}/?url={url}", flush=True)
-            if args.spawn:
-                rec.spawn(default_blueprint=blueprint())
-            if sinks:
-                rec.set_sinks(*sinks, default_blueprint=blueprint())
-            urdf = None if args.no_robot or not info.get("urdf_path") else Path(info["urdf_path"])
-            recorder = Recorder(schema, rec, urdf=urdf)
-            recorder.log_schema(
-                {w: [str(i) for i in placement.hosted(w)] for w in placement.workers}
-            )
-            inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
-            put = inbox.put
-            subs = [
-                session.declare_subscriber(keys.telemetry(), lambda s: put(("spans", s))),
-                session.declare_subscriber(
-                    keys.telemetry("*", "counters"), lambda s: put(("counters", s))
-                ),
-                session.declare_subscriber(
-                    keys.telemetry("*", "layout"), lambda s: put(("layout", s))
-                ),
-                session.declare_subscriber(
-                    f"{keys.root}/QD/*", lambda s: put(("QD", s, time.time()))
-                ),
-                session.liveliness().declare_subscriber(
-                    keys.worker(), lambda s: put(("worker", s)), history=True
-                ),
-                session.liveliness().declare_subscriber(
-                    keys.driver, lambda s: put(("driver", s)), history=True
-                ),
-            ]
-            for kind in ("q", "dq", "ddq", "fext"):
-                subs.append(session.declare_subscriber(f"{keys.root}/{kind}", _tagged(put, kind)))
-            if not args.no_robot:
-                subs.append(session.declare_subscriber(f"{keys.root}/A/*", lambda s: put(("A", s))))
-            for reply in session.get(keys.telemetry("*", "layout"), timeout=5.0):
-                if reply.ok is not None:
-                    recorder.layout(json.loads(reply.ok.payload.to_bytes()))
-            time.sleep(0.5)  # let the workers see these subscribers before the run streams
-            # From here on SIGTERM and Ctrl-C end the loop, so the recording gets its last data;
-            # before, they raise (cli.Terminated) and the `finally` below ends the viewer.
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                signal.signal(sig, lambda *_: stop.set())
-            print(f"dashboard ready for run {args.run}", flush=True)
-            workers: set[str] = set()
-            driver_gone = False
-            gone_at = 0.0
-            last_flush = time.monotonic()
-            while not stop.is_set():
+    with open_session(conf) as session, contextlib.ExitStack() as cleanup:
+        info = _query_json(session, keys.description, args.timeout)
+        schema = schema_from_description(info)
+        placement = Placement.from_json(
+            json.dumps(_query_json(session, keys.placement, args.timeout))
+        )
+        rec = rr.RecordingStream("zendyn", recording_id=args.run)
+        sinks: list[Any] = []
+        if args.save:
+            sinks.append(rr.FileSink(str(args.save)))
+        if args.web:
+            viewer, url = _web_viewer(args.bind, args.port)
+            cleanup.callback(_end_viewer, viewer)  # however this ends
+            sinks.append(rr.GrpcSink(url))
+            print(f"web viewer: http://{args.bind}:{args.port}/?url={url}", flush=True)
+        if args.spawn:
+            rec.spawn(default_blueprint=blueprint())
+        if sinks:
+            rec.set_sinks(*sinks, default_blueprint=blueprint())
+        urdf = None if args.no_robot or not info.get("urdf_path") else Path(info["urdf_path"])
+        recorder = Recorder(schema, rec, urdf=urdf)
+        recorder.log_schema({w: [str(i) for i in placement.hosted(w)] for w in placement.workers})
+        inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        put = inbox.put
+        subs = [
+            session.declare_subscriber(keys.telemetry(), lambda s: put(("spans", s))),
+            session.declare_subscriber(
+                keys.telemetry("*", "counters"), lambda s: put(("counters", s))
+            ),
+            session.declare_subscriber(keys.telemetry("*", "layout"), lambda s: put(("layout", s))),
+            session.declare_subscriber(f"{keys.root}/QD/*", lambda s: put(("QD", s, time.time()))),
+            session.liveliness().declare_subscriber(
+                keys.worker(), lambda s: put(("worker", s)), history=True
+            ),
+            session.liveliness().declare_subscriber(
+                keys.driver, lambda s: put(("driver", s)), history=True
+            ),
+        ]
+        for kind in ("q", "dq", "ddq", "fext"):
+            subs.append(session.declare_subscriber(f"{keys.root}/{kind}", _tagged(put, kind)))
+        if not args.no_robot:
+            subs.append(session.declare_subscriber(f"{keys.root}/A/*", lambda s: put(("A", s))))
+        for reply in session.get(keys.telemetry("*", "layout"), timeout=5.0):
+            if reply.ok is not None:
+                recorder.layout(json.loads(reply.ok.payload.to_bytes()))
+        time.sleep(0.5)  # let the workers see these subscribers before the run streams
+        # From here on SIGTERM and Ctrl-C end the loop, so the recording gets its last data;
+        # before, they raise (cli.Terminated) and `cleanup` ends the viewer.
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+        print(f"dashboard ready for run {args.run}", flush=True)
+        workers: set[str] = set()
+        driver_gone = False
+        gone_at = 0.0
+        last_flush = time.monotonic()
+        while not stop.is_set():
+            try:
+                item = inbox.get(timeout=0.1)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                what = item[0]
                 try:
-                    item = inbox.get(timeout=0.1)
-                except queue.Empty:
-                    item = None
-                if item is not None:
-                    what = item[0]
-                    try:
-                        if what == "spans":
-                            worker = str(item[1].key_expr).rsplit("/", 1)[1]
-                            recorder.spans(
-                                worker, decode(item[1].payload.to_bytes(), args.run).values
-                            )
-                        elif what == "counters":
-                            worker = str(item[1].key_expr).split("/")[-2]
-                            recorder.counters_of(worker, json.loads(item[1].payload.to_bytes()))
-                        elif what == "layout":
-                            recorder.layout(json.loads(item[1].payload.to_bytes()))
-                        elif what == "input":
-                            frame = decode(item[2].payload.to_bytes(), args.run)
-                            recorder.input_values(item[1], frame.first, frame.values, item[3])
-                        elif what == "QD":
-                            s = NodeId.parse(str(item[1].key_expr).split("/", 2)[2]).index[0]
-                            frame = decode(item[1].payload.to_bytes(), args.run)
-                            recorder.result(s, frame.first, frame.values, item[2])
-                        elif what == "A":
-                            k = NodeId.parse(str(item[1].key_expr).split("/", 2)[2]).index[0]
-                            frame = decode(item[1].payload.to_bytes(), args.run)
-                            recorder.frame(k, frame.first, frame.values)
-                        elif what == "worker":
-                            worker = str(item[1].key_expr).rsplit("/", 1)[1]
-                            up = item[1].kind == zenoh.SampleKind.PUT
-                            (workers.add if up else workers.discard)(worker)
-                            recorder.alive(worker, up)
-                        elif what == "driver" and item[1].kind == zenoh.SampleKind.DELETE:
-                            driver_gone, gone_at = True, time.monotonic()
-                    except MalformedPayloadError:
-                        continue
-                if time.monotonic() - last_flush > 0.25:
-                    recorder.flush()
-                    last_flush = time.monotonic()
-                if (
-                    driver_gone
-                    and (not workers or time.monotonic() - gone_at > 5.0)
-                    and inbox.empty()
-                ):
-                    break
-            recorder.flush()
-            rec.flush()
-            for sub in subs:
-                with contextlib.suppress(zenoh.ZError):
-                    sub.undeclare()
-        if viewer is not None and args.web and not stop.is_set() and args.linger:
+                    if what == "spans":
+                        worker = str(item[1].key_expr).rsplit("/", 1)[1]
+                        recorder.spans(worker, decode(item[1].payload.to_bytes(), args.run).values)
+                    elif what == "counters":
+                        worker = str(item[1].key_expr).split("/")[-2]
+                        recorder.counters_of(worker, json.loads(item[1].payload.to_bytes()))
+                    elif what == "layout":
+                        recorder.layout(json.loads(item[1].payload.to_bytes()))
+                    elif what == "input":
+                        frame = decode(item[2].payload.to_bytes(), args.run)
+                        recorder.input_values(item[1], frame.first, frame.values, item[3])
+                    elif what == "QD":
+                        s = NodeId.parse(str(item[1].key_expr).split("/", 2)[2]).index[0]
+                        frame = decode(item[1].payload.to_bytes(), args.run)
+                        recorder.result(s, frame.first, frame.values, item[2])
+                    elif what == "A":
+                        k = NodeId.parse(str(item[1].key_expr).split("/", 2)[2]).index[0]
+                        frame = decode(item[1].payload.to_bytes(), args.run)
+                        recorder.frame(k, frame.first, frame.values)
+                    elif what == "worker":
+                        worker = str(item[1].key_expr).rsplit("/", 1)[1]
+                        up = item[1].kind == zenoh.SampleKind.PUT
+                        (workers.add if up else workers.discard)(worker)
+                        recorder.alive(worker, up)
+                    elif what == "driver" and item[1].kind == zenoh.SampleKind.DELETE:
+                        driver_gone, gone_at = True, time.monotonic()
+                except MalformedPayloadError:
+                    continue
+            if time.monotonic() - last_flush > 0.25:
+                recorder.flush()
+                last_flush = time.monotonic()
+            if driver_gone and (not workers or time.monotonic() - gone_at > 5.0) and inbox.empty():
+                break
+        recorder.flush()
+        rec.flush()
+        for sub in subs:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+        if args.web and not stop.is_set() and args.linger:
             print("run over; serving the recording until Ctrl-C", flush=True)
             stop.wait()
-    finally:
-        if viewer is not None:
-            _end_viewer(viewer)
     print(f"dashboard done: {recorder.completed_batches} batches", flush=True)
     return 0
 
