@@ -433,4 +433,4 @@ def run(V: np.ndarray, ticks: int, first: int, last: int, program: Any) -> None:
     if not _compiled:
         compile_kernels()
     _run(V, ticks, first, last, program.ops, program.outs, program.arg_at, program.args,
-         program.par_at, program.pars, program.tile)  # fmt: skip
+         program.par_at, program.pars, TILE)  # fmt: skip

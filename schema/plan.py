@@ -44,7 +44,6 @@ class Program:
     args: np.ndarray
     par_at: np.ndarray
     pars: np.ndarray
-    tile: int
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,7 +169,7 @@ class Plan:
 
         return Program(
             ints(ops), ints(outs), ints(arg_at), ints(args), ints(par_at),
-            np.asarray(pars, dtype=float), kernels.TILE,
+            np.asarray(pars, dtype=float),
         )  # fmt: skip
 
     def _groups(self, batches: list[list[Node]]) -> list[Group]:
@@ -232,7 +231,7 @@ class Plan:
             rows = (size + 1) * int(np.prod(self.shapes[kind], dtype=np.int64))
             block = flat[self.rows[kind] : self.rows[kind] + rows, :batch]
             views[kind] = block.reshape(size + 1, *self.shapes[kind], batch)
-            assert np.shares_memory(views[kind], flat)  # a view, never a copy
+            assert np.may_share_memory(views[kind], flat)  # a view, never a copy
         return Values(flat, batch, views)
 
     def constants(self) -> Values:

@@ -14,6 +14,7 @@ from zendyn.schema import (
     Evaluator,
     InputError,
     build_schema,
+    kernels,
     load_robot,
     max_rel_diff,
     pinocchio_dynamics,
@@ -85,7 +86,7 @@ def test_armature_is_honoured() -> None:
 def test_batches_of_any_size_give_the_same_answers_as_single_ticks() -> None:
     schema = build_schema(load_robot("panda"))
     ev = Evaluator(schema)
-    tile = ev.plan.program.tile
+    tile = kernels.TILE
     q, dq, ddq, fext = random_state(schema.robot, seed=9, ticks=2 * tile + 3)
     big = ev(q, dq, ddq, fext)  # two whole tiles and a part of one
     small = ev(q[:5], dq[:5], ddq[:5], fext[:5])  # part of one tile
