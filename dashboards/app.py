@@ -118,12 +118,14 @@ def serve_dashboard(args: argparse.Namespace) -> int:
             cleanup.callback(_end_viewer, viewer)  # however this ends
             sinks.append(rr.GrpcSink(url))
             print(f"web viewer: http://{args.bind}:{args.port}/?url={url}", flush=True)
+        layout = blueprint(len(placement.workers))
         if args.spawn:
-            rec.spawn(default_blueprint=blueprint())
+            rec.spawn(default_blueprint=layout)
         if sinks:
-            rec.set_sinks(*sinks, default_blueprint=blueprint())
+            rec.set_sinks(*sinks, default_blueprint=layout)
         urdf = None if args.no_robot or not info.get("urdf_path") else Path(info["urdf_path"])
-        recorder = Recorder(schema, rec, urdf=urdf)
+        lanes = [lane.workers for lane in placement.lanes]
+        recorder = Recorder(schema, rec, urdf=urdf, run=args.run, lanes=lanes)
         recorder.log_schema({w: [str(i) for i in placement.hosted(w)] for w in placement.workers})
         inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         put = inbox.put

@@ -1,14 +1,16 @@
-"""The object schema as a Rerun graph: one node per schema node, one edge per dependency,
-laid out by emerged level (x = depth) and coloured by the paper's level."""
+"""The object schema as Rerun graphs, coloured by the paper's level: the groups (one graph
+node per kind at one emerged depth, sized by its count, x = depth and y = kind), and the
+full graph (one graph node per schema node, one edge per dependency, x = depth)."""
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 
 import rerun as rr
-from zendyn.schema import PAPER_LEVELS, Schema
+from zendyn.schema import PAPER_LEVELS, Node, Schema
 
-__all__ = ["LEVEL_COLOURS", "schema_graph"]
+__all__ = ["LEVEL_COLOURS", "group_graph", "group_id", "groups", "schema_graph"]
 
 LEVEL_COLOURS = {  # paper level -> RGB
     "0": (150, 150, 150),
@@ -35,3 +37,43 @@ def schema_graph(schema: Schema) -> tuple[rr.GraphNodes, rr.GraphEdges]:
         rr.GraphNodes(ids, labels=labels, positions=positions, colors=colours),
         rr.GraphEdges(edges, graph_type="directed"),
     )
+
+
+def groups(schema: Schema) -> dict[tuple[str, int], list[Node]]:
+    """The schema's nodes by (kind, emerged depth), in the schema's order: the groups that
+    the plans fire, one call each."""
+    out: dict[tuple[str, int], list[Node]] = defaultdict(list)
+    for node in schema.nodes:
+        out[(node.kind.name, node.depth)].append(node)
+    return dict(out)
+
+
+def group_id(kind: str, depth: int) -> str:
+    """A group's graph node id, e.g. `c@6`."""
+    return f"{kind}@{depth}"
+
+
+def group_graph(schema: Schema, run: str) -> tuple[rr.GraphNodes, rr.GraphEdges, rr.AnyValues]:
+    """One graph node per (kind, depth) group, sized by its count and placed at (depth,
+    kind); an edge wherever a node of one group reads a node of another; each group's node
+    keys (`zendyn/<run>/<kind>/<indices>`, shown when it is selected)."""
+    by_group = groups(schema)
+    by_name = schema.kinds()
+    kinds = sorted(by_name, key=lambda k: PAPER_LEVELS.index(by_name[k].paper_level))
+    where = {node.id: group_id(node.kind.name, node.depth) for node in schema.nodes}
+    ids = [group_id(*g) for g in by_group]
+    nodes = rr.GraphNodes(
+        ids,
+        labels=[f"{kind}×{len(ns)}" for (kind, depth), ns in by_group.items()],
+        positions=[(depth * 70.0, kinds.index(kind) * 32.0) for kind, depth in by_group],
+        colors=[LEVEL_COLOURS[ns[0].paper_level] for ns in by_group.values()],
+        radii=[6.0 + 3.0 * math.sqrt(len(ns)) for ns in by_group.values()],
+        show_labels=True,
+    )
+    edges = sorted({(where[src], where[n.id]) for n in schema.nodes for src in n.input_ids()})
+    keys = rr.AnyValues(
+        keys=[" ".join(n.id.key(run) for n in ns) for ns in by_group.values()],
+        count=[len(ns) for ns in by_group.values()],
+        paper_level=[ns[0].paper_level for ns in by_group.values()],
+    )
+    return nodes, rr.GraphEdges(edges, graph_type="directed"), keys

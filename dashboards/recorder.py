@@ -5,7 +5,8 @@ Level latency of a batch at emerged depth d: from the moment every input of the 
 depth d was available to the moment the last of them finished, merged over workers by
 maximum; the same definition as the run's `--json` summary, from the same spans. Series
 are buffered and sent with `send_columns` (one call per series per flush), never point by
-point. Timeline `tick`: a batch's first tick.
+point; each batch's firing timeline is logged at its first tick. Timeline `tick`: a
+batch's first tick.
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ import numpy as np
 import rerun as rr
 import rerun.urdf
 from zendyn.actors.levels import widen
-from zendyn.schema import Schema, pinocchio_dynamics
+from zendyn.schema import NodeId, Schema, pinocchio_dynamics
 
-from .graph import schema_graph
+from .graph import group_graph, group_id, groups, schema_graph
+from .timeline import Firing, critical_path, timeline_entities
 
 __all__ = ["Recorder"]
 
@@ -45,16 +47,40 @@ def _urdf_tree(path: Path | None) -> rr.urdf.UrdfTree | None:
 
 
 TIMELINE = "tick"
+TIMELINES_PER_FLUSH = 200  # the newest batches' timelines logged per flush (4 a second)
+UNMATCHED = 4096  # batches kept waiting for their other half (spans or values), at most
+
+
+def _bounded(pending: dict[int, Any]) -> None:
+    """Forget the oldest batches of a dict that waits for something that may never come (a
+    span message is dropped under congestion)."""
+    while len(pending) > UNMATCHED:
+        del pending[min(pending)]
 
 
 class Recorder:
     """Buffers a run's data and writes it to a Rerun recording on `flush()`."""
 
     def __init__(
-        self, schema: Schema, rec: rr.RecordingStream, window: int = 50, urdf: Path | None = None
+        self,
+        schema: Schema,
+        rec: rr.RecordingStream,
+        window: int = 50,
+        urdf: Path | None = None,
+        run: str = "run",
+        lanes: Sequence[Sequence[str]] = (),
     ) -> None:
-        self.schema, self.rec, self.window = schema, rec, window
+        self.schema, self.rec, self.window, self.run = schema, rec, window, run
         self.urdf = _urdf_tree(urdf)
+        self.lanes = [list(lane) for lane in lanes]  # with lanes, a batch is one lane's
+        self.workers: list[str] = sorted({w for lane in self.lanes for w in lane})
+        self.paper_level = {name: kind.paper_level for name, kind in schema.kinds().items()}
+        self.group_ids = [group_id(*g) for g in groups(schema)]
+        self.group_ms: dict[str, float] = {}  # group id -> compute ms in its latest batch
+        self.feeds: dict[tuple[str, int], set[tuple[str, int]]] = {}
+        self.timelines: list[tuple[int, dict[str, tuple[Any, ...]]]] = []
+        self.tick_seen: dict[int, tuple[float, float]] = {}  # first -> inputs seen, Q_D seen
+        self.dag: dict[int, float] = {}  # first -> the batch's first firing's start
         self.joint_values: list[tuple[int, np.ndarray]] = []  # (first tick, q (ticks, n))
         self.layouts: dict[str, dict[str, Any]] = {}
         self.pending: dict[int, dict[str, list[np.ndarray]]] = defaultdict(
@@ -62,7 +88,7 @@ class Recorder:
         )
         self.series: dict[str, list[tuple[int, float]]] = defaultdict(list)
         self.levels: dict[int, list[float]] = defaultdict(list)  # depth -> every batch's ms
-        self.group_time: dict[tuple[str, int], list[float]] = defaultdict(list)
+        self.group_time: dict[tuple[str, int], list[float]] = defaultdict(lambda: [0.0, 0.0])
         self.inputs: dict[int, dict[str, np.ndarray]] = defaultdict(dict)
         self.seen_inputs: dict[int, float] = {}
         self.tau: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
@@ -75,9 +101,11 @@ class Recorder:
 
     # --- static ---------------------------------------------------------------------------
     def log_schema(self, hosting: Mapping[str, Sequence[str]]) -> None:
-        """The graph, and which worker hosts which actors (static)."""
+        """The graphs (groups, and every node), and which worker hosts which actors (static)."""
         nodes, edges = schema_graph(self.schema)
         self.rec.log("schema/graph", nodes, edges, static=True)
+        self.rec.log("schema/groups", *group_graph(self.schema, self.run), static=True)
+        self.workers = sorted(set(self.workers) | set(hosting))
         if self.urdf is not None:
             self.urdf.log_urdf_to_recording(self.rec)
         lines = ["| worker | actors | kinds |", "|---|---|---|"]
@@ -89,7 +117,36 @@ class Recorder:
         )
 
     def layout(self, layout: dict[str, Any]) -> None:
+        """A worker's groups (their nodes, kinds and depths); links are derived from them."""
         self.layouts[layout["worker"]] = layout
+        if layout["worker"] not in self.workers:
+            self.workers = sorted([*self.workers, layout["worker"]])
+        self._derive_feeds()
+
+    def _lane(self, worker: str) -> list[str]:
+        """The workers that compute a batch with `worker` (all of them without lanes)."""
+        return next((lane for lane in self.lanes if worker in lane), sorted(self.layouts))
+
+    def _derive_feeds(self) -> None:
+        """For each worker's group, the groups on other workers of its lane that feed it."""
+        self.feeds = {}
+        for worker, lay in self.layouts.items():
+            lane = set(self._lane(worker))
+            made = {
+                node: (w, g)
+                for w, other in self.layouts.items()
+                if w in lane
+                for g, ids in enumerate(other["groups"])
+                for node in ids
+            }
+            for g, ids in enumerate(lay["groups"]):
+                sources = {
+                    made[str(i)]
+                    for node in ids
+                    for i in self.schema.node(NodeId.parse(node)).input_ids()
+                    if str(i) in made
+                }
+                self.feeds[(worker, g)] = {s for s in sources if s[0] != worker}
 
     # --- telemetry --------------------------------------------------------------------------
     def spans(self, worker: str, rows: np.ndarray) -> None:
@@ -104,65 +161,83 @@ class Recorder:
                 self._batch_done(first, self.pending.pop(first))
 
     def _complete(self, first: int) -> bool:
+        """Every worker of the lane that computed the batch has sent a span per group."""
         got = self.pending[first]
-        return bool(self.layouts) and all(
-            len(got.get(w, ())) >= len(lay["groups"]) for w, lay in self.layouts.items()
+        if not got or not self.layouts:
+            return False
+        lane = self._lane(next(iter(got)))
+        return all(
+            w in self.layouts and len(got.get(w, ())) >= len(self.layouts[w]["groups"])
+            for w in lane
         )
 
     def _batch_done(self, first: int, rows: dict[str, list[np.ndarray]]) -> None:
+        firings = [
+            self._firing(worker, row) for worker, worker_rows in rows.items() for row in worker_rows
+        ]
         depths: dict[int, list[float]] = {}
         compute: dict[str, float] = defaultdict(float)
-        spans = []  # (worker, group, avail, start, published)
-        for worker, worker_rows in rows.items():
-            lay = self.layouts[worker]
-            for row in worker_rows:
-                g, avail, start, end, published = int(row[2]), row[3], row[4], row[5], row[6]
-                spans.append((worker, g, avail, start, published))
-                compute[lay["kinds"][g]] += (end - start) * 1e3
-                self.group_time[(worker, g)].append(end - start)
-                for d in lay["depths"][g]:
-                    widen(depths, d, avail, published)
+        for f in firings:
+            ms = (f.end - f.start) * 1e3
+            compute[f.kind] += ms
+            total = self.group_time[(f.worker, f.group)]  # seconds, firings
+            total[0] += f.end - f.start
+            total[1] += 1
+            for d in f.depths:
+                widen(depths, d, f.available, f.published)
+                self.group_ms[group_id(f.kind, d)] = ms
         for d, (avail, end) in depths.items():
             ms = (end - avail) * 1e3
             self.levels[d].append(ms)
             self.series[f"latency/level/{d}"].append((first, ms))
+            recent = self.levels[d][-self.window :]  # fewer in the first window
+            self.series[f"latency/window/p50/{d}"].append((first, float(np.percentile(recent, 50))))
+            self.series[f"latency/window/p99/{d}"].append((first, float(np.percentile(recent, 99))))
         for kind, ms in compute.items():
             self.series[f"actors/compute/{kind}"].append((first, ms))
         self.completed_batches += 1
-        if self.completed_batches % self.window == 0:
-            for d, values in self.levels.items():
-                recent = values[-self.window :]
-                self.series[f"latency/window/p50/{d}"].append(
-                    (first, float(np.percentile(recent, 50)))
-                )
-                self.series[f"latency/window/p99/{d}"].append(
-                    (first, float(np.percentile(recent, 99)))
-                )
-        self.critical = self._critical_path(first, spans)
+        self.critical = self._critical_table(first, critical_path(firings))
+        ticks = int(rows[next(iter(rows))][0][1])
+        self.timelines.append(
+            (first, timeline_entities(first, ticks, firings, self.workers, self.feeds))
+        )
+        del self.timelines[:-TIMELINES_PER_FLUSH]
+        self.dag[first] = min(f.start for f in firings)
+        _bounded(self.dag)
+        self._split(first)
 
-    def _critical_path(self, first: int, spans: list[tuple[str, int, float, float, float]]) -> str:
-        """The chain of actor groups that decided the batch's latency, last one first: from
-        the group published last, back through the latest-published group that was out
-        before each one's inputs were all there."""
-        chain: list[tuple[str, int, float, float, float]] = []
-        current: tuple[str, int, float, float, float] | None = max(spans, key=lambda s: s[4])
-        while current is not None and len(chain) < 40:
-            chain.append(current)
-            avail = current[2]
-            earlier = [s for s in spans if s[4] <= avail + 1e-9 and s not in chain]
-            current = max(earlier, key=lambda s: s[4]) if earlier else None
+    def _firing(self, worker: str, row: np.ndarray) -> Firing:
+        """A span row (first tick, ticks, group, available, start, end, published) of a
+        worker's, with what its layout says of the group."""
+        lay, g = self.layouts[worker], int(row[2])
+        kind = lay["kinds"][g]
+        times = (float(row[3]), float(row[4]), float(row[5]), float(row[6]))
+        return Firing(
+            worker, g, kind, tuple(lay["depths"][g]), len(lay["groups"][g]),
+            self.paper_level.get(kind, "0"), *times,
+        )  # fmt: skip
+
+    def _critical_table(self, first: int, chain: list[Firing]) -> str:
+        """The critical path as markdown, last step first."""
         lines = [
             f"Batch at tick {first}, last step first:",
             "",
             "| worker | actors | ms |",
             "|---|---|---|",
         ]
-        for worker, g, _avail, start, end in chain:
-            lay = self.layouts[worker]
-            depth = "-".join(map(str, lay["depths"][g]))
-            what = f"{lay['kinds'][g]} x{len(lay['groups'][g])} (depth {depth})"
-            lines.append(f"| {worker} | {what} | {(end - start) * 1e3:.3f} |")
+        lines += [f"| {f.worker} | {f.label} | {(f.end - f.start) * 1e3:.3f} |" for f in chain]
         return "\n".join(lines)
+
+    def _split(self, first: int) -> None:
+        """Once both halves of a batch are in (values seen by the dashboard, spans), split its
+        tick latency: queueing (from its inputs to its first firing: waiting behind the
+        batches ahead of it in the window) and the DAG (from there to its last Q_D)."""
+        if first not in self.tick_seen or first not in self.dag:
+            return
+        seen, done = self.tick_seen.pop(first)
+        queueing = min(max(0.0, self.dag.pop(first) - seen), done - seen)
+        self.series["latency/tick/queueing"].append((first, queueing * 1e3))
+        self.series["latency/tick/dag"].append((first, (done - seen - queueing) * 1e3))
 
     def counters_of(self, worker: str, counters: dict[str, float]) -> None:
         """A worker's counters: message rate since its previous counters."""
@@ -197,8 +272,11 @@ class Recorder:
             return
         tau = np.stack([self.tau[first][j] for j in range(1, self.schema.n + 1)], axis=1)
         del self.tau[first], self.inputs[first]
-        elapsed = max(0.0, self.tau_times.pop(first) - self.seen_inputs.pop(first))
-        self.series["latency/tick"].append((first, elapsed * 1e3))
+        seen, done = self.seen_inputs.pop(first), self.tau_times.pop(first)
+        self.series["latency/tick"].append((first, max(0.0, done - seen) * 1e3))
+        self.tick_seen[first] = (seen, max(seen, done))
+        _bounded(self.tick_seen)
+        self._split(first)
         ref = pinocchio_dynamics(self.schema, got["q"], got["dq"], got["ddq"], got["fext"]).tau
         ticks = (first + np.arange(len(tau))).tolist()
         self.joint_values.append((first, got["q"]))
@@ -247,6 +325,15 @@ class Recorder:
                     columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)),
                 )
                 points.clear()
+        for first, entities in self.timelines:
+            self.rec.set_time(TIMELINE, sequence=first)
+            for path, parts in entities.items():
+                self.rec.log(path, *parts)
+        self.timelines.clear()
+        if self.group_ms:
+            self.rec.set_time(TIMELINE, sequence=self.latest_tick)
+            latest = [self.group_ms.get(g, float("nan")) for g in self.group_ids]
+            self.rec.log("schema/groups", rr.AnyValues(latest_compute_ms=latest))
         self._log_robot()
         self._log_joints()
         if self.critical:
@@ -279,7 +366,7 @@ class Recorder:
     def _slowest(self) -> str:
         lines = ["| worker | actors | mean ms per firing |", "|---|---|---|"]
         means = sorted(
-            ((np.mean(v) * 1e3, w, g) for (w, g), v in self.group_time.items()), reverse=True
+            ((t / n * 1e3, w, g) for (w, g), (t, n) in self.group_time.items()), reverse=True
         )
         for ms, worker, g in means[:10]:
             lay = self.layouts[worker]

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import os
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pytest
 from conftest import zendyn_json
 from rerun.chunk import RrdReader
-from zendyn.schema import build_schema, load_robot
+from zendyn.actors.placement import place
+from zendyn.dashboards.timeline import ROW, WIDTH
+from zendyn.schema import Schema, build_schema, load_robot
 
 
 @pytest.fixture(autouse=True)
@@ -21,17 +24,74 @@ def _rerun_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
         monkeypatch.setenv(var, str(tmp_path / var.lower()))
 
 
+def columns(chunk: Any) -> dict[str, list]:
+    """A chunk's columns as lists (log_time aside: not needed, not convertible)."""
+    table = chunk.to_record_batch()
+    return {
+        f.name: table.column(f.name).to_pylist()
+        for f in table.schema
+        if not pa.types.is_timestamp(f.type)
+    }
+
+
 def read(path: Path) -> dict[str, dict[str, list]]:
     """entity path -> column name -> every value logged (rows of all chunks, in order)."""
     out: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for chunk in RrdReader(str(path)).stream():
         if chunk.entity_path.startswith("/__"):  # the recording's own properties
             continue
-        table = chunk.to_record_batch()
-        for field in table.schema:
-            if not pa.types.is_timestamp(field.type):  # log_time: not needed, not convertible
-                out[chunk.entity_path][field.name] += table.column(field.name).to_pylist()
+        for name, values in columns(chunk).items():
+            out[chunk.entity_path][name] += values
     return out
+
+
+def by_tick(path: Path) -> dict[str, dict[int, dict[str, Any]]]:
+    """entity path -> tick -> column name -> the value logged there (one row per tick)."""
+    out: dict[str, dict[int, dict[str, Any]]] = defaultdict(lambda: defaultdict(dict))
+    for chunk in RrdReader(str(path)).stream():
+        got = columns(chunk)
+        for at, tick in enumerate(got.get("tick", ())):
+            row = out[chunk.entity_path][tick]
+            row.update({name: values[at] for name, values in got.items()})
+    return out
+
+
+def check_timeline(rrd: Path, schema: Schema, workers: list[str], policy: str) -> int:
+    """Every batch's timeline: one bar per group firing, each on the row of the worker that
+    fired it (the placement's), its edges at the firing's start and end, and each depth's
+    window equal to the level latency logged from the same spans. Returns the batches."""
+    rows = by_tick(rrd)
+    placement = place(schema, workers, policy)
+    hosted = {
+        w: Counter((str(i.kind), schema.node(i).depth) for i in placement.hosted(w))
+        for w in workers
+    }
+    for tick, bar in rows["/timeline/firings"].items():
+        lane = sorted(set(bar["worker"]))
+        fired = {w: Counter() for w in lane}
+        for w, kind, depth, count in zip(bar["worker"], bar["kind"], bar["depth"], bar["count"],
+                                         strict=True):  # fmt: skip
+            fired[w][(kind, depth)] += count
+        assert fired == {w: hosted[w] for w in lane}, tick  # each hosted node fired once
+        if not placement.lanes:
+            assert lane == workers
+        total = max(bar["published_ms"])
+        for at, (centre, half) in enumerate(
+            zip(bar["Boxes2D:centers"], bar["Boxes2D:half_sizes"], strict=True)
+        ):
+            assert centre[1] == workers.index(bar["worker"][at]) * ROW
+            start, end = bar["start_ms"][at], bar["end_ms"][at]
+            assert centre[0] - half[0] == pytest.approx(start / total * WIDTH, abs=1e-3)
+            if (end - start) / total * WIDTH > 2.0:  # wider than the narrowest bar drawn
+                assert centre[0] + half[0] == pytest.approx(end / total * WIDTH, abs=1e-3)
+        for d in set(bar["depth"]):
+            at = [i for i, depth in enumerate(bar["depth"]) if depth == d]
+            window = max(bar["published_ms"][i] for i in at) - max(
+                bar["available_ms"][i] for i in at
+            )
+            (logged,) = rows[f"/latency/level/{d}"][tick]["Scalars:scalars"]
+            assert window == pytest.approx(logged, abs=1e-6), (tick, d)
+    return len(rows["/timeline/firings"])
 
 
 def test_recording_of_a_run(tmp_path: Path) -> None:
@@ -58,7 +118,32 @@ def test_recording_of_a_run(tmp_path: Path) -> None:
         assert len(series["tick"]) == batches == len(values)
         assert np.percentile(values, 50) == pytest.approx(level["p50_ms"], rel=1e-9)
         assert np.percentile(values, 99) == pytest.approx(level["p99_ms"], rel=1e-9)
-    assert len(data["/latency/tick"]["tick"]) == batches
+    for level in summary["levels"]:  # the windows' p50/p99 from the first batch on
+        d = level["level"]
+        p50 = np.concatenate(data[f"/latency/window/p50/{d}"]["Scalars:scalars"])
+        assert len(p50) == batches and p50[0] == data[f"/latency/level/{d}"]["Scalars:scalars"][0]
+    rows = by_tick(rrd)
+    tick_ms = {t: r["Scalars:scalars"][0] for t, r in rows["/latency/tick"].items()}
+    assert len(tick_ms) == batches
+    for t, total in tick_ms.items():  # queueing + the DAG = the tick latency
+        parts = (rows[f"/latency/tick/{p}"][t]["Scalars:scalars"][0] for p in ("queueing", "dag"))
+        assert sum(parts) == pytest.approx(total, abs=1e-6) and total >= 0
+    assert check_timeline(rrd, schema, ["w0", "w1", "w2"], "balanced") == batches
+    groups = data["/schema/groups"]
+    (group_ids,) = groups["GraphNodes:node_ids"]
+    expected = defaultdict(list)
+    for n in schema.nodes:
+        expected[f"{n.id.kind}@{n.depth}"].append(n)
+    assert group_ids == list(expected)  # one graph node per (kind, depth) group
+    (keys,) = groups["keys"]
+    assert keys == [" ".join(n.id.key(summary["run"]) for n in ns) for ns in expected.values()]
+    (radii,) = groups["GraphNodes:radii"]
+    sizes = [len(ns) for ns in expected.values()]
+    assert all((a < b) == (sa < sb) for a, sa in zip(radii, sizes, strict=True)
+               for b, sb in zip(radii, sizes, strict=True))  # fmt: skip
+    latest = groups["latest_compute_ms"][-1]
+    computed = [ns[0].kind.computed and not ns[0].kind.constant for ns in expected.values()]
+    assert all(np.isfinite(ms) == c for ms, c in zip(latest, computed, strict=True))
     for s in range(1, 7):
         ours = np.concatenate(data[f"/tau/zendyn/{s}"]["Scalars:scalars"])
         theirs = np.concatenate(data[f"/tau/pinocchio/{s}"]["Scalars:scalars"])
@@ -69,3 +154,13 @@ def test_recording_of_a_run(tmp_path: Path) -> None:
     for name in schema.robot.joint_names:  # the URDF's geometry, driven by the run's q
         assert len(data[f"/robot/joints/{name}"]["tick"]) == ticks
     assert "/hosting" in data and os.path.getsize(rrd) > 10_000
+
+
+def test_timeline_of_lanes(tmp_path: Path) -> None:
+    """With replicas, each batch is one worker's: its timeline has that worker's bars only."""
+    rrd, ticks, batch = tmp_path / "lanes.rrd", 320, 16
+    zendyn_json("run", "--robot", "ur5", "--ticks", str(ticks), "--batch", str(batch),
+                "--workers", "2", "--placement", "replicas", "--rerun-save", str(rrd),
+                "--json", "-", "--quiet")  # fmt: skip
+    schema = build_schema(load_robot("ur5"))
+    assert check_timeline(rrd, schema, ["w0", "w1"], "replicas") == ticks // batch

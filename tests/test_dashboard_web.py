@@ -1,5 +1,6 @@
 """The web dashboard for real: headless Chromium loads Rerun's viewer served by `zendyn
-dashboard --web`; the screenshot is not blank, and nothing listens outside loopback."""
+dashboard --web`; the screenshot is not blank, and nothing listens outside loopback. And a
+short run's recording, served by Rerun's own web viewer, draws something in every panel."""
 
 from __future__ import annotations
 
@@ -11,10 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CLI, children, listening, running
+from conftest import CLI, children, listening, running, zendyn_json
 from PIL import Image
 from playwright.sync_api import sync_playwright
 from zendyn.actors.transport import free_port, loopback_endpoint
+from zendyn.dashboards.app import _end_viewer, _rerun_binary
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -34,15 +36,23 @@ def screenshot(url: str, path: Path) -> Image.Image:
     return Image.open(path).convert("RGB")
 
 
-@pytest.mark.skipif(
+needs_chromium = pytest.mark.skipif(
     CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
 )
-def test_web_viewer_renders_and_binds_loopback_only(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+
+
+def _home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Keep Rerun's files (and analytics) out of the home folder."""
     for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
         monkeypatch.setenv(var, str(tmp_path / var.lower()))
     subprocess.run(["rerun", "analytics", "disable"], capture_output=True, timeout=60, check=False)
+
+
+@needs_chromium
+def test_web_viewer_renders_and_binds_loopback_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _home(tmp_path, monkeypatch)
     endpoint, port = loopback_endpoint(), free_port()
     run = subprocess.Popen(
         [*CLI, "run", "--serve", "--run", "web1", "--listen", endpoint, "--workers", "1"],
@@ -93,3 +103,63 @@ def test_web_viewer_renders_and_binds_loopback_only(
     time.sleep(1.0)
     left = running(started)
     assert not left, f"processes left running: {left}"
+
+
+# Each visible panel of the default blueprint (dashboards/blueprint.py), as fractions of the
+# viewer's content area (below its 36 px top bar, above its 28 px time panel): the top row
+# (3/5 of the height) is the timeline (5/6 of it, then the batch's summary) beside the
+# schema's groups (3:2); the bottom row has four equal columns, each split in two but the
+# robot's. "colour": plotted or drawn in colour; "ink": dark text or lines.
+PANELS = {
+    "firing timeline": ((0, 0.6, 0, 0.5), "colour"),
+    "batch summary": ((0, 0.6, 0.5, 0.6), "ink"),
+    "schema groups": ((0.6, 1, 0, 0.6), "colour"),
+    "level latency": ((0, 0.25, 0.6, 0.8), "colour"),
+    "level p50 / p99": ((0, 0.25, 0.8, 1), "colour"),
+    "tick latency": ((0.25, 0.5, 0.6, 0.8), "colour"),
+    "compute per kind": ((0.25, 0.5, 0.8, 1), "colour"),
+    "robot": ((0.5, 0.75, 0.6, 1), "ink"),
+    "workers": ((0.75, 1, 0.6, 0.8), "colour"),
+    "critical path": ((0.75, 1, 0.8, 1), "ink"),
+}
+
+
+def blank_panels(image: Image.Image) -> dict[str, tuple[int, int]]:
+    """The panels without content: (coloured, dark) pixel counts inside each panel, below
+    its title. An empty view draws at most a grey grid or a grey "(empty)": none coloured,
+    a hundred dark at most; measured with data, the sparsest panel had 369 and 401."""
+    pixels = np.asarray(image.convert("RGB")).astype(int)
+    height, width = pixels.shape[:2]
+    top, content = 36, height - 36 - 28
+    blank = {}
+    for name, ((x0, x1, y0, y1), what) in PANELS.items():
+        area = pixels[
+            top + int(y0 * content) + 28 : top + int(y1 * content) - 6,
+            int(x0 * width) + 6 : int(x1 * width) - 6,
+        ]
+        colour = int(((area.max(axis=2) - area.min(axis=2)) > 60).sum())
+        ink = int((area.mean(axis=2) < 110).sum())
+        if (colour if what == "colour" else ink) < 150:
+            blank[name] = (colour, ink)
+    return blank
+
+
+@needs_chromium
+def test_every_panel_draws(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _home(tmp_path, monkeypatch)
+    rrd = tmp_path / "run.rrd"
+    zendyn_json("run", "--robot", "ur5", "--ticks", "2000", "--batch", "16", "--rerun-save",
+                str(rrd), "--json", "-", "--quiet")  # fmt: skip
+    web, grpc = free_port(), free_port()
+    viewer = subprocess.Popen(
+        [_rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc),
+         "--web-viewer-port", str(web), str(rrd)],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    try:
+        time.sleep(2.0)
+        url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
+        image = screenshot(url, tmp_path / "panels.png")
+    finally:
+        _end_viewer(viewer)
+    assert not blank_panels(image), f"blank panels (colour, ink): {blank_panels(image)}"
