@@ -78,7 +78,7 @@ class Recorder:
         self.group_ids = [group_id(*g) for g in groups(schema)]
         self.group_ms: dict[str, float] = {}  # group id -> compute ms in its latest batch
         self.feeds: dict[tuple[str, int], set[tuple[str, int]]] = {}
-        self.timelines: list[tuple[int, dict[str, tuple[Any, ...]]]] = []
+        self.timelines: list[tuple[int, int, list[Firing]]] = []  # first, ticks, firings
         self.tick_seen: dict[int, tuple[float, float]] = {}  # first -> inputs seen, Q_D seen
         self.dag: dict[int, float] = {}  # first -> the batch's first firing's start
         self.joint_values: list[tuple[int, np.ndarray]] = []  # (first tick, q (ticks, n))
@@ -96,7 +96,7 @@ class Recorder:
         self.frames: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
         self.counters: dict[str, dict[str, float]] = {}
         self.latest_tick = 0
-        self.critical = ""
+        self.critical: tuple[int, list[Firing]] | None = None  # the latest batch's firings
         self.completed_batches = 0
 
     # --- static ---------------------------------------------------------------------------
@@ -196,12 +196,9 @@ class Recorder:
         for kind, ms in compute.items():
             self.series[f"actors/compute/{kind}"].append((first, ms))
         self.completed_batches += 1
-        self.critical = self._critical_table(first, critical_path(firings))
-        ticks = int(rows[next(iter(rows))][0][1])
-        self.timelines.append(
-            (first, timeline_entities(first, ticks, firings, self.workers, self.feeds))
-        )
-        del self.timelines[:-TIMELINES_PER_FLUSH]
+        self.critical = (first, firings)
+        self.timelines.append((first, int(rows[next(iter(rows))][0][1]), firings))
+        del self.timelines[:-TIMELINES_PER_FLUSH]  # drawn at the flush, the newest only
         self.dag[first] = min(f.start for f in firings)
         _bounded(self.dag)
         self._split(first)
@@ -325,8 +322,9 @@ class Recorder:
                     columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)),
                 )
                 points.clear()
-        for first, entities in self.timelines:
+        for first, count, firings in self.timelines:
             self.rec.set_time(TIMELINE, sequence=first)
+            entities = timeline_entities(first, count, firings, self.workers, self.feeds)
             for path, parts in entities.items():
                 self.rec.log(path, *parts)
         self.timelines.clear()
@@ -336,15 +334,14 @@ class Recorder:
             self.rec.log("schema/groups", rr.AnyValues(latest_compute_ms=latest))
         self._log_robot()
         self._log_joints()
-        if self.critical:
+        if self.critical is not None:
             self.rec.set_time(TIMELINE, sequence=self.latest_tick)
-            self.rec.log(
-                "actors/critical_path", rr.TextDocument(self.critical, media_type="text/markdown")
-            )
+            table = self._critical_table(self.critical[0], critical_path(self.critical[1]))
+            self.rec.log("actors/critical_path", rr.TextDocument(table, media_type="text/markdown"))
             self.rec.log(
                 "actors/slowest", rr.TextDocument(self._slowest(), media_type="text/markdown")
             )
-            self.critical = ""
+            self.critical = None
 
     def _log_joints(self) -> None:
         """Drive the URDF's geometry with the run's q: one transform column per joint."""

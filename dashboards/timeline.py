@@ -13,6 +13,7 @@ stream here: `Recorder` feeds it firings and logs what it returns.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -59,12 +60,17 @@ def critical_path(firings: Sequence[Firing]) -> list[Firing]:
     """The chain of firings that decided the batch's latency, last one first: from the one
     published last, back through the latest-published firing that was out before each
     one's inputs were all there."""
+    order = sorted(firings, key=lambda f: f.published)
+    published = [f.published for f in order]
     chain: list[Firing] = []
-    current: Firing | None = max(firings, key=lambda f: f.published, default=None)
-    while current is not None and len(chain) < 64:
-        chain.append(current)
-        earlier = [f for f in firings if f.published <= current.available + 1e-9 and f not in chain]
-        current = max(earlier, key=lambda f: f.published, default=None)
+    used: set[int] = set()
+    at = len(order) - 1
+    while at >= 0 and len(chain) < 64:
+        chain.append(order[at])
+        used.add(at)
+        at = bisect.bisect_right(published, order[at].available + 1e-9) - 1
+        while at >= 0 and at in used:
+            at -= 1
     return chain
 
 

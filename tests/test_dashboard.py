@@ -13,7 +13,7 @@ import pytest
 from conftest import zendyn_json
 from rerun.chunk import RrdReader
 from zendyn.actors.placement import place
-from zendyn.dashboards.timeline import ROW, WIDTH
+from zendyn.dashboards.timeline import ROW, WIDTH, Firing, critical_path
 from zendyn.schema import Schema, build_schema, load_robot
 
 
@@ -164,3 +164,17 @@ def test_timeline_of_lanes(tmp_path: Path) -> None:
                 "--json", "-", "--quiet")  # fmt: skip
     schema = build_schema(load_robot("ur5"))
     assert check_timeline(rrd, schema, ["w0", "w1"], "replicas") == ticks // batch
+
+
+def test_critical_path_walks_back_through_the_latest_inputs() -> None:
+    """From the firing published last, back through the latest one out before each one's
+    inputs were all there; a firing out later than that does not count."""
+
+    def firing(name: str, available: float, published: float) -> Firing:
+        return Firing("w0", 0, name, (1,), 1, "III", available, available, published, published)
+
+    a, b = firing("a", 0.0, 1.0), firing("b", 0.5, 1.5)
+    c, late = firing("c", 1.6, 3.0), firing("late", 0.0, 2.5)
+    d = firing("d", 3.0, 4.0)
+    assert critical_path([late, a, d, c, b]) == [d, c, b]
+    assert critical_path([]) == []
