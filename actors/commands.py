@@ -96,7 +96,8 @@ def _table(summary: dict[str, Any]) -> str:
         f" placement {summary['placement']})",
         f"  throughput   {summary['throughput_ticks_per_s']:.0f} ticks/s",
         f"  latency      p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms (source publish to sink)",
-        f"  messages     {summary['messages']}, malformed payloads {summary['malformed_payloads']}",
+        f"  messages     {summary['messages']}, malformed payloads {summary['malformed_payloads']},"
+        f" malformed control {sum(summary['malformed_control'].values())}",
         f"  accuracy     max |tau - reference| {summary['max_abs_diff_reference']:.2e},"
         f" max |tau - pinocchio| {summary['max_abs_diff_pinocchio']:.2e}",
         "  level  actors  p50 ms  p99 ms",

@@ -32,7 +32,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from zendyn.schema import Node, NodeId, Schema, ZendynError
+from zendyn.schema import MalformedPayloadError, Node, NodeId, Schema, ZendynError
+
+from .control import PlacementMessage, decode_control
 
 __all__ = ["Placement", "place"]
 
@@ -85,17 +87,42 @@ class Placement:
 
     @classmethod
     def from_json(cls, text: str | bytes) -> Placement:
-        data = json.loads(text)
-        version = int(data["version"])
+        """The placement a `to_json` text describes; a MalformedPayloadError if it is not
+        one (wrong types, node ids or workers that do not add up)."""
+        data = decode_control(PlacementMessage, text if isinstance(text, bytes) else text.encode())
+        try:
+            groups = [list(lane) for lane in data.lanes] if data.lanes else [list(data.workers)]
+            if {w for lane in groups for w in lane} - set(data.workers) or set(data.nodes) - set(
+                data.workers
+            ):
+                msg = "lanes or nodes name workers the placement does not list"
+                raise ValueError(msg)
 
-        def one(workers: list[str]) -> Placement:
-            ids = {NodeId.parse(i): w for w in workers for i in data["nodes"][w]}
-            return cls(version, tuple(workers), ids)
+            def one(workers: list[str]) -> Placement:
+                ids = {NodeId.parse(i): w for w in workers for i in data.nodes.get(w, ())}
+                return cls(data.version, tuple(workers), ids)
 
-        if "lanes" in data:
-            lanes = tuple(one(ws) for ws in data["lanes"])
-            return cls(version, tuple(data["workers"]), {}, lanes)
-        return one(list(data["workers"]))
+            if data.lanes:
+                lanes = tuple(one(ws) for ws in groups)
+                return cls(data.version, tuple(data.workers), {}, lanes)
+            return one(list(data.workers))
+        except ValueError as exc:
+            msg = f"placement message rejected: {exc}"
+            raise MalformedPayloadError(msg) from None
+
+    def check(self, schema: Schema) -> None:
+        """A MalformedPayloadError unless every lane places each of `schema`'s actors once,
+        on one of its own workers, and nothing else."""
+        want = {n.id for n in actors(schema)}
+        for lane in self.lanes or (self,):
+            placed = set(lane.assign)
+            if placed != want or set(lane.assign.values()) - set(lane.workers):
+                extra, missing = sorted(map(str, placed - want)), sorted(map(str, want - placed))
+                msg = (
+                    f"placement {self.version} does not fit the schema (extra {extra[:3]}, "
+                    f"missing {missing[:3]})"
+                )
+                raise MalformedPayloadError(msg)
 
 
 _LINK_OF = {"A": 0, "dA": 0, "ddA": 0, "dAH": 0, "m": -1, "c": -1}  # index of k

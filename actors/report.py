@@ -31,6 +31,15 @@ def percentiles(seconds: list[float]) -> dict[str, float]:
     return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99))}
 
 
+def _merged(counts: list[dict[str, int]]) -> dict[str, int]:
+    """Counts by kind, summed over the driver and the workers."""
+    out: dict[str, int] = {}
+    for by_kind in counts:
+        for kind, n in by_kind.items():
+            out[kind] = out.get(kind, 0) + n
+    return dict(sorted(out.items()))
+
+
 def _levels(run: Run) -> list[dict[str, Any]]:
     merged: dict[int, dict[int, list[float]]] = {}
     for stats in run.worker_stats:
@@ -104,6 +113,9 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         "levels": _levels(run),
         "messages": run.messages + sum(s["sent"] + s["published"] for s in stats),
         "malformed_payloads": run.malformed + sum(s["malformed"] for s in stats),
+        "malformed_control": _merged(
+            [run.rejections.by_kind, *(s.get("malformed_control", {}) for s in stats)]
+        ),
         "duplicates_suppressed": run.duplicates + sum(s["duplicates"] for s in stats),
         "expired_batches": sum(s["expired"] for s in stats),
         "stale_results": run.stale + sum(s.get("stale", 0) for s in stats),
@@ -124,6 +136,7 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
                     "sent",
                     "published",
                     "malformed",
+                    "malformed_control",
                     "busy_s",
                     "cpu_s",
                 )

@@ -39,6 +39,7 @@ import numpy as np
 import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
+from .control import Ready, Rejections, Stats, decode_control
 from .description import describe
 from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes, pack_sources
 from .keys import RunKeys
@@ -127,7 +128,8 @@ class Run:
         self.inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self.live: dict[str, float] = {}
         self.hosts: dict[str, str] = {}  # worker -> the host it announced
-        self.ready: dict[str, dict[str, Any]] = {}
+        self.ready: dict[str, Ready] = {}
+        self.rejections = Rejections(log, f"run {self.id}")  # malformed control messages
         self.local: dict[str, subprocess.Popen[bytes]] = {}  # local worker id -> process
         self.placement: Placement | None = None
         self.lanes: list[_Lane] = []  # of the current placement, in its order
@@ -339,8 +341,12 @@ class Run:
             else:
                 self.hosts.pop(worker, None)
         elif what == "ready":
-            worker = str(item[1].key_expr).rsplit("/", 1)[1]
-            self.ready[worker] = json.loads(item[1].payload.to_bytes())
+            key = str(item[1].key_expr)
+            try:
+                ready = decode_control(Ready, item[1].payload.to_bytes())
+                self.ready[key.rsplit("/", 1)[1]] = ready
+            except MalformedPayloadError as exc:
+                self.rejections.count("ready", key, exc)
         elif what == "sink":
             self._on_result(item[1], item[2], item[3], item[4])
         return True
@@ -389,7 +395,7 @@ class Run:
         placed = [w for w in self.placement.workers]
 
         def all_ready() -> bool:
-            return all(self.ready.get(w, {}).get("version") == version for w in placed)
+            return all(w in self.ready and self.ready[w].version == version for w in placed)
 
         def lost() -> bool:
             return any(w not in self.live for w in placed)
@@ -438,12 +444,12 @@ class Run:
                 self.stale += 1  # a result of an older placement: its batch is driven again
             else:  # no placement tag, or one this run never published
                 self.malformed += 1
-                log.warning("run %s: result on %s without a placement tag", self.id, key)
+                self.rejections.warn("result", key, "no placement tag of this run")
             return
         sink = self.sinks.get(worker)
         if sink is None or channel not in sink.columns:
             self.malformed += 1
-            log.warning("run %s: result from unplaced worker %s", self.id, worker)
+            self.rejections.warn("result", key, f"{worker} hosts no sink of this run")
             return
         try:
             frame = decode(payload, self.id, (len(sink.columns[channel]),))
@@ -461,7 +467,7 @@ class Run:
                 raise MalformedPayloadError(msg)
         except MalformedPayloadError as exc:
             self.malformed += 1
-            log.warning("run %s: malformed payload on %s: %s", self.id, key, exc)
+            self.rejections.warn("payload", key, exc)
             return
         todo = sink.state.arrived(frame.first, channel, now)
         if todo and isinstance(todo[0], Duplicate):
@@ -660,7 +666,13 @@ class Run:
         stats = []
         for reply in self.session.get(self.keys.stats(), timeout=10.0):
             if reply.ok is not None:
-                stats.append(json.loads(reply.ok.payload.to_bytes()))
+                payload = reply.ok.payload.to_bytes()
+                try:
+                    decode_control(Stats, payload)  # checked; kept whole (events pass through)
+                except MalformedPayloadError as exc:
+                    self.rejections.count("stats", str(reply.ok.key_expr), exc)
+                    continue
+                stats.append(json.loads(payload))
         self.worker_stats = sorted(stats, key=lambda s: s["id"])
         return self.worker_stats
 
@@ -672,7 +684,7 @@ class Run:
         if self.session is None:
             return
         with contextlib.suppress(zenoh.ZError):
-            self.session.put(self.keys.stop, b"", congestion_control=BLOCK)
+            self.session.put(self.keys.stop, self.id.encode(), congestion_control=BLOCK)
         deadline = time.monotonic() + 5.0
         while self.live and time.monotonic() < deadline:
             self._pump(0.05)

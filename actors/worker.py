@@ -24,10 +24,11 @@ from typing import Any
 
 import numpy as np
 import zenoh
-from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
+from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema, ZendynError
 from zendyn.schema.allocator import release_free_memory
 from zendyn.schema.kernels import compile_kernels
 
+from .control import Rejections
 from .description import schema_from_description
 from .hosting import SINK, SOURCE, Hosting, host, pack, part, unpack
 from .keys import RunKeys, key_chunk
@@ -112,9 +113,11 @@ class Worker:
         self._tag = b"0"  # the placement version, attached to every link message
         self.inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self.counters = _Counters()
+        self.rejections = Rejections(log, f"worker {self.id}")  # malformed control messages
         self.stopping = threading.Event()
         self.schema: Schema | None = None
         self.batch = 1
+        self.window = 8
         self.sources = "link"  # how the sources come: the driver's link or their keys
         self._constants: dict[NodeId, np.ndarray] = {}  # fetched once per run (see below)
         self._lane = 0  # this worker's lane, and which lane computes a batch (see Placement)
@@ -146,6 +149,7 @@ class Worker:
         self._declared.append(tokens.declare_token(self.keys.worker(self.id)))
         self.schema, info = self._fetch_description()
         self.batch = int(info.get("batch", 1))
+        self.window = int(info.get("window", 8))
         self.sources = str(info.get("sources", self.sources))
         self.expire_after = float(info.get("expire_after_s", self.expire_after))
         self.record_events = self.record_events or bool(info.get("record_events", False))
@@ -157,7 +161,9 @@ class Worker:
             self.session.declare_subscriber(
                 self.keys.placement, lambda s: put(("placement", s.payload.to_bytes()))
             ),
-            self.session.declare_subscriber(self.keys.stop, lambda s: put(("stop",))),
+            self.session.declare_subscriber(
+                self.keys.stop, lambda s: put(("stop", s.payload.to_bytes()))
+            ),
             self.session.liveliness().declare_subscriber(
                 self.keys.driver, lambda s: put(("driver", s.kind)), history=True
             ),
@@ -179,8 +185,13 @@ class Worker:
         while time.monotonic() < deadline and not self.stopping.is_set():
             for reply in self.session.get(self.keys.description, timeout=2.0):
                 if reply.ok is not None:
-                    info = json.loads(reply.ok.payload.to_bytes())
-                    return schema_from_description(info), info
+                    try:
+                        info = json.loads(reply.ok.payload.to_bytes())
+                        return schema_from_description(info), info
+                    except (ZendynError, ValueError, KeyError, TypeError, AttributeError) as exc:
+                        # not the run's description: a broken or forged answer; the next
+                        # answer, or the next query, may be the run's
+                        self.rejections.count("description", str(reply.ok.key_expr), exc)
             waiting.poll(lambda: seen)
             time.sleep(0.2)
         limit = self.startup_timeout
@@ -386,7 +397,13 @@ class Worker:
                 return
             self._on_frame(item[1], item[2], item[3])
         elif what == "placement":
-            placement = Placement.from_json(item[1])
+            assert self.schema is not None
+            try:
+                placement = Placement.from_json(item[1])
+                placement.check(self.schema)
+            except MalformedPayloadError as exc:
+                self.rejections.count("placement", self.keys.placement, exc)
+                return
             if self.hosting is None or placement.version > self.hosting.version:
                 self._take(placement)
         elif what == "observe":
@@ -402,8 +419,11 @@ class Worker:
         elif what == "stats":
             item[1].reply(self.keys.stats(self.id), json.dumps(self.stats()))
             item[1].drop()
-        elif what == "stop":
-            self.stopping.set()
+        elif what == "stop":  # the driver's says which run it stops
+            if item[1] == self.keys.run.encode():
+                self.stopping.set()
+            else:
+                self.rejections.count("stop", self.keys.stop, ValueError(f"{item[1][:40]!r}"))
         elif what == "driver":
             gone = item[1] == zenoh.SampleKind.DELETE
             self._driver_lost = time.monotonic() if gone else None
@@ -420,9 +440,15 @@ class Worker:
             if known is not None and known.count != frame.count:
                 msg = f"{frame.count} ticks for batch {frame.first}, which has {known.count}"
                 raise MalformedPayloadError(msg)
+            if self.sources == "link" and (frame.first % self.batch or frame.count > self.batch):
+                msg = f"ticks {frame.first}+{frame.count} are off the run's grid of {self.batch}"
+                raise MalformedPayloadError(msg)
+            if known is None and len(self.batches) >= self.open_limit:
+                msg = f"batch {frame.first} beyond the {self.open_limit} this worker keeps open"
+                raise MalformedPayloadError(msg)
         except MalformedPayloadError as exc:
             self.counters.malformed += 1
-            log.warning("worker %s: malformed payload on %s: %s", self.id, channel, exc)
+            self.rejections.warn("payload", channel, exc)
             return
         todo = self.state.arrived(frame.first, channel, now)
         if todo and isinstance(todo[0], Duplicate):
@@ -518,7 +544,8 @@ class Worker:
         if b is not None:
             for kind in self.constant_values:
                 b.values.pop(kind, None)
-            self.pool.setdefault(b.count, []).append(b.values)
+            if sum(map(len, self.pool.values())) < self.window + 1:  # a flood grows no pool
+                self.pool.setdefault(b.count, []).append(b.values)
 
     def _flush_spans(self) -> None:
         """Publish the spans gathered since the last flush: one message, best effort (a
@@ -532,6 +559,12 @@ class Worker:
             **{k: getattr(c, k) for k in ("frames", "sent", "published", "malformed", "fired")},
         }
         self.session.put(self.keys.telemetry(self.id, "counters"), json.dumps(counters))
+
+    @property
+    def open_limit(self) -> int:
+        """Batches this worker keeps open at most: the run's window several times over (for
+        batches driven again, and ones waiting to expire); a flood of ticks opens no more."""
+        return 4 * self.window + 8
 
     # --- stats --------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
@@ -555,6 +588,7 @@ class Worker:
                     "stale",
                 )
             },
+            "malformed_control": dict(self.rejections.by_kind),
             "busy_s": dict(c.busy),
             "clock_offset_s": self.clock_offset,
             "cpu_s": time.process_time(),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import os
 import queue
 import shutil
@@ -19,17 +20,20 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import rerun as rr
 import rerun_cli
 import zenoh
+from zendyn.actors.control import Counters, Layout, Rejections, decode_control
 from zendyn.actors.description import schema_from_description
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.placement import Placement
 from zendyn.actors.transport import add_transport_options, free_port, open_session, zenoh_config
-from zendyn.actors.wire import decode
+from zendyn.actors.wire import Frame, decode
 from zendyn.schema import MalformedPayloadError, NodeId, RunError
 from zendyn.schema.commands import examples
 
@@ -37,6 +41,8 @@ from .blueprint import blueprint
 from .recorder import Recorder
 
 __all__ = ["register", "serve_dashboard"]
+
+log = logging.getLogger("zendyn.dashboard")
 
 
 def _query_json(session: zenoh.Session, key: str, timeout: float) -> Any:
@@ -48,6 +54,36 @@ def _query_json(session: zenoh.Session, key: str, timeout: float) -> Any:
         time.sleep(0.2)
     msg = f"nothing answered on {key} within {timeout:.0f} s: is the run up, and --connect right?"
     raise RunError(msg)
+
+
+def _control(kind: type[Counters] | type[Layout], payload: bytes) -> dict[str, Any]:
+    """A counters or layout message, checked against its schema, as the recorder takes it."""
+    return msgspec.structs.asdict(decode_control(kind, payload))
+
+
+def _joint(key: str, n: int) -> int:
+    """The joint (or link) index of a node key `zendyn/<run>/<kind>/<k>`, 1..n."""
+    try:
+        (k,) = NodeId.parse(key.split("/", 2)[2]).index
+    except ValueError:
+        k = 0
+    if not 1 <= k <= n:
+        msg = f"{key} names no joint of this robot (1..{n})"
+        raise MalformedPayloadError(msg)
+    return k
+
+
+def _grid(batch: int, driven: bool) -> Callable[[Frame], Frame]:
+    """A check that a frame's ticks are one batch of the run's grid (where the run's driver
+    makes the batches: with sources on their keys, an outside client chooses them)."""
+
+    def check(frame: Frame) -> Frame:
+        if driven and (frame.first % batch or frame.count > batch):
+            msg = f"ticks {frame.first}+{frame.count} are off the run's grid of {batch}"
+            raise MalformedPayloadError(msg)
+        return frame
+
+    return check
 
 
 def _tagged(put: Any, kind: str) -> Any:
@@ -149,14 +185,19 @@ def serve_dashboard(args: argparse.Namespace) -> int:
             subs.append(session.declare_subscriber(f"{keys.root}/A/*", lambda s: put(("A", s))))
         for reply in session.get(keys.telemetry("*", "layout"), timeout=5.0):
             if reply.ok is not None:
-                recorder.layout(json.loads(reply.ok.payload.to_bytes()))
+                with contextlib.suppress(MalformedPayloadError):
+                    recorder.layout(_control(Layout, reply.ok.payload.to_bytes()))
         time.sleep(0.5)  # let the workers see these subscribers before the run streams
         # From here on SIGTERM and Ctrl-C end the loop, so the recording gets its last data;
         # before, they raise (cli.Terminated) and `cleanup` ends the viewer.
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
         print(f"dashboard ready for run {args.run}", flush=True)
+        on_grid = _grid(int(info.get("batch", 1)), info.get("sources", "link") == "link")
+        n = schema.n
+        shapes = {"q": (n,), "dq": (n,), "ddq": (n,), "fext": (n, 6)}
         workers: set[str] = set()
+        rejections = Rejections(log, f"dashboard of run {args.run}")
         driver_gone = False
         gone_at = 0.0
         last_flush = time.monotonic()
@@ -173,19 +214,21 @@ def serve_dashboard(args: argparse.Namespace) -> int:
                         recorder.spans(worker, decode(item[1].payload.to_bytes(), args.run).values)
                     elif what == "counters":
                         worker = str(item[1].key_expr).split("/")[-2]
-                        recorder.counters_of(worker, json.loads(item[1].payload.to_bytes()))
+                        recorder.counters_of(worker, _control(Counters, item[1].payload.to_bytes()))
                     elif what == "layout":
-                        recorder.layout(json.loads(item[1].payload.to_bytes()))
+                        recorder.layout(_control(Layout, item[1].payload.to_bytes()))
                     elif what == "input":
-                        frame = decode(item[2].payload.to_bytes(), args.run)
+                        frame = on_grid(
+                            decode(item[2].payload.to_bytes(), args.run, shapes[item[1]])
+                        )
                         recorder.input_values(item[1], frame.first, frame.values, item[3])
                     elif what == "QD":
-                        s = NodeId.parse(str(item[1].key_expr).split("/", 2)[2]).index[0]
-                        frame = decode(item[1].payload.to_bytes(), args.run)
+                        s = _joint(str(item[1].key_expr), schema.n)
+                        frame = on_grid(decode(item[1].payload.to_bytes(), args.run, ()))
                         recorder.result(s, frame.first, frame.values, item[2])
                     elif what == "A":
-                        k = NodeId.parse(str(item[1].key_expr).split("/", 2)[2]).index[0]
-                        frame = decode(item[1].payload.to_bytes(), args.run)
+                        k = _joint(str(item[1].key_expr), schema.n)
+                        frame = on_grid(decode(item[1].payload.to_bytes(), args.run, (4, 4)))
                         recorder.frame(k, frame.first, frame.values)
                     elif what == "worker":
                         worker = str(item[1].key_expr).rsplit("/", 1)[1]
@@ -194,7 +237,9 @@ def serve_dashboard(args: argparse.Namespace) -> int:
                         recorder.alive(worker, up)
                     elif what == "driver" and item[1].kind == zenoh.SampleKind.DELETE:
                         driver_gone, gone_at = True, time.monotonic()
-                except MalformedPayloadError:
+                except MalformedPayloadError as exc:
+                    key = str(item[2 if what == "input" else 1].key_expr)
+                    rejections.count(what, key, exc)
                     continue
             if time.monotonic() - last_flush > 0.25:
                 recorder.flush()
@@ -209,7 +254,11 @@ def serve_dashboard(args: argparse.Namespace) -> int:
         if args.web and not stop.is_set() and args.linger:
             print("run over; serving the recording until Ctrl-C", flush=True)
             stop.wait()
-    print(f"dashboard done: {recorder.completed_batches} batches", flush=True)
+    rejected = sum(rejections.by_kind.values())
+    print(
+        f"dashboard done: {recorder.completed_batches} batches, {rejected} malformed messages",
+        flush=True,
+    )
     return 0
 
 

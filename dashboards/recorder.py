@@ -21,7 +21,7 @@ import numpy as np
 import rerun as rr
 import rerun.urdf
 from zendyn.actors.levels import widen
-from zendyn.schema import NodeId, Schema, pinocchio_dynamics
+from zendyn.schema import MalformedPayloadError, NodeId, Schema, pinocchio_dynamics
 
 from .graph import group_graph, group_id, groups, schema_graph
 from .timeline import Firing, critical_path, timeline_entities
@@ -117,7 +117,15 @@ class Recorder:
         )
 
     def layout(self, layout: dict[str, Any]) -> None:
-        """A worker's groups (their nodes, kinds and depths); links are derived from them."""
+        """A worker's groups (their nodes, kinds and depths); links are derived from them. A
+        MalformedPayloadError, and nothing kept, if it names nodes or kinds not in the schema."""
+        try:
+            nodes = [self.schema.node(NodeId.parse(i)) for ids in layout["groups"] for i in ids]
+        except (KeyError, ValueError):
+            nodes = []
+        if not nodes or not set(layout["kinds"]) <= set(self.paper_level):
+            msg = f"layout of {layout['worker']}: nodes or kinds not in the run's schema"
+            raise MalformedPayloadError(msg)
         self.layouts[layout["worker"]] = layout
         if layout["worker"] not in self.workers:
             self.workers = sorted([*self.workers, layout["worker"]])
@@ -151,7 +159,16 @@ class Recorder:
     # --- telemetry --------------------------------------------------------------------------
     def spans(self, worker: str, rows: np.ndarray) -> None:
         """Rows (first tick, ticks, group, inputs available, start, end, published) from one
-        worker, on the driver's clock."""
+        worker, on the driver's clock; a MalformedPayloadError, and nothing kept, unless
+        they are that, of a worker whose layout is known, naming its groups."""
+        lay = self.layouts.get(worker)
+        groups = -1 if lay is None else len(lay["groups"])
+        if rows.ndim != 2 or rows.shape[1] != 7 or not len(rows):
+            msg = f"spans of {worker}: {rows.shape} values, not rows of 7"
+            raise MalformedPayloadError(msg)
+        if not (rows[:, 2] >= 0).all() or not (rows[:, 2] < groups).all() or (rows[:, 1] < 1).any():
+            msg = f"spans of {worker}: groups or tick counts that its layout does not have"
+            raise MalformedPayloadError(msg)
         for row in rows:
             first = int(row[0])
             self.pending[first][worker].append(row)
@@ -159,6 +176,7 @@ class Recorder:
         for first in sorted(self.pending):
             if self._complete(first):
                 self._batch_done(first, self.pending.pop(first))
+        _bounded(self.pending)
 
     def _complete(self, first: int) -> bool:
         """Every worker of the lane that computed the batch has sent a span per group."""
@@ -267,6 +285,11 @@ class Recorder:
         have_tau = len(self.tau.get(first, ())) == self.schema.n
         if not have_tau or not {"q", "dq", "ddq", "fext"} <= set(got):
             return
+        counts = {len(v) for v in got.values()} | {len(v) for v in self.tau[first].values()}
+        if len(counts) > 1:
+            del self.tau[first], self.inputs[first]
+            msg = f"batch {first}: inputs and Q_D of different tick counts {sorted(counts)}"
+            raise MalformedPayloadError(msg)
         tau = np.stack([self.tau[first][j] for j in range(1, self.schema.n + 1)], axis=1)
         del self.tau[first], self.inputs[first]
         seen, done = self.seen_inputs.pop(first), self.tau_times.pop(first)
