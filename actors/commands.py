@@ -16,6 +16,7 @@ import numpy as np
 from zendyn.schema import InputError, RunError
 from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
+from .description import add_allow_extension, extension_modules
 from .hosting import SOURCES
 from .output import emit
 from .processes import end_process
@@ -126,6 +127,7 @@ def start_dashboard(
         "--connect",
         run.endpoint,
     ]
+    cmd += [a for m in extension_modules(run.schema) for a in ("--allow-extension", m)]
     if save:
         cmd += ["--save", str(save)]
     if web:
@@ -218,6 +220,7 @@ def _worker(args: argparse.Namespace) -> int:
     worker = Worker(
         session, args.run, args.id, startup_timeout=args.startup_timeout, host=args.host,
         driver_grace=args.driver_grace, transport=describe_transport(conf),
+        allow_extensions=tuple(args.allow_extension),
     )  # fmt: skip
     for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C: leave cleanly, like the stop key
         signal.signal(sig, lambda *_: worker.stopping.set())
@@ -317,6 +320,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--run", required=True, help="the run id to serve")
     p.add_argument("--id", help="worker id (default <host>-<pid>)")
     p.add_argument("--host", help="the host's name for placement by host (default: hostname)")
+    add_allow_extension(p)
     p.add_argument(
         "--driver-grace", type=float, default=10.0,
         help="seconds to wait for a lost driver to come back (a router restart) before leaving",

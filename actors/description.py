@@ -6,13 +6,18 @@ from the URDF text it carries, so workers need no files of their own.
 
 from __future__ import annotations
 
+import argparse
+from collections.abc import Collection
 from typing import Any
 
 import numpy as np
 from zendyn.schema import Extension, Schema, build_schema
 from zendyn.schema.robot import robot_from_model, robot_from_urdf_text
 
-__all__ = ["describe", "schema_from_description"]
+__all__ = [
+    "add_allow_extension", "describe", "extension_modules", "refusal", "refused_extensions",
+    "schema_from_description",
+]  # fmt: skip
 
 FORMAT = 1
 
@@ -37,6 +42,43 @@ def describe(schema: Schema, **settings: Any) -> dict[str, Any]:
         "granularity": schema.granularity,
         **settings,
     }
+
+
+def extension_modules(schema: Schema) -> list[str]:
+    """The modules whose code `schema`'s extensions run (what a worker must allow)."""
+    return sorted({e.ref.partition(":")[0] for e in schema.extensions})
+
+
+def refused_extensions(info: dict[str, Any], allow: Collection[str]) -> list[str]:
+    """The extensions a description names whose module is neither zendyn's own nor in
+    `allow`: code chosen by whoever answered the description query, never imported."""
+    refs = [str(e["ref"]) for e in info.get("extensions", [])]
+    return [
+        ref
+        for ref in refs
+        if (module := ref.partition(":")[0]) not in allow
+        and module != "zendyn"
+        and not module.startswith("zendyn.")
+    ]
+
+
+def add_allow_extension(parser: argparse.ArgumentParser) -> None:
+    """`--allow-extension MODULE`, for a process that rebuilds a schema from a run's
+    description (a worker, a dashboard)."""
+    parser.add_argument(
+        "--allow-extension", action="append", default=[], metavar="MODULE",
+        help="import this extension module if the run names it (repeatable; zendyn's own"
+        " are allowed): a description comes from the network, so no other code is run",
+    )  # fmt: skip
+
+
+def refusal(run: str, refused: list[str]) -> str:
+    """The one line a worker or dashboard leaves with when it refuses a run's extension."""
+    module = refused[0].partition(":")[0]
+    return (
+        f"run {run!r} names extension {refused[0]!r}, whose code this process does not allow;"
+        f" start it with --allow-extension {module} to run it"
+    )
 
 
 def schema_from_description(info: dict[str, Any]) -> Schema:

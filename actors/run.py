@@ -40,7 +40,7 @@ import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
 from .control import Ready, Rejections, Stats, decode_control
-from .description import describe
+from .description import describe, extension_modules
 from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes, pack_sources
 from .keys import RunKeys
 from .placement import Placement, place
@@ -309,6 +309,7 @@ class Run:
                 "--id", wid, "--connect", self.endpoint,
             ]  # fmt: skip
             cmd += [] if self.client else ["--listen", loopback_endpoint()]
+            cmd += [a for m in extension_modules(self.schema) for a in ("--allow-extension", m)]
             config = self.options.worker_config or self.options.config
             if config is not None:
                 cmd += ["--config", str(config)]

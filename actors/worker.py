@@ -29,7 +29,7 @@ from zendyn.schema.allocator import release_free_memory
 from zendyn.schema.kernels import compile_kernels
 
 from .control import Rejections
-from .description import schema_from_description
+from .description import refusal, refused_extensions, schema_from_description
 from .hosting import SINK, SOURCE, Hosting, host, pack, part, unpack
 from .keys import RunKeys, key_chunk
 from .levels import widen
@@ -96,9 +96,11 @@ class Worker:
         host: str | None = None,
         driver_grace: float = 10.0,
         transport: str = "",
+        allow_extensions: tuple[str, ...] = (),
     ) -> None:
         self.session = session
         self.transport = transport  # how the session is connected, for the waiting line
+        self.allow_extensions = allow_extensions  # modules beyond zendyn's a run may name
         self.keys = RunKeys(run)
         self.id = key_chunk(worker_id) if worker_id else default_worker_id()
         if self.id in (SOURCE, SINK):
@@ -187,11 +189,16 @@ class Worker:
                 if reply.ok is not None:
                     try:
                         info = json.loads(reply.ok.payload.to_bytes())
-                        return schema_from_description(info), info
+                        refused = refused_extensions(info, self.allow_extensions)
+                        schema = None if refused else schema_from_description(info)
                     except (ZendynError, ValueError, KeyError, TypeError, AttributeError) as exc:
                         # not the run's description: a broken or forged answer; the next
                         # answer, or the next query, may be the run's
                         self.rejections.count("description", str(reply.ok.key_expr), exc)
+                        continue
+                    if schema is None:
+                        raise RunError(refusal(self.keys.run, refused))
+                    return schema, info
             waiting.poll(lambda: seen)
             time.sleep(0.2)
         limit = self.startup_timeout

@@ -29,7 +29,12 @@ import rerun as rr
 import rerun_cli
 import zenoh
 from zendyn.actors.control import Counters, Layout, Rejections, decode_control
-from zendyn.actors.description import schema_from_description
+from zendyn.actors.description import (
+    add_allow_extension,
+    refusal,
+    refused_extensions,
+    schema_from_description,
+)
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.placement import Placement
 from zendyn.actors.transport import add_transport_options, free_port, open_session, zenoh_config
@@ -141,6 +146,9 @@ def serve_dashboard(args: argparse.Namespace) -> int:
     stop = threading.Event()
     with open_session(conf) as session, contextlib.ExitStack() as cleanup:
         info = _query_json(session, keys.description, args.timeout)
+        refused = refused_extensions(info, args.allow_extension)
+        if refused:
+            raise RunError(refusal(args.run, refused))
         schema = schema_from_description(info)
         placement = Placement.from_json(
             json.dumps(_query_json(session, keys.placement, args.timeout))
@@ -280,5 +288,6 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--no-robot", action="store_true", help="do not subscribe to the A_0k keys")
     p.add_argument("--linger", action="store_true", help="with --web: keep serving after the run")
     p.add_argument("--timeout", type=float, default=60.0, help="wait this long for the run")
+    add_allow_extension(p)
     add_transport_options(p)
     p.set_defaults(func=serve_dashboard)

@@ -3,11 +3,18 @@ evaluator and the actor runtime, unchanged, on any worker."""
 
 from __future__ import annotations
 
+import json
+import os
+import signal
+import subprocess
+import time
+
 import numpy as np
 import pytest
-from conftest import zendyn_json
+from conftest import CLI, zendyn_json
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import make_trajectory
+from zendyn.actors.transport import loopback_endpoint
 from zendyn.schema import (
     Evaluator,
     Extension,
@@ -75,3 +82,42 @@ def test_bad_extensions_are_refused() -> None:
         build_schema(robot, extensions=[Extension("zendyn.schema.friction:nothing")])
     with pytest.raises(ValueError, match="non-negative"):
         build_schema(robot, extensions=[Extension(FRICTION.ref, {"viscous": -1.0})])
+
+
+def test_workers_import_only_the_extensions_they_allow(tmp_path) -> None:
+    """An extension module outside zendyn runs on the run's own local workers (the run
+    allows them its modules), and a worker started by hand without `--allow-extension`
+    refuses the run with one line naming it, without importing it."""
+    marker = tmp_path / "imported"
+    (tmp_path / "userfriction.py").write_text(
+        "from pathlib import Path\n"
+        f"Path({str(marker)!r}).touch()\n"
+        "from zendyn.schema.friction import joint_friction\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    ext = ["--extension", 'userfriction:joint_friction={"viscous": 0.2}']
+    done = subprocess.run(
+        [*CLI, "run", "--robot", "ur5", "--ticks", "64", "--batch", "16", *ext, "--json", "-"],
+        capture_output=True, text=True, env=env, timeout=300, check=True,
+    )  # fmt: skip
+    assert json.loads(done.stdout)["completed"] == 64
+    marker.unlink()
+    endpoint = loopback_endpoint()
+    serve = subprocess.Popen(
+        [*CLI, "run", "--serve", "--run", "ext1", "--listen", endpoint, "--workers", "0", *ext],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+    )  # fmt: skip
+    try:
+        time.sleep(3.0)  # the driver imports the extension and serves the description
+        marker.unlink(missing_ok=True)  # (the driver's own import)
+        worker = subprocess.run(
+            [*CLI, "worker", "--run", "ext1", "--connect", endpoint],
+            capture_output=True, text=True, env=env, timeout=120,
+        )  # fmt: skip
+    finally:
+        serve.send_signal(signal.SIGINT)
+        serve.wait(timeout=30)
+    assert worker.returncode == 2
+    (line,) = worker.stderr.strip().splitlines()
+    assert "'userfriction:joint_friction'" in line and "--allow-extension userfriction" in line
+    assert not marker.exists()
