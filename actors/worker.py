@@ -36,7 +36,7 @@ from .levels import widen
 from .placement import Placement
 from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
 from .waiting import Waiting
-from .wire import decode, encode, first_tick
+from .wire import Frame, decode, encode
 
 __all__ = ["Worker", "default_host", "default_worker_id"]
 
@@ -337,19 +337,31 @@ class Worker:
         )
 
     def _frame_callback(self, channel: str, version: int) -> Callable[[zenoh.Sample], None]:
-        """Queue a frame with the placement version it was received under, and the version
-        tag its sender attached (links only), so frames of an older placement are dropped;
-        with lanes, source frames of other lanes' batches are dropped here."""
+        """Decode a frame where it arrives, and queue it with the placement version it was
+        received under and the version tag its sender attached (links only), so frames of
+        an older placement are dropped; with lanes, source frames of other lanes' batches
+        are dropped here. A malformed frame is not queued, only noted: a flood of them
+        waits in no queue."""
+        assert self.hosting is not None
         put = self.inbox.put
-        lane, lane_for, batch = self._lane, self._lane_for, self.batch
+        lane, lane_for, batch, run = self._lane, self._lane_for, self.batch, self.keys.run
+        fields = self.hosting.inputs[channel]
+        expect = fields[0].shape if channel.startswith("src:") else (sum(f.width for f in fields),)
+        on_grid = self.sources == "link"  # the driver makes the batches
 
         def on_sample(sample: zenoh.Sample) -> None:
             tag = None if sample.attachment is None else sample.attachment.to_bytes()
-            payload = sample.payload.to_bytes()
-            first = first_tick(payload) if channel.startswith("src:") else None
-            if first is not None and lane_for(first // batch) != lane:
+            try:
+                frame = decode(sample.payload.to_bytes(), run, expect)
+                if on_grid and (frame.first % batch or frame.count > batch):
+                    msg = f"ticks {frame.first}+{frame.count} are off the run's grid of {batch}"
+                    raise MalformedPayloadError(msg)
+            except MalformedPayloadError as exc:
+                put(("malformed", channel, exc))
+                return
+            if channel.startswith("src:") and lane_for(frame.first // batch) != lane:
                 return  # a source frame of a batch another lane computes: not even queued
-            put(("frame", channel, payload, time.time(), version, tag))
+            put(("frame", channel, frame, time.time(), version, tag))
 
         return on_sample
 
@@ -403,6 +415,8 @@ class Worker:
                 self.counters.stale += 1
                 return
             self._on_frame(item[1], item[2], item[3])
+        elif what == "malformed":
+            self._malformed(item[1], item[2])
         elif what == "placement":
             assert self.schema is not None
             try:
@@ -435,28 +449,25 @@ class Worker:
             gone = item[1] == zenoh.SampleKind.DELETE
             self._driver_lost = time.monotonic() if gone else None
 
-    def _on_frame(self, channel: str, payload: bytes, now: float) -> None:
-        assert self.hosting is not None and self.state is not None
+    def _malformed(self, channel: str, error: Exception) -> None:
         self.counters.frames += 1
-        fields = self.hosting.inputs[channel]
-        expect = fields[0].shape if channel.startswith("src:") else (sum(f.width for f in fields),)
+        self.counters.malformed += 1
+        self.rejections.warn("payload", channel, error)
+
+    def _on_frame(self, channel: str, frame: Frame, now: float) -> None:
+        """A decoded frame (see `_frame_callback`), checked against the open batches."""
+        assert self.hosting is not None and self.state is not None
         t0 = time.perf_counter()
-        try:
-            frame = decode(payload, self.keys.run, expect)
-            known = self.batches.get(frame.first)
-            if known is not None and known.count != frame.count:
-                msg = f"{frame.count} ticks for batch {frame.first}, which has {known.count}"
-                raise MalformedPayloadError(msg)
-            if self.sources == "link" and (frame.first % self.batch or frame.count > self.batch):
-                msg = f"ticks {frame.first}+{frame.count} are off the run's grid of {self.batch}"
-                raise MalformedPayloadError(msg)
-            if known is None and len(self.batches) >= self.open_limit:
-                msg = f"batch {frame.first} beyond the {self.open_limit} this worker keeps open"
-                raise MalformedPayloadError(msg)
-        except MalformedPayloadError as exc:
-            self.counters.malformed += 1
-            self.rejections.warn("payload", channel, exc)
+        known = self.batches.get(frame.first)
+        if known is not None and known.count != frame.count:
+            msg = f"{frame.count} ticks for batch {frame.first}, which has {known.count}"
+            self._malformed(channel, MalformedPayloadError(msg))
             return
+        if known is None and len(self.batches) >= self.open_limit:
+            msg = f"batch {frame.first} beyond the {self.open_limit} this worker keeps open"
+            self._malformed(channel, MalformedPayloadError(msg))
+            return
+        self.counters.frames += 1
         todo = self.state.arrived(frame.first, channel, now)
         if todo and isinstance(todo[0], Duplicate):
             self.counters.duplicates += 1
@@ -465,7 +476,7 @@ class Worker:
         batch.arrivals[channel] = now
         if self.record_events:
             self.counters.events.append([frame.first, "arrive", channel, now])
-        unpack(batch.values, fields, frame.values)
+        unpack(batch.values, self.hosting.inputs[channel], frame.values)
         self._spent("receive", t0)
         self._execute(todo)
 

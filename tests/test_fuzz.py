@@ -3,7 +3,7 @@ and a dashboard read: random bytes, truncated and oversized frames, wrong magic,
 shapes and tick counts, ticks off the batch grid, non-finite values, stale placement tags,
 JSON of wrong types, nulls and huge numbers. The run completes, every tick equals
 Pinocchio, no process dies or is lost, the counters account for every message, and no
-process grows by more than 50 MB."""
+process grows by more than 50 MB (the dashboard: beyond what it grows by recording)."""
 
 from __future__ import annotations
 
@@ -122,8 +122,11 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
         assert dash.stdout is not None
         assert any(line.startswith("dashboard ready") for line in dash.stdout)
         time.sleep(1.0)
-        pids = children(run.pid) | {run.pid, dash.pid}
-        before = {pid: rss_mb(pid) for pid in pids}
+        pids = children(run.pid) | {run.pid}
+        quiet = rss_mb(dash.pid)  # the dashboard grows with what it records: its own pace
+        time.sleep(4.0)
+        before = {pid: rss_mb(pid) for pid in pids | {dash.pid}}
+        flood_began = time.monotonic()
         conf = zenoh.Config()
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
@@ -146,7 +149,10 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
                 sent["workers"] += 1
             assert sum(sent.values()) >= 10_000, sent
             assert run.poll() is None, "the run ended before the flood did: make it longer"
-        after = {pid: rss_mb(pid) for pid in pids}
+        time.sleep(3.0)  # the flood worked through (it waits in the readers' queues)
+        assert run.poll() is None, "the run ended before the flood was worked through"
+        after = {pid: rss_mb(pid) for pid in pids | {dash.pid}}
+        flood_s = time.monotonic() - flood_began
         assert run.wait(timeout=300) == 0, (tmp_path / "run.err").read_text()[-2000:]
         assert dash.wait(timeout=120) == 0
         done = dash.stdout.read()
@@ -172,5 +178,7 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
     assert [c.get("placement", 0) + c.get("stop", 0) for c in per_worker] == [each] * 3
     rejected = int(done.split(", ")[1].split()[0])
     assert rejected == sent["dashboard"], done
-    grown = {pid: after[pid] - before[pid] for pid in pids}
+    grown = {pid: after[pid] - before[pid] for pid in pids}  # the driver and workers
     assert max(grown.values()) <= 50, grown
+    recording = (before[dash.pid] - quiet) / 4.0 * flood_s  # at its pace without a flood
+    assert after[dash.pid] - before[dash.pid] - recording <= 50, (quiet, before, after)
