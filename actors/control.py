@@ -9,13 +9,16 @@ floods the log.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Annotated, Any, TypeVar
 
 import msgspec
 from zendyn.schema import MalformedPayloadError
 
 __all__ = [
-    "Counters", "Layout", "PlacementMessage", "Ready", "Rejections", "Stats", "decode_control",
+    "Counters", "Layout", "PlacementMessage", "Ready", "Rejections", "Stats", "checked_control",
+    "decode_control",
 ]  # fmt: skip
 
 Count = Annotated[int, msgspec.Meta(ge=0, le=2**53)]
@@ -105,13 +108,29 @@ class Stats(_Message, forbid_unknown_fields=False):
 M = TypeVar("M", bound=_Message)
 
 
-def decode_control(kind: type[M], payload: bytes) -> M:
-    """`payload` as a `kind` message, or a MalformedPayloadError naming the kind and why."""
+@contextmanager
+def _rejecting(kind: type[_Message]) -> Iterator[None]:
+    """Turn msgspec's (and a schema's own) refusals into a MalformedPayloadError."""
     try:
-        return msgspec.json.decode(payload, type=kind)
+        yield
     except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
         msg = f"{kind.__name__.lower()} message rejected: {exc}"
         raise MalformedPayloadError(msg) from None
+
+
+def decode_control(kind: type[M], payload: bytes) -> M:
+    """`payload` as a `kind` message, or a MalformedPayloadError naming the kind and why."""
+    with _rejecting(kind):
+        return msgspec.json.decode(payload, type=kind)
+
+
+def checked_control(kind: type[_Message], payload: bytes) -> dict[str, Any]:
+    """`payload` parsed once as plain data and checked against `kind`, with any fields
+    beyond it kept (a worker's recorded events in its stats)."""
+    with _rejecting(kind):
+        data = msgspec.json.decode(payload)
+        msgspec.convert(data, kind)
+    return dict(data)
 
 
 class Rejections:

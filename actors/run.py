@@ -39,7 +39,7 @@ import numpy as np
 import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
-from .control import Ready, Rejections, Stats, decode_control
+from .control import Ready, Rejections, Stats, checked_control, decode_control
 from .description import describe, extension_modules
 from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes, pack_sources
 from .keys import RunKeys
@@ -667,13 +667,10 @@ class Run:
         stats = []
         for reply in self.session.get(self.keys.stats(), timeout=10.0):
             if reply.ok is not None:
-                payload = reply.ok.payload.to_bytes()
                 try:
-                    decode_control(Stats, payload)  # checked; kept whole (events pass through)
+                    stats.append(checked_control(Stats, reply.ok.payload.to_bytes()))
                 except MalformedPayloadError as exc:
                     self.rejections.count("stats", str(reply.ok.key_expr), exc)
-                    continue
-                stats.append(json.loads(payload))
         self.worker_stats = sorted(stats, key=lambda s: s["id"])
         return self.worker_stats
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from zendyn.schema import MalformedPayloadError
 
-__all__ = ["FORMAT_VERSION", "MAGIC", "Frame", "decode", "encode", "first_tick"]
+__all__ = ["FORMAT_VERSION", "MAGIC", "Frame", "check_batch", "decode", "encode"]
 
 MAGIC = b"ZDYN"
 FORMAT_VERSION = 1
@@ -65,14 +65,6 @@ def encode(run: str, first: int, values: np.ndarray, ticks_last: bool = False) -
     flags = TICKS_LAST if ticks_last else 0
     head = _HEAD.pack(MAGIC, FORMAT_VERSION, _FLOAT64, len(shape), flags, len(rid), first, count)
     return b"".join((head, struct.pack(f"<{len(shape)}I", *shape), rid, values.data))
-
-
-def first_tick(payload: bytes) -> int | None:
-    """The first tick a message claims, read from its header only (None: no valid header);
-    lets a receiver skip frames not meant for it before copying or decoding them."""
-    if len(payload) < _HEAD.size or payload[:4] != MAGIC:
-        return None
-    return int(_HEAD.unpack_from(payload)[6])
 
 
 def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None = None) -> Frame:
@@ -116,3 +108,12 @@ def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None
         msg = "non-finite value (NaN or inf) in payload"
         raise MalformedPayloadError(msg)
     return Frame(rid, int(first), values)
+
+
+def check_batch(frame: Frame, batch: int) -> Frame:
+    """`frame`, if its ticks are one batch of a run's grid (its first tick a multiple of
+    `batch`, at most `batch` ticks); a MalformedPayloadError if not."""
+    if frame.first % batch or frame.count > batch:
+        msg = f"ticks {frame.first}+{frame.count} are off the run's grid of {batch}"
+        raise MalformedPayloadError(msg)
+    return frame

@@ -22,13 +22,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgspec
 import numpy as np
 import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema, ZendynError
 from zendyn.schema.allocator import release_free_memory
 from zendyn.schema.kernels import compile_kernels
 
-from .control import Rejections
+from .control import Counters, Layout, Ready, Rejections
 from .description import refusal, refused_extensions, schema_from_description
 from .hosting import SINK, SOURCE, Hosting, host, pack, part, unpack
 from .keys import RunKeys, key_chunk
@@ -36,7 +37,7 @@ from .levels import widen
 from .placement import Placement
 from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
 from .waiting import Waiting
-from .wire import Frame, decode, encode
+from .wire import Frame, check_batch, decode, encode
 
 __all__ = ["Worker", "default_host", "default_worker_id"]
 
@@ -310,30 +311,28 @@ class Worker:
             )
             self.node_pubs[node_id] = pub
             self._data += [listener, pub]
-        self._layout = json.dumps(
-            {
-                "worker": self.id,
-                "version": placement.version,
-                "groups": [[str(i) for i in ids] for _, _, ids in self._group_info],
-                "kinds": [g.kind.name for g in hosting.plan.groups],
-                "depths": [list(d) for d in self._group_depths],
-                "deps": [deps for _, deps, _ in self._group_info],
-                "channels": [chans for chans, _, _ in self._group_info],
-            }
+        self._layout = msgspec.json.encode(
+            Layout(
+                worker=self.id,
+                version=placement.version,
+                groups=[[str(i) for i in ids] for _, _, ids in self._group_info],
+                kinds=[g.kind.name for g in hosting.plan.groups],
+                depths=[list(d) for d in self._group_depths],
+                deps=[deps for _, deps, _ in self._group_info],
+                channels=[chans for chans, _, _ in self._group_info],
+            )
         )
         layout_key = self.keys.telemetry(self.id, "layout")
         self._data.append(self.session.declare_queryable(layout_key, lambda q: put(("layout", q))))
         self.session.put(layout_key, self._layout)
         self._spans_pub = self.session.declare_publisher(self.keys.telemetry(self.id))
         self._data.append(self._spans_pub)
-        ready = {
-            "version": placement.version,
-            "pid": os.getpid(),
-            "actors": len(placement.hosted(self.id)),
-        }
-        self.session.put(self.keys.ready(self.id), json.dumps(ready), congestion_control=BLOCK)
+        ready = Ready(placement.version, os.getpid(), len(placement.hosted(self.id)))
+        self.session.put(
+            self.keys.ready(self.id), msgspec.json.encode(ready), congestion_control=BLOCK
+        )
         log.info(
-            "worker %s hosts %d actors (placement %d)", self.id, ready["actors"], placement.version
+            "worker %s hosts %d actors (placement %d)", self.id, ready.actors, placement.version
         )
 
     def _frame_callback(self, channel: str, version: int) -> Callable[[zenoh.Sample], None]:
@@ -353,9 +352,8 @@ class Worker:
             tag = None if sample.attachment is None else sample.attachment.to_bytes()
             try:
                 frame = decode(sample.payload.to_bytes(), run, expect)
-                if on_grid and (frame.first % batch or frame.count > batch):
-                    msg = f"ticks {frame.first}+{frame.count} are off the run's grid of {batch}"
-                    raise MalformedPayloadError(msg)
+                if on_grid:
+                    check_batch(frame, batch)
             except MalformedPayloadError as exc:
                 put(("malformed", channel, exc))
                 return
@@ -572,11 +570,8 @@ class Worker:
         rows, self.spans = np.array(self.spans), []
         self._spans_pub.put(encode(self.keys.run, 0, rows))
         c = self.counters
-        counters = {
-            "time": time.time(),
-            **{k: getattr(c, k) for k in ("frames", "sent", "published", "malformed", "fired")},
-        }
-        self.session.put(self.keys.telemetry(self.id, "counters"), json.dumps(counters))
+        counters = Counters(time.time(), c.frames, c.sent, c.published, c.malformed, c.fired)
+        self.session.put(self.keys.telemetry(self.id, "counters"), msgspec.json.encode(counters))
 
     @property
     def open_limit(self) -> int:

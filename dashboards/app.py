@@ -38,7 +38,7 @@ from zendyn.actors.description import (
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.placement import Placement
 from zendyn.actors.transport import add_transport_options, free_port, open_session, zenoh_config
-from zendyn.actors.wire import Frame, decode
+from zendyn.actors.wire import Frame, check_batch, decode
 from zendyn.schema import MalformedPayloadError, NodeId, RunError
 from zendyn.schema.commands import examples
 
@@ -81,14 +81,7 @@ def _joint(key: str, n: int) -> int:
 def _grid(batch: int, driven: bool) -> Callable[[Frame], Frame]:
     """A check that a frame's ticks are one batch of the run's grid (where the run's driver
     makes the batches: with sources on their keys, an outside client chooses them)."""
-
-    def check(frame: Frame) -> Frame:
-        if driven and (frame.first % batch or frame.count > batch):
-            msg = f"ticks {frame.first}+{frame.count} are off the run's grid of {batch}"
-            raise MalformedPayloadError(msg)
-        return frame
-
-    return check
+    return (lambda frame: check_batch(frame, batch)) if driven else (lambda frame: frame)
 
 
 def _tagged(put: Any, kind: str) -> Any:
