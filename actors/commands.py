@@ -16,6 +16,7 @@ import numpy as np
 from zendyn.schema import InputError, RunError
 from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
+from .credentials import with_credentials
 from .description import add_allow_extension, extension_modules
 from .hosting import SOURCES
 from .output import emit
@@ -159,6 +160,7 @@ def _options(args: argparse.Namespace) -> RunOptions:
         startup_timeout=args.startup_timeout, expire_after=args.expire_after,
         rejoin_timeout=args.rejoin_timeout, chaos=args.chaos, chaos_seed=args.seed,
         sources=args.sources or ("keys" if args.serve or args.serve_seconds else "link"),
+        insecure=args.insecure,
     )  # fmt: skip
 
 
@@ -168,7 +170,8 @@ def _serve(run: Run, seconds: float | None) -> None:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     deadline = time.monotonic() + seconds if seconds else float("inf")
-    print(f"serving run {run.id} on {run.endpoint}", flush=True)
+    secured = "" if run.credentials is None else f" (client config: {run.credentials.config})"
+    print(f"serving run {run.id} on {run.endpoint}{secured}", flush=True)
     done = run.serve(lambda: stop.is_set() or time.monotonic() > deadline)
     print(f"served {done} batches", flush=True)
 
@@ -212,6 +215,8 @@ def _run(args: argparse.Namespace) -> int:
 def _worker(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
+    if args.config is None:  # a local run's credentials (and endpoints, without --connect)
+        with_credentials(conf, args.run, connect=not args.connect)
     session = open_session(conf)
     # A link that arrives while the main thread computes waits for the GIL in Zenoh's
     # callback thread; Python hands the GIL over every 5 ms by default. 0.5 ms cut the
@@ -306,6 +311,10 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--worker-config", type=Path, metavar="FILE",
         help="the local workers' Zenoh config (default: --config), e.g. their credentials",
+    )  # fmt: skip
+    p.add_argument(
+        "--insecure", action="store_true",
+        help="no per-run credentials for a local run: any local process may join it",
     )  # fmt: skip
     add_transport_options(p)
     p.set_defaults(func=_run)

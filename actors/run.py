@@ -40,6 +40,7 @@ import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
 from .control import Ready, Rejections, Stats, checked_control, decode_control
+from .credentials import RunCredentials
 from .description import describe, extension_modules
 from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes, pack_sources
 from .keys import RunKeys
@@ -52,6 +53,7 @@ from .transport import (
     concrete_listen,
     config_value,
     describe_transport,
+    is_loopback,
     loopback_endpoint,
     open_session,
     zenoh_config,
@@ -95,6 +97,7 @@ class RunOptions:
     record_events: bool = False
     telemetry: bool = True  # workers publish spans on @telemetry (the dashboard's data)
     worker_log: Path | None = None  # where local workers' stderr goes (default: inherited)
+    insecure: bool = False  # a local run without per-run credentials: any local process joins
 
 
 @dataclass
@@ -165,6 +168,7 @@ class Run:
         self._sent_at: dict[int, float] = {}  # first tick -> last (re)publish
         self.started_at = 0.0  # when streaming began (driver's clock)
         self.deliveries: list[tuple[float, int]] = []  # (time, ticks) per delivered batch
+        self.credentials: RunCredentials | None = None  # a local run's (see `credentials`)
 
     # --- set-up -------------------------------------------------------------------------
     def __enter__(self) -> Run:
@@ -186,6 +190,7 @@ class Run:
         connect = config_value(conf, "connect/endpoints") or []
         self.endpoint = connect[0] if self.client else concrete_listen(conf)[0]
         self.transport = describe_transport(conf)
+        self.credentials = self._credentials(conf)
         self.session = open_session(conf)
         s, put = self.session, self.inbox.put
         info = describe(
@@ -297,6 +302,24 @@ class Run:
                     query.reply(key, payload)
 
         return reply
+
+    def _credentials(self, conf: zenoh.Config) -> RunCredentials | None:
+        """A local run's own user and password, written for its processes (see
+        `credentials`): a run that only listens on loopback, with no Zenoh config of its own
+        and connecting to nothing. Others keep their config's (a router's access control)."""
+        opt = self.options
+        listen = config_value(conf, "listen/endpoints") or []
+        own = opt.config is None and opt.worker_config is None  # no credentials of its own
+        local = all(map(is_loopback, listen)) and not opt.connect and own
+        if self.client or not local:
+            return None
+        if opt.insecure:
+            log.warning("run %s: --insecure: any local process may join the run", self.id)
+            return None
+        credentials = RunCredentials.generate(self.id)
+        credentials.write(listen)
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(credentials.usrpwd()))
+        return credentials
 
     def _spawn(self, count: int) -> None:
         """Start `count` local workers connected to this run's endpoint: its listening
@@ -680,6 +703,7 @@ class Run:
         The session stays open until the workers' tokens go (5 s at most): closed at once,
         it could lose the stop message, and remote workers would wait out their grace."""
         if self.session is None:
+            self._forget_credentials()
             return
         with contextlib.suppress(zenoh.ZError):
             self.session.put(self.keys.stop, self.id.encode(), congestion_control=BLOCK)
@@ -694,3 +718,10 @@ class Run:
                 d.undeclare()
         self.session.close()
         self.session = None
+        self._forget_credentials()
+
+    def _forget_credentials(self) -> None:
+        """The run is over: its credentials open nothing, and their files go."""
+        if self.credentials is not None:
+            self.credentials.remove()
+            self.credentials = None

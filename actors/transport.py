@@ -22,6 +22,7 @@ import zenoh
 from zendyn.schema import ZendynError
 
 __all__ = [
+    "PEER_AUTOCONNECT",
     "add_transport_options",
     "concrete_listen",
     "config_value",
@@ -64,6 +65,11 @@ def is_loopback(endpoint: str) -> bool:
         return False  # an unknown name is not known to be local
     return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
 
+
+# Of two peers that learn of each other by gossip, only the one with the greater Zenoh id
+# dials: with both dialling, a run's peers under user/password authentication were left
+# without a link between them in 4 of 10 runs (eclipse-zenoh/zenoh#2577), 0 of 30 so.
+PEER_AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
 LEASE_MS = 1500  # a hung peer is declared lost within about this long (Zenoh's own: 10 s)
 
@@ -126,6 +132,7 @@ def zenoh_config(
         conf.insert_json5("connect/timeout_ms", "10000")
         conf.insert_json5("connect/exit_on_failure", "true")
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+        conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(PEER_AUTOCONNECT))
     if mode and config is not None:
         conf.insert_json5("mode", json.dumps(mode))
     if connect:

@@ -29,6 +29,7 @@ import rerun as rr
 import rerun_cli
 import zenoh
 from zendyn.actors.control import Counters, Layout, Rejections, decode_control
+from zendyn.actors.credentials import with_credentials
 from zendyn.actors.description import (
     add_allow_extension,
     refusal,
@@ -135,6 +136,8 @@ def _end_viewer(viewer: subprocess.Popen[bytes]) -> None:
 
 def serve_dashboard(args: argparse.Namespace) -> int:
     conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
+    if args.config is None:  # a local run's credentials (and endpoints, without --connect)
+        with_credentials(conf, args.run, connect=not args.connect)
     keys = RunKeys(args.run)
     stop = threading.Event()
     with open_session(conf) as session, contextlib.ExitStack() as cleanup:

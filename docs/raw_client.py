@@ -3,7 +3,11 @@
 Start a run that waits for outside inputs, then run this script against it:
 
     zendyn run --serve --run demo --listen tcp/127.0.0.1:7447
-    python docs/raw_client.py --connect tcp/127.0.0.1:7447 --run demo --ticks 100
+    python docs/raw_client.py --run demo --ticks 100
+
+A local run admits only sessions with its credentials: this script uses the client config
+the run writes for its own processes (endpoints and credentials, readable by this user
+only), or `--config FILE` and `--connect ENDPOINT` for another run.
 
 It reads the run's description (zendyn/<run>/@run), subscribes to the results
 (zendyn/<run>/QD/*), publishes q, dq, ddq and fext batch by batch in the documented wire
@@ -16,9 +20,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import struct
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 
@@ -48,17 +55,30 @@ def decode(payload: bytes) -> tuple[int, list[float]]:
     return first, list(struct.unpack(f"<{count}d", body))
 
 
+def run_config(run: str) -> Path:
+    """Where a local run writes its client config (see zendyn.actors.credentials)."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    root = Path(base) / "zendyn" if base else Path(tempfile.gettempdir()) / f"zendyn-{os.getuid()}"
+    return root / "runs" / f"{run}.json5"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--connect", required=True)
+    parser.add_argument("--connect", help="an endpoint of the run (default: its config's)")
+    parser.add_argument("--config", help="a Zenoh config (default: the local run's own)")
     parser.add_argument("--run", required=True)
     parser.add_argument("--ticks", type=int, default=100)
     parser.add_argument("--batch", type=int, default=10)
     args = parser.parse_args()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
+    config = Path(args.config) if args.config else run_config(args.run)
+    if config.is_file():
+        conf = zenoh.Config.from_file(str(config))
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    if args.connect:
+        conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
     root = f"zendyn/{args.run}"
     with zenoh.open(conf) as session:
         info = json.loads(next(iter(session.get(f"{root}/@run"))).ok.payload.to_bytes())

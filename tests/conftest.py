@@ -10,6 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
+from zendyn.actors.credentials import with_credentials
+from zendyn.actors.transport import zenoh_config
 from zendyn.schema import Robot, load_robot
 from zendyn.schema.chains import random_urdf, write_urdf
 
@@ -26,6 +29,14 @@ def random_state(robot: Robot, seed: int, ticks: int = STATES) -> tuple[np.ndarr
     ddq = rng.uniform(-5, 5, (ticks, robot.n))
     fext = rng.normal(scale=5.0, size=(ticks, robot.n, 6))
     return q, dq, ddq, fext
+
+
+def run_client(run_id: str, endpoint: str) -> zenoh.Config:
+    """A session's config for local run `run_id` at `endpoint`: with the run's credentials,
+    as any of the user's processes (an insider: the run refuses everyone else)."""
+    conf = zenoh_config(connect=[endpoint])
+    assert with_credentials(conf, run_id, connect=False) is not None, "the run has no client config"
+    return conf
 
 
 @pytest.fixture(scope="session")

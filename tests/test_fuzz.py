@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 from conftest import CLI, children
+from zendyn.actors.credentials import run_config
 from zendyn.actors.hosting import host
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.placement import place
@@ -127,9 +128,9 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
         time.sleep(4.0)
         before = {pid: rss_mb(pid) for pid in pids | {dash.pid}}
         flood_began = time.monotonic()
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        run_file = run_config(RUN)  # a session with the run's credentials
+        assert run_file is not None
+        conf = zenoh.Config.from_file(str(run_file))
         sent = {"workers": 0, "driver": 0, "all workers": 0, "dashboard": 0}
         with zenoh.open(conf) as fuzz:
             block = zenoh.CongestionControl.BLOCK

@@ -26,7 +26,7 @@ def test_raw_zenoh_client_drives_the_workers() -> None:
         assert server.stdout is not None
         assert server.stdout.readline().startswith(f"serving run {run_id}")
         client = subprocess.run(
-            [sys.executable, str(ROOT / "docs" / "raw_client.py"), "--connect", endpoint, "--run", run_id, "--ticks", "40"],
+            [sys.executable, str(ROOT / "docs" / "raw_client.py"), "--run", run_id, "--ticks", "40"],
             capture_output=True, text=True, timeout=120, check=True,
         )  # fmt: skip
         assert (

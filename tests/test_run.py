@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from conftest import CLI, zendyn_json
+from conftest import CLI, run_client, zendyn_json
 from zendyn.actors.hosting import SOURCE, host, link_nodes
 from zendyn.actors.report import accuracy, summarize
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import make_trajectory
-from zendyn.actors.transport import loopback_endpoint, zenoh_config
+from zendyn.actors.transport import loopback_endpoint
 from zendyn.actors.wire import decode
 from zendyn.schema import (
     Evaluator,
@@ -178,8 +178,7 @@ def test_malformed_payloads_are_counted_and_every_tick_still_completes() -> None
     schema = build_schema(load_robot("ur5"))
     traj = make_trajectory(schema.robot, "sinusoid", 200)
     with Run(schema, RunOptions(workers=3, batch=4, window=2)) as run:
-        conf = zenoh_config(connect=[run.endpoint])
-        with zenoh.open(conf) as rogue:
+        with zenoh.open(run_client(run.id, run.endpoint)) as rogue:
             for first, _ in run.stream(traj):
                 if first == 40:
                     for key in (run.keys.link("src", "w0"),
@@ -201,7 +200,7 @@ def test_source_keys_are_published_while_something_subscribes() -> None:
     got: dict[str, list[bytes]] = {"q": [], "fext": []}
     with (
         Run(schema, RunOptions(workers=2, batch=4, window=2)) as run,
-        zenoh.open(zenoh_config(connect=[run.endpoint])) as observer,
+        zenoh.open(run_client(run.id, run.endpoint)) as observer,
     ):
         fed = len(link_nodes(schema, run.placement, SOURCE))  # workers reading sources
         subs = [
@@ -241,7 +240,7 @@ def test_a_result_replayed_after_its_batch_was_delivered_is_a_duplicate(placemen
     traj = make_trajectory(schema.robot, "sinusoid", 200)
     seen: list[tuple[str, bytes, bytes | None]] = []
     with Run(schema, RunOptions(workers=3, batch=4, window=2, placement=placement)) as run:
-        with zenoh.open(zenoh_config(connect=[run.endpoint])) as rogue:
+        with zenoh.open(run_client(run.id, run.endpoint)) as rogue:
 
             def keep(sample: zenoh.Sample) -> None:
                 att = None if sample.attachment is None else sample.attachment.to_bytes()
