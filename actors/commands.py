@@ -16,7 +16,7 @@ import numpy as np
 from zendyn.schema import InputError, RunError
 from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
-from .credentials import with_credentials
+from .credentials import open_run_session
 from .description import add_allow_extension, extension_modules
 from .hosting import SOURCES
 from .output import emit
@@ -24,7 +24,7 @@ from .processes import end_process
 from .report import accuracy, summarize
 from .run import Run, RunOptions
 from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
-from .transport import add_transport_options, describe_transport, open_session, zenoh_config
+from .transport import add_transport_options, describe_transport, zenoh_config
 from .worker import Worker
 
 __all__ = ["WORKER_SWITCH_INTERVAL_S", "finish_dashboard", "register", "start_dashboard"]
@@ -215,9 +215,7 @@ def _run(args: argparse.Namespace) -> int:
 def _worker(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
-    if args.config is None:  # a local run's credentials (and endpoints, without --connect)
-        with_credentials(conf, args.run, connect=not args.connect)
-    session = open_session(conf)
+    session = open_run_session(conf, args.run, args.config is not None, bool(args.connect))
     # A link that arrives while the main thread computes waits for the GIL in Zenoh's
     # callback thread; Python hands the GIL over every 5 ms by default. 0.5 ms cut the
     # single-tick latency by 6-14% in paired runs (UR5, batch 1, window 1, 3 workers).
@@ -310,7 +308,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=9090, help="with --dashboard: the web viewer's port")
     p.add_argument(
         "--worker-config", type=Path, metavar="FILE",
-        help="the local workers' Zenoh config (default: --config), e.g. their credentials",
+        help="the local workers' Zenoh config (default: --config), e.g. their credentials;"
+        " `{worker}` in FILE becomes each worker's id (one identity per worker)",
     )  # fmt: skip
     p.add_argument(
         "--insecure", action="store_true",

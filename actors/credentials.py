@@ -21,9 +21,9 @@ from pathlib import Path
 import zenoh
 from zendyn.schema import ZendynError
 
-from .transport import PEER_AUTOCONNECT
+from .transport import PEER_AUTOCONNECT, open_session
 
-__all__ = ["RunCredentials", "run_config", "runs_folder", "with_credentials"]
+__all__ = ["RunCredentials", "open_run_session", "run_config", "runs_folder", "with_credentials"]
 
 
 def runs_folder() -> Path:
@@ -114,3 +114,24 @@ def with_credentials(conf: zenoh.Config, run: str, connect: bool) -> Path | None
         msg = f"cannot read the run's credentials in {path}: {exc}"
         raise ZendynError(msg) from None
     return path
+
+
+def open_run_session(
+    conf: zenoh.Config, run: str, own_config: bool, connect: bool
+) -> zenoh.Session:
+    """The session of a process that joins run `run` (a worker, a dashboard): given no
+    Zenoh config of its own, with the local run's credentials if this user has them (and
+    their endpoints, unless it was told where to `connect`). A refusal without them says
+    where a local run keeps them."""
+    found = None if own_config else with_credentials(conf, run, connect=not connect)
+    try:
+        return open_session(conf)
+    except ZendynError as exc:
+        if own_config or found is not None:
+            raise
+        where = runs_folder() / f"{run}.json5"
+        msg = (
+            f"{exc}; a local run admits only its own processes: start this once the run is up"
+            f" (it writes its credentials to {where}), or start the run with --insecure"
+        )
+        raise ZendynError(msg) from None

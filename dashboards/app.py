@@ -29,7 +29,7 @@ import rerun as rr
 import rerun_cli
 import zenoh
 from zendyn.actors.control import Counters, Layout, Rejections, decode_control
-from zendyn.actors.credentials import with_credentials
+from zendyn.actors.credentials import open_run_session
 from zendyn.actors.description import (
     add_allow_extension,
     refusal,
@@ -38,7 +38,7 @@ from zendyn.actors.description import (
 )
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.placement import Placement
-from zendyn.actors.transport import add_transport_options, free_port, open_session, zenoh_config
+from zendyn.actors.transport import add_transport_options, free_port, zenoh_config
 from zendyn.actors.wire import Frame, check_batch, decode
 from zendyn.schema import MalformedPayloadError, NodeId, RunError
 from zendyn.schema.commands import examples
@@ -136,11 +136,10 @@ def _end_viewer(viewer: subprocess.Popen[bytes]) -> None:
 
 def serve_dashboard(args: argparse.Namespace) -> int:
     conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
-    if args.config is None:  # a local run's credentials (and endpoints, without --connect)
-        with_credentials(conf, args.run, connect=not args.connect)
     keys = RunKeys(args.run)
     stop = threading.Event()
-    with open_session(conf) as session, contextlib.ExitStack() as cleanup:
+    session = open_run_session(conf, args.run, args.config is not None, bool(args.connect))
+    with session, contextlib.ExitStack() as cleanup:
         info = _query_json(session, keys.description, args.timeout)
         refused = refused_extensions(info, args.allow_extension)
         if refused:

@@ -122,3 +122,21 @@ def test_a_worker_started_by_hand_finds_the_run_by_its_id(
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["completed"] == 120 and [w["id"] for w in summary["workers"]] == ["hand0"]
     assert not config.exists()
+
+
+def test_a_worker_without_the_credentials_is_refused_in_one_line(runtime_dir: Path) -> None:
+    """A worker of the same user that cannot find the run's client config (here: another
+    run id) is refused at the connection, and says where a local run keeps it."""
+    schema = build_schema(load_robot("ur5"))
+    with Run(schema, RunOptions(workers=1, batch=4)) as run:
+        done = subprocess.run(
+            [*CLI, "worker", "--run", "other1", "--connect", run.endpoint, "--cfg", "connect/timeout_ms:3000"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1, done.stderr
+    assert f"cannot connect to {run.endpoint}" in done.stderr
+    assert (
+        "admits only its own processes" in done.stderr
+        and str(runtime_dir / "other1.json5") in done.stderr
+    )
