@@ -13,7 +13,9 @@ what a session may *receive* is not restricted (every role may be sent anything 
 - dashboard: nothing; it subscribes and queries.
 
 Roles are matched by user name (user/password authentication) or by the common name of
-the client certificate (mTLS), one of them, as `match` says.
+the client certificate (mTLS), one of them, as `match` says. Given worker ids, each worker
+is an identity of its own (its id is its user or common name) and may put only its own
+links, ready message, telemetry, stats and tokens: no worker can speak for another.
 """
 
 from __future__ import annotations
@@ -21,12 +23,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from zendyn.schema import Schema
+from zendyn.schema import InputError, Schema
 
 from .hosting import SOURCE, SOURCE_KINDS
 from .keys import RunKeys
 
-__all__ = ["ROLES", "access_control"]
+__all__ = ["ROLES", "access_control", "identity_config", "worker_ids"]
 
 ROLES = ("driver", "worker", "source", "dashboard")
 ALL_MESSAGES = (
@@ -36,14 +38,28 @@ ALL_MESSAGES = (
 _LISTEN = ("declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query")
 
 
-def _role_rules(schema: Schema, k: RunKeys) -> dict[str, list[tuple[tuple[str, ...], list[str]]]]:
-    """Per role, the (messages, key expressions) it may send to the router."""
-    root = k.root
+Grants = list[tuple[tuple[str, ...], list[str]]]  # (messages, key expressions) allowed
 
-    def keys(kinds: Sequence[str]) -> list[str]:
-        return [k for kind in kinds for k in (f"{root}/{kind}", f"{root}/{kind}/**")]
 
-    constants = sorted({n.kind.name for n in schema.nodes if n.kind.constant})
+def worker_ids(text: str) -> tuple[str, ...]:
+    """`3` is w0, w1, w2; `a,b` is a and b: the worker identities of `--workers`."""
+    if text.isdigit():
+        return tuple(f"w{i}" for i in range(int(text)))
+    ids = tuple(w.strip() for w in text.split(","))
+    if not all(ids) or len(set(ids)) != len(ids) or any(c in w for w in ids for c in "/*$#?"):
+        msg = f"--workers expects a count or distinct names without / * $ # ?, got {text!r}"
+        raise InputError(msg)
+    return ids
+
+
+def identity_config(template: str, worker: str) -> str:
+    """A worker's own Zenoh config from a path template: `{worker}` becomes its id."""
+    return template.replace("{worker}", worker)
+
+
+def _worker_rules(schema: Schema, k: RunKeys, worker: str) -> Grants:
+    """What worker `worker` (`*`: any worker) may send: the computed nodes' keys, and its
+    own links, ready message, telemetry, stats, layout and liveliness tokens."""
     computed = sorted(
         {
             n.kind.name
@@ -51,10 +67,25 @@ def _role_rules(schema: Schema, k: RunKeys) -> dict[str, list[tuple[tuple[str, .
             if n.kind.computed and not n.kind.constant and n.id.kind not in SOURCE_KINDS
         }
     )
-    inputs = keys(SOURCE_KINDS)
-    listen = (_LISTEN, [f"{root}/**", *k.control()])
-    served = [k.description, k.placement, k.clock, *keys(constants)]
-    worker_own = [k.stats(), k.telemetry("*", "layout")]
+    own = [k.link(worker, "*"), k.ready(worker), k.telemetry(worker), k.telemetry(worker, "*")]
+    return [
+        (_LISTEN, [f"{k.root}/**", *k.control()]),
+        (("put",), [*_kind_keys(k, computed), *own]),
+        (("declare_queryable", "reply"), [k.stats(worker), k.telemetry(worker, "layout")]),
+        (("liveliness_token",), [k.worker(worker), k.host("*", worker)]),
+    ]
+
+
+def _kind_keys(k: RunKeys, kinds: Sequence[str]) -> list[str]:
+    return [e for kind in kinds for e in (f"{k.root}/{kind}", f"{k.root}/{kind}/**")]
+
+
+def _role_rules(schema: Schema, k: RunKeys) -> dict[str, Grants]:
+    """Per role, the (messages, key expressions) it may send to the router."""
+    constants = sorted({n.kind.name for n in schema.nodes if n.kind.constant})
+    inputs = _kind_keys(k, SOURCE_KINDS)
+    listen = (_LISTEN, [f"{k.root}/**", *k.control()])
+    served = [k.description, k.placement, k.clock, *_kind_keys(k, constants)]
     return {
         "driver": [
             listen,
@@ -62,21 +93,7 @@ def _role_rules(schema: Schema, k: RunKeys) -> dict[str, list[tuple[tuple[str, .
             (("declare_queryable", "reply"), served),
             (("liveliness_token",), [k.driver]),
         ],
-        "worker": [
-            listen,
-            (
-                ("put",),
-                [
-                    *keys(computed),
-                    k.link("*", "*"),
-                    k.ready(),
-                    k.telemetry(),
-                    k.telemetry("*", "*"),
-                ],
-            ),
-            (("declare_queryable", "reply"), worker_own),
-            (("liveliness_token",), [k.worker(), k.host()]),
-        ],
+        "worker": _worker_rules(schema, k, "*"),
         "source": [listen, (("put",), inputs)],
         "dashboard": [listen],
     }
@@ -87,14 +104,24 @@ def access_control(
     run: str = "*",
     users: Mapping[str, str] | None = None,
     match: str = "usernames",
+    workers: Sequence[str] = (),
 ) -> dict[str, Any]:
     """The `access_control` block of a router's Zenoh config for runs `run` of `schema`'s
-    kinds (extensions included); `users` renames roles (role -> user or common name)."""
+    kinds (extensions included); `users` renames roles (role -> user or common name).
+    With `workers`, each of those worker ids is an identity with rights of its own
+    instead of the shared worker role."""
     if match not in ("usernames", "cert_common_names"):
         msg = f"match must be usernames or cert_common_names, got {match!r}"
         raise ValueError(msg)
+    if clash := sorted(set(workers) & set(ROLES)):
+        msg = f"a worker identity may not be named as a role: {', '.join(clash)}"
+        raise InputError(msg)
     k = RunKeys(run)
-    names = {role: role for role in ROLES} | dict(users or {})
+    names = {role: role for role in ROLES} | {w: w for w in workers} | dict(users or {})
+    grants = _role_rules(schema, k)
+    if workers:  # one identity per worker replaces the shared role
+        del grants["worker"]
+        grants |= {w: _worker_rules(schema, k, w) for w in workers}
     rules: list[dict[str, Any]] = [
         {
             "id": "receive",
@@ -105,24 +132,23 @@ def access_control(
         }
     ]
     policies = []
-    for role, grants in _role_rules(schema, k).items():
-        ids = []
-        for at, (messages, exprs) in enumerate(grants):
-            ids.append(f"{role}-{at}")
-            rules.append(
-                {
-                    "id": ids[-1],
-                    "permission": "allow",
-                    "flows": ["ingress"],
-                    "messages": list(messages),
-                    "key_exprs": exprs,
-                }
-            )
-        policies.append({"rules": ["receive", *ids], "subjects": [role]})
+    for subject, allowed in grants.items():
+        ids = [f"{subject}-{at}" for at in range(len(allowed))]
+        rules += [
+            {
+                "id": rule,
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": list(messages),
+                "key_exprs": exprs,
+            }
+            for rule, (messages, exprs) in zip(ids, allowed, strict=True)
+        ]
+        policies.append({"rules": ["receive", *ids], "subjects": [subject]})
     return {
         "enabled": True,
         "default_permission": "deny",
         "rules": rules,
-        "subjects": [{"id": role, match: [names[role]]} for role in ROLES],
+        "subjects": [{"id": subject, match: [names[subject]]} for subject in grants],
         "policies": policies,
     }

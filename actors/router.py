@@ -18,7 +18,7 @@ from pathlib import Path
 from zendyn.schema import InputError
 from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
-from .acl import access_control
+from .acl import access_control, worker_ids
 from .transport import add_transport_options, config_value, open_session, zenoh_config
 
 __all__ = ["register"]
@@ -54,7 +54,8 @@ def _acl(args: argparse.Namespace) -> int:
         msg = f"--user expects ROLE=NAME, got {args.user}"
         raise InputError(msg)
     users = dict(u.split("=", 1) for u in args.user)
-    block = access_control(schema_from_args(args), args.run, users, args.match)
+    workers = worker_ids(args.workers) if args.workers else ()
+    block = access_control(schema_from_args(args), args.run, users, args.match, workers)
     text = json.dumps({"access_control": block}, indent=2)
     if args.out:
         Path(args.out).write_text(text + "\n")
@@ -81,7 +82,11 @@ def register(commands: argparse._SubParsersAction) -> None:
 
     p = commands.add_parser(
         "acl", help="print the access control of a secured router",
-        **examples("zendyn acl --out acl.json", "zendyn acl --run lab-1 --match cert_common_names"),
+        **examples(
+            "zendyn acl --out acl.json",
+            "zendyn acl --run lab-1 --match cert_common_names",
+            "zendyn acl --workers lab2-w0,lab2-w1,lab3-w0,lab3-w1 --out acl.json",
+        ),
     )  # fmt: skip
     add_robot_options(p)
     p.add_argument("--run", default="*", help="restrict to this run id (default: every run)")
@@ -92,6 +97,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--match", choices=("usernames", "cert_common_names"), default="usernames",
         help="identify roles by user name (user/password) or certificate common name",
+    )  # fmt: skip
+    p.add_argument(
+        "--workers", metavar="N|ID,ID,...",
+        help="one identity per worker (N: w0 ... w<N-1>), named by its id: each may put only"
+        " its own links and control keys (default: one shared worker role)",
     )  # fmt: skip
     p.add_argument("--out", help="write to FILE instead of stdout")
     p.set_defaults(func=_acl)

@@ -39,6 +39,7 @@ import numpy as np
 import zenoh
 from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
+from .acl import identity_config
 from .control import Ready, Rejections, Stats, checked_control, decode_control
 from .credentials import RunCredentials
 from .description import describe, extension_modules
@@ -334,8 +335,8 @@ class Run:
             cmd += [] if self.client else ["--listen", loopback_endpoint()]
             cmd += [a for m in extension_modules(self.schema) for a in ("--allow-extension", m)]
             config = self.options.worker_config or self.options.config
-            if config is not None:
-                cmd += ["--config", str(config)]
+            if config is not None:  # `{worker}` in its path: each worker's own identity
+                cmd += ["--config", identity_config(str(config), wid)]
             self.local[wid] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=stderr)
 
     def _pump(self, timeout: float) -> bool:

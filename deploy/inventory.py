@@ -15,7 +15,9 @@ name = "lab1"                  # the --host name workers announce
 address = "10.0.0.1"           # what ssh connects to
 workers = 2
 # user, port (22), identity (a key file), python, connect, config (a worker's Zenoh
-# config), ssh_options (extra `ssh -o` options), log_dir ("/tmp")
+# config; `{worker}` in it becomes the worker's id, <host>-w<i>: one identity per
+# worker), ssh_options (extra `ssh -o` options), log_dir ("/tmp"), allow_extension
+# (extension modules the workers may import, as `zendyn worker --allow-extension`)
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ class Host:
     config: str | None = None
     ssh_options: tuple[str, ...] = ()
     log_dir: str = "/tmp"
+    allow_extension: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,7 @@ class Inventory:
 _HOST_KEYS = {
     "name": str, "address": str, "user": str, "workers": int, "python": str, "connect": list,
     "port": int, "identity": str, "config": str, "ssh_options": list, "log_dir": str,
+    "allow_extension": list,
 }  # fmt: skip
 _ROUTER_KEYS = {"host": str, "listen": list, "config": str, "acl": str}
 
@@ -109,6 +113,7 @@ def load_inventory(path: Path) -> Inventory:
             raise InputError(msg)
         entry["connect"] = tuple(entry["connect"])
         entry["ssh_options"] = tuple(entry.get("ssh_options", ()))
+        entry["allow_extension"] = tuple(entry.get("allow_extension", ()))
         hosts.append(Host(**entry))
     if not hosts:
         msg = f"inventory {path}: no [[hosts]]"

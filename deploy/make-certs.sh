@@ -1,12 +1,28 @@
 #!/usr/bin/env bash
 # Test certificates for a secured zendyn deployment: a CA, a router certificate and one
-# client certificate per role (driver, worker, source, dashboard), signed by the CA.
-#   deploy/make-certs.sh OUT_DIR [ROUTER_NAME_OR_IP ...]
+# client certificate per role (driver, worker, source, dashboard), signed by the CA, and
+# with --workers one per worker identity (a count N: w0 ... w<N-1>, or ID,ID,...).
+#   deploy/make-certs.sh [--workers N|ID,ID,...] OUT_DIR [ROUTER_NAME_OR_IP ...]
 # The router certificate names localhost, 127.0.0.1 and ::1 plus the names and addresses
-# given. Client certificates carry the role as their common name (zenoh's ACL can match
-# it). Test use only: keys are unencrypted and the CA lives next to them.
+# given. Client certificates carry the role or the worker's id as their common name
+# (zenoh's ACL can match it: `zendyn acl --match cert_common_names [--workers ...]`).
+# Test use only: keys are unencrypted and the CA lives next to them.
 set -euo pipefail
-out=${1:?usage: make-certs.sh OUT_DIR [ROUTER_NAME_OR_IP ...]}
+usage="usage: make-certs.sh [--workers N|ID,ID,...] OUT_DIR [ROUTER_NAME_OR_IP ...]"
+workers=()
+if [[ ${1:-} == --workers ]]; then
+  spec=${2:?$usage}
+  shift 2
+  if [[ $spec =~ ^[0-9]+$ ]]; then
+    for ((i = 0; i < spec; i++)); do workers+=("w$i"); done
+  else
+    IFS=, read -r -a workers <<< "$spec"
+  fi
+  for w in "${workers[@]}"; do
+    [[ $w =~ ^[A-Za-z0-9_.-]+$ ]] || { echo "make-certs.sh: bad worker id '$w'" >&2; exit 2; }
+  done
+fi
+out=${1:?$usage}
 shift
 mkdir -p "$out"
 cd "$out"
@@ -26,8 +42,8 @@ issue() {  # issue NAME SUBJECT_ALT_NAMES EXTENDED_KEY_USAGE
   rm -f "$1.csr" "$1.ext"
 }
 issue router "$san" "serverAuth,clientAuth"
-for role in driver worker source dashboard; do
+for role in driver worker source dashboard "${workers[@]}"; do
   issue "$role" "DNS:$role" "clientAuth"
 done
 rm -f ca.srl
-echo "certificates in $PWD: ca.pem, router.{pem,key}, {driver,worker,source,dashboard}.{pem,key}"
+echo "certificates in $PWD: ca.pem, router.{pem,key}, {driver,worker,source,dashboard}.{pem,key}${workers:+ and one per worker: ${workers[*]}}"

@@ -103,11 +103,12 @@ def _secured(s: Scenario, schema: Schema) -> Iterator[dict[str, Any]]:
                 "options": {
                     "config": folder / "driver.json5",
                     "connect": (endpoint,),
-                    "worker_config": folder / "worker.json5",
+                    "worker_config": folder / "workers" / "{worker}.json5",  # one each
                 },
-                "sessions": {
-                    r: folder / f"{r}.json5" for r in ("dashboard", "worker", "source", "none")
-                },
+                "sessions": {  # a rogue with worker rights is worker w0
+                    r: folder / f"{r}.json5" for r in ("dashboard", "source", "none")
+                }
+                | {"worker": folder / "workers" / "w0.json5"},
                 "router": endpoint,
                 "restart": restart,
             }
@@ -154,7 +155,8 @@ def _drive(
     finish_dashboard(dashboard)
     if error is None:
         summary = summarize(run, trajectory, accuracy(run, trajectory))
-    rows = check(s.expect, summary, error, _exactly_once(run, trajectory.ticks), injector.rogues)
+    rows = check(s.expect, summary, error, _exactly_once(run, trajectory.ticks), injector.rogues,
+                 injector.fuzzed)  # fmt: skip
     return {
         "name": s.name, "file": s.path, "passed": all(r["passed"] for r in rows),
         "expectations": rows, "summary": summary, "error": error, "faults": injector.log,

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+from zendyn.actors.acl import identity_config
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.transport import add_transport_options, open_session, zenoh_config
 from zendyn.schema import RunError
@@ -118,7 +119,8 @@ def spawn(
             args = ["worker", "--run", run, "--id", wid, "--host", host.name,
                     "--startup-timeout", "86400"]  # fmt: skip
             args += [a for ep in host.connect for a in ("--connect", ep)]
-            args += ["--config", host.config] if host.config else []
+            args += ["--config", identity_config(host.config, wid)] if host.config else []
+            args += [a for m in host.allow_extension for a in ("--allow-extension", m)]
             log = f"{host.log_dir}/zendyn-{run}-{wid}.log"
             record(host, wid, _start(host, args, log))
             expected.add(wid)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import zenoh
 from conftest import CLI
+from zendyn.actors.keys import RunKeys
 from zendyn.actors.transport import free_port
 from zendyn.actors.wire import encode
 from zendyn.deploy.secure import secured_folder
@@ -51,7 +52,13 @@ def test_roles_may_put_only_on_their_keys(secured: tuple[Path, str]) -> None:
     and a worker's own puts do; a dashboard's put, or a worker's on an input, do not."""
     root, endpoint = secured
     got: list[tuple[str, bytes]] = []
-    sessions = {r: _session(root, r, endpoint) for r in ("driver", "worker", "source", "dashboard")}
+    roles = {
+        "driver": "driver",
+        "worker": "workers/w0",
+        "source": "source",
+        "dashboard": "dashboard",
+    }
+    sessions = {r: _session(root, config, endpoint) for r, config in roles.items()}
     try:
         for key in ("zendyn/probe/q", "zendyn/probe/@link/w0/sink", "zendyn/probe/A/1"):
             sessions["driver"].declare_subscriber(
@@ -85,18 +92,19 @@ def test_roles_may_put_only_on_their_keys(secured: tuple[Path, str]) -> None:
 def test_a_secured_run_stays_correct_under_a_rogue_session(
     secured: tuple[Path, str], tmp_path: Path
 ) -> None:
-    """A run through the secured router while a connected session with dashboard rights
-    (and one with worker rights, on the inputs) floods the run's keys with well-formed,
-    wrong frames: every put is denied, so no result changes and nothing is even seen."""
+    """A run through the secured router, each worker with its own identity, while a
+    connected session with dashboard rights (and one as worker w0, on the inputs) floods
+    the run's keys with well-formed, wrong frames: every put is denied, so no result
+    changes and nothing is even seen."""
     root, endpoint = secured
     out = tmp_path / "summary.json"
     run = subprocess.Popen([
         *CLI, "run", "--run", "sec1", "--robot", "ur5", "--ticks", "600", "--batch", "1",
         "--window", "4", "--config", str(root / "driver.json5"),
-        "--worker-config", str(root / "worker.json5"), "--connect", endpoint,
+        "--worker-config", str(root / "workers" / "{worker}.json5"), "--connect", endpoint,
         "--json", str(out), "--quiet",
     ])  # fmt: skip
-    rogues = [_session(root, "dashboard", endpoint), _session(root, "worker", endpoint)]
+    rogues = [_session(root, "dashboard", endpoint), _session(root, "workers/w0", endpoint)]
     wrong = np.full((1, 6), 1e6)
     sent = 0
 
@@ -124,6 +132,29 @@ def test_a_secured_run_stays_correct_under_a_rogue_session(
     assert sent > 50  # the rogues were connected and busy during the run
     assert s["completed"] == 600 and s["max_abs_diff_pinocchio"] <= 1e-9
     assert s["malformed_payloads"] == 0 and s["duplicates_suppressed"] == 0
+
+
+def test_a_worker_may_put_only_its_own_links_and_control_keys(secured: tuple[Path, str]) -> None:
+    """Per-worker identities: w1 cannot speak for w0 (its links, the sink's link from w0)
+    nor for the driver (@placement, @stop); what it may put, its own links and ready
+    message and a computed node, reaches a driver-role subscriber."""
+    root, endpoint = secured
+    got: list[str] = []
+    driver = _session(root, "driver", endpoint)
+    w1 = _session(root, "workers/w1", endpoint)
+    try:
+        for expr in ("zendyn/probe/**", *RunKeys("probe").control()):  # `**` skips @ chunks
+            driver.declare_subscriber(expr, lambda s: got.append(str(s.key_expr)))
+        time.sleep(1.0)
+        denied = ["@link/w0/w2", "@link/w0/sink", "@placement", "@stop", "@ready/w0", "q"]
+        allowed = ["@link/w1/w2", "@link/w1/sink", "@ready/w1", "A/1"]
+        for key in denied + allowed:
+            w1.put(f"zendyn/probe/{key}", b"w1")
+        time.sleep(1.0)
+    finally:
+        w1.close()
+        driver.close()
+    assert sorted(got) == sorted(f"zendyn/probe/{key}" for key in allowed)
 
 
 def _refused(root: Path, endpoint: str, config: str) -> subprocess.CompletedProcess[str]:

@@ -17,6 +17,8 @@ from pathlib import Path
 import pytest
 from conftest import CLI, zendyn_json
 from zendyn.actors.transport import free_port
+from zendyn.deploy.secure import secured_folder
+from zendyn.schema import build_schema, load_robot
 
 SSHD = "/usr/sbin/sshd"
 pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="the test sshd runs as root")
@@ -55,12 +57,24 @@ def sshd(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, int]]
         proc.wait(timeout=10)
 
 
-def _inventory(root: Path, port: int, router_port: int, ssh_port: int | None = None) -> Path:
-    ep = f"tcp/127.0.0.1:{router_port}"
+def _inventory(
+    root: Path,
+    port: int,
+    router_port: int,
+    ssh_port: int | None = None,
+    secured: Path | None = None,
+) -> Path:
+    """Two hosts (lab1: the router and a worker; lab2: two workers) on this sshd; with
+    `secured` (a `secured_folder`), TLS, access control and a config per worker."""
+    ep = f"{'tls' if secured else 'tcp'}/127.0.0.1:{router_port}"
+    router = f'config = "{secured}/router.json5"\nacl = "{secured}/acl.json"' if secured else ""
+    worker = f'config = "{secured}/workers/{{worker}}.json5"' if secured else ""
+    worker += '\nallow_extension = ["lab_kinds"]' if secured else ""
     text = f"""
 [router]
 host = "lab1"
 listen = ["{ep}"]
+{router}
 
 [defaults]
 user = "root"
@@ -71,6 +85,7 @@ python = "{sys.executable}"
 connect = ["{ep}"]
 log_dir = "{root}"
 ssh_options = ["StrictHostKeyChecking=no", "UserKnownHostsFile={root}/known_hosts"]
+{worker}
 
 [[hosts]]
 name = "lab1"
@@ -128,6 +143,41 @@ def test_spawn_starts_a_lab_a_run_uses_it_and_it_stops_itself(sshd: tuple[Path, 
             spawner.wait(timeout=30)
     assert _wait_gone(pids) == []
     assert not (root / ".spawn-sp1.json").exists()
+
+
+def test_spawn_hands_each_worker_its_identity(sshd: tuple[Path, int]) -> None:
+    """A secured lab: each spawned worker connects with its own certificate and user (the
+    inventory's config `.../workers/{worker}.json5`), and the router's per-worker access
+    control lets each put only its own links: the run completes only if every worker got
+    its own identity. The inventory's allowed extension modules reach each worker too."""
+    root, port = sshd
+    ids = ("lab1-w0", "lab2-w0", "lab2-w1")
+    folder = secured_folder(root / "secured", build_schema(load_robot("ur5")), ids)
+    router_port = free_port()
+    inventory = _inventory(root, port, router_port, secured=folder)
+    tls = ["--connect", f"tls/127.0.0.1:{router_port}"]
+    spawner = subprocess.Popen(
+        [*CLI, "spawn", "--hosts", str(inventory), "--run", "sp3", "--config", str(folder / "dashboard.json5"), *tls],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert spawner.stdout is not None
+        line = spawner.stdout.readline()
+        assert line.startswith("spawned run sp3: 3 workers announced"), line
+        started = json.loads((root / ".spawn-sp3.json").read_text())
+        for entry in started:
+            if entry["what"] != "router":
+                cmdline = Path(f"/proc/{entry['pid']}/cmdline").read_text().split("\0")
+                assert str(folder / "workers" / f"{entry['what']}.json5") in cmdline
+                assert "--allow-extension\0lab_kinds" in "\0".join(cmdline)
+        s = zendyn_json("run", "--run", "sp3", "--workers", "0", "--expect-workers", "3",
+                        "--config", str(folder / "driver.json5"), *tls, "--ticks", "300", "--json", "-")  # fmt: skip
+        assert s["completed"] == 300 and s["max_abs_diff_pinocchio"] <= 1e-9
+        assert spawner.wait(timeout=60) == 0
+    finally:
+        if spawner.poll() is None:
+            spawner.terminate()
+            spawner.wait(timeout=30)
 
 
 def test_spawn_detach_then_stop(sshd: tuple[Path, int]) -> None:
