@@ -20,9 +20,12 @@ from typing import Any
 
 import numpy as np
 import zenoh
+from zendyn.actors.credentials import with_credentials
 from zendyn.actors.run import Run
+from zendyn.actors.transport import zenoh_config
 from zendyn.actors.wire import MalformedPayloadError, decode, encode
 
+from .fuzz import flood
 from .labrun import wait_for_router
 from .netns import Lab
 from .scenario import Fault
@@ -54,6 +57,7 @@ class Injector:
     started: float = field(default_factory=time.monotonic)
     stopped: list[int] = field(default_factory=list)  # PIDs under SIGSTOP
     rogues: list[dict[str, Any]] = field(default_factory=list)  # {"connected", "delivered"}
+    fuzzed: list[dict[str, int]] = field(default_factory=list)  # what each fuzz must count
     log: list[dict[str, Any]] = field(default_factory=list)  # what was done, when
 
     def __post_init__(self) -> None:
@@ -100,6 +104,8 @@ class Injector:
             assert self.lab is not None
             self.lab.set_link(fault.target, up=action == "heal-link")
             return fault.target
+        if action == "fuzz":
+            return self._fuzz(fault)
         if action == "malformed-payload":
             key = f"zendyn/{self.run.id}/{fault.key}"
             assert self.run.session is not None
@@ -107,6 +113,20 @@ class Injector:
                 self.run.session.put(key, b"ZDYN\x01garbage" + bytes([i % 256]))
             return f"{fault.count} on {key}"
         return self._rogue(fault)
+
+    def _fuzz(self, fault: Fault) -> str:
+        """`count` malformed messages on every key the run's workers and driver read, from
+        a session with the run's credentials (blocking until Zenoh takes each)."""
+        run = self.run
+        assert run.placement is not None
+        messages = flood(run.schema, run.placement, run.id, run.options.batch)
+        conf = zenoh_config(connect=[run.endpoint])
+        with_credentials(conf, run.id, connect=False)
+        with zenoh.open(conf) as session:
+            time.sleep(0.5)  # the run's subscribers are known to the new session
+            messages.send(session, self.rng, fault.count, dashboard=False)
+        self.fuzzed.append(messages.expected(len(run.placement.workers)))
+        return f"{fault.count} malformed messages on {len(messages.round(dashboard=False))} keys"
 
     def _rogue(self, fault: Fault) -> str:
         """Connect with `credentials` and publish well-formed, wrong frames on `key`;

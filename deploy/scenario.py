@@ -30,7 +30,7 @@ __all__ = [
 
 Action = Literal[
     "kill-worker", "stop-worker", "resume-worker", "restart-router", "cut-link", "heal-link",
-    "malformed-payload", "rogue-publisher",
+    "malformed-payload", "rogue-publisher", "fuzz",
 ]  # fmt: skip
 ACTIONS: tuple[str, ...] = get_args(Action)
 _NEEDS_HOSTS = ("cut-link", "heal-link")
@@ -87,7 +87,7 @@ class Fault(_Table):
     at_s: float | None = None  # seconds after the stream began
     target: str = "random"  # worker id, host name, or random
     key: str = "q"  # malformed-payload, rogue-publisher: the key after zendyn/<run>/
-    count: int = 20  # malformed-payload, rogue-publisher: messages to send
+    count: int = 20  # malformed-payload, rogue-publisher, fuzz: messages to send
     credentials: Literal["dashboard", "worker", "source", "none"] = "dashboard"  # rogue
 
 
@@ -104,6 +104,7 @@ class Expect(_Table):
     level_p99_ms: dict[str, float] = msgspec.field(default_factory=dict)
     min_malformed_payloads: int | None = None
     rogue_refused: bool | None = None  # nothing the rogue publisher sent reached anyone
+    fuzz_accounted: bool | None = None  # the run's malformed counters match what fuzz sent
 
 
 class Scenario(_Table):
@@ -173,6 +174,10 @@ def _fault_problems(f: Fault, s: Scenario, hosts: list[str]) -> list[tuple[str, 
         out.append((".action", f"{f.action} needs a router: topology.hosts or security"))
     if f.action == "rogue-publisher" and not s.topology.security:
         out.append((".action", "rogue-publisher needs topology.security = true"))
+    if f.action == "fuzz" and (hosts or s.topology.security):
+        out.append((".action", "fuzz needs a local run: no topology.hosts, no security"))
+    if f.action == "fuzz" and f.count < 1:
+        out.append((".count", f"expected a count >= 1, got {f.count}"))
     return out
 
 

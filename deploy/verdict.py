@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .scenario import Expect
@@ -28,10 +28,11 @@ def _at_least(name: str, budget: float | None, measured: float | None) -> list[d
 
 def check(
     expect: Expect, summary: dict[str, Any] | None, error: str | None, exactly_once: bool,
-    rogues: Sequence[dict[str, Any]],
+    rogues: Sequence[dict[str, Any]], fuzzed: Sequence[Mapping[str, int]] = (),
 ) -> list[dict[str, Any]]:  # fmt: skip
     """One row per expectation: name, budget, measured, passed. `summary` is None when the
-    run failed (then `error` says why); `exactly_once`: the delivered ticks are 0..T-1."""
+    run failed (then `error` says why); `exactly_once`: the delivered ticks are 0..T-1;
+    `fuzzed`: what each fuzz fault's messages must have added to the counters."""
     if expect.fails:
         failed = error is not None and "ticks not completed" in error
         return [_row("fails", True, error or "completed", failed)]
@@ -66,7 +67,32 @@ def check(
         refused = bool(rogues) and delivered == 0
         rows.append(_row("rogue_refused", expect.rogue_refused, measured,
                          refused == expect.rogue_refused))  # fmt: skip
+    if expect.fuzz_accounted is not None:
+        rows.append(_fuzz_row(expect.fuzz_accounted, summary, fuzzed))
     return rows
+
+
+def _fuzz_row(
+    budget: bool, summary: dict[str, Any], fuzzed: Sequence[Mapping[str, int]]
+) -> dict[str, Any]:
+    """Whether the run counted exactly the fuzz faults' messages: malformed payloads (the
+    driver's and the workers'), stale results, the driver's malformed ready messages, and
+    every worker's malformed placements and stops."""
+    want = {
+        k: sum(f[k] for f in fuzzed)
+        for k in ("malformed_payloads", "stale_results", "malformed_ready")
+    }
+    each = sum(f["malformed_control_per_worker"] for f in fuzzed)
+    got = {
+        "malformed_payloads": summary["malformed_payloads"],
+        "stale_results": summary["stale_results"],
+        "malformed_ready": summary["malformed_control"].get("ready", 0),
+    }
+    per_worker = [w["malformed_control"] for w in summary["workers"]]
+    counted = sorted({c.get("placement", 0) + c.get("stop", 0) for c in per_worker})
+    measured = f"{got}, per worker placement+stop {counted} (sent: {want}, {each} each)"
+    accounted = bool(fuzzed) and got == want and counted == [each]
+    return _row("fuzz_accounted", budget, measured, accounted == budget)
 
 
 def _text(value: Any) -> str:

@@ -28,7 +28,7 @@ def test_the_library_covers_every_fault_and_several_robots() -> None:
     assert len(LIBRARY) >= 12
     actions = {f["action"] for d in data for f in d.get("faults", [])}
     assert actions == {"kill-worker", "stop-worker", "resume-worker", "restart-router",
-                       "cut-link", "heal-link", "malformed-payload", "rogue-publisher"}  # fmt: skip
+                       "cut-link", "heal-link", "malformed-payload", "rogue-publisher", "fuzz"}  # fmt: skip
     assert len({d["robot"]["name"] for d in data}) >= 5
     assert any(d.get("expect", {}).get("level_p99_ms") for d in data)
 
