@@ -2,10 +2,11 @@
 authentication) shared by the driver, its local workers and its dashboard, so that no other
 session on the host reads or sends anything of the run.
 
-The run writes them, with its endpoints, to a client config `<runs>/<run>.json5` (and the
-accepted user in `<run>.users`), mode 0600 in a folder of mode 0700: `$XDG_RUNTIME_DIR/
-zendyn/runs`, or `zendyn-<uid>/runs` in the temp directory. Processes of the same user find
-it by run id (nothing on a command line); the run removes both files when it ends.
+The run writes them, with its endpoints, to a client config `<runs>/<run>.json5` (the
+accepted user in `<run>.users`, its own PID in `<run>.pid`), mode 0600 in a folder of mode
+0700: `$XDG_RUNTIME_DIR/zendyn/runs`, or `zendyn-<uid>/runs` in the temp directory.
+Processes of the same user find it by run id (nothing on a command line); the run removes
+the files when it ends, and a reader removes those of a run whose process is gone.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import json
 import os
 import secrets
 import tempfile
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,9 +23,11 @@ from pathlib import Path
 import zenoh
 from zendyn.schema import ZendynError
 
-from .transport import PEER_AUTOCONNECT, open_session
+from .transport import config_value, is_loopback, open_session
 
 __all__ = ["RunCredentials", "open_run_session", "run_config", "runs_folder", "with_credentials"]
+
+AWAIT_CONFIG_S = 10.0  # as long as a connect is retried: the grace of a process started first
 
 
 def runs_folder() -> Path:
@@ -40,10 +44,31 @@ def runs_folder() -> Path:
     return folder
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process: alive (and not this user's run)
+    return True
+
+
 def run_config(run: str) -> Path | None:
-    """The client config of local run `run`, if this user has one."""
-    path = runs_folder() / f"{run}.json5"
-    return path if path.is_file() else None
+    """The client config of local run `run`, if this user has one whose driver is alive
+    (`<run>.pid`, written last); a dead run's files are removed (a run killed outright
+    leaves them behind, and a run of the same id must not be joined with them)."""
+    folder = runs_folder()
+    path, pid = folder / f"{run}.json5", folder / f"{run}.pid"
+    try:
+        driver = int(pid.read_text())
+    except (OSError, ValueError):
+        return None  # no run, or one still writing its files
+    if _alive(driver):
+        return path if path.is_file() else None
+    for stale in (path, pid, folder / f"{run}.users"):
+        stale.unlink(missing_ok=True)
+    return None
 
 
 def _write_private(path: Path, text: str) -> None:
@@ -79,23 +104,26 @@ class RunCredentials:
         return {"user": self.user, "password": self.password, "dictionary_file": str(self.users)}
 
     def write(self, endpoints: Sequence[str]) -> Path:
-        """The accepted user and the client config (endpoints, credentials); its path."""
+        """The accepted user and the client config (endpoints, credentials); its path. The
+        config makes a client of the driver, which reaches every worker through it at once
+        (a peer would reach a worker only once gossip had linked them)."""
         _write_private(self.users, f"{self.user}:{self.password}\n")
         conf = {
-            "mode": "peer",
+            "mode": "client",
             "connect": {"endpoints": list(endpoints)},
-            "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
-            "scouting": {
-                "multicast": {"enabled": False},
-                "gossip": {"autoconnect_strategy": PEER_AUTOCONNECT},
-            },
+            "scouting": {"multicast": {"enabled": False}},
             "transport": {"auth": {"usrpwd": self.usrpwd()}},
         }
         _write_private(self.config, json.dumps(conf, indent=2) + "\n")
+        _write_private(self.pid, f"{os.getpid()}\n")  # last: the files are complete
         return self.config
 
+    @property
+    def pid(self) -> Path:
+        return runs_folder() / f"{self.run}.pid"
+
     def remove(self) -> None:
-        for path in (self.config, self.users):
+        for path in (self.pid, self.config, self.users):
             path.unlink(missing_ok=True)
 
 
@@ -116,13 +144,24 @@ def with_credentials(conf: zenoh.Config, run: str, connect: bool) -> Path | None
     return path
 
 
+def _await_config(run: str, seconds: float) -> None:
+    """Wait up to `seconds` for local run `run`'s client config (a process started just
+    before its run, as it could before runs had credentials)."""
+    deadline = time.monotonic() + seconds
+    while run_config(run) is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+
+
 def open_run_session(
     conf: zenoh.Config, run: str, own_config: bool, connect: bool
 ) -> zenoh.Session:
     """The session of a process that joins run `run` (a worker, a dashboard): given no
     Zenoh config of its own, with the local run's credentials if this user has them (and
-    their endpoints, unless it was told where to `connect`). A refusal without them says
-    where a local run keeps them."""
+    their endpoints, unless it was told where to `connect`), waiting up to 10 s for them
+    when it joins a run on this machine. A refusal without them says where they are kept."""
+    endpoints = (config_value(conf, "connect/endpoints") or []) if connect else []
+    if not own_config and all(map(is_loopback, endpoints)):
+        _await_config(run, AWAIT_CONFIG_S)
     found = None if own_config else with_credentials(conf, run, connect=not connect)
     try:
         return open_session(conf)

@@ -120,7 +120,7 @@ class Injector:
         run = self.run
         assert run.placement is not None
         messages = flood(run.schema, run.placement, run.id, run.options.batch)
-        conf = zenoh_config(connect=[run.endpoint])
+        conf = zenoh_config(mode="client", connect=[run.endpoint])  # reaches every worker
         with_credentials(conf, run.id, connect=False)
         with zenoh.open(conf) as session:
             time.sleep(0.5)  # the run's subscribers are known to the new session

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from conftest import CLI, run_client
+from zendyn.actors.credentials import RunCredentials, run_config
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import make_trajectory
 from zendyn.actors.transport import zenoh_config
@@ -56,6 +57,7 @@ def test_a_local_run_admits_only_sessions_with_its_credentials(runtime_dir: Path
         for path, mode in (
             (config, 0o600),
             (runtime_dir / f"{run.id}.users", 0o600),
+            (runtime_dir / f"{run.id}.pid", 0o600),
             (runtime_dir, 0o700),
         ):
             assert stat.S_IMODE(path.stat().st_mode) == mode, path
@@ -82,7 +84,7 @@ def test_a_local_run_admits_only_sessions_with_its_credentials(runtime_dir: Path
         sub.undeclare()
         delivered = sum(len(ticks) for _, ticks in run.stream(traj))
     assert delivered == 80
-    assert not config.exists() and not (runtime_dir / f"{run.id}.users").exists()
+    assert not any(runtime_dir.iterdir())  # config, users and pid: gone with the run
 
 
 def test_insecure_opts_out_with_a_warning(
@@ -140,3 +142,21 @@ def test_a_worker_without_the_credentials_is_refused_in_one_line(runtime_dir: Pa
         "admits only its own processes" in done.stderr
         and str(runtime_dir / "other1.json5") in done.stderr
     )
+
+
+def test_a_dead_run_s_files_are_ignored_and_removed(runtime_dir: Path) -> None:
+    """A run killed outright leaves its files; a reader must not join a new run of the same
+    id with them (they would be refused), so the files of a dead driver are removed."""
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    for run_id, pid in (("dead1", gone.pid), ("live1", os.getpid())):
+        credentials = RunCredentials.generate(run_id)
+        credentials.write(["tcp/127.0.0.1:1"])
+        credentials.pid.write_text(f"{pid}\n")
+    assert run_config("dead1") is None
+    assert sorted(p.name for p in runtime_dir.iterdir()) == [
+        "live1.json5",
+        "live1.pid",
+        "live1.users",
+    ]
+    assert run_config("live1") == runtime_dir / "live1.json5"
