@@ -8,6 +8,7 @@ plots (Rerun `--rerun-save`, and a PNG with matplotlib, `pip install zendyn[plot
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,9 @@ from zendyn.schema.analysis import (
 )
 from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
+from .model import Profile, RunConfig, load_profile, prediction, reference_seconds_per_tick
 from .output import emit
+from .report import percentiles
 from .run import Run, RunOptions
 from .trajectory import make_trajectory
 
@@ -55,10 +58,35 @@ def measure(schema: Schema, workers: list[int], ticks: int = 4000) -> list[dict[
             for w, r in zip(workers, rates, strict=True)]  # fmt: skip
 
 
-def analyze(schema: Schema, processors: list[int], measured: list[int]) -> dict[str, Any]:
+def measure_one(
+    schema: Schema, config: RunConfig, ticks: int = 4000, profile: Path | None = None
+) -> dict[str, Any]:
+    """A real run of `config` (local workers): ticks/s at its window, and the single-tick
+    latency p50 of one batch alone (a second run at window 1)."""
+    trajectory = make_trajectory(schema.robot, "sinusoid", max(ticks, config.batch * 200))
+    out: dict[str, Any] = {}
+    for window, key in ((config.window, "ticks_per_s"), (1, "latency_ms")):
+        options = RunOptions(
+            workers=config.workers, batch=config.batch, window=window,
+            placement=config.placement, profile=profile,
+        )  # fmt: skip
+        with Run(schema, options) as run:
+            for _ in run.stream(trajectory):
+                pass
+        if key == "ticks_per_s":
+            out[key] = trajectory.ticks / run.stream_seconds
+        else:
+            out[key] = percentiles([lat for _, _, lat in run.latencies])["p50"]
+    return out
+
+
+def analyze(
+    schema: Schema, processors: list[int], measured: list[int], config: RunConfig | None = None,
+    profile: Profile | None = None, measure_config: bool = False, profile_path: Path | None = None,
+) -> dict[str, Any]:  # fmt: skip
     """The `zendyn analyze --json` object (a contract: keys are only ever added)."""
     dag = schema_dag(schema)
-    profile = dag_profile(dag)
+    figures = dag_profile(dag)
     schedule = [
         {k: v for k, v in list_schedule(dag, p).items() if k != "groups"} for p in processors
     ]
@@ -70,16 +98,40 @@ def analyze(schema: Schema, processors: list[int], measured: list[int]) -> dict[
     }
     sizes = sorted({4, schema.n})
     out: dict[str, Any] = {
-        "robot": schema.robot.name, "dof": schema.n, **profile,
+        "robot": schema.robot.name, "dof": schema.n, **figures,
         "matvec": _matrix("matvec", sizes), "matmat": _matrix("matmat", sizes),
         "schedule": schedule, "slowest_level": worst,
     }  # fmt: skip
+    if profile is not None and config is not None:
+        out["prediction"] = prediction(schema, config, profile)
+        out["communication"] = communication(schema, processors, config, profile)
+        if measure_config:
+            out["measured_run"] = measure_one(schema, config, profile=profile_path)
     if measured:
         runs = measure(schema, measured)
         for r in runs:
             r["predicted_speedup"] = list_schedule(dag, r["workers"])["speedup"]
         out["measured"] = runs
     return out
+
+
+def communication(
+    schema: Schema, processors: list[int], config: RunConfig, profile: Profile
+) -> list[dict[str, Any]]:
+    """The paper's Sp and Ep on p workers with the calibrated message costs: the model's
+    throughput of `config`'s placement on p workers over one process's (the reference's
+    kernels alone, at the same batch)."""
+    alone = 1.0 / reference_seconds_per_tick(schema, config.batch, profile)
+    rows = []
+    for p in processors:
+        if p > 64:
+            continue
+        c = RunConfig(config.placement, p, config.batch, config.window)
+        ticks = prediction(schema, c, profile)["ticks_per_s"]
+        rows.append(
+            {"processors": p, "ticks_per_s": ticks, "Sp": ticks / alone, "Ep": ticks / alone / p}
+        )
+    return rows
 
 
 def _table(a: dict[str, Any]) -> str:
@@ -102,6 +154,16 @@ def _table(a: dict[str, Any]) -> str:
         slow = e["level_slowdown"][worst]
         lines.append(f"  {e['processors']:>10}  {e['makespan']:>8.0f}  {e['speedup']:>8.2f}"
                      f"  {e['efficiency']:>10.2f}  {worst} ({slow:.1f}x)")  # fmt: skip
+    if "prediction" in a:
+        p = a["prediction"]
+        lines.append(f"  predicted: {p['placement']} on {p['workers']} workers, batch {p['batch']},"
+                     f" window {p['window']}: {p['ticks_per_s']:.0f} ticks/s, single-tick latency"
+                     f" {p['latency_ms']:.2f} ms, bottleneck: {p['bottleneck']}")  # fmt: skip
+        if "measured_run" in a:
+            m = a["measured_run"]
+            lines.append(
+                f"  measured:  {m['ticks_per_s']:.0f} ticks/s, latency {m['latency_ms']:.2f} ms"
+            )
     for r in a.get("measured", []):
         lines.append(f"  measured: {r['workers']} workers {r['ticks_per_s']:.0f} ticks/s, speed-up"
                      f" {r['speedup']:.2f} (predicted {r['predicted_speedup']:.2f})")  # fmt: skip
@@ -166,10 +228,20 @@ def _png(a: dict[str, Any], path: Path) -> None:
 
 
 def _command(args: argparse.Namespace) -> int:
-    if any(p < 1 for p in args.processors) or any(w < 1 for w in args.measure):
+    measure = args.measure or []
+    if any(p < 1 for p in args.processors) or any(w < 1 for w in measure):
         msg = "--processors and --measure take counts >= 1"
         raise InputError(msg)
-    result = analyze(schema_from_args(args), sorted(set(args.processors)), args.measure)
+    if min(args.workers, args.batch, args.window) < 1:
+        msg = "--workers, --batch and --window take counts >= 1"
+        raise InputError(msg)
+    config = RunConfig(args.placement, args.workers, args.batch, args.window)
+    profile = load_profile(args.profile, say=lambda m: print(m, file=sys.stderr))
+    schema = schema_from_args(args)
+    result = analyze(
+        schema, sorted(set(args.processors)), measure, config, profile,
+        measure_config=args.measure == [], profile_path=args.profile,
+    )  # fmt: skip
     if args.rerun_save:
         _rerun(result, args.rerun_save)
     if args.png:
@@ -181,17 +253,27 @@ def _command(args: argparse.Namespace) -> int:
 def register(commands: argparse._SubParsersAction) -> None:
     """Add `analyze` to the CLI."""
     p = commands.add_parser(
-        "analyze", help="parallelism: work, span, schedules, the paper's analysis",
+        "analyze", help="parallelism: work, span, schedules, the paper's analysis, predictions",
         **examples(
             "zendyn analyze --robot ur5",
             "zendyn analyze --robot ur5 --processors 1 2 3 --measure 1 2 3 --png analysis.png",
+            "zendyn analyze --robot ur5 --placement replicas --workers 3 --batch 256 --measure",
         ),
     )  # fmt: skip
     add_robot_options(p)
     p.add_argument("--processors", type=int, nargs="+", default=list(PROCESSORS), metavar="P")
     p.add_argument(
-        "--measure", type=int, nargs="*", default=[], metavar="N",
-        help="also time real runs with these worker counts (e.g. --measure 1 2 3)",
+        "--measure", type=int, nargs="*", default=None, metavar="N",
+        help="also time real runs with these worker counts (e.g. --measure 1 2 3); alone, the"
+        " run of --placement/--workers/--batch/--window beside its prediction",
+    )  # fmt: skip
+    p.add_argument("--placement", default="balanced", help="the run to predict (default: balanced)")
+    p.add_argument("--workers", type=int, default=3, help="its local workers (default: 3)")
+    p.add_argument("--batch", type=int, default=16, help="its batch size (default: 16)")
+    p.add_argument("--window", type=int, default=8, help="its batches in flight (default: 8)")
+    p.add_argument(
+        "--profile", type=Path, metavar="FILE",
+        help="the calibration (default: `zendyn calibrate`'s in the user cache, else shipped)",
     )  # fmt: skip
     p.add_argument("--json", help="write the analysis as JSON to FILE, or - for stdout")
     p.add_argument("--rerun-save", type=Path, metavar="FILE.rrd", help="the plots, for Rerun")

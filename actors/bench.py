@@ -21,6 +21,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -28,6 +29,7 @@ from zendyn.schema import Evaluator, Schema, ZendynError
 from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 from zendyn.schema.crosscheck import pinocchio_ticks
 
+from .model import Profile, RunConfig, load_profile, prediction
 from .output import emit
 from .peers import PEERS, check_engines, measure_peers
 from .peers.compare import compare, peers_table
@@ -40,7 +42,8 @@ from .transport import loopback_endpoint, zenoh_config
 __all__ = ["BATCHES", "PLACEMENTS", "bench"]
 
 BATCHES = (1, 16, 64, 256, 1024)
-PLACEMENTS = ("balanced", "replicas")  # node parallelism, and data parallelism over batches
+# node parallelism, data parallelism over batches, and the cost model's choice at each batch
+PLACEMENTS = ("balanced", "replicas", "auto")
 ACCURACY = 1e-9  # the most a runtime result may differ from the reference
 
 
@@ -142,11 +145,14 @@ def bench(
     peers: tuple[str, ...] = (),
     window: int = 8,
     placements: tuple[str, ...] = PLACEMENTS,
+    profile: Profile | None = None,
 ) -> dict[str, Any]:
     """Every figure of the benchmark, measured now, side by side. Each placement is
     measured batch by batch beside the same reference (`placements`); the top-level
     zendyn figures are those of the placement with the best ratio (named in `placement`).
-    With `peers`, the same schema on those engines too (see `zendyn.actors.peers`)."""
+    With `peers`, the same schema on those engines too (see `zendyn.actors.peers`). Each
+    row has the model's prediction beside the measurement (`profile`: its calibration)."""
+    costs = profile or load_profile(None, say=None)
     entries = []
     per: dict[str, list[dict[str, Any]]] = {p: [] for p in placements}
     for batch in batches:
@@ -162,6 +168,9 @@ def bench(
                     "ratio_vs_reference": ours["ticks_per_s"] / ref["ticks_per_s"],
                     "zendyn_msgs_per_s": ours["msgs_per_s"],
                     "max_abs_diff_reference": ours["max_abs_diff_reference"],
+                    "predicted_ticks_per_s": prediction(
+                        schema, RunConfig(p, workers, batch, window), costs
+                    )["ticks_per_s"],
                 }
             )
         if peers:
@@ -179,6 +188,9 @@ def bench(
                 "best_batch": top["batch"],
                 "ratio_vs_reference": top["ratio_vs_reference"],
                 "latency_ms": single[p]["latency_ms"],
+                "predicted_latency_ms": prediction(schema, RunConfig(p, workers, 1, 1), costs)[
+                    "latency_ms"
+                ],
                 "by_batch": per[p],
             }
         )
@@ -248,12 +260,14 @@ def table(result: dict[str, Any]) -> str:
         f"zendyn bench: {result['robot']}, {result['workers']} workers, {cpus} CPUs;"
         f" placement {result['placement']}, the best of"
         f" {', '.join(p['placement'] for p in result['placements'])}",
-        f"{'batch':>6} {'reference t/s':>14} {'zendyn t/s':>11} {'ratio':>6} {'zendyn msg/s':>13}",
+        f"{'batch':>6} {'reference t/s':>14} {'zendyn t/s':>11} {'ratio':>6} {'zendyn msg/s':>13}"
+        f" {'predicted t/s':>14}",
     ]
     for r in result["by_batch"]:
         lines.append(
             f"{r['batch']:>6} {r['reference_ticks_per_s']:>14.0f} {r['zendyn_ticks_per_s']:>11.0f}"
             f" {r['ratio_vs_reference']:>6.2f} {r['zendyn_msgs_per_s']:>13.0f}"
+            f" {r['predicted_ticks_per_s']:>14.0f}"
         )
     lat, tel = result["latency_ms"], result["telemetry"]
     lines += [
@@ -299,12 +313,16 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--placement", default=",".join(PLACEMENTS), metavar="P[,P...]",
         help="placement policies to measure side by side; the top-level figures are the "
-        "best one's (default balanced,replicas)",
+        "best one's (default balanced,replicas,auto)",
     )  # fmt: skip
     p.add_argument(
         "--peers", default="", metavar="ENGINES",
         help=f"also run the schema on {','.join(PEERS)} (pip install zendyn[peers]), inside "
         "a loopback-only network namespace",
+    )  # fmt: skip
+    p.add_argument(
+        "--profile", type=Path, metavar="FILE",
+        help="the model's calibration for the predicted figures (default: `zendyn calibrate`'s)",
     )  # fmt: skip
     p.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
 
@@ -318,8 +336,12 @@ def register(commands: argparse._SubParsersAction) -> None:
         schema = schema_from_args(args)
         placements = tuple(p for p in args.placement.split(",") if p) or PLACEMENTS
         for policy in placements:  # a wrong name fails now, not after minutes of measuring
-            place(schema, ["w0"], policy)
-        result = bench(schema, args.workers, batches, args.seconds, peers, args.window, placements)
+            if policy != "auto":
+                place(schema, ["w0"], policy)
+        profile = load_profile(args.profile, say=lambda m: print(m, file=sys.stderr))
+        result = bench(
+            schema, args.workers, batches, args.seconds, peers, args.window, placements, profile
+        )
         text = table(result) + ("\n" + peers_table(result) if peers else "")
         emit(result, args.json, text)
         if result["max_abs_diff_reference"] > ACCURACY:

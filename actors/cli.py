@@ -12,7 +12,7 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from zendyn.actors import analyze, bench, router
+from zendyn.actors import analyze, bench, calibrate, router
 from zendyn.actors import commands as runtime_commands
 from zendyn.dashboards import app as dashboard_app
 from zendyn.deploy import scenario_run, spawn
@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.register(sub)
     router.register(sub)
     analyze.register(sub)
+    calibrate.register(sub)
     spawn.register(sub)
     scenario_run.register(sub)
     dashboard_app.register(sub)

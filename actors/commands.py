@@ -89,13 +89,23 @@ class _Progress:
             self.open = False
 
 
+def _chosen(summary: dict[str, Any]) -> str:
+    """` -> replicas, predicted 91000 ticks/s` when the model chose the placement."""
+    chosen = summary.get("placement_chosen")
+    if not chosen:
+        return ""
+    p = chosen["prediction"]
+    predicted = f"predicted {p['ticks_per_s']:.0f} ticks/s, {p['latency_ms']:.2f} ms"
+    return f" -> {chosen['policy']}, {predicted}"
+
+
 def _table(summary: dict[str, Any]) -> str:
     lat = summary["latency_ms"]
     lines = [
         f"zendyn run {summary['run']}: {summary['robot']},"
         f" {summary['completed']}/{summary['ticks']} ticks on {len(summary['workers'])} workers"
         f" (batch {summary['batch']}, window {summary['window']},"
-        f" placement {summary['placement']})",
+        f" placement {summary['placement']}{_chosen(summary)})",
         f"  throughput   {summary['throughput_ticks_per_s']:.0f} ticks/s",
         f"  latency      p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms (source publish to sink)",
         f"  messages     {summary['messages']}, malformed payloads {summary['malformed_payloads']},"
@@ -160,7 +170,7 @@ def _options(args: argparse.Namespace) -> RunOptions:
         startup_timeout=args.startup_timeout, expire_after=args.expire_after,
         rejoin_timeout=args.rejoin_timeout, chaos=args.chaos, chaos_seed=args.seed,
         sources=args.sources or ("keys" if args.serve or args.serve_seconds else "link"),
-        insecure=args.insecure,
+        insecure=args.insecure, profile=args.profile,
     )  # fmt: skip
 
 
@@ -263,9 +273,14 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--window", type=int, default=8, help="batches in flight at most (default 8)")
     p.add_argument(
         "--placement",
-        default="balanced",
-        help="balanced, level, replicas, lanes:K, host:FILE or a placement file (docs/runtime.md)",
+        default="auto",
+        help="auto (default: the cost model's choice, docs/model.md), balanced, level,"
+        " replicas, lanes:K, host:FILE or a placement file (docs/runtime.md)",
     )
+    p.add_argument(
+        "--profile", type=Path, metavar="FILE",
+        help="the calibration `auto` uses (default: `zendyn calibrate`'s, else the shipped one)",
+    )  # fmt: skip
     p.add_argument("--run", help="run id (default: a fresh one)")
     p.add_argument("--out", help="write Q_D per tick to a .npz or .csv file")
     p.add_argument("--json", help="write the summary as JSON to FILE, or - for stdout")

@@ -45,6 +45,7 @@ from .credentials import RunCredentials
 from .description import describe, extension_modules
 from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes, pack_sources
 from .keys import RunKeys
+from .model import Profile, choose, load_profile
 from .placement import Placement, place
 from .processes import end_process
 from .recovery import Chaos, Recovery, ticks_spans
@@ -99,6 +100,7 @@ class RunOptions:
     telemetry: bool = True  # workers publish spans on @telemetry (the dashboard's data)
     worker_log: Path | None = None  # where local workers' stderr goes (default: inherited)
     insecure: bool = False  # a local run without per-run credentials: any local process joins
+    profile: Path | None = None  # the model's calibration, for placement "auto"
 
 
 @dataclass
@@ -170,6 +172,8 @@ class Run:
         self.started_at = 0.0  # when streaming began (driver's clock)
         self.deliveries: list[tuple[float, int]] = []  # (time, ticks) per delivered batch
         self.credentials: RunCredentials | None = None  # a local run's (see `credentials`)
+        self.profile: Profile | None = None  # the model's calibration (placement "auto")
+        self.chosen: dict[str, Any] | None = None  # what "auto" chose, on which prediction
 
     # --- set-up -------------------------------------------------------------------------
     def __enter__(self) -> Run:
@@ -415,7 +419,14 @@ class Run:
         them was lost meanwhile (then the caller places again)."""
         assert self.session is not None
         hosts = {w: self.hosts[w] for w in workers}
-        self.placement = place(self.schema, workers, self.options.placement, version, hosts)
+        policy = self.options.placement
+        if policy == "auto":  # the model's choice over the live workers (zendyn.actors.model)
+            if self.profile is None:
+                self.profile = load_profile(self.options.profile, say=log.warning)
+            opt = self.options
+            policy, predicted = choose(self.schema, workers, opt.batch, opt.window, self.profile)
+            self.chosen = {"policy": policy, "prediction": predicted.to_json()}
+        self.placement = place(self.schema, workers, policy, version, hosts)
         self.session.put(self.keys.placement, self.placement.to_json(), congestion_control=BLOCK)
         placed = [w for w in self.placement.workers]
 

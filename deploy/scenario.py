@@ -71,7 +71,7 @@ class Topology(_Table):
     workers: int = 3  # local worker processes (without hosts)
     # network-namespace hosts: names (topology.workers spread over them) or tables
     hosts: list[str | Host] = msgspec.field(default_factory=list)
-    placement: str = "balanced"  # balanced | level | replicas | lanes:K | host:FILE | FILE
+    placement: str = "balanced"  # auto | balanced | level | replicas | lanes:K | host:FILE | FILE
     batch: int = 16
     window: int = 8
     mode: Literal["peer", "client"] = "peer"  # with hosts: peers, or clients of the router

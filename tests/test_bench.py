@@ -25,7 +25,10 @@ def test_bench_json_contract() -> None:
         for row in p["by_batch"]
     )
     assert [row["batch"] for row in r["by_batch"]] == [1, 16]
-    assert [p["placement"] for p in r["placements"]] == ["balanced", "replicas"]
+    assert [p["placement"] for p in r["placements"]] == ["balanced", "replicas", "auto"]
+    # the model's prediction beside every measurement, and of every single-tick latency
+    assert all(row["predicted_ticks_per_s"] > 0 for p in r["placements"] for row in p["by_batch"])
+    assert all(p["predicted_latency_ms"] > 0 for p in r["placements"])
     lead = max(r["placements"], key=lambda p: p["ratio_vs_reference"])
     assert (
         r["placement"] == lead["placement"]

@@ -41,7 +41,7 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
     out = tmp_path / "run.json"
     run = subprocess.Popen(
         [*CLI, "run", "--run", RUN, "--listen", endpoint, "--ticks", str(TICKS), "--batch",
-         str(BATCH), "--json", str(out), "--quiet"],
+         str(BATCH), "--placement", "balanced", "--json", str(out), "--quiet"],
         stderr=(tmp_path / "run.err").open("w"),
     )  # fmt: skip
     dash = subprocess.Popen(

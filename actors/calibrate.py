@@ -1,0 +1,311 @@
+"""`zendyn calibrate`: measure this machine's costs for the model (zendyn.actors.model).
+
+1. Kernels, in this process: every group of the robot's whole schema fired alone at
+   batches 1, 16 and 256; per kind, a least-squares fit of seconds per call and per node
+   and tick.
+2. The runtime: five short runs (1 and 3 local workers, batches 1 and 256); each
+   process's CPU per batch (its `cpu_s` before and after, this process's for the driver)
+   less its kernels is fitted to a fixed part per batch, per group firing, per message
+   sent and received and per byte; the driver's to a part per batch and per message.
+3. Hops: in the runs at window 1 (nothing queued behind a message), each link's send time
+   at one worker against its arrival at the next (the runtime's recorded events), fitted
+   to a fixed latency and one per byte.
+
+It writes a profile (JSON, `Profile`'s fields; the user cache directory by default).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+from zendyn.schema import InputError, Plan, Schema
+from zendyn.schema.commands import add_robot_options, examples, schema_from_args
+
+from .hosting import SOURCE, host
+from .model import HEADER_BYTES, KernelCost, Profile, batch_costs, default_profile_path
+from .output import emit
+from .report import percentiles
+from .run import Run, RunOptions
+from .trajectory import make_trajectory
+
+__all__ = ["calibrate", "register"]
+
+BATCHES = (1, 16, 256)
+# (workers, batch, window): one worker and N, batches 1 and 256, alone; N with batches in flight
+RUNS = ((1, 1, 1), (1, 256, 1), (3, 1, 1), (3, 256, 1), (3, 16, 4), (3, 256, 4))
+
+
+def _kernels(schema: Schema, repeat: int = 20) -> dict[str, KernelCost]:
+    """Per kind, seconds per call and per node-tick, from its groups fired alone."""
+    plan = Plan(schema)
+    constants = plan.constants()
+    rng = np.random.default_rng(0)
+    points: dict[str, list[tuple[int, float]]] = {}  # kind -> (node-ticks, seconds)
+    for batch in BATCHES:
+        values = plan.fill(plan.allocate(batch), constants)
+        for kind in ("q", "dq", "ddq", "fext"):
+            if kind in values:
+                values[kind][...] = rng.uniform(-1, 1, values[kind].shape)
+        plan.run(values)
+        for group in plan.groups:
+            if group.kind.constant:
+                continue
+            times = []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                group.run(values)
+                times.append(time.perf_counter() - t0)
+            points.setdefault(group.kind.name, []).append(
+                (len(group.ids) * batch, float(np.median(times)))
+            )
+    out = {}
+    for kind, pts in points.items():
+        x = np.array([[1.0, n] for n, _ in pts])
+        y = np.array([t for _, t in pts])
+        call, per = np.linalg.lstsq(x, y, rcond=None)[0]
+        out[kind] = KernelCost(max(float(call), 0.0), max(float(per), 0.0))
+    return out
+
+
+def _nonnegative(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Least squares with every coefficient >= 0 (drop the negative ones and fit again)."""
+    keep = np.ones(x.shape[1], bool)
+    while True:
+        coef = np.zeros(x.shape[1])
+        coef[keep] = np.linalg.lstsq(x[:, keep], y, rcond=None)[0]
+        if (coef >= 0).all():
+            return coef
+        keep &= coef > 0
+
+
+def _features(
+    schema: Schema, run: Run, kernels: dict[str, KernelCost], batch: int
+) -> dict[str, Any]:
+    """Per worker its parts per batch (kernel seconds, firings, messages, bytes), and the
+    driver's messages and bytes; with the links' sizes, for the hops."""
+    assert run.placement is not None
+    workers: dict[str, list[float]] = {}
+    driver = [0.0, 0.0]  # messages, bytes
+    sizes: dict[tuple[str, str], int] = {}  # (sender, receiving worker) -> bytes
+    for w in run.placement.workers:
+        h = host(schema, run.placement, w, "link")
+        kernel = fires = 0.0
+        for g in h.plan.groups:
+            if not g.kind.constant:
+                k = kernels.get(g.kind.name, KernelCost(0.0, 0.0))
+                kernel += k.call_s + k.node_tick_s * len(g.ids) * batch
+                fires += 1
+        ins = {
+            c: HEADER_BYTES + 8 * batch * sum(s.width for s in segs) for c, segs in h.inputs.items()
+        }
+        outs = {
+            d: HEADER_BYTES + 8 * batch * sum(s.width for s in segs)
+            for d, segs in h.outputs.items()
+        }
+        workers[w] = [kernel, fires, len(outs), len(ins), sum(outs.values()), sum(ins.values())]
+        for d, size in outs.items():
+            sizes[(w, d.partition("~")[0])] = size
+        src = ins.get(f"w:{SOURCE}")
+        driver[0] += (src is not None) + ("sink" in outs)
+        driver[1] += (src or 0) + outs.get("sink", 0)
+    return {"workers": workers, "driver": driver, "sizes": sizes}
+
+
+def _hops(
+    stats: list[dict[str, Any]], sizes: dict[tuple[str, str], int]
+) -> list[tuple[int, float]]:
+    """(bytes, seconds) of every link between two workers: its send at one against its
+    arrival at the other (clock offsets applied)."""
+    sends: dict[tuple[str, str, int], float] = {}
+    arrivals: dict[tuple[str, str, int], float] = {}
+    for s in stats:
+        off = s["clock_offset_s"]
+        for e in s.get("events", []):
+            if e[1] == "send" and not str(e[2]).startswith("sink"):
+                sends[(s["id"], str(e[2]).partition("~")[0], e[0])] = e[3] + off
+            elif (
+                e[1] == "arrive"
+                and str(e[2]).startswith("w:")
+                and not str(e[2]).startswith(f"w:{SOURCE}")
+            ):
+                sender = str(e[2])[2:].partition("~")[0]
+                arrivals[(sender, s["id"], e[0])] = e[3] + off
+    return [
+        (sizes[(a, b)], arrivals[(a, b, f)] - t)
+        for (a, b, f), t in sends.items()
+        if (a, b, f) in arrivals
+    ]
+
+
+def _measured_run(
+    schema: Schema, workers: int, batch: int, window: int, seconds: float
+) -> tuple[Run, float, list[dict[str, Any]], list[dict[str, Any]], int]:
+    """A run of about `seconds`: (the run, the driver's CPU seconds while streaming, the
+    workers' stats before and after, batches)."""
+    rate = (500 if window == 1 else 1500) / (1 + batch / 64)  # batches per second, roughly
+    ticks = batch * max(40, int(seconds * rate))
+    traj = make_trajectory(schema.robot, "sinusoid", ticks)
+    options = RunOptions(workers=workers, batch=batch, window=window, record_events=True)
+    with Run(schema, options) as run:
+        before = run.collect_stats()
+        cpu0 = time.process_time()
+        for _ in run.stream(traj):
+            pass
+        driver = time.process_time() - cpu0
+        after = run.collect_stats()
+    return run, driver, before, after, -(-ticks // batch)
+
+
+def _busy(after: dict[str, Any], before: dict[str, Any], batches: int) -> dict[str, float]:
+    """A worker's main-thread seconds per batch, by phase, while streaming."""
+    return {k: (v - before["busy_s"].get(k, 0.0)) / batches for k, v in after["busy_s"].items()}
+
+
+def calibrate(
+    schema: Schema, workers: int = 3, seconds: float = 1.5, say: Callable[[str], None] = print
+) -> Profile:
+    """Measure `schema`'s kernels and the runtime on this machine (see the module doc)."""
+    started = time.monotonic()
+    say("calibrating kernels ...")
+    kernels = _kernels(schema)
+    fire: list[float] = []  # main-thread seconds of firings beyond their kernels, per firing
+    path: dict[str, tuple[list[list[float]], list[float]]] = {"recv": ([], []), "send": ([], [])}
+    rest: tuple[list[list[float]], list[float]] = ([], [])  # CPU beyond the main thread's
+    driver: tuple[list[list[float]], list[float]] = ([], [])
+    ends: list[tuple[int, float, Run]] = []  # one worker at window 1: (batch, latency, run)
+    loaded: list[tuple[Run, float, int, float]] = []  # window > 1: (run, CPU, batches, batch)
+    for count, batch, window in RUNS:
+        count = workers if count > 1 else 1
+        say(f"calibrating the runtime: {count} worker(s), batch {batch}, window {window} ...")
+        run, driver_cpu, before, after, batches = _measured_run(
+            schema, count, batch, window, seconds
+        )
+        f = _features(schema, run, kernels, batch)
+        earlier = {s["id"]: s for s in before}
+        used = driver_cpu
+        for s in after:
+            kernel, fires, sends, recvs, out_bytes, in_bytes = f["workers"][s["id"]]
+            cpu = (s["cpu_s"] - earlier[s["id"]]["cpu_s"]) / batches
+            used += cpu * batches
+            if window > 1:
+                continue
+            busy = _busy(s, earlier[s["id"]], batches)
+            fired = sum(v for k, v in busy.items() if k.startswith("fire:"))
+            fire.append(max(0.0, (fired - kernel) / max(fires, 1)))
+            path["recv"][0].append([recvs, in_bytes])
+            path["recv"][1].append(busy.get("receive", 0.0))
+            path["send"][0].append([sends, out_bytes])
+            path["send"][1].append(busy.get("pack", 0.0) + busy.get("put", 0.0))
+            rest[0].append([1.0, sends + recvs, out_bytes + in_bytes])
+            rest[1].append(max(0.0, cpu - sum(busy.values())))
+        if window == 1:
+            driver[0].append([1.0, *f["driver"]])
+            driver[1].append(driver_cpu / batches)
+            if count == 1:
+                ends.append(
+                    (batch, percentiles([lat for _, _, lat in run.latencies])["p50"] / 1e3, run)
+                )
+        else:
+            loaded.append((run, used, batches, batch))
+    recv_path = _nonnegative(np.array(path["recv"][0]), np.array(path["recv"][1]))
+    send_path = _nonnegative(np.array(path["send"][0]), np.array(path["send"][1]))
+    batch_s, msg_s, byte_s = _nonnegative(np.array(rest[0]), np.array(rest[1]))
+    d_batch, d_msg, _ = _nonnegative(np.array(driver[0]), np.array(driver[1]))  # bytes: byte_s
+    profile = Profile(
+        cores=os.cpu_count() or 1, kernels=kernels, fire_s=float(np.median(fire)),
+        batch_s=float(batch_s), send_s=float(send_path[0] + msg_s),
+        recv_s=float(recv_path[0] + msg_s),
+        byte_s=float(byte_s + (recv_path[1] + send_path[1]) / 2), hop_s=0.0, hop_byte_s=0.0,
+        driver_batch_s=float(d_batch), driver_msg_s=float(d_msg),
+        recv_path_s=float(recv_path[0]), recv_path_byte_s=float(recv_path[1]),
+        send_path_s=float(send_path[0]), send_path_byte_s=float(send_path[1]),
+    )  # fmt: skip
+    profile = msgspec.structs.replace(profile, **_hop(schema, profile, ends))
+    loads = _loads(schema, profile, loaded)
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    say(f"calibrated in {time.monotonic() - started:.1f} s")
+    return msgspec.structs.replace(
+        profile, **loads,
+        measured=f"{when}, {platform.node()}, {os.cpu_count()} CPUs, robot {schema.robot.name}",
+    )  # fmt: skip
+
+
+def _hop(schema: Schema, profile: Profile, ends: list[tuple[int, float, Run]]) -> dict[str, float]:
+    """The hop latency that makes the model's single-tick latency of the one-worker runs
+    what they measured: two hops (sources in, results out) per batch, fixed and per byte."""
+    rows, y = [], []
+    for batch, measured, run in ends:
+        assert run.placement is not None
+        modelled = batch_costs(schema, run.placement, batch, profile)
+        h = host(schema, run.placement, run.placement.workers[0], "link")
+        size = sum(
+            HEADER_BYTES + 8 * batch * sum(s.width for s in segs) for segs in h.inputs.values()
+        )
+        size += HEADER_BYTES + 8 * batch * sum(s.width for s in h.outputs["sink"])
+        rows.append([2.0, float(size)])
+        y.append(max(0.0, measured - modelled.latency_s))
+    hop_s, hop_byte_s = _nonnegative(np.array(rows), np.array(y))
+    return {"hop_s": float(hop_s), "hop_byte_s": float(hop_byte_s)}
+
+
+def _loads(
+    schema: Schema, profile: Profile, loaded: list[tuple[Run, float, int, float]]
+) -> dict[str, float]:
+    """The CPU the processes used with batches in flight (all busy at once: sharing cores
+    and caches, but not waking up for every message) against the model of one batch alone,
+    as a factor on the kernels and one on the rest (least squares over the loaded runs)."""
+    rows, y = [], []
+    for run, used, batches, batch in loaded:
+        assert run.placement is not None
+        modelled = batch_costs(schema, run.placement, int(batch), profile)
+        rows.append([sum(modelled.kernel.values()), sum(modelled.cpu.values())])
+        y.append(used / batches)
+    if len(rows) < 2:
+        return {}
+    kernel, other = np.clip(_nonnegative(np.array(rows), np.array(y)), 0.25, 4.0)
+    return {"kernel_load": float(kernel), "overhead_load": float(other)}
+
+
+def _command(args: argparse.Namespace) -> int:
+    if args.workers < 2:
+        msg = (
+            f"--workers: the calibration needs links between workers: 2 or more, got {args.workers}"
+        )
+        raise InputError(msg)
+    quiet: Callable[[str], None] = lambda m: None  # noqa: E731
+    say = quiet if args.quiet else lambda m: print(m, flush=True)
+    if not 0 < args.seconds <= 10:
+        msg = f"--seconds: expected a time in (0, 10] per run, got {args.seconds}"
+        raise InputError(msg)
+    profile = calibrate(schema_from_args(args), args.workers, args.seconds, say=say)
+    out = args.out or default_profile_path()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(msgspec.json.format(msgspec.json.encode(profile)) + b"\n")
+    text = f"zendyn calibrate: profile written to {out} ({profile.measured})"
+    emit(msgspec.to_builtins(profile), args.json, text)
+    return 0
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add `calibrate` to the CLI."""
+    p = commands.add_parser(
+        "calibrate", help="measure this machine's costs for the model (analyze, --placement auto)",
+        **examples("zendyn calibrate", "zendyn calibrate --robot panda --out profile.json"),
+    )  # fmt: skip
+    add_robot_options(p)
+    p.add_argument(
+        "--out", type=Path, help=f"where to write the profile (default: {default_profile_path()})"
+    )
+    p.add_argument("--workers", type=int, default=3, help="local workers of the runs it measures")
+    p.add_argument("--seconds", type=float, default=1.5, help="time per measured run (about)")
+    p.add_argument("--json", help="also print the profile as JSON to FILE, or - for stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_command)

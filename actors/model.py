@@ -1,0 +1,296 @@
+"""A cost model of a run: from the schema's groups and links under a placement, and a
+calibrated profile of this machine (`zendyn calibrate`), the throughput, the single-tick
+latency, the critical path and the bottleneck. docs/model.md gives the equations.
+
+Every process's CPU per batch is the sum of its parts (each group firing, each message
+sent or received, a fixed part per batch); a batch's latency comes from simulating one
+batch through the workers, each firing what its arrived inputs allow, one thing at a
+time, with a hop latency per message. With W batches in flight, the period per batch is
+the largest of: a process's CPU, all processes' CPU over the cores, and the latency / W.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgspec
+from zendyn.schema import InputError, Plan, Schema
+
+from .hosting import SINK, SOURCE, host
+from .placement import Placement, place
+
+__all__ = [
+    "Costs",
+    "Prediction",
+    "Profile",
+    "RunConfig",
+    "batch_costs",
+    "choose",
+    "default_profile_path",
+    "load_profile",
+    "predict",
+    "prediction",
+    "reference_seconds_per_tick",
+    "worker_ids",
+]  # fmt: skip
+
+HEADER_BYTES = 40  # about a data frame's header (zendyn.actors.wire: 22 + shape + run id)
+SHIPPED = Path(__file__).with_name("profile.json")  # measured on this project's machine
+
+
+def default_profile_path() -> Path:
+    """Where `zendyn calibrate` writes and the model reads: the user cache directory."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "zendyn" / "profile.json"
+
+
+def load_profile(path: Path | None, say: Callable[[str], None] | None = print) -> Profile:
+    """The profile at `path`, else the user's calibrated one, else the shipped default
+    (saying so: its figures are another machine's)."""
+    chosen = path or default_profile_path()
+    if path is None and not chosen.is_file():
+        if say is not None:
+            say(f"zendyn: no calibration at {chosen}: using the shipped profile ({SHIPPED.name});"
+                " `zendyn calibrate` measures this machine")  # fmt: skip
+        chosen = SHIPPED
+    try:
+        return msgspec.json.decode(chosen.read_bytes(), type=Profile)
+    except (OSError, msgspec.ValidationError, msgspec.DecodeError) as exc:
+        msg = f"profile {chosen}: {exc}"
+        raise InputError(msg) from None
+
+
+class KernelCost(msgspec.Struct, frozen=True):
+    """One kind's kernel: seconds per group call, and per node and tick."""
+
+    call_s: float
+    node_tick_s: float
+
+
+class Profile(msgspec.Struct, frozen=True, kw_only=True):
+    """What `zendyn calibrate` measured on the machines at hand (docs/model.md)."""
+
+    version: int = 1
+    measured: str = ""  # when, on what
+    cores: int = 2  # CPUs the processes share
+    kernels: dict[str, KernelCost] = msgspec.field(default_factory=dict)
+    kernel_default: KernelCost = KernelCost(5e-6, 1e-8)  # a kind not measured
+    fire_s: float = 5e-6  # a worker's own cost per group firing (besides the kernel)
+    batch_s: float = 20e-6  # a worker's fixed cost per batch
+    send_s: float = 20e-6  # CPU per message sent (pack, encode, put)
+    recv_s: float = 30e-6  # CPU per message received (decode, queue, unpack)
+    byte_s: float = 1e-9  # CPU per byte sent or received
+    hop_s: float = 150e-6  # latency of a message from put to the receiver's handling
+    hop_byte_s: float = 1e-9  # latency per byte
+    driver_batch_s: float = 60e-6  # the driver's fixed CPU per batch
+    driver_msg_s: float = 25e-6  # the driver's CPU per source or sink message
+    # on a batch's path, a worker's main thread per message (Zenoh's threads do the rest,
+    # inside the hop): receive (unpack) and send (pack, encode, put), fixed and per byte
+    recv_path_s: float = 10e-6
+    recv_path_byte_s: float = 0.0
+    send_path_s: float = 10e-6
+    send_path_byte_s: float = 0.0
+    # with batches in flight (every process busy at once, sharing cores and caches, not
+    # waking up for each message): the kernels' CPU, and the rest's, over one batch alone
+    kernel_load: float = 1.0
+    overhead_load: float = 1.0
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What a user chooses for a run: placement, local workers, batch, window."""
+
+    placement: str
+    workers: int
+    batch: int
+    window: int
+
+    def to_json(self) -> dict[str, object]:
+        return {"placement": self.placement, "workers": self.workers, "batch": self.batch,
+                "window": self.window}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Costs:
+    """One batch under a placement: CPU seconds per process, and the latency."""
+
+    cpu: dict[str, float]  # worker id, or "driver": everything but the kernels
+    kernel: dict[str, float]  # worker id: its kernels
+    latency_s: float
+    critical_path: list[str]  # what the last result waited for, first to last
+
+    def load(self, profile: Profile, loaded: bool) -> dict[str, float]:
+        """CPU per process; `loaded`: with batches in flight (every process busy at once)."""
+        k, o = (profile.kernel_load, profile.overhead_load) if loaded else (1.0, 1.0)
+        return {w: o * c + k * self.kernel.get(w, 0.0) for w, c in self.cpu.items()}
+
+
+@dataclass(frozen=True)
+class Prediction:
+    ticks_per_s: float
+    latency_ms: float  # single-tick latency at this batch (one batch, alone)
+    bottleneck: str
+    critical_path: list[str]
+    cpu_ms: dict[str, float]  # per batch, per process (lanes: averaged over the lanes)
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "ticks_per_s": self.ticks_per_s, "latency_ms": self.latency_ms,
+            "bottleneck": self.bottleneck, "critical_path": self.critical_path,
+            "cpu_ms_per_batch": self.cpu_ms,
+        }  # fmt: skip
+
+
+def _kernel(profile: Profile, kind: str) -> KernelCost:
+    return profile.kernels.get(kind, profile.kernel_default)
+
+
+def reference_seconds_per_tick(schema: Schema, batch: int, profile: Profile) -> float:
+    """One process evaluating the whole schema (the reference evaluator), per tick."""
+    seconds = 0.0
+    for group in Plan(schema).groups:
+        if not group.kind.constant:
+            k = _kernel(profile, group.kind.name)
+            seconds += k.call_s + k.node_tick_s * len(group.ids) * batch
+    return seconds / batch
+
+
+def _bytes(width: int, batch: int) -> int:
+    return HEADER_BYTES + 8 * width * batch
+
+
+def batch_costs(schema: Schema, lane: Placement, batch: int, profile: Profile) -> Costs:
+    """Simulate one batch through the workers of `lane` (a placement without lanes): each
+    worker handles its arrivals in time order, one at a time, firing the groups and sending
+    the links they enable (as the runtime's worker does)."""
+    p = profile
+    hostings = {w: host(schema, lane, w, "link") for w in lane.workers}
+    cpu = {w: p.batch_s for w in lane.workers} | {"driver": p.driver_batch_s}
+    free = dict.fromkeys(cpu, 0.0)
+    kernels = dict.fromkeys(lane.workers, 0.0)
+    arrived = {w: 0 for w in lane.workers}
+    fired: dict[str, set[int]] = {w: set() for w in lane.workers}
+    sent: dict[str, set[str]] = {w: set() for w in lane.workers}
+    events: list[
+        tuple[float, int, str, str, int, str]
+    ] = []  # (t, seq, worker, channel, bytes, why)
+    seq = 0
+
+    def post(at: float, dst: str, channel: str, size: int, why: str) -> None:
+        nonlocal seq
+        seq += 1
+        heapq.heappush(events, (at + p.hop_s + p.hop_byte_s * size, seq, dst, channel, size, why))
+
+    t = 0.0
+    for w, h in hostings.items():  # the driver's source links, one after the other
+        width = sum(s.width for s in h.inputs.get(f"w:{SOURCE}", ()))
+        if width:
+            size = _bytes(width, batch)
+            t += p.driver_msg_s + p.byte_s * size
+            post(t, w, f"w:{SOURCE}", size, f"{SOURCE}->{w}")
+    cpu["driver"] += t
+    done, path = 0.0, []
+    why_of: dict[str, list[str]] = {}
+    while events:
+        at, _, w, channel, size, why = heapq.heappop(events)
+        if w == SINK:
+            free["driver"] = max(free["driver"], at) + p.driver_msg_s + p.byte_s * size
+            cpu["driver"] += p.driver_msg_s + p.byte_s * size
+            if free["driver"] >= done:
+                done, path = free["driver"], [*why_of.get(why, []), why]
+            continue
+        h = hostings[w]
+        now = max(free[w], at) + p.recv_path_s + p.recv_path_byte_s * size
+        cpu[w] += p.recv_s + p.byte_s * size
+        arrived[w] |= h.wiring.bit(channel)
+        trail = [*why_of.get(why, []), why]
+        for g, need in enumerate(h.wiring.group_needs):
+            if g not in fired[w] and need & ~arrived[w] == 0:
+                fired[w].add(g)
+                group = h.plan.groups[g]
+                if group.kind.constant:
+                    continue
+                k = _kernel(p, group.kind.name)
+                kernel = k.call_s + k.node_tick_s * len(group.ids) * batch
+                now += p.fire_s + kernel
+                cpu[w] += p.fire_s
+                kernels[w] += kernel
+        for dst, need in h.wiring.link_needs.items():
+            if dst not in sent[w] and need & ~arrived[w] == 0:
+                sent[w].add(dst)
+                size_out = _bytes(sum(s.width for s in h.outputs[dst]), batch)
+                now += p.send_path_s + p.send_path_byte_s * size_out
+                cpu[w] += p.send_s + p.byte_s * size_out
+                target, _, depth = dst.partition("~")
+                name = f"w:{w}~{depth}" if depth else f"w:{w}"
+                label = f"{w}->{target}"
+                why_of[label] = trail
+                post(now, target, name, size_out, label)
+        free[w] = now
+    return Costs(cpu, kernels, done, path)
+
+
+def predict(
+    schema: Schema, placement: Placement, batch: int, window: int, profile: Profile
+) -> Prediction:
+    """Throughput and latency of a run of `schema` under `placement` at `batch` and
+    `window`, from `profile`."""
+    lanes: Sequence[Placement] = placement.lanes or (placement,)
+    runs = [batch_costs(schema, lane, batch, profile) for lane in lanes]
+    busy = min(len(lanes), window)  # the driver sends a batch to the least busy lane
+    share = 1.0 / busy  # so each of `busy` lanes computes every busy-th batch
+    loads = [r.load(profile, loaded=window > 1) for r in runs[:busy]]
+    cpu = {"driver": sum(c["driver"] for c in loads) * share}
+    for c in loads:
+        cpu |= {w: v * share for w, v in c.items() if w != "driver"}
+    latency = max(r.latency_s for r in runs[:busy])
+    bounds = {f"cpu of {w}": c for w, c in cpu.items()}
+    bounds[f"{len(cpu)} processes on {profile.cores} cores"] = sum(cpu.values()) / profile.cores
+    bounds[f"latency, window {window}"] = latency / window  # W batches in flight in all
+    bottleneck = max(bounds, key=bounds.__getitem__)
+    worst = max(runs[:busy], key=lambda r: r.latency_s)
+    return Prediction(
+        batch / bounds[bottleneck], latency * 1e3, bottleneck, worst.critical_path,
+        {k: v * 1e3 for k, v in cpu.items()},
+    )  # fmt: skip
+
+
+def worker_ids(count: int) -> list[str]:
+    """The ids a run gives its `count` local workers."""
+    return [f"w{i}" for i in range(count)]
+
+
+def prediction(schema: Schema, config: RunConfig, profile: Profile) -> dict[str, Any]:
+    """The model's `prediction` of one run configuration, with the configuration (and for
+    `auto`, the `policy` it chooses)."""
+    workers, policy = worker_ids(config.workers), config.placement
+    if policy == "auto":
+        policy, p = choose(schema, workers, config.batch, config.window, profile)
+    else:
+        p = predict(schema, place(schema, workers, policy), config.batch, config.window, profile)
+    return {**p.to_json(), **config.to_json(), "policy": policy}
+
+
+def candidates(workers: int) -> list[str]:
+    """The placements `auto` chooses from on `workers` workers."""
+    lanes = [f"lanes:{k}" for k in range(2, workers)]
+    return ["balanced", "level", "replicas", *lanes] if workers > 1 else ["balanced"]
+
+
+def choose(
+    schema: Schema, workers: Sequence[str], batch: int, window: int, profile: Profile
+) -> tuple[str, Prediction]:
+    """`--placement auto`: the candidate the model predicts best on these workers: the
+    lowest latency at window 1, else the highest throughput (ties: the first)."""
+    scored = [
+        (policy, predict(schema, place(schema, workers, policy), batch, window, profile))
+        for policy in candidates(len(workers))
+    ]
+    if window == 1:
+        return min(scored, key=lambda c: c[1].latency_ms)
+    return max(scored, key=lambda c: c[1].ticks_per_s)

@@ -1,0 +1,145 @@
+"""The cost model (zendyn.actors.model): its equations on profiles whose answer is known
+by hand, the calibration on this machine, and `--placement auto` in a real run."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+from pathlib import Path
+
+import msgspec
+import pytest
+from conftest import CLI, zendyn_json
+from zendyn.actors.hosting import host
+from zendyn.actors.model import (
+    KernelCost,
+    Profile,
+    RunConfig,
+    candidates,
+    choose,
+    load_profile,
+    predict,
+    prediction,
+    reference_seconds_per_tick,
+    worker_ids,
+)
+from zendyn.actors.placement import place
+from zendyn.schema import InputError, Plan, build_schema, load_robot
+
+UR5 = build_schema(load_robot("ur5"))
+KINDS = sorted({g.kind.name for g in Plan(UR5).groups if not g.kind.constant})
+
+
+def only_kernels(per_node_tick: float = 1e-6, cores: int = 64) -> Profile:
+    """A machine whose messages cost nothing: every node costs `per_node_tick` per tick."""
+    return Profile(
+        cores=cores, kernels={k: KernelCost(0.0, per_node_tick) for k in KINDS}, fire_s=0.0,
+        batch_s=0.0, send_s=0.0, recv_s=0.0, byte_s=0.0, hop_s=0.0, hop_byte_s=0.0,
+        driver_batch_s=0.0, driver_msg_s=0.0, recv_path_s=0.0, send_path_s=0.0,
+    )  # fmt: skip
+
+
+def computed_nodes(worker: str, policy: str, workers: int) -> int:
+    placement = place(UR5, worker_ids(workers), policy)
+    lane = placement.lane(worker)[1]
+    return sum(len(g.ids) for g in host(UR5, lane, worker).plan.groups if not g.kind.constant)
+
+
+def test_one_worker_runs_at_the_speed_of_its_kernels() -> None:
+    """Messages free, one worker: the period is the kernels' time, the latency too."""
+    profile, batch = only_kernels(), 16
+    nodes = computed_nodes("w0", "balanced", 1)
+    p = predict(UR5, place(UR5, ["w0"]), batch, 8, profile)
+    assert p.ticks_per_s == pytest.approx(1.0 / (1e-6 * nodes))
+    assert p.latency_ms == pytest.approx(1e3 * 1e-6 * nodes * batch)
+    assert p.bottleneck == "cpu of w0"
+    assert reference_seconds_per_tick(UR5, batch, profile) == pytest.approx(1e-6 * nodes)
+
+
+def test_the_busiest_process_or_the_cores_bound_the_throughput() -> None:
+    """Replicas on 3 workers and enough cores: three times one worker. On 2 cores, the
+    cores are the bottleneck: 2/3 of that."""
+    one = predict(UR5, place(UR5, ["w0"]), 16, 8, only_kernels()).ticks_per_s
+    three = predict(UR5, place(UR5, worker_ids(3), "replicas"), 16, 8, only_kernels())
+    assert three.ticks_per_s == pytest.approx(3 * one)
+    tight = predict(UR5, place(UR5, worker_ids(3), "replicas"), 16, 8, only_kernels(cores=2))
+    assert tight.ticks_per_s == pytest.approx(2 * one)
+    assert tight.bottleneck == "4 processes on 2 cores"
+
+
+def test_a_hop_costs_its_latency_on_the_critical_path() -> None:
+    """With hops of 1 ms and nothing else, a batch on one worker takes two hops (sources
+    in, results out), on the balanced pipeline of three workers one more per stage; a
+    window of 1 then bounds the throughput."""
+    slow = msgspec.structs.replace(only_kernels(0.0), hop_s=1e-3)
+    alone = predict(UR5, place(UR5, ["w0"]), 1, 1, slow)
+    assert alone.latency_ms == pytest.approx(2.0)
+    assert alone.critical_path == ["src->w0", "w0->sink"]
+    chain = predict(UR5, place(UR5, worker_ids(3)), 1, 1, slow)
+    assert chain.latency_ms == pytest.approx(1.0 * (len(chain.critical_path)))
+    assert chain.critical_path[0].startswith("src->") and chain.critical_path[-1].endswith("->sink")
+    assert chain.bottleneck == "latency, window 1"
+    assert chain.ticks_per_s == pytest.approx(1e3 / chain.latency_ms)
+
+
+def test_auto_takes_the_best_prediction() -> None:
+    """`choose` returns the candidate the model ranks first: throughput, or at window 1
+    latency; with costly hops the replicas (no hops between workers) win."""
+    profile = msgspec.structs.replace(only_kernels(), hop_s=5e-3)
+    for window in (1, 8):
+        policy, best = choose(UR5, worker_ids(3), 16, window, profile)
+        scores = {
+            c: predict(UR5, place(UR5, worker_ids(3), c), 16, window, profile)
+            for c in candidates(3)
+        }
+        if window == 1:
+            assert best.latency_ms == min(s.latency_ms for s in scores.values())
+        else:
+            assert best.ticks_per_s == max(s.ticks_per_s for s in scores.values())
+        assert policy == "replicas"
+    row = prediction(UR5, RunConfig("auto", 3, 16, 8), profile)
+    assert row["policy"] == "replicas" and row["placement"] == "auto"
+
+
+def test_without_a_calibration_the_shipped_profile_is_used_and_said(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    said: list[str] = []
+    shipped = load_profile(None, say=said.append)
+    assert len(said) == 1 and "shipped" in said[0] and "zendyn calibrate" in said[0]
+    assert set(KINDS) <= set(shipped.kernels)
+    bad = tmp_path / "p.json"
+    bad.write_text('{"cores": "two"}')
+    with pytest.raises(InputError, match=r"profile .*p\.json"):
+        load_profile(bad)
+
+
+def test_calibration_measures_this_machine_and_analyze_predicts_from_it(tmp_path: Path) -> None:
+    out = tmp_path / "profile.json"
+    done = subprocess.run([*CLI, "calibrate", "--seconds", "0.3", "--out", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    profile = json.loads(out.read_text())
+    assert set(KINDS) <= set(profile["kernels"])
+    assert all(k["node_tick_s"] > 0 for k in profile["kernels"].values())
+    costs = [profile[f] for f in ("fire_s", "batch_s", "send_s", "recv_s", "byte_s", "hop_s",
+                                  "driver_batch_s", "driver_msg_s")]  # fmt: skip
+    assert all(math.isfinite(c) and c >= 0 for c in costs)
+    assert profile["recv_path_s"] > 0 and profile["send_path_s"] > 0  # measured, never zero
+    assert 0.25 <= profile["kernel_load"] <= 4 and 0.25 <= profile["overhead_load"] <= 4
+    a = zendyn_json("analyze", "--robot", "ur5", "--placement", "lanes:2", "--workers", "3",
+                    "--batch", "16", "--profile", str(out), "--processors", "1", "2", "--json", "-")  # fmt: skip
+    p = a["prediction"]
+    assert p["placement"] == "lanes:2" and p["ticks_per_s"] > 0 and p["latency_ms"] > 0
+    assert p["bottleneck"] and p["critical_path"][-1].endswith("->sink")
+    assert [r["processors"] for r in a["communication"]] == [1, 2]
+
+
+def test_placement_auto_runs_and_names_its_choice() -> None:
+    s = zendyn_json("run", "--robot", "ur5", "--placement", "auto", "--ticks", "400", "--json", "-")
+    assert s["completed"] == 400 and s["max_abs_diff_pinocchio"] <= 1e-9
+    chosen = s["placement_chosen"]
+    assert s["placement"] == "auto" and chosen["policy"] in candidates(3)
+    assert chosen["prediction"]["ticks_per_s"] > 0
