@@ -97,7 +97,8 @@ def check_timeline(rrd: Path, schema: Schema, workers: list[str], policy: str) -
 def test_recording_of_a_run(tmp_path: Path) -> None:
     rrd, ticks, batch = tmp_path / "run.rrd", 400, 8
     summary = zendyn_json("run", "--robot", "ur5", "--ticks", str(ticks), "--batch", str(batch),
-                          "--rerun-save", str(rrd), "--json", "-", "--quiet")  # fmt: skip
+                          "--placement", "balanced", "--rerun-save", str(rrd), "--json", "-",
+                          "--quiet")  # fmt: skip
     data = read(rrd)
     schema = build_schema(load_robot("ur5"))
     graph = data["/schema/graph"]

@@ -70,7 +70,9 @@ def _run(tmp_path: Path, *args: str) -> tuple[subprocess.Popen[bytes], Path, Pat
 
 def test_sigkill_of_a_random_worker_at_a_random_tick(tmp_path: Path) -> None:
     rng = random.Random(os.getpid())
-    proc, out, tau = _run(tmp_path, "--ticks", "20000", "--batch", "4", "--workers", "3")
+    proc, out, tau = _run(
+        tmp_path, "--ticks", "20000", "--batch", "4", "--workers", "3", "--placement", "balanced"
+    )  # its actors move to the others
     victim = rng.choice(_workers(proc, 3))
     _streaming(proc, tmp_path)
     time.sleep(rng.uniform(0.2, 1.5))  # a random tick, a while into the stream
@@ -166,7 +168,7 @@ def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None
     them, and keeps that high-water mark (about +10-15% here); what must not grow is the
     memory between faults, tick after tick."""
     proc, out, tau = _run(tmp_path, "--ticks", "100000", "--batch", "8", "--chaos", "3",
-                          "--seed", "7")  # fmt: skip
+                          "--seed", "7", "--placement", "balanced")  # fmt: skip
     samples: dict[int, list[tuple[float, int]]] = {}
     replaced: list[float] = []  # when the driver published a new placement
     deadline = time.monotonic() + 600
