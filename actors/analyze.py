@@ -59,11 +59,12 @@ def measure(schema: Schema, workers: list[int], ticks: int = 4000) -> list[dict[
 
 
 def measure_one(
-    schema: Schema, config: RunConfig, ticks: int = 4000, profile: Path | None = None
+    schema: Schema, config: RunConfig, ticks: int = 3000, profile: Path | None = None
 ) -> dict[str, Any]:
     """A real run of `config` (local workers): ticks/s at its window, and the single-tick
     latency p50 of one batch alone (a second run at window 1)."""
-    trajectory = make_trajectory(schema.robot, "sinusoid", max(ticks, config.batch * 200))
+    # about a second or more: a short run measures mostly its first batches
+    trajectory = make_trajectory(schema.robot, "sinusoid", max(ticks, config.batch * 1000))
     out: dict[str, Any] = {}
     for window, key in ((config.window, "ticks_per_s"), (1, "latency_ms")):
         options = RunOptions(

@@ -25,7 +25,7 @@ from .report import accuracy, summarize
 from .run import Run, RunOptions
 from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
 from .transport import add_transport_options, describe_transport, zenoh_config
-from .worker import Worker
+from .worker import Worker, checked_worker_id
 
 __all__ = ["WORKER_SWITCH_INTERVAL_S", "finish_dashboard", "register", "start_dashboard"]
 
@@ -225,13 +225,15 @@ def _run(args: argparse.Namespace) -> int:
 def _worker(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
-    session = open_run_session(conf, args.run, args.config is not None, bool(args.connect))
+    worker_id = checked_worker_id(args.id)  # a bad id fails before any connection
+    own, listens = args.config is not None, bool(args.listen and not args.connect)
+    session = open_run_session(conf, args.run, own, bool(args.connect), wait=not listens)
     # A link that arrives while the main thread computes waits for the GIL in Zenoh's
     # callback thread; Python hands the GIL over every 5 ms by default. 0.5 ms cut the
     # single-tick latency by 6-14% in paired runs (UR5, batch 1, window 1, 3 workers).
     sys.setswitchinterval(WORKER_SWITCH_INTERVAL_S)
     worker = Worker(
-        session, args.run, args.id, startup_timeout=args.startup_timeout, host=args.host,
+        session, args.run, worker_id, startup_timeout=args.startup_timeout, host=args.host,
         driver_grace=args.driver_grace, transport=describe_transport(conf),
         allow_extensions=tuple(args.allow_extension),
     )  # fmt: skip

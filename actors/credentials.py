@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import socket
 import tempfile
 import time
 from collections.abc import Sequence
@@ -25,9 +26,12 @@ from zendyn.schema import ZendynError
 
 from .transport import config_value, is_loopback, open_session
 
-__all__ = ["RunCredentials", "open_run_session", "run_config", "runs_folder", "with_credentials"]
+__all__ = [
+    "RunCredentials", "announce", "open_run_session", "run_config", "runs_folder",
+    "with_credentials",
+]  # fmt: skip
 
-AWAIT_CONFIG_S = 10.0  # as long as a connect is retried: the grace of a process started first
+AWAIT_RUN_S = 10.0  # as long as a connect is retried: the grace of a process started first
 
 
 def runs_folder() -> Path:
@@ -54,21 +58,36 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def run_config(run: str) -> Path | None:
-    """The client config of local run `run`, if this user has one whose driver is alive
-    (`<run>.pid`, written last); a dead run's files are removed (a run killed outright
+def _running(run: str) -> bool:
+    """Whether local run `run` of this user is up (`<run>.pid`, written after its other
+    files, names a live process); a dead run's files are removed (a run killed outright
     leaves them behind, and a run of the same id must not be joined with them)."""
     folder = runs_folder()
-    path, pid = folder / f"{run}.json5", folder / f"{run}.pid"
     try:
-        driver = int(pid.read_text())
+        driver = int((folder / f"{run}.pid").read_text())
     except (OSError, ValueError):
-        return None  # no run, or one still writing its files
+        return False  # no run, or one still writing its files
     if _alive(driver):
-        return path if path.is_file() else None
-    for stale in (path, pid, folder / f"{run}.users"):
-        stale.unlink(missing_ok=True)
-    return None
+        return True
+    for suffix in ("json5", "pid", "users"):
+        (folder / f"{run}.{suffix}").unlink(missing_ok=True)
+    return False
+
+
+def run_config(run: str) -> Path | None:
+    """The client config of local run `run`, if this user has one whose run is up (an
+    `--insecure` run has none)."""
+    path = runs_folder() / f"{run}.json5"
+    return path if _running(run) and path.is_file() else None
+
+
+def announce(run: str) -> Path:
+    """Say that local run `run` is up: its PID, in `<run>.pid` (after any other file of
+    it). A process that joins it stops waiting for its credentials then (see
+    `open_run_session`); the run removes the file when it ends."""
+    path = runs_folder() / f"{run}.pid"
+    _write_private(path, f"{os.getpid()}\n")
+    return path
 
 
 def _write_private(path: Path, text: str) -> None:
@@ -115,7 +134,7 @@ class RunCredentials:
             "transport": {"auth": {"usrpwd": self.usrpwd()}},
         }
         _write_private(self.config, json.dumps(conf, indent=2) + "\n")
-        _write_private(self.pid, f"{os.getpid()}\n")  # last: the files are complete
+        announce(self.run)  # last: the files are complete
         return self.config
 
     @property
@@ -144,24 +163,40 @@ def with_credentials(conf: zenoh.Config, run: str, connect: bool) -> Path | None
     return path
 
 
-def _await_config(run: str, seconds: float) -> None:
-    """Wait up to `seconds` for local run `run`'s client config (a process started just
-    before its run, as it could before runs had credentials)."""
+def _listening(endpoint: str) -> bool:
+    """Whether something accepts TCP connections at `endpoint` (tcp/ or tls/ HOST:PORT)."""
+    address, _, port = endpoint.partition("/")[2].split("?", 1)[0].rpartition(":")
+    try:
+        with socket.create_connection((address.strip("[]"), int(port)), timeout=0.2):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def _await_run(run: str, endpoints: Sequence[str], seconds: float) -> None:
+    """Wait up to `seconds` for local run `run` to be up, or for something to listen on
+    one of `endpoints` (a router, or the run itself, which writes its credentials before
+    it listens): a process started just before its run, as it could be before runs had
+    credentials."""
     deadline = time.monotonic() + seconds
-    while run_config(run) is None and time.monotonic() < deadline:
+    while not _running(run) and not any(map(_listening, endpoints)):
+        if time.monotonic() > deadline:
+            return
         time.sleep(0.1)
 
 
 def open_run_session(
-    conf: zenoh.Config, run: str, own_config: bool, connect: bool
+    conf: zenoh.Config, run: str, own_config: bool, connect: bool, wait: bool = True
 ) -> zenoh.Session:
     """The session of a process that joins run `run` (a worker, a dashboard): given no
     Zenoh config of its own, with the local run's credentials if this user has them (and
     their endpoints, unless it was told where to `connect`), waiting up to 10 s for them
-    when it joins a run on this machine. A refusal without them says where they are kept."""
+    when it joins a run on this machine (and may `wait`: a worker that only listens, for a
+    driver that connects to it, needs no credentials). A refusal without them says where
+    they are kept."""
     endpoints = (config_value(conf, "connect/endpoints") or []) if connect else []
-    if not own_config and all(map(is_loopback, endpoints)):
-        _await_config(run, AWAIT_CONFIG_S)
+    if wait and not own_config and all(map(is_loopback, endpoints)):
+        _await_run(run, endpoints, AWAIT_RUN_S)
     found = None if own_config else with_credentials(conf, run, connect=not connect)
     try:
         return open_session(conf)

@@ -41,7 +41,7 @@ from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema
 
 from .acl import identity_config
 from .control import Ready, Rejections, Stats, checked_control, decode_control
-from .credentials import RunCredentials
+from .credentials import RunCredentials, announce
 from .description import describe, extension_modules
 from .hosting import SINK, SOURCE, SOURCE_KINDS, SOURCES, link_nodes, pack_sources
 from .keys import RunKeys
@@ -172,6 +172,7 @@ class Run:
         self.started_at = 0.0  # when streaming began (driver's clock)
         self.deliveries: list[tuple[float, int]] = []  # (time, ticks) per delivered batch
         self.credentials: RunCredentials | None = None  # a local run's (see `credentials`)
+        self._announced: Path | None = None  # an --insecure local run's PID file
         self.profile: Profile | None = None  # the model's calibration (placement "auto")
         self.chosen: dict[str, Any] | None = None  # what "auto" chose, on which prediction
 
@@ -320,6 +321,7 @@ class Run:
             return None
         if opt.insecure:
             log.warning("run %s: --insecure: any local process may join the run", self.id)
+            self._announced = announce(self.id)  # its processes need not wait for credentials
             return None
         credentials = RunCredentials.generate(self.id)
         credentials.write(listen)
@@ -734,6 +736,9 @@ class Run:
 
     def _forget_credentials(self) -> None:
         """The run is over: its credentials open nothing, and their files go."""
+        if self._announced is not None:
+            self._announced.unlink(missing_ok=True)
+            self._announced = None
         if self.credentials is not None:
             self.credentials.remove()
             self.credentials = None

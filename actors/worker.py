@@ -39,7 +39,7 @@ from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerSt
 from .waiting import Waiting
 from .wire import Frame, check_batch, decode, encode
 
-__all__ = ["Worker", "default_host", "default_worker_id"]
+__all__ = ["Worker", "checked_worker_id", "default_host", "default_worker_id"]
 
 log = logging.getLogger("zendyn.worker")
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -53,6 +53,16 @@ def default_host() -> str:
 def default_worker_id() -> str:
     """`<host>-<pid>`, with the characters a key expression cannot hold replaced."""
     return f"{default_host()}-{os.getpid()}"
+
+
+def checked_worker_id(worker_id: str | None) -> str:
+    """A worker's id: the given one as a key chunk, else a fresh one; the names of the
+    driver's own links are refused."""
+    chosen = key_chunk(worker_id) if worker_id else default_worker_id()
+    if chosen in (SOURCE, SINK):
+        msg = f"worker id {chosen!r} is reserved (the driver's links); choose another"
+        raise RunError(msg)
+    return chosen
 
 
 @dataclass
@@ -103,10 +113,7 @@ class Worker:
         self.transport = transport  # how the session is connected, for the waiting line
         self.allow_extensions = allow_extensions  # modules beyond zendyn's a run may name
         self.keys = RunKeys(run)
-        self.id = key_chunk(worker_id) if worker_id else default_worker_id()
-        if self.id in (SOURCE, SINK):
-            msg = f"worker id {self.id!r} is reserved (the driver's links); choose another"
-            raise RunError(msg)
+        self.id = checked_worker_id(worker_id)
         self.host = key_chunk(host) if host else default_host()
         self.record_events = record_events
         self.expire_after = expire_after
