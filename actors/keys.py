@@ -24,9 +24,11 @@ answer queries on their node keys, so a late actor still gets them.
 
 from __future__ import annotations
 
-from zendyn.schema import NodeId
+from dataclasses import dataclass
 
-__all__ = ["RunKeys", "key_chunk"]
+from zendyn.schema import MalformedPayloadError, NodeId
+
+__all__ = ["Key", "RunKeys", "key_chunk"]
 
 
 def key_chunk(text: str) -> str:
@@ -34,8 +36,44 @@ def key_chunk(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in text) or "_"
 
 
+@dataclass(frozen=True)
+class Key:
+    """A key of a run taken apart (`RunKeys.parse`): its control chunk without the `@`
+    (`link`, `ready`, `workers`, `hosts`, `stats`, `telemetry`, ...; "" for a node's
+    key) and the chunks after it."""
+
+    control: str
+    chunks: tuple[str, ...]
+
+    def _chunk(self, at: int) -> str:
+        if len(self.chunks) <= at:
+            msg = f"key @{self.control}/{'/'.join(self.chunks)} has no chunk {at + 1}"
+            raise MalformedPayloadError(msg)
+        return self.chunks[at]
+
+    @property
+    def worker(self) -> str:
+        """The worker a control key is of (a link's: its sender)."""
+        return self._chunk(1 if self.control == "hosts" else 0)
+
+    @property
+    def host(self) -> str:
+        """The host of a `@hosts/<host>/<worker>` token."""
+        return self._chunk(0)
+
+    @property
+    def receiver(self) -> str:
+        """The receiving end of a `@link/<src>/<dst>` key."""
+        return self._chunk(1)
+
+    @property
+    def kind(self) -> str:
+        """The node kind of a node's key."""
+        return self._chunk(0)
+
+
 class RunKeys:
-    """Key expressions of one run id."""
+    """Key expressions of one run id, and the one place that takes them apart (`parse`)."""
 
     def __init__(self, run: str) -> None:
         """Keys of run `run`; `"*"` stands for every run (patterns for access control)."""
@@ -56,6 +94,17 @@ class RunKeys:
 
     def node(self, node_id: NodeId) -> str:
         return node_id.key(self.run)
+
+    def parse(self, key: str) -> Key:
+        """`key`, one of this run's, taken apart; another run's or none is malformed."""
+        head, sep, rest = key.partition(f"{self.root}/")
+        if head or not sep or not rest:
+            msg = f"key {key!r} is not a key of run {self.run}"
+            raise MalformedPayloadError(msg)
+        chunks = tuple(rest.split("/"))
+        if chunks[0].startswith("@"):
+            return Key(chunks[0][1:], chunks[1:])
+        return Key("", chunks)
 
     @property
     def description(self) -> str:

@@ -218,7 +218,7 @@ class Run:
             ),
             s.declare_subscriber(
                 self.keys.telemetry("*", "counters"),
-                lambda smp: put(("seen", str(smp.key_expr).split("/")[-2], time.time())),
+                lambda smp: put(("seen", self.keys.parse(str(smp.key_expr)).worker, time.time())),
             ),
             s.declare_subscriber(self.keys.ready(), lambda smp: put(("ready", smp))),
             s.declare_subscriber(self.keys.link("*", SINK), self._on_sink),
@@ -294,17 +294,21 @@ class Run:
         for kind in sorted({n.kind.name for n in self.schema.nodes if n.kind.constant}):
             expr = f"{self.keys.root}/{kind}" + ("/**" if kind != "base" else "")
             self._declared.append(
-                self.session.declare_queryable(expr, self._constants_handler(kind, replies))
+                self.session.declare_queryable(
+                    expr, self._constants_handler(self.keys, kind, replies)
+                )
             )
 
     @staticmethod
-    def _constants_handler(kind: str, replies: dict[str, bytes]) -> Callable[[zenoh.Query], None]:
+    def _constants_handler(
+        keys: RunKeys, kind: str, replies: dict[str, bytes]
+    ) -> Callable[[zenoh.Query], None]:
         """A queryable callback answering with the constants of `kind` the query selects."""
 
         def reply(query: zenoh.Query) -> None:
             asked = zenoh.KeyExpr(str(query.key_expr))
             for key, payload in replies.items():
-                if key.split("/")[2] == kind and asked.intersects(zenoh.KeyExpr(key)):
+                if keys.parse(key).kind == kind and asked.intersects(zenoh.KeyExpr(key)):
                     query.reply(key, payload)
 
         return reply
@@ -353,7 +357,7 @@ class Run:
             return False
         what = item[0]
         if what == "live":
-            worker = str(item[1].key_expr).rsplit("/", 1)[1]
+            worker = self.keys.parse(str(item[1].key_expr)).worker
             placed = self.placement is not None and worker in self.placement.workers
             if item[1].kind == zenoh.SampleKind.PUT:
                 self.live[worker] = item[2]
@@ -366,7 +370,8 @@ class Run:
         elif what == "seen":
             self._seen[item[1]] = item[2]
         elif what == "host":
-            host, worker = str(item[1].key_expr).rsplit("/", 2)[1:]
+            token = self.keys.parse(str(item[1].key_expr))
+            host, worker = token.host, token.worker
             if item[1].kind == zenoh.SampleKind.PUT:
                 self.hosts[worker] = host
             else:
@@ -375,7 +380,7 @@ class Run:
             key = str(item[1].key_expr)
             try:
                 ready = decode_control(Ready, item[1].payload.to_bytes())
-                self.ready[key.rsplit("/", 1)[1]] = ready
+                self.ready[self.keys.parse(key).worker] = ready
             except MalformedPayloadError as exc:
                 self.rejections.count("ready", key, exc)
         elif what == "sink":
@@ -475,7 +480,7 @@ class Run:
 
     # --- streaming ----------------------------------------------------------------------
     def _on_result(self, key: str, payload: bytes, now: float, version: bytes) -> None:
-        worker = key.split("/")[-2]
+        worker = self.keys.parse(key).worker
         channel = f"w:{worker}"
         if self.sinks and version != self._sink_tag:
             if version.isdigit() and int(version) < int(self._sink_tag):

@@ -67,10 +67,10 @@ def _control(kind: type[Counters] | type[Layout], payload: bytes) -> dict[str, A
     return msgspec.structs.asdict(decode_control(kind, payload))
 
 
-def _joint(key: str, n: int) -> int:
+def _joint(keys: RunKeys, key: str, n: int) -> int:
     """The joint (or link) index of a node key `zendyn/<run>/<kind>/<k>`, 1..n."""
     try:
-        (k,) = NodeId.parse(key.split("/", 2)[2]).index
+        (k,) = NodeId.parse("/".join(keys.parse(key).chunks)).index
     except ValueError:
         k = 0
     if not 1 <= k <= n:
@@ -213,10 +213,10 @@ def serve_dashboard(args: argparse.Namespace) -> int:
                 what = item[0]
                 try:
                     if what == "spans":
-                        worker = str(item[1].key_expr).rsplit("/", 1)[1]
+                        worker = keys.parse(str(item[1].key_expr)).worker
                         recorder.spans(worker, decode(item[1].payload.to_bytes(), args.run).values)
                     elif what == "counters":
-                        worker = str(item[1].key_expr).split("/")[-2]
+                        worker = keys.parse(str(item[1].key_expr)).worker
                         recorder.counters_of(worker, _control(Counters, item[1].payload.to_bytes()))
                     elif what == "layout":
                         recorder.layout(_control(Layout, item[1].payload.to_bytes()))
@@ -226,15 +226,15 @@ def serve_dashboard(args: argparse.Namespace) -> int:
                         )
                         recorder.input_values(item[1], frame.first, frame.values, item[3])
                     elif what == "QD":
-                        s = _joint(str(item[1].key_expr), schema.n)
+                        s = _joint(keys, str(item[1].key_expr), schema.n)
                         frame = on_grid(decode(item[1].payload.to_bytes(), args.run, ()))
                         recorder.result(s, frame.first, frame.values, item[2])
                     elif what == "A":
-                        k = _joint(str(item[1].key_expr), schema.n)
+                        k = _joint(keys, str(item[1].key_expr), schema.n)
                         frame = on_grid(decode(item[1].payload.to_bytes(), args.run, (4, 4)))
                         recorder.frame(k, frame.first, frame.values)
                     elif what == "worker":
-                        worker = str(item[1].key_expr).rsplit("/", 1)[1]
+                        worker = keys.parse(str(item[1].key_expr)).worker
                         up = item[1].kind == zenoh.SampleKind.PUT
                         (workers.add if up else workers.discard)(worker)
                         recorder.alive(worker, up)

@@ -110,7 +110,7 @@ class Recorder:
             self.urdf.log_urdf_to_recording(self.rec)
         lines = ["| worker | actors | kinds |", "|---|---|---|"]
         for worker, ids in sorted(hosting.items()):
-            kinds = sorted({i.split("/")[0] for i in ids})
+            kinds = sorted({NodeId.parse(i).kind for i in ids})
             lines.append(f"| {worker} | {len(ids)} | {', '.join(kinds)} |")
         self.rec.log(
             "hosting", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True

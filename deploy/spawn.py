@@ -83,7 +83,7 @@ def stop(inventory: Inventory, run: str, state: Path | None = None) -> int:
 
 def _announced(session: zenoh.Session, keys: RunKeys) -> set[str]:
     return {
-        str(r.ok.key_expr).rsplit("/", 1)[1]
+        keys.parse(str(r.ok.key_expr)).worker
         for r in session.liveliness().get(keys.worker(), timeout=2.0)
         if r.ok is not None
     }

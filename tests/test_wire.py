@@ -61,3 +61,25 @@ def test_random_damage_raises_only_malformed_payload() -> None:
         except MalformedPayloadError:
             continue
         assert frame.values.shape == (frame.count, 6) and np.isfinite(frame.values).all()
+
+
+def test_every_key_a_run_builds_parses_back() -> None:
+    """RunKeys builds the keys and takes them apart again (no key is split by hand)."""
+    from zendyn.actors.keys import RunKeys
+    from zendyn.schema import NodeId
+
+    k = RunKeys("r1")
+    assert k.parse(k.worker("w2")).worker == "w2"
+    token = k.parse(k.host("lab2", "lab2-w0"))
+    assert (token.control, token.host, token.worker) == ("hosts", "lab2", "lab2-w0")
+    link = k.parse(k.link("w0", "sink"))
+    assert (link.control, link.worker, link.receiver) == ("link", "w0", "sink")
+    assert k.parse(k.ready("w1")).worker == "w1" and k.parse(k.stats("w1")).control == "stats"
+    assert k.parse(k.telemetry("w3", "counters")).worker == "w3"
+    node = k.parse(k.node(NodeId.parse("c/3/2/1")))
+    assert node.control == "" and node.kind == "c" and node.chunks == ("c", "3", "2", "1")
+    for bad in ("zendyn/r2/@ready/w1", "zendyn/r1", "other/r1/q", "zendyn/r1/"):
+        with pytest.raises(MalformedPayloadError):
+            k.parse(bad)
+    with pytest.raises(MalformedPayloadError, match="no chunk"):
+        _ = k.parse(k.stop).worker
