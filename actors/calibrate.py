@@ -3,13 +3,16 @@
 1. Kernels, in this process: every group of the robot's whole schema fired alone at
    batches 1, 16 and 256; per kind, a least-squares fit of seconds per call and per node
    and tick.
-2. The runtime: five short runs (1 and 3 local workers, batches 1 and 256); each
-   process's CPU per batch (its `cpu_s` before and after, this process's for the driver)
-   less its kernels is fitted to a fixed part per batch, per group firing, per message
-   sent and received and per byte; the driver's to a part per batch and per message.
-3. Hops: in the runs at window 1 (nothing queued behind a message), each link's send time
-   at one worker against its arrival at the next (the runtime's recorded events), fitted
-   to a fixed latency and one per byte.
+2. The runtime: six short runs (1 and N local workers, batches 1, 16 and 256). At window 1,
+   each worker's main-thread time per message (its `busy_s`: receive, pack, put) is
+   fitted per message and byte, its firings beyond their kernels give `fire_s`, and the
+   rest of its CPU (`cpu_s` before and after: Zenoh's threads, the loop) is fitted per
+   batch, message and byte; the driver's CPU per batch and per message. With batches in
+   flight, the CPU all processes used against the model gives the two load factors.
+3. Hops: the latency a message adds, fixed and per byte, is what makes the model's
+   single-tick latency of the one-worker runs at window 1 (two hops: sources in, results
+   out) what they measured. (A link's send time against its arrival at the next worker
+   counts the receiver's wait for the GIL when it is busy, which the model counts apart.)
 
 It writes a profile (JSON, `Profile`'s fields; the user cache directory by default).
 """
@@ -30,7 +33,14 @@ from zendyn.schema import InputError, Plan, Schema
 from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
 from .hosting import SOURCE, host
-from .model import HEADER_BYTES, KernelCost, Profile, batch_costs, default_profile_path
+from .model import (
+    KernelCost,
+    Profile,
+    batch_costs,
+    default_profile_path,
+    frame_bytes,
+    kernel_seconds,
+)
 from .output import emit
 from .report import percentiles
 from .run import Run, RunOptions
@@ -89,60 +99,22 @@ def _nonnegative(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 def _features(
     schema: Schema, run: Run, kernels: dict[str, KernelCost], batch: int
 ) -> dict[str, Any]:
-    """Per worker its parts per batch (kernel seconds, firings, messages, bytes), and the
-    driver's messages and bytes; with the links' sizes, for the hops."""
+    """Per worker its parts per batch (kernel seconds, firings, messages sent and received,
+    bytes out and in), and the driver's messages and bytes."""
     assert run.placement is not None
+    measured = Profile(kernels=kernels, kernel_default=KernelCost(0.0, 0.0))
     workers: dict[str, list[float]] = {}
     driver = [0.0, 0.0]  # messages, bytes
-    sizes: dict[tuple[str, str], int] = {}  # (sender, receiving worker) -> bytes
     for w in run.placement.workers:
         h = host(schema, run.placement, w, "link")
-        kernel = fires = 0.0
-        for g in h.plan.groups:
-            if not g.kind.constant:
-                k = kernels.get(g.kind.name, KernelCost(0.0, 0.0))
-                kernel += k.call_s + k.node_tick_s * len(g.ids) * batch
-                fires += 1
-        ins = {
-            c: HEADER_BYTES + 8 * batch * sum(s.width for s in segs) for c, segs in h.inputs.items()
-        }
-        outs = {
-            d: HEADER_BYTES + 8 * batch * sum(s.width for s in segs)
-            for d, segs in h.outputs.items()
-        }
+        kernel, fires = kernel_seconds(h.plan, batch, measured)
+        ins = {c: frame_bytes(segs, batch) for c, segs in h.inputs.items()}
+        outs = {d: frame_bytes(segs, batch) for d, segs in h.outputs.items()}
         workers[w] = [kernel, fires, len(outs), len(ins), sum(outs.values()), sum(ins.values())]
-        for d, size in outs.items():
-            sizes[(w, d.partition("~")[0])] = size
         src = ins.get(f"w:{SOURCE}")
         driver[0] += (src is not None) + ("sink" in outs)
         driver[1] += (src or 0) + outs.get("sink", 0)
-    return {"workers": workers, "driver": driver, "sizes": sizes}
-
-
-def _hops(
-    stats: list[dict[str, Any]], sizes: dict[tuple[str, str], int]
-) -> list[tuple[int, float]]:
-    """(bytes, seconds) of every link between two workers: its send at one against its
-    arrival at the other (clock offsets applied)."""
-    sends: dict[tuple[str, str, int], float] = {}
-    arrivals: dict[tuple[str, str, int], float] = {}
-    for s in stats:
-        off = s["clock_offset_s"]
-        for e in s.get("events", []):
-            if e[1] == "send" and not str(e[2]).startswith("sink"):
-                sends[(s["id"], str(e[2]).partition("~")[0], e[0])] = e[3] + off
-            elif (
-                e[1] == "arrive"
-                and str(e[2]).startswith("w:")
-                and not str(e[2]).startswith(f"w:{SOURCE}")
-            ):
-                sender = str(e[2])[2:].partition("~")[0]
-                arrivals[(sender, s["id"], e[0])] = e[3] + off
-    return [
-        (sizes[(a, b)], arrivals[(a, b, f)] - t)
-        for (a, b, f), t in sends.items()
-        if (a, b, f) in arrivals
-    ]
+    return {"workers": workers, "driver": driver}
 
 
 def _measured_run(
@@ -153,7 +125,7 @@ def _measured_run(
     rate = (500 if window == 1 else 1500) / (1 + batch / 64)  # batches per second, roughly
     ticks = batch * max(40, int(seconds * rate))
     traj = make_trajectory(schema.robot, "sinusoid", ticks)
-    options = RunOptions(workers=workers, batch=batch, window=window, record_events=True)
+    options = RunOptions(workers=workers, batch=batch, window=window)
     with Run(schema, options) as run:
         before = run.collect_stats()
         cpu0 = time.process_time()
@@ -246,10 +218,8 @@ def _hop(schema: Schema, profile: Profile, ends: list[tuple[int, float, Run]]) -
         assert run.placement is not None
         modelled = batch_costs(schema, run.placement, batch, profile)
         h = host(schema, run.placement, run.placement.workers[0], "link")
-        size = sum(
-            HEADER_BYTES + 8 * batch * sum(s.width for s in segs) for segs in h.inputs.values()
-        )
-        size += HEADER_BYTES + 8 * batch * sum(s.width for s in h.outputs["sink"])
+        size = sum(frame_bytes(segs, batch) for segs in h.inputs.values())
+        size += frame_bytes(h.outputs["sink"], batch)
         rows.append([2.0, float(size)])
         y.append(max(0.0, measured - modelled.latency_s))
     hop_s, hop_byte_s = _nonnegative(np.array(rows), np.array(y))

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import heapq
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,8 +21,9 @@ from typing import Any
 import msgspec
 from zendyn.schema import InputError, Plan, Schema
 
-from .hosting import SINK, SOURCE, host
+from .hosting import SINK, SOURCE, Segment, host
 from .placement import Placement, place
+from .state import Fire, Send, WorkerState
 
 __all__ = [
     "Costs",
@@ -32,6 +33,8 @@ __all__ = [
     "batch_costs",
     "choose",
     "default_profile_path",
+    "frame_bytes",
+    "kernel_seconds",
     "load_profile",
     "predict",
     "prediction",
@@ -70,6 +73,10 @@ class KernelCost(msgspec.Struct, frozen=True):
 
     call_s: float
     node_tick_s: float
+
+    def seconds(self, nodes: int, batch: int) -> float:
+        """One call of a group of `nodes` nodes on `batch` ticks."""
+        return self.call_s + self.node_tick_s * nodes * batch
 
 
 class Profile(msgspec.Struct, frozen=True, kw_only=True):
@@ -150,35 +157,35 @@ def _kernel(profile: Profile, kind: str) -> KernelCost:
     return profile.kernels.get(kind, profile.kernel_default)
 
 
+def kernel_seconds(plan: Plan, batch: int, profile: Profile) -> tuple[float, int]:
+    """A plan's per-tick groups on `batch` ticks: their kernels' seconds, and how many."""
+    groups = [g for g in plan.groups if not g.kind.constant]
+    return sum(_kernel(profile, g.kind.name).seconds(len(g.ids), batch) for g in groups), len(
+        groups
+    )
+
+
 def reference_seconds_per_tick(schema: Schema, batch: int, profile: Profile) -> float:
     """One process evaluating the whole schema (the reference evaluator), per tick."""
-    seconds = 0.0
-    for group in Plan(schema).groups:
-        if not group.kind.constant:
-            k = _kernel(profile, group.kind.name)
-            seconds += k.call_s + k.node_tick_s * len(group.ids) * batch
-    return seconds / batch
+    return kernel_seconds(Plan(schema), batch, profile)[0] / batch
 
 
-def _bytes(width: int, batch: int) -> int:
-    return HEADER_BYTES + 8 * width * batch
+def frame_bytes(segments: Iterable[Segment], batch: int) -> int:
+    """About the size of a data frame carrying `segments` for `batch` ticks."""
+    return HEADER_BYTES + 8 * batch * sum(s.width for s in segments)
 
 
 def batch_costs(schema: Schema, lane: Placement, batch: int, profile: Profile) -> Costs:
     """Simulate one batch through the workers of `lane` (a placement without lanes): each
-    worker handles its arrivals in time order, one at a time, firing the groups and sending
-    the links they enable (as the runtime's worker does)."""
+    worker handles its arrivals in time order, one at a time, and does what its own state
+    machine (`WorkerState`, the runtime's) says they allow: fire groups, send links."""
     p = profile
     hostings = {w: host(schema, lane, w, "link") for w in lane.workers}
+    states = {w: WorkerState(h.wiring) for w, h in hostings.items()}
     cpu = {w: p.batch_s for w in lane.workers} | {"driver": p.driver_batch_s}
     free = dict.fromkeys(cpu, 0.0)
     kernels = dict.fromkeys(lane.workers, 0.0)
-    arrived = {w: 0 for w in lane.workers}
-    fired: dict[str, set[int]] = {w: set() for w in lane.workers}
-    sent: dict[str, set[str]] = {w: set() for w in lane.workers}
-    events: list[
-        tuple[float, int, str, str, int, str]
-    ] = []  # (t, seq, worker, channel, bytes, why)
+    events: list[tuple[float, int, str, str, int, str]] = []  # t, seq, to, channel, bytes, why
     seq = 0
 
     def post(at: float, dst: str, channel: str, size: int, why: str) -> None:
@@ -188,9 +195,8 @@ def batch_costs(schema: Schema, lane: Placement, batch: int, profile: Profile) -
 
     t = 0.0
     for w, h in hostings.items():  # the driver's source links, one after the other
-        width = sum(s.width for s in h.inputs.get(f"w:{SOURCE}", ()))
-        if width:
-            size = _bytes(width, batch)
+        if f"w:{SOURCE}" in h.inputs:
+            size = frame_bytes(h.inputs[f"w:{SOURCE}"], batch)
             t += p.driver_msg_s + p.byte_s * size
             post(t, w, f"w:{SOURCE}", size, f"{SOURCE}->{w}")
     cpu["driver"] += t
@@ -207,30 +213,21 @@ def batch_costs(schema: Schema, lane: Placement, batch: int, profile: Profile) -
         h = hostings[w]
         now = max(free[w], at) + p.recv_path_s + p.recv_path_byte_s * size
         cpu[w] += p.recv_s + p.byte_s * size
-        arrived[w] |= h.wiring.bit(channel)
         trail = [*why_of.get(why, []), why]
-        for g, need in enumerate(h.wiring.group_needs):
-            if g not in fired[w] and need & ~arrived[w] == 0:
-                fired[w].add(g)
-                group = h.plan.groups[g]
-                if group.kind.constant:
-                    continue
-                k = _kernel(p, group.kind.name)
-                kernel = k.call_s + k.node_tick_s * len(group.ids) * batch
+        for ins in states[w].arrived(0, channel, 0.0):
+            if isinstance(ins, Fire) and not (group := h.plan.groups[ins.group]).kind.constant:
+                kernel = _kernel(p, group.kind.name).seconds(len(group.ids), batch)
                 now += p.fire_s + kernel
                 cpu[w] += p.fire_s
                 kernels[w] += kernel
-        for dst, need in h.wiring.link_needs.items():
-            if dst not in sent[w] and need & ~arrived[w] == 0:
-                sent[w].add(dst)
-                size_out = _bytes(sum(s.width for s in h.outputs[dst]), batch)
+            elif isinstance(ins, Send):
+                size_out = frame_bytes(h.outputs[ins.dst], batch)
                 now += p.send_path_s + p.send_path_byte_s * size_out
                 cpu[w] += p.send_s + p.byte_s * size_out
-                target, _, depth = dst.partition("~")
-                name = f"w:{w}~{depth}" if depth else f"w:{w}"
+                target, _, depth = ins.dst.partition("~")
                 label = f"{w}->{target}"
                 why_of[label] = trail
-                post(now, target, name, size_out, label)
+                post(now, target, f"w:{w}~{depth}" if depth else f"w:{w}", size_out, label)
         free[w] = now
     return Costs(cpu, kernels, done, path)
 
