@@ -148,8 +148,10 @@ def blank_panels(image: Image.Image) -> dict[str, tuple[int, int]]:
 def test_every_panel_draws(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     _home(tmp_path, monkeypatch)
     rrd = tmp_path / "run.rrd"
-    zendyn_json("run", "--robot", "ur5", "--ticks", "2000", "--batch", "16", "--rerun-save",
-                str(rrd), "--json", "-", "--quiet")  # fmt: skip
+    # Long enough (about 2 s) for every worker to send its counters several times: the
+    # workers' panel plots rates between them (a 0.2 s run left it nearly empty).
+    zendyn_json("run", "--robot", "ur5", "--ticks", "8000", "--batch", "16", "--window", "1",
+                "--placement", "balanced", "--rerun-save", str(rrd), "--json", "-", "--quiet")  # fmt: skip
     web, grpc = free_port(), free_port()
     viewer = subprocess.Popen(
         [_rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc),
