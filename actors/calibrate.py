@@ -13,6 +13,8 @@
    single-tick latency of the one-worker runs at window 1 (two hops: sources in, results
    out) what they measured. (A link's send time against its arrival at the next worker
    counts the receiver's wait for the GIL when it is busy, which the model counts apart.)
+4. With `--hosts FILE` (an inventory), the hop between hosts the same way: one-worker runs
+   whose worker `zendyn spawn`'s code starts on the inventory's first host.
 
 It writes a profile (JSON, `Profile`'s fields; the user cache directory by default).
 """
@@ -20,10 +22,12 @@ It writes a profile (JSON, `Profile`'s fields; the user cache directory by defau
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -42,13 +46,16 @@ from .model import (
     kernel_seconds,
 )
 from .output import emit
+from .placement import Placement
 from .report import percentiles
-from .run import Run, RunOptions
+from .run import Run, RunOptions, new_run_id
 from .trajectory import make_trajectory
+from .transport import add_transport_options, zenoh_config
 
-__all__ = ["calibrate", "register"]
+__all__ = ["HOST_BATCHES", "End", "Remote", "calibrate", "host_hops", "register", "remote_ends"]
 
 BATCHES = (1, 16, 256)
+HOST_BATCHES = (1, 256)  # of the one-worker runs that measure the hop between hosts
 # (workers, batch, window): one worker and N, batches 1 and 256, alone; N with batches in flight
 RUNS = ((1, 1, 1), (1, 256, 1), (3, 1, 1), (3, 256, 1), (3, 16, 4), (3, 256, 4))
 
@@ -118,14 +125,14 @@ def _features(
 
 
 def _measured_run(
-    schema: Schema, workers: int, batch: int, window: int, seconds: float
+    schema: Schema, options: RunOptions, seconds: float
 ) -> tuple[Run, float, list[dict[str, Any]], list[dict[str, Any]], int]:
     """A run of about `seconds`: (the run, the driver's CPU seconds while streaming, the
     workers' stats before and after, batches)."""
+    batch, window = options.batch, options.window
     rate = (500 if window == 1 else 1500) / (1 + batch / 64)  # batches per second, roughly
     ticks = batch * max(40, int(seconds * rate))
     traj = make_trajectory(schema.robot, "sinusoid", ticks)
-    options = RunOptions(workers=workers, batch=batch, window=window)
     with Run(schema, options) as run:
         before = run.collect_stats()
         cpu0 = time.process_time()
@@ -152,13 +159,13 @@ def calibrate(
     path: dict[str, tuple[list[list[float]], list[float]]] = {"recv": ([], []), "send": ([], [])}
     rest: tuple[list[list[float]], list[float]] = ([], [])  # CPU beyond the main thread's
     driver: tuple[list[list[float]], list[float]] = ([], [])
-    ends: list[tuple[int, float, Run]] = []  # one worker at window 1: (batch, latency, run)
+    ends: list[End] = []  # one worker at window 1
     loaded: list[tuple[Run, float, int, float]] = []  # window > 1: (run, CPU, batches, batch)
     for count, batch, window in RUNS:
         count = workers if count > 1 else 1
         say(f"calibrating the runtime: {count} worker(s), batch {batch}, window {window} ...")
         run, driver_cpu, before, after, batches = _measured_run(
-            schema, count, batch, window, seconds
+            schema, RunOptions(workers=count, batch=batch, window=window), seconds
         )
         f = _features(schema, run, kernels, batch)
         earlier = {s["id"]: s for s in before}
@@ -182,9 +189,7 @@ def calibrate(
             driver[0].append([1.0, *f["driver"]])
             driver[1].append(driver_cpu / batches)
             if count == 1:
-                ends.append(
-                    (batch, percentiles([lat for _, _, lat in run.latencies])["p50"] / 1e3, run)
-                )
+                ends.append(_end(run, batch))
         else:
             loaded.append((run, used, batches, batch))
     recv_path = _nonnegative(np.array(path["recv"][0]), np.array(path["recv"][1]))
@@ -200,7 +205,8 @@ def calibrate(
         recv_path_s=float(recv_path[0]), recv_path_byte_s=float(recv_path[1]),
         send_path_s=float(send_path[0]), send_path_byte_s=float(send_path[1]),
     )  # fmt: skip
-    profile = msgspec.structs.replace(profile, **_hop(schema, profile, ends))
+    hop_s, hop_byte_s = _fit_hops(schema, profile, ends, across=False)
+    profile = msgspec.structs.replace(profile, hop_s=hop_s, hop_byte_s=hop_byte_s)
     loads = _loads(schema, profile, loaded)
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     say(f"calibrated in {time.monotonic() - started:.1f} s")
@@ -210,20 +216,72 @@ def calibrate(
     )  # fmt: skip
 
 
-def _hop(schema: Schema, profile: Profile, ends: list[tuple[int, float, Run]]) -> dict[str, float]:
-    """The hop latency that makes the model's single-tick latency of the one-worker runs
-    what they measured: two hops (sources in, results out) per batch, fixed and per byte."""
+@dataclasses.dataclass(frozen=True)
+class End:
+    """A one-worker run at window 1: its batch, placement and single-tick latency (p50)."""
+
+    batch: int
+    placement: Placement
+    latency_s: float
+
+
+def _end(run: Run, batch: int) -> End:
+    assert run.placement is not None
+    return End(batch, run.placement, percentiles([t for *_, t in run.latencies])["p50"] / 1e3)
+
+
+def _fit_hops(
+    schema: Schema, profile: Profile, ends: Sequence[End], across: bool
+) -> tuple[float, float]:
+    """The hop latency, fixed and per byte, that makes the model's single-tick latency of
+    one-worker runs what they measured: two hops per batch (sources in, results out),
+    within this host or (`across`) between the driver's host and the worker's; the
+    profile's hops of that kind are taken as zero."""
+    zero = (
+        {"host_hop_s": 0.0, "host_hop_byte_s": 0.0} if across else {"hop_s": 0.0, "hop_byte_s": 0.0}
+    )
+    profile = msgspec.structs.replace(profile, **zero)
     rows, y = [], []
-    for batch, measured, run in ends:
-        assert run.placement is not None
-        modelled = batch_costs(schema, run.placement, batch, profile)
-        h = host(schema, run.placement, run.placement.workers[0], "link")
+    for end in ends:
+        batch, measured, placement = end.batch, end.latency_s, end.placement
+        hosts = dict.fromkeys(placement.workers, "there") | {"driver": "here"} if across else None
+        modelled = batch_costs(schema, placement, batch, profile, hosts)
+        h = host(schema, placement, placement.workers[0], "link")
         size = sum(frame_bytes(segs, batch) for segs in h.inputs.values())
         size += frame_bytes(h.outputs["sink"], batch)
         rows.append([2.0, float(size)])
         y.append(max(0.0, measured - modelled.latency_s))
     hop_s, hop_byte_s = _nonnegative(np.array(rows), np.array(y))
-    return {"hop_s": float(hop_s), "hop_byte_s": float(hop_byte_s)}
+    return float(hop_s), float(hop_byte_s)
+
+
+Remote = Callable[[RunOptions], AbstractContextManager[RunOptions]]
+
+
+def remote_ends(
+    schema: Schema, remote: Remote, seconds: float = 1.5, say: Callable[[str], None] = print
+) -> list[End]:
+    """One-worker runs at window 1 (batches 1 and 256) whose worker is on another host than
+    this driver: `remote(options)` starts such a worker for a run of `options` (no local
+    workers) and gives the options that reach it (run id, transport); the worker ends
+    with the context."""
+    ends = []
+    for batch in HOST_BATCHES:
+        say(f"calibrating the hop between hosts: batch {batch} ...")
+        options = RunOptions(workers=0, expect_workers=1, batch=batch, window=1,
+                             placement="balanced")  # fmt: skip
+        with remote(options) as reaching:
+            run = _measured_run(schema, reaching, seconds)[0]
+        ends.append(_end(run, batch))
+    return ends
+
+
+def host_hops(schema: Schema, profile: Profile, ends: Sequence[End]) -> Profile:
+    """`profile` with the hop between two hosts fitted to `ends`, one-worker runs whose
+    worker is on another host than the driver (`remote_ends`, or the namespace hosts of
+    benchmarks/bench_hosts.py)."""
+    hop_s, hop_byte_s = _fit_hops(schema, profile, ends, across=True)
+    return msgspec.structs.replace(profile, host_hop_s=hop_s, host_hop_byte_s=hop_byte_s)
 
 
 def _loads(
@@ -244,6 +302,30 @@ def _loads(
     return {"kernel_load": float(kernel), "overhead_load": float(other)}
 
 
+def _inventory_remote(args: argparse.Namespace) -> Remote:
+    """With `--hosts FILE`: a worker on the inventory's first host, started over SSH by
+    `zendyn spawn`'s code (with the inventory's router, if it has one) for each run."""
+    from zendyn.deploy.inventory import load_inventory  # the deployment layer, above
+    from zendyn.deploy.spawn import spawned
+
+    inventory = load_inventory(args.hosts)
+    first = dataclasses.replace(inventory.hosts[0], workers=1)
+    one = dataclasses.replace(inventory, hosts=(first,))
+    connect = tuple(args.connect or inventory.connect)
+    conf = zenoh_config(args.config, args.mode or "client", connect, args.listen, args.cfg)
+
+    @contextmanager
+    def remote(options: RunOptions) -> Iterator[RunOptions]:
+        run = new_run_id()
+        with spawned(one, run, conf):
+            yield dataclasses.replace(
+                options, run_id=run, connect=connect, listen=tuple(args.listen),
+                mode=args.mode, config=args.config, cfg=tuple(args.cfg),
+            )  # fmt: skip
+
+    return remote
+
+
 def _command(args: argparse.Namespace) -> int:
     if args.workers < 2:
         msg = (
@@ -255,7 +337,11 @@ def _command(args: argparse.Namespace) -> int:
     if not 0 < args.seconds <= 10:
         msg = f"--seconds: expected a time in (0, 10] per run, got {args.seconds}"
         raise InputError(msg)
-    profile = calibrate(schema_from_args(args), args.workers, args.seconds, say=say)
+    schema = schema_from_args(args)
+    remote = _inventory_remote(args) if args.hosts else None
+    profile = calibrate(schema, args.workers, args.seconds, say=say)
+    if remote is not None:
+        profile = host_hops(schema, profile, remote_ends(schema, remote, args.seconds, say))
     out = args.out or default_profile_path()
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(msgspec.json.format(msgspec.json.encode(profile)) + b"\n")
@@ -276,6 +362,12 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--workers", type=int, default=3, help="local workers of the runs it measures")
     p.add_argument("--seconds", type=float, default=1.5, help="time per measured run (about)")
+    p.add_argument(
+        "--hosts", type=Path, metavar="FILE",
+        help="an inventory (deploy/hosts.toml): also measure the hop between this host and"
+        " its first host (a worker started there over SSH, as by `zendyn spawn`)",
+    )  # fmt: skip
+    add_transport_options(p)
     p.add_argument("--json", help="also print the profile as JSON to FILE, or - for stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_command)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import heapq
 import os
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -94,6 +94,10 @@ class Profile(msgspec.Struct, frozen=True, kw_only=True):
     byte_s: float = 1e-9  # CPU per byte sent or received
     hop_s: float = 150e-6  # latency of a message from put to the receiver's handling
     hop_byte_s: float = 1e-9  # latency per byte
+    # the same between processes of two hosts (`zendyn calibrate --hosts`; unset: as within
+    # one host)
+    host_hop_s: float | None = None
+    host_hop_byte_s: float | None = None
     driver_batch_s: float = 60e-6  # the driver's fixed CPU per batch
     driver_msg_s: float = 25e-6  # the driver's CPU per source or sink message
     # on a batch's path, a worker's main thread per message (Zenoh's threads do the rest,
@@ -106,6 +110,12 @@ class Profile(msgspec.Struct, frozen=True, kw_only=True):
     # waking up for each message): the kernels' CPU, and the rest's, over one batch alone
     kernel_load: float = 1.0
     overhead_load: float = 1.0
+
+    def hop(self, size: int, across: bool) -> float:
+        """A message's latency: `size` bytes, `across` two hosts or within one."""
+        if across and self.host_hop_s is not None:
+            return self.host_hop_s + (self.host_hop_byte_s or 0.0) * size
+        return self.hop_s + self.hop_byte_s * size
 
 
 @dataclass(frozen=True)
@@ -175,11 +185,17 @@ def frame_bytes(segments: Iterable[Segment], batch: int) -> int:
     return HEADER_BYTES + 8 * batch * sum(s.width for s in segments)
 
 
-def batch_costs(schema: Schema, lane: Placement, batch: int, profile: Profile) -> Costs:
+def batch_costs(
+    schema: Schema, lane: Placement, batch: int, profile: Profile,
+    hosts: Mapping[str, str] | None = None,
+) -> Costs:  # fmt: skip
     """Simulate one batch through the workers of `lane` (a placement without lanes): each
     worker handles its arrivals in time order, one at a time, and does what its own state
-    machine (`WorkerState`, the runtime's) says they allow: fire groups, send links."""
+    machine (`WorkerState`, the runtime's) says they allow: fire groups, send links.
+    `hosts`: each process's host ("driver" too); a message between two hosts takes the
+    profile's hop between hosts (none given: all on one host)."""
     p = profile
+    where = dict(hosts or {})
     hostings = {w: host(schema, lane, w, "link") for w in lane.workers}
     states = {w: WorkerState(h.wiring) for w, h in hostings.items()}
     cpu = {w: p.batch_s for w in lane.workers} | {"driver": p.driver_batch_s}
@@ -188,17 +204,18 @@ def batch_costs(schema: Schema, lane: Placement, batch: int, profile: Profile) -
     events: list[tuple[float, int, str, str, int, str]] = []  # t, seq, to, channel, bytes, why
     seq = 0
 
-    def post(at: float, dst: str, channel: str, size: int, why: str) -> None:
+    def post(at: float, src: str, dst: str, channel: str, size: int, why: str) -> None:
         nonlocal seq
         seq += 1
-        heapq.heappush(events, (at + p.hop_s + p.hop_byte_s * size, seq, dst, channel, size, why))
+        across = where.get(src, "") != where.get("driver" if dst == SINK else dst, "")
+        heapq.heappush(events, (at + p.hop(size, across), seq, dst, channel, size, why))
 
     t = 0.0
     for w, h in hostings.items():  # the driver's source links, one after the other
         if f"w:{SOURCE}" in h.inputs:
             size = frame_bytes(h.inputs[f"w:{SOURCE}"], batch)
             t += p.driver_msg_s + p.byte_s * size
-            post(t, w, f"w:{SOURCE}", size, f"{SOURCE}->{w}")
+            post(t, "driver", w, f"w:{SOURCE}", size, f"{SOURCE}->{w}")
     cpu["driver"] += t
     done, path = 0.0, []
     why_of: dict[str, list[str]] = {}
@@ -227,18 +244,19 @@ def batch_costs(schema: Schema, lane: Placement, batch: int, profile: Profile) -
                 target, _, depth = ins.dst.partition("~")
                 label = f"{w}->{target}"
                 why_of[label] = trail
-                post(now, target, f"w:{w}~{depth}" if depth else f"w:{w}", size_out, label)
+                post(now, w, target, f"w:{w}~{depth}" if depth else f"w:{w}", size_out, label)
         free[w] = now
     return Costs(cpu, kernels, done, path)
 
 
 def predict(
-    schema: Schema, placement: Placement, batch: int, window: int, profile: Profile
-) -> Prediction:
+    schema: Schema, placement: Placement, batch: int, window: int, profile: Profile,
+    hosts: Mapping[str, str] | None = None,
+) -> Prediction:  # fmt: skip
     """Throughput and latency of a run of `schema` under `placement` at `batch` and
-    `window`, from `profile`."""
+    `window`, from `profile`; `hosts` as for `batch_costs`."""
     lanes: Sequence[Placement] = placement.lanes or (placement,)
-    runs = [batch_costs(schema, lane, batch, profile) for lane in lanes]
+    runs = [batch_costs(schema, lane, batch, profile, hosts) for lane in lanes]
     busy = min(len(lanes), window)  # the driver sends a batch to the least busy lane
     share = 1.0 / busy  # so each of `busy` lanes computes every busy-th batch
     loads = [r.load(profile, loaded=window > 1) for r in runs[:busy]]
@@ -280,12 +298,14 @@ def candidates(workers: int) -> list[str]:
 
 
 def choose(
-    schema: Schema, workers: Sequence[str], batch: int, window: int, profile: Profile
-) -> tuple[str, Prediction]:
-    """`--placement auto`: the candidate the model predicts best on these workers: the
-    lowest latency at window 1, else the highest throughput (ties: the first)."""
+    schema: Schema, workers: Sequence[str], batch: int, window: int, profile: Profile,
+    hosts: Mapping[str, str] | None = None,
+) -> tuple[str, Prediction]:  # fmt: skip
+    """`--placement auto`: the candidate the model predicts best on these workers (on
+    `hosts`, as for `batch_costs`): the lowest latency at window 1, else the highest
+    throughput (ties: the first)."""
     scored = [
-        (policy, predict(schema, place(schema, workers, policy), batch, window, profile))
+        (policy, predict(schema, place(schema, workers, policy), batch, window, profile, hosts))
         for policy in candidates(len(workers))
     ]
     if window == 1:

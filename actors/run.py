@@ -431,7 +431,10 @@ class Run:
             if self.profile is None:
                 self.profile = load_profile(self.options.profile, say=log.warning)
             opt = self.options
-            policy, predicted = choose(self.schema, workers, opt.batch, opt.window, self.profile)
+            on = {**hosts, "driver": socket.gethostname()}
+            policy, predicted = choose(
+                self.schema, workers, opt.batch, opt.window, self.profile, on
+            )
             self.chosen = {"policy": policy, "prediction": predicted.to_json()}
         self.placement = place(self.schema, workers, policy, version, hosts)
         self.session.put(self.keys.placement, self.placement.to_json(), congestion_control=BLOCK)

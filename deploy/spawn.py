@@ -10,6 +10,7 @@ ends exactly the processes this spawn started.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shlex
@@ -17,6 +18,7 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +31,7 @@ from zendyn.schema.commands import examples
 
 from .inventory import Host, Inventory, load_inventory
 
-__all__ = ["register", "spawn", "stop"]
+__all__ = ["register", "spawn", "spawned", "stop"]
 
 
 def _ssh(host: Host, remote: str, timeout: float = 30) -> str:
@@ -136,6 +138,19 @@ def spawn(
     finally:
         session.close()
     return expected
+
+
+@contextlib.contextmanager
+def spawned(
+    inventory: Inventory, run: str, conf: zenoh.Config, timeout: float = 60.0
+) -> Iterator[set[str]]:
+    """`spawn` for the duration of a `with`: its worker ids; then `stop` what it started
+    (also when the spawn itself failed half-way)."""
+    try:
+        yield spawn(inventory, run, conf, timeout)
+    finally:
+        if _state_path(inventory, run, None).exists():
+            stop(inventory, run)
 
 
 def _spawn_command(args: argparse.Namespace) -> int:

@@ -83,6 +83,26 @@ def test_a_hop_costs_its_latency_on_the_critical_path() -> None:
     assert chain.ticks_per_s == pytest.approx(1e3 / chain.latency_ms)
 
 
+def test_a_hop_between_hosts_costs_its_own_latency() -> None:
+    """Hops of 1 ms between hosts and free within one: a worker on another host than the
+    driver takes two (sources in, results out), one on the driver's host none; on the
+    balanced pipeline, a hop costs only where it crosses hosts."""
+    far = msgspec.structs.replace(only_kernels(1e-9), host_hop_s=1e-3, host_hop_byte_s=0.0)
+    ms = pytest.approx  # the kernels take a few microseconds
+    one = place(UR5, ["w0"])
+    assert predict(UR5, one, 1, 1, far, {"w0": "a", "driver": "b"}).latency_ms == ms(2, abs=0.01)
+    assert predict(UR5, one, 1, 1, far, {"w0": "a", "driver": "a"}).latency_ms == ms(0, abs=0.01)
+    assert predict(UR5, one, 1, 1, far).latency_ms == ms(0, abs=0.01)  # no hosts: one host
+    hosts = {"w0": "a", "w1": "a", "w2": "b", "driver": "a"}
+    chain = predict(UR5, place(UR5, worker_ids(3)), 1, 1, far, hosts)
+    crossing = [h for h in chain.critical_path
+                if len({hosts.get(e.replace("src", "driver").replace("sink", "driver"))
+                        for e in h.split("->")}) == 2]  # fmt: skip
+    assert crossing and chain.latency_ms == ms(len(crossing), abs=0.01)
+    policy, _ = choose(UR5, worker_ids(3), 16, 8, far, {"w0": "a", "w1": "b", "w2": "c"})
+    assert policy == "replicas"  # no link between workers crosses a host
+
+
 def test_auto_takes_the_best_prediction() -> None:
     """`choose` returns the candidate the model ranks first: throughput, or at window 1
     latency; with costly hops the replicas (no hops between workers) win."""

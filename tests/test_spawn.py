@@ -214,3 +214,23 @@ def test_spawn_refusals_are_one_line_and_leave_nothing(
     assert out.returncode == 2 and out.stderr.count("\n") == 1
     assert "ssh to lab1 (root@127.0.0.1" in out.stderr and "failed" in out.stderr
     assert not (root / ".spawn-sp3.json").exists()
+
+
+def test_calibrate_measures_the_hop_to_another_host(sshd: tuple[Path, int], tmp_path: Path) -> None:
+    """`zendyn calibrate --hosts`: runs whose worker it started over SSH on the inventory's
+    first host give the profile its hop between hosts; it stops what it started."""
+    root, port = sshd
+    inventory = _inventory(root, port, free_port())
+    out = tmp_path / "profile.json"
+    done = subprocess.run(
+        [*CLI, "calibrate", "--hosts", str(inventory), "--seconds", "0.3", "--out", str(out)],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "the hop between hosts: batch 256" in done.stdout
+    profile = json.loads(out.read_text())
+    assert profile["host_hop_s"] is not None and 0 <= profile["host_hop_s"] < 0.1
+    assert profile["host_hop_byte_s"] is not None and profile["host_hop_byte_s"] >= 0
+    assert not list(root.glob(".spawn-*.json"))  # every spawn stopped
+    logs = list(root.glob("zendyn-*-lab1-w0.log"))
+    assert len(logs) == 2  # a worker on lab1 for each of the two runs
