@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Literal, get_args, get_type_hints
 
 import msgspec
-from zendyn.schema import ZendynError
+from zendyn.schema.errors import ScenarioError
 from zendyn.schema.robot import BUILTIN_ROBOTS
 
 __all__ = [
@@ -35,10 +35,6 @@ Action = Literal[
 ACTIONS: tuple[str, ...] = get_args(Action)
 _NEEDS_HOSTS = ("cut-link", "heal-link")
 _NEEDS_ROUTER = ("restart-router",)
-
-
-class ScenarioError(ZendynError):
-    """A scenario file that does not follow the format (exit code 2)."""
 
 
 class _Table(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):

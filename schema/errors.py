@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-__all__ = ["InputError", "MalformedPayloadError", "RobotError", "RunError", "ZendynError"]
+__all__ = [
+    "InputError",
+    "MalformedPayloadError",
+    "RobotError",
+    "RunError",
+    "ScenarioError",
+    "ZendynError",
+]
 
 
 class ZendynError(Exception):
@@ -23,3 +30,7 @@ class MalformedPayloadError(ZendynError):
 
 class RunError(ZendynError):
     """A run that cannot start or complete: no workers, a timeout, a lost worker."""
+
+
+class ScenarioError(ZendynError):
+    """A scenario file that does not follow the format (exit code 2)."""
