@@ -222,6 +222,7 @@ def test_calibrate_measures_the_hop_to_another_host(sshd: tuple[Path, int], tmp_
     root, port = sshd
     inventory = _inventory(root, port, free_port())
     out = tmp_path / "profile.json"
+    before = set(root.glob("zendyn-*-lab1-w0.log"))  # the module's other spawns' logs
     done = subprocess.run(
         [*CLI, "calibrate", "--hosts", str(inventory), "--seconds", "0.3", "--out", str(out)],
         capture_output=True, text=True, timeout=300, check=False,
@@ -232,5 +233,5 @@ def test_calibrate_measures_the_hop_to_another_host(sshd: tuple[Path, int], tmp_
     assert profile["host_hop_s"] is not None and 0 <= profile["host_hop_s"] < 0.1
     assert profile["host_hop_byte_s"] is not None and profile["host_hop_byte_s"] >= 0
     assert not list(root.glob(".spawn-*.json"))  # every spawn stopped
-    logs = list(root.glob("zendyn-*-lab1-w0.log"))
+    logs = set(root.glob("zendyn-*-lab1-w0.log")) - before
     assert len(logs) == 2  # a worker on lab1 for each of the two runs
