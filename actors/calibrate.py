@@ -36,7 +36,7 @@ import numpy as np
 from zendyn.schema import InputError, Plan, Schema
 from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 
-from .hosting import SOURCE, host
+from .hosting import SINK, SOURCE, host
 from .model import (
     KernelCost,
     Profile,
@@ -49,6 +49,7 @@ from .output import emit
 from .placement import Placement
 from .report import percentiles
 from .run import Run, RunOptions, new_run_id
+from .state import Channel, Dest
 from .trajectory import make_trajectory
 from .transport import add_transport_options, zenoh_config
 
@@ -118,9 +119,9 @@ def _features(
         ins = {c: frame_bytes(segs, batch) for c, segs in h.inputs.items()}
         outs = {d: frame_bytes(segs, batch) for d, segs in h.outputs.items()}
         workers[w] = [kernel, fires, len(outs), len(ins), sum(outs.values()), sum(ins.values())]
-        src = ins.get(f"w:{SOURCE}")
-        driver[0] += (src is not None) + ("sink" in outs)
-        driver[1] += (src or 0) + outs.get("sink", 0)
+        src, sink = ins.get(Channel(SOURCE)), outs.get(Dest(SINK))
+        driver[0] += (src is not None) + (sink is not None)
+        driver[1] += (src or 0) + (sink or 0)
     return {"workers": workers, "driver": driver}
 
 
@@ -248,7 +249,7 @@ def _fit_hops(
         modelled = batch_costs(schema, placement, batch, profile, hosts)
         h = host(schema, placement, placement.workers[0], "link")
         size = sum(frame_bytes(segs, batch) for segs in h.inputs.values())
-        size += frame_bytes(h.outputs["sink"], batch)
+        size += frame_bytes(h.outputs[Dest(SINK)], batch)
         rows.append([2.0, float(size)])
         y.append(max(0.0, measured - modelled.latency_s))
     hop_s, hop_byte_s = _nonnegative(np.array(rows), np.array(y))

@@ -1,17 +1,19 @@
 """What one worker does under one placement: its plan, channels and link layouts. No I/O.
 
 A worker computes the actors placed on it with one `Plan` (a group per kind and depth).
-Its inputs come on channels: `w:<worker>` (one coalesced message per batch from each worker
-that feeds it) and the sources, which come one of two ways (`SOURCES`): `link`, the run's
-driver sends each worker one message per batch with the sources it reads (`w:src`), or
-`keys`, the public source keys q, dq, ddq and fext (`src:q`, ...), for outside clients.
+Its inputs come on channels (`Channel`): the link from each worker that feeds it (one
+coalesced message per batch) and the sources, which come one of two ways (`SOURCES`):
+`link`, the run's driver sends each worker one message per batch with the sources it
+reads (the link from `SOURCE`), or `keys`, the public source keys q, dq, ddq and fext, for
+outside clients.
 It sends one coalesced message per batch to every worker that reads its values, and to
 the `sink` for Q_D. A link's layout is the sorted list of the nodes it carries, each
 flattened, so sender and receiver agree on it from the placement alone.
 
 One message per link and batch needs the workers to form no cycle (A waits for B's
 message, which waits for A's). Where a placement does make one (rules that pin levels or
-kinds), every link inside the cycle is sent in parts, one per emerged depth (`dst~d`); as
+kinds), every link inside the cycle is sent in parts, one per emerged depth (`Dest` and
+`Channel` with a depth); as
 every worker runs its kernels depth by depth, a part of depth d then waits only for values
 of depth < d, so no wait can go round. Pipelines keep one message.
 """
@@ -25,7 +27,7 @@ import numpy as np
 from zendyn.schema import NodeId, Plan, Schema
 
 from .placement import Placement
-from .state import Wiring, wire
+from .state import Channel, Dest, Wiring, wire
 
 __all__ = [
     "SINK",
@@ -40,7 +42,6 @@ __all__ = [
     "link_nodes",
     "pack",
     "pack_sources",
-    "part",
     "segments",
     "unpack",
 ]
@@ -105,20 +106,15 @@ def cycle_links(schema: Schema, placement: Placement) -> set[tuple[str, str]]:
     return {(a, b) for a, dsts in edges.items() for b in dsts if reaches(b, a)}
 
 
-def part(name: str, depth: int) -> str:
-    """The name of the depth-`depth` part of a link (to a worker, or from one)."""
-    return f"{name}~{depth}"
-
-
 @dataclass(frozen=True)
 class Hosting:
     worker: str
     version: int
     plan: Plan
     wiring: Wiring
-    inputs: Mapping[str, tuple[Segment, ...]]  # channel -> what it fills
-    outputs: Mapping[str, tuple[Segment, ...]]  # destination (or dst~depth) -> its layout
-    links: Mapping[str, list[NodeId]]  # destination (or dst~depth) -> the nodes it carries
+    inputs: Mapping[Channel, tuple[Segment, ...]]  # channel -> what it fills
+    outputs: Mapping[Dest, tuple[Segment, ...]]  # destination -> its layout
+    links: Mapping[Dest, list[NodeId]]  # destination -> the nodes it carries
     constants: tuple[NodeId, ...]  # constant inputs, fetched once
 
 
@@ -127,26 +123,24 @@ def host(schema: Schema, placement: Placement, worker: str, sources: str = "link
     on their public keys (`sources`, one of `SOURCES`)."""
     cyclic = cycle_links(schema, placement)
     plan = Plan(schema, placement.hosted(worker))
-    channel_of: dict[NodeId, str | None] = {}
-    inputs: dict[str, list[Field]] = {}
+    channel_of: dict[NodeId, Channel | None] = {}
+    inputs: dict[Channel, list[Field]] = {}
     for node_id in plan.external:
         who = owner(placement, node_id)
-        channel = None if who is None else f"w:{who}"
+        channel = None if who is None else Channel(who)
         if who == SOURCE and sources == "keys":
-            channel = f"src:{node_id.kind}"
+            channel = Channel(node_id.kind, key=True)
         if who is not None and (who, worker) in cyclic:
-            channel = f"w:{part(who, schema.node(node_id).depth)}"
+            channel = Channel(who, schema.node(node_id).depth)
         channel_of[node_id] = channel
         if channel is not None:
             field = Field(node_id, plan.slots[node_id], schema.node(node_id).shape)
             inputs.setdefault(channel, []).append(field)
-    links: dict[str, list[NodeId]] = {}
+    links: dict[Dest, list[NodeId]] = {}
     for dst, ids in link_nodes(schema, placement, worker).items():
         for node_id in ids:
-            depth = schema.node(node_id).depth
-            links.setdefault(part(dst, depth) if (worker, dst) in cyclic else dst, []).append(
-                node_id
-            )
+            depth = schema.node(node_id).depth if (worker, dst) in cyclic else None
+            links.setdefault(Dest(dst, depth), []).append(node_id)
     outputs = {
         dst: segments(tuple(Field(i, plan.slots[i], schema.node(i).shape) for i in ids))
         for dst, ids in links.items()

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 from zendyn.schema import MalformedPayloadError, NodeId
 
+from .state import Channel, Dest
+
 __all__ = ["Key", "RunKeys", "key_chunk"]
 
 
@@ -71,6 +73,14 @@ class Key:
         """The node kind of a node's key."""
         return self._chunk(0)
 
+    @property
+    def node(self) -> NodeId:
+        """The node of a node's key."""
+        if self.control:
+            msg = f"key @{self.control}/{'/'.join(self.chunks)} is not a node's key"
+            raise MalformedPayloadError(msg)
+        return NodeId.parse("/".join(self.chunks))
+
 
 class RunKeys:
     """Key expressions of one run id, and the one place that takes them apart (`parse`)."""
@@ -94,6 +104,14 @@ class RunKeys:
 
     def node(self, node_id: NodeId) -> str:
         return node_id.key(self.run)
+
+    def nodes(self, kind: str, indexed: bool = True) -> str:
+        """The nodes of one kind: every index (`indexed`), or the kind's one node."""
+        return f"{self.root}/{kind}" + ("/**" if indexed else "")
+
+    def under(self, relative: str) -> str:
+        """A key of this run named relative to it (as scenario files do: `QD/3`, `@link/...`)."""
+        return f"{self.root}/{relative}"
 
     def parse(self, key: str) -> Key:
         """`key`, one of this run's, taken apart; another run's or none is malformed."""
@@ -123,8 +141,16 @@ class RunKeys:
     def ready(self, worker: str = "*") -> str:
         return f"{self.root}/@ready/{worker}"
 
-    def link(self, src: str, dst: str) -> str:
+    def link(self, src: str, dst: str | Dest) -> str:
+        """A link's key; a part of a link in a cycle of workers ends in `<dst>~<depth>`."""
         return f"{self.root}/@link/{src}/{dst}"
+
+    def channel(self, channel: Channel, receiver: str) -> str:
+        """The key on which worker `receiver` gets `channel`: its sender's link (or the
+        part) to it, or the source's public key."""
+        if channel.key:
+            return self.node(NodeId(channel.sender))
+        return self.link(channel.sender, Dest(receiver, channel.depth))
 
     def stats(self, worker: str = "*") -> str:
         return f"{self.root}/@stats/{worker}"

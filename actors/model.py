@@ -23,7 +23,7 @@ from zendyn.schema import InputError, Plan, Schema
 
 from .hosting import SINK, SOURCE, Segment, host
 from .placement import Placement, place
-from .state import Fire, Send, WorkerState
+from .state import Channel, Fire, Send, WorkerState
 
 __all__ = [
     "Costs",
@@ -201,10 +201,10 @@ def batch_costs(
     cpu = {w: p.batch_s for w in lane.workers} | {"driver": p.driver_batch_s}
     free = dict.fromkeys(cpu, 0.0)
     kernels = dict.fromkeys(lane.workers, 0.0)
-    events: list[tuple[float, int, str, str, int, str]] = []  # t, seq, to, channel, bytes, why
+    events: list[tuple[float, int, str, Channel, int, str]] = []  # t, seq, to, channel, bytes, why
     seq = 0
 
-    def post(at: float, src: str, dst: str, channel: str, size: int, why: str) -> None:
+    def post(at: float, src: str, dst: str, channel: Channel, size: int, why: str) -> None:
         nonlocal seq
         seq += 1
         across = where.get(src, "") != where.get("driver" if dst == SINK else dst, "")
@@ -212,10 +212,10 @@ def batch_costs(
 
     t = 0.0
     for w, h in hostings.items():  # the driver's source links, one after the other
-        if f"w:{SOURCE}" in h.inputs:
-            size = frame_bytes(h.inputs[f"w:{SOURCE}"], batch)
+        if Channel(SOURCE) in h.inputs:
+            size = frame_bytes(h.inputs[Channel(SOURCE)], batch)
             t += p.driver_msg_s + p.byte_s * size
-            post(t, "driver", w, f"w:{SOURCE}", size, f"{SOURCE}->{w}")
+            post(t, "driver", w, Channel(SOURCE), size, f"{SOURCE}->{w}")
     cpu["driver"] += t
     done, path = 0.0, []
     why_of: dict[str, list[str]] = {}
@@ -241,10 +241,9 @@ def batch_costs(
                 size_out = frame_bytes(h.outputs[ins.dst], batch)
                 now += p.send_path_s + p.send_path_byte_s * size_out
                 cpu[w] += p.send_s + p.byte_s * size_out
-                target, _, depth = ins.dst.partition("~")
-                label = f"{w}->{target}"
+                label = f"{w}->{ins.dst.receiver}"
                 why_of[label] = trail
-                post(now, w, target, f"w:{w}~{depth}" if depth else f"w:{w}", size_out, label)
+                post(now, w, ins.dst.receiver, Channel(w, ins.dst.depth), size_out, label)
         free[w] = now
     return Costs(cpu, kernels, done, path)
 

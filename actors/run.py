@@ -49,7 +49,7 @@ from .model import Profile, choose, load_profile
 from .placement import Placement, place
 from .processes import end_process
 from .recovery import Chaos, Recovery, ticks_spans
-from .state import Duplicate, Release, Wiring, WorkerState
+from .state import Channel, Duplicate, Release, Wiring, WorkerState
 from .trajectory import Trajectory
 from .transport import (
     concrete_listen,
@@ -109,7 +109,7 @@ class _Lane:
     its workers their sources (`link` sources), and the sink of its results."""
 
     wiring: Wiring
-    columns: dict[str, np.ndarray]  # channel -> QD columns (0-based joints) in its layout
+    columns: dict[Channel, np.ndarray]  # channel -> QD columns (0-based joints) in its layout
     state: WorkerState
     placement: Placement  # the one it was built for: results are checked against it
     feeds: list[tuple[zenoh.Publisher, list[NodeId]]]  # per fed worker: its link, its sources
@@ -292,7 +292,7 @@ class Run:
                 value = values[node.kind.name][plan.slots[node.id], ..., 0]
                 replies[self.keys.node(node.id)] = encode(self.id, 0, value[None])
         for kind in sorted({n.kind.name for n in self.schema.nodes if n.kind.constant}):
-            expr = f"{self.keys.root}/{kind}" + ("/**" if kind != "base" else "")
+            expr = self.keys.nodes(kind, indexed=kind != "base")
             self._declared.append(
                 self.session.declare_queryable(
                     expr, self._constants_handler(self.keys, kind, replies)
@@ -452,13 +452,12 @@ class Run:
         self._sent_to = {}  # lanes of the old placement; batches in flight go out again
         placement = self.placement
         for lane in placement.lanes or (placement,):
-            channels, columns = [], {}
+            columns = {}
             for w in lane.workers:
                 ids = link_nodes(self.schema, lane, w).get(SINK, [])
                 if ids:
-                    channels.append(f"w:{w}")
-                    columns[f"w:{w}"] = np.array([i.index[0] - 1 for i in ids])
-            wiring = Wiring(tuple(sorted(channels)), (), {})
+                    columns[Channel(w)] = np.array([i.index[0] - 1 for i in ids])
+            wiring = Wiring(tuple(sorted(columns, key=str)), (), {})
             state = WorkerState(wiring, expire_after=1e9)
             end = _Lane(wiring, columns, state, placement, self._feeds(lane))
             self.lanes.append(end)
@@ -484,7 +483,7 @@ class Run:
     # --- streaming ----------------------------------------------------------------------
     def _on_result(self, key: str, payload: bytes, now: float, version: bytes) -> None:
         worker = self.keys.parse(key).worker
-        channel = f"w:{worker}"
+        channel = Channel(worker)
         if self.sinks and version != self._sink_tag:
             if version.isdigit() and int(version) < int(self._sink_tag):
                 self.stale += 1  # a result of an older placement: its batch is driven again

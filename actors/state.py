@@ -1,7 +1,9 @@
 """The worker's state machine: what to do when values arrive. It does no I/O.
 
-A worker's inputs arrive on *channels*: one per source key it reads (q, dq, ddq, fext) and
-one per worker that sends it a coalesced link message. For every batch of ticks the state
+A worker's inputs arrive on *channels* (`Channel`): one per source key it reads (q, dq,
+ddq, fext) and one per worker that sends it a coalesced link message (or, in a cycle of
+workers, one per part of that link); it sends links to destinations (`Dest`). For every
+batch of ticks the state
 remembers which channels have arrived and answers with instructions:
 - `Fire(batch, group)`: every input of the group is there (its channels, and the groups
   before it that feed it, have delivered); run its kernel;
@@ -22,10 +24,13 @@ import operator
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from zendyn.schema import NodeId, Plan
 
 __all__ = [
+    "Channel",
+    "Dest",
     "Duplicate",
     "Expire",
     "Fire",
@@ -38,6 +43,31 @@ __all__ = [
 ]
 
 
+class Channel(NamedTuple):
+    """A worker's input: the link from `sender` (a worker, or the driver), whole or its part
+    of one emerged depth (`depth`, in a cycle of workers); or (`key`) the public key of the
+    source kind `sender`."""
+
+    sender: str
+    depth: int | None = None
+    key: bool = False
+
+    def __str__(self) -> str:
+        """Its name in telemetry (layouts, events): `w:<sender>[~<depth>]` or `src:<kind>`."""
+        return f"src:{self.sender}" if self.key else f"w:{Dest(self.sender, self.depth)}"
+
+
+class Dest(NamedTuple):
+    """Where a worker sends a link: a worker or the sink, whole or its part of one depth."""
+
+    receiver: str
+    depth: int | None = None
+
+    def __str__(self) -> str:
+        """`<receiver>[~<depth>]`, also the last chunk of the link's key (RunKeys.link)."""
+        return self.receiver if self.depth is None else f"{self.receiver}~{self.depth}"
+
+
 @dataclass(frozen=True)
 class Fire:
     batch: int
@@ -47,7 +77,7 @@ class Fire:
 @dataclass(frozen=True)
 class Send:
     batch: int
-    dst: str
+    dst: Dest
 
 
 @dataclass(frozen=True)
@@ -58,13 +88,13 @@ class Release:
 @dataclass(frozen=True)
 class Duplicate:
     batch: int
-    channel: str
+    channel: Channel
 
 
 @dataclass(frozen=True)
 class Expire:
     batch: int
-    missing: tuple[str, ...]
+    missing: tuple[Channel, ...]
 
 
 Instruction = Fire | Send | Release | Duplicate | Expire
@@ -74,25 +104,27 @@ Instruction = Fire | Send | Release | Duplicate | Expire
 class Wiring:
     """What each group and each outgoing link needs, as bit masks over the channels."""
 
-    channels: tuple[str, ...]
+    channels: tuple[Channel, ...]
     group_needs: tuple[int, ...]
-    link_needs: Mapping[str, int]
+    link_needs: Mapping[Dest, int]
 
     @property
     def full(self) -> int:
         return (1 << len(self.channels)) - 1
 
-    def bit(self, channel: str) -> int:
+    def bit(self, channel: Channel) -> int:
         return 1 << self.channels.index(channel)
 
 
 def wire(
-    plan: Plan, channel_of: Mapping[NodeId, str | None], links: Mapping[str, Sequence[NodeId]]
+    plan: Plan,
+    channel_of: Mapping[NodeId, Channel | None],
+    links: Mapping[Dest, Sequence[NodeId]],
 ) -> Wiring:
     """The wiring of a plan: `channel_of` maps each external input to the channel that
     delivers it (None for a constant, always there); `links` maps each destination to the
     hosted nodes it is sent."""
-    channels = tuple(sorted({c for c in channel_of.values() if c is not None}))
+    channels = tuple(sorted({c for c in channel_of.values() if c is not None}, key=str))
     bits = {c: 1 << at for at, c in enumerate(channels)}
     producer: dict[NodeId, int] = {}
     needs: list[int] = []
@@ -102,8 +134,8 @@ def wire(
             for src in plan.schema.node(node_id).input_ids():
                 if src in producer:
                     mask |= needs[producer[src]]
-                elif channel_of.get(src) is not None:
-                    mask |= bits[str(channel_of[src])]
+                elif (channel := channel_of.get(src)) is not None:
+                    mask |= bits[channel]
         needs.append(mask)
         for node_id in group.ids:
             producer[node_id] = at
@@ -119,7 +151,7 @@ class _Batch:
     first_seen: float
     arrived: int = 0
     fired: set[int] = field(default_factory=set)
-    sent: set[str] = field(default_factory=set)
+    sent: set[Dest] = field(default_factory=set)
 
 
 class WorkerState:
@@ -132,7 +164,7 @@ class WorkerState:
         self.pending: dict[int, _Batch] = {}
         self.released: OrderedDict[int, None] = OrderedDict()
 
-    def arrived(self, batch: int, channel: str, now: float) -> list[Instruction]:
+    def arrived(self, batch: int, channel: Channel, now: float) -> list[Instruction]:
         """Channel `channel` delivered its values for `batch`."""
         if batch in self.released:
             return [Duplicate(batch, channel)]

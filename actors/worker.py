@@ -31,16 +31,17 @@ from zendyn.schema.kernels import compile_kernels
 
 from .control import Counters, Layout, Ready, Rejections
 from .description import refusal, refused_extensions, schema_from_description
-from .hosting import SINK, SOURCE, Hosting, host, pack, part, unpack
+from .hosting import SINK, SOURCE, Hosting, host, pack, unpack
 from .keys import RunKeys, key_chunk
 from .levels import widen
 from .placement import Placement
-from .state import Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
+from .state import Channel, Dest, Duplicate, Expire, Fire, Instruction, Release, Send, WorkerState
 from .waiting import Waiting
 from .wire import Frame, check_batch, decode, encode
 
 __all__ = ["Worker", "checked_worker_id", "default_host", "default_worker_id"]
 
+CONSTANTS_PATIENCE_S = 20.0  # how long a worker asks for a run's constants (see below)
 log = logging.getLogger("zendyn.worker")
 BLOCK = zenoh.CongestionControl.BLOCK
 
@@ -86,11 +87,11 @@ class _Counters:
 class _Batch:
     count: int
     values: dict[str, np.ndarray]
-    arrivals: dict[str, float] = field(default_factory=dict)
+    arrivals: dict[Channel, float] = field(default_factory=dict)
     ends: dict[int, float] = field(default_factory=dict)
     avails: dict[int, float] = field(default_factory=dict)
     starts: dict[int, float] = field(default_factory=dict)
-    sends: dict[str, float] = field(default_factory=dict)  # link -> handed to Zenoh
+    sends: dict[Dest, float] = field(default_factory=dict)  # link -> handed to Zenoh
 
 
 class Worker:
@@ -144,7 +145,7 @@ class Worker:
         self._last_flush = time.monotonic()
         self._declared: list[Any] = []
         self._data: list[Any] = []  # declarations of the current placement
-        self._group_info: list[tuple[list[str], list[int], list[NodeId]]] = []
+        self._group_info: list[tuple[list[Channel], list[int], list[NodeId]]] = []
         self._group_depths: list[tuple[int, ...]] = []  # emerged depths in each group
         self._watched: dict[int, list[NodeId]] = {}  # group -> its observed nodes
 
@@ -239,30 +240,42 @@ class Worker:
                 1e3 * best[0],
             )
 
-    def _fetch_constants(self, ids: tuple[NodeId, ...]) -> dict[NodeId, np.ndarray]:
+    def _fetch_constants(
+        self, ids: tuple[NodeId, ...], patience: float = CONSTANTS_PATIENCE_S
+    ) -> dict[NodeId, np.ndarray]:
         """The constants `ids` from the run's queryables; a run's constants never change, so
-        each is fetched once (a re-placement needs no query), with three tries of 5 s."""
+        each is fetched once (a re-placement needs no query). Asked again, with a growing
+        pause, for `patience` seconds: just after the network changed (a peer lost, a link
+        healed) a query may find no route to the run's queryable and end at once with no
+        reply (eclipse-zenoh/zenoh#2516); a worker that gave up then left its run for good."""
         assert self.schema is not None
         known = self._constants
-        for _ in range(3):
-            want = [i for i in ids if i not in known]
-            if not want:
+        deadline, pause = time.monotonic() + patience, 0.1
+        while want := [i for i in ids if i not in known]:
+            self._query_constants(want)
+            if all(i in known for i in want) or time.monotonic() > deadline:
                 break
-            for kind in sorted({i.kind for i in want}):
-                indexed = any(i.index for i in want if i.kind == kind)
-                selector = f"{self.keys.root}/{kind}" + ("/**" if indexed else "")
-                for reply in self.session.get(selector, timeout=5.0):
-                    if reply.ok is None:
-                        continue
-                    node_id = NodeId.parse(str(reply.ok.key_expr).split("/", 2)[2])
-                    shape = self.schema.node(node_id).shape
-                    payload = reply.ok.payload.to_bytes()
-                    known[node_id] = decode(payload, self.keys.run, shape).values[0].copy()
+            time.sleep(pause)
+            pause = min(2 * pause, 2.0)
         missing = [str(i) for i in ids if i not in known]
         if missing:
             msg = f"constants not served by the run: {missing}"
             raise RunError(msg)
         return {i: known[i] for i in ids}
+
+    def _query_constants(self, want: list[NodeId]) -> None:
+        """Ask the run's queryables once for the constants `want` (one query per kind)."""
+        assert self.schema is not None
+        known = self._constants
+        for kind in sorted({i.kind for i in want}):
+            indexed = any(i.index for i in want if i.kind == kind)
+            for reply in self.session.get(self.keys.nodes(kind, indexed), timeout=5.0):
+                if reply.ok is None:
+                    continue
+                node_id = self.keys.parse(str(reply.ok.key_expr)).node
+                shape = self.schema.node(node_id).shape
+                payload = reply.ok.payload.to_bytes()
+                known[node_id] = decode(payload, self.keys.run, shape).values[0].copy()
 
     def _take(self, placement: Placement) -> None:
         """Build the actors this worker hosts under `placement` and declare their I/O."""
@@ -290,18 +303,17 @@ class Worker:
         producer = {i: g for g, (_, _, ids) in enumerate(self._group_info) for i in ids}
         link_ids = hosting.links
         self._group_links = [
-            sorted(dst for dst, ids in link_ids.items() if any(producer[i] == g for i in ids))
+            sorted(
+                (d for d, ids in link_ids.items() if any(producer[i] == g for i in ids)), key=str
+            )
             for g in range(len(self._group_info))
         ]
         self.hosting, self.state = hosting, WorkerState(hosting.wiring, self.expire_after)
         self._tag = str(placement.version).encode()
         put = self.inbox.put
         for channel in hosting.wiring.channels:
-            kind, name = channel.split(":", 1)
-            src, _, depth = name.partition("~")  # a part of a link in a cycle: src~depth
-            me = part(self.id, int(depth)) if depth else self.id
-            key = f"{self.keys.root}/{name}" if kind == "src" else self.keys.link(src, me)
             cb = self._frame_callback(channel, placement.version)
+            key = self.keys.channel(channel, self.id)
             self._data.append(self.session.declare_subscriber(key, cb))
         self.links = {
             dst: self.session.declare_publisher(
@@ -326,7 +338,7 @@ class Worker:
                 kinds=[g.kind.name for g in hosting.plan.groups],
                 depths=[list(d) for d in self._group_depths],
                 deps=[deps for _, deps, _ in self._group_info],
-                channels=[chans for chans, _, _ in self._group_info],
+                channels=[[str(c) for c in chans] for chans, _, _ in self._group_info],
             )
         )
         layout_key = self.keys.telemetry(self.id, "layout")
@@ -342,7 +354,7 @@ class Worker:
             "worker %s hosts %d actors (placement %d)", self.id, ready.actors, placement.version
         )
 
-    def _frame_callback(self, channel: str, version: int) -> Callable[[zenoh.Sample], None]:
+    def _frame_callback(self, channel: Channel, version: int) -> Callable[[zenoh.Sample], None]:
         """Decode a frame where it arrives, and queue it with the placement version it was
         received under and the version tag its sender attached (links only), so frames of
         an older placement are dropped; with lanes, source frames of other lanes' batches
@@ -352,7 +364,7 @@ class Worker:
         put = self.inbox.put
         lane, lane_for, batch, run = self._lane, self._lane_for, self.batch, self.keys.run
         fields = self.hosting.inputs[channel]
-        expect = fields[0].shape if channel.startswith("src:") else (sum(f.width for f in fields),)
+        expect = fields[0].shape if channel.key else (sum(f.width for f in fields),)
         on_grid = self.sources == "link"  # the driver makes the batches
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -364,13 +376,13 @@ class Worker:
             except MalformedPayloadError as exc:
                 put(("malformed", channel, exc))
                 return
-            if channel.startswith("src:") and lane_for(frame.first // batch) != lane:
+            if channel.key and lane_for(frame.first // batch) != lane:
                 return  # a source frame of a batch another lane computes: not even queued
             put(("frame", channel, frame, time.time(), version, tag))
 
         return on_sample
 
-    def _groups(self, hosting: Hosting) -> list[tuple[list[str], list[int], list[NodeId]]]:
+    def _groups(self, hosting: Hosting) -> list[tuple[list[Channel], list[int], list[NodeId]]]:
         """Per group: the channels and earlier groups it waits for, and its node ids."""
         wiring, plan = hosting.wiring, hosting.plan
         producer = {i: g for g, group in enumerate(plan.groups) for i in group.ids}
@@ -454,12 +466,12 @@ class Worker:
             gone = item[1] == zenoh.SampleKind.DELETE
             self._driver_lost = time.monotonic() if gone else None
 
-    def _malformed(self, channel: str, error: Exception) -> None:
+    def _malformed(self, channel: Channel, error: Exception) -> None:
         self.counters.frames += 1
         self.counters.malformed += 1
-        self.rejections.warn("payload", channel, error)
+        self.rejections.warn("payload", str(channel), error)
 
-    def _on_frame(self, channel: str, frame: Frame, now: float) -> None:
+    def _on_frame(self, channel: Channel, frame: Frame, now: float) -> None:
         """A decoded frame (see `_frame_callback`), checked against the open batches."""
         assert self.hosting is not None and self.state is not None
         t0 = time.perf_counter()
@@ -480,7 +492,7 @@ class Worker:
         batch = self._batch(frame.first, frame.count)
         batch.arrivals[channel] = now
         if self.record_events:
-            self.counters.events.append([frame.first, "arrive", channel, now])
+            self.counters.events.append([frame.first, "arrive", str(channel), now])
         unpack(batch.values, self.hosting.inputs[channel], frame.values)
         self._spent("receive", t0)
         self._execute(todo)
@@ -511,7 +523,7 @@ class Worker:
                 self._spent("pack", t0)
                 b.sends[ins.dst] = now = time.time()  # the moment the data is handed to Zenoh
                 if self.record_events:
-                    self.counters.events.append([ins.batch, "send", ins.dst, now])
+                    self.counters.events.append([ins.batch, "send", str(ins.dst), now])
                 t0 = time.perf_counter()
                 self.links[ins.dst].put(payload, attachment=self._tag)
                 self._spent("put", t0)

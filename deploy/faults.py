@@ -107,7 +107,7 @@ class Injector:
         if action == "fuzz":
             return self._fuzz(fault)
         if action == "malformed-payload":
-            key = f"zendyn/{self.run.id}/{fault.key}"
+            key = self.run.keys.under(fault.key)
             assert self.run.session is not None
             for i in range(fault.count):
                 self.run.session.put(key, b"ZDYN\x01garbage" + bytes([i % 256]))
@@ -131,7 +131,7 @@ class Injector:
     def _rogue(self, fault: Fault) -> str:
         """Connect with `credentials` and publish well-formed, wrong frames on `key`;
         count what reaches a listener of the driver's (which may listen to everything)."""
-        key = f"zendyn/{self.run.id}/{fault.key}"
+        key = self.run.keys.under(fault.key)
         seen: list[int] = []
 
         def on_sample(sample: zenoh.Sample) -> None:

@@ -117,7 +117,7 @@ def flood(schema: Schema, placement: Placement, run: str, batch: int) -> Flood:
     worker reads) at batch size `batch`."""
     keys, n = RunKeys(run), schema.n
     to_workers = [
-        (keys.link(channel.split(":", 1)[1], w), make)
+        (keys.channel(channel, w), make)
         for w in placement.workers
         for channel, fields in host(schema, placement, w, "link").inputs.items()
         for make in _frames(run, batch, (sum(f.width for f in fields),), ticks_last=True)

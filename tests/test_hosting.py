@@ -18,7 +18,7 @@ from zendyn.actors.hosting import (
     unpack,
 )
 from zendyn.actors.placement import place
-from zendyn.actors.state import Duplicate, Fire, Release, Send, WorkerState
+from zendyn.actors.state import Channel, Duplicate, Fire, Release, Send, WorkerState
 from zendyn.actors.wire import decode, encode
 from zendyn.schema import Evaluator, Plan, build_schema, load_robot
 
@@ -42,19 +42,19 @@ def simulate(
         sides[w] = (h, WorkerState(h.wiring), const, {})
     inbox = []
     feeds = link_nodes(schema, placement, SOURCE)  # what the driver sends each worker
-    assert all(f"w:{SOURCE}" in sides[w][0].wiring.channels for w in feeds) == (sources == "link")
+    assert all(Channel(SOURCE) in sides[w][0].wiring.channels for w in feeds) == (sources == "link")
     for first in range(0, ticks, batch):
         part = slice(first, first + batch)
         arrays = {k: a[part] for k, a in zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True)}
         if sources == "link":
             for w, ids in feeds.items():
                 frame = pack_sources(arrays, ids)
-                inbox.append((w, f"w:{SOURCE}", encode("r", first, frame)))
+                inbox.append((w, Channel(SOURCE), encode("r", first, frame)))
             continue
         for kind, arr in arrays.items():
             for w, (h, *_rest) in sides.items():
-                if f"src:{kind}" in h.wiring.channels:
-                    inbox.append((w, f"src:{kind}", encode("r", first, arr)))
+                if Channel(kind, key=True) in h.wiring.channels:
+                    inbox.append((w, Channel(kind, key=True), encode("r", first, arr)))
     tau = np.full((ticks, schema.n), np.nan)
     while inbox:
         w, channel, payload = inbox.pop(rng.integers(len(inbox)))
@@ -63,7 +63,7 @@ def simulate(
             cols = [
                 i.index[0] - 1
                 for i in sorted(
-                    n for n, o in placement.assign.items() if o == channel[2:] and n.kind == "QD"
+                    n for n, o in placement.assign.items() if o == channel.sender and n.kind == "QD"
                 )
             ]
             tau[frame.first : frame.first + frame.count, cols] = frame.values
@@ -81,9 +81,10 @@ def simulate(
                 h.plan.groups[ins.group].run(values)
             elif isinstance(ins, Send):
                 data = pack(values, h.outputs[ins.dst], frame.count)
-                dst, _, depth = ins.dst.partition("~")  # a part of a link in a worker cycle
-                channel = f"w:{w}~{depth}" if depth else f"w:{w}"
-                inbox.append((dst, channel, encode("r", ins.batch, data, ticks_last=True)))
+                channel = Channel(w, ins.dst.depth)  # with a depth: a part, in a worker cycle
+                inbox.append(
+                    (ins.dst.receiver, channel, encode("r", ins.batch, data, ticks_last=True))
+                )
             elif isinstance(ins, Release):
                 del batches[ins.batch]
     assert all(not s[3] and not s[1].pending for s in sides.values())

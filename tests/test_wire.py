@@ -78,8 +78,31 @@ def test_every_key_a_run_builds_parses_back() -> None:
     assert k.parse(k.telemetry("w3", "counters")).worker == "w3"
     node = k.parse(k.node(NodeId.parse("c/3/2/1")))
     assert node.control == "" and node.kind == "c" and node.chunks == ("c", "3", "2", "1")
+    assert node.node == NodeId.parse("c/3/2/1") and k.parse(k.node(NodeId("q"))).node == NodeId("q")
+    assert k.nodes("H") == "zendyn/r1/H/**" and k.nodes("base", indexed=False) == "zendyn/r1/base"
+    assert k.under("@link/w0/sink") == k.link("w0", "sink") and k.under("QD/3") == "zendyn/r1/QD/3"
+    with pytest.raises(MalformedPayloadError, match="not a node's key"):
+        _ = k.parse(k.ready("w1")).node
     for bad in ("zendyn/r2/@ready/w1", "zendyn/r1", "other/r1/q", "zendyn/r1/"):
         with pytest.raises(MalformedPayloadError):
             k.parse(bad)
     with pytest.raises(MalformedPayloadError, match="no chunk"):
         _ = k.parse(k.stop).worker
+
+
+def test_a_channel_s_key_is_its_sender_s_link_or_part_or_the_source_key() -> None:
+    """A worker's typed input channels map to the keys its senders publish on: the whole
+    link, the part of one depth (a cycle of workers), the source's public key; and their
+    telemetry names stay `w:<sender>[~<depth>]`, `src:<kind>`."""
+    from zendyn.actors.keys import RunKeys
+    from zendyn.actors.state import Channel, Dest
+
+    k = RunKeys("r1")
+    assert k.channel(Channel("w0"), "w1") == k.link("w0", Dest("w1")) == "zendyn/r1/@link/w0/w1"
+    assert k.channel(Channel("w0", 3), "w1") == k.link("w0", Dest("w1", 3))
+    assert k.parse(k.channel(Channel("w0", 3), "w1")).receiver == "w1~3"
+    assert k.channel(Channel("q", key=True), "w1") == "zendyn/r1/q"
+    assert [str(c) for c in (Channel("src"), Channel("w2", 4), Channel("fext", key=True))] == [
+        "w:src", "w:w2~4", "src:fext"
+    ]  # fmt: skip
+    assert str(Dest("sink")) == "sink" and str(Dest("w2", 5)) == "w2~5"
