@@ -165,6 +165,19 @@ class Injector:
         )
         return f"connected, {len(seen)} of {fault.count} delivered"
 
+    def settle(self, seconds: float = 10.0) -> None:
+        """After the stream, wait (at most `seconds`) until the workers and the driver have
+        received as many frames as the fuzz faults sent them: when the run ends, some may
+        still be on their way to a busy worker (CI saw 23 of 2,835 arrive too late for the
+        count). A message that never arrives still fails `fuzz_accounted`."""
+        want = sum(f["malformed_payloads"] for f in self.fuzzed)
+        deadline = time.monotonic() + seconds
+        while self.fuzzed and time.monotonic() < deadline:
+            stats = self.run.collect_stats()
+            if self.run.malformed + sum(s["malformed"] for s in stats) >= want:
+                return
+            time.sleep(0.2)
+
     def release(self) -> None:
         """Resume any worker still stopped (a scenario never leaves a process frozen)."""
         for pid in self.stopped:

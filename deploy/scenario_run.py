@@ -144,6 +144,7 @@ def _drive(
         try:
             for _ in run.stream(trajectory, injector):
                 pass
+            injector.settle()
             run.collect_stats()
         except RunError as exc:
             error = str(exc)
