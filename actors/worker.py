@@ -357,18 +357,24 @@ class Worker:
     def _frame_callback(self, channel: Channel, version: int) -> Callable[[zenoh.Sample], None]:
         """Decode a frame where it arrives, and queue it with the placement version it was
         received under and the version tag its sender attached (links only), so frames of
-        an older placement are dropped; with lanes, source frames of other lanes' batches
-        are dropped here. A malformed frame is not queued, only noted: a flood of them
-        waits in no queue."""
+        an older placement are dropped; a frame tagged with another placement is counted
+        stale before any decoding (laid out for that placement, it would not fit this
+        one's; a chaos soak saw one from a sender that took the next placement first);
+        with lanes, source frames of other lanes' batches are dropped here. A malformed
+        frame is not queued, only noted: a flood of them waits in no queue."""
         assert self.hosting is not None
         put = self.inbox.put
         lane, lane_for, batch, run = self._lane, self._lane_for, self.batch, self.keys.run
         fields = self.hosting.inputs[channel]
         expect = fields[0].shape if channel.key else (sum(f.width for f in fields),)
         on_grid = self.sources == "link"  # the driver makes the batches
+        mine = str(version).encode()
 
         def on_sample(sample: zenoh.Sample) -> None:
             tag = None if sample.attachment is None else sample.attachment.to_bytes()
+            if tag not in (None, mine):  # another placement's frame, in that one's layout
+                put(("stale",))  # (a sender that took the next placement first): not decoded
+                return
             try:
                 frame = decode(sample.payload.to_bytes(), run, expect)
                 if on_grid:
@@ -432,6 +438,8 @@ class Worker:
                 self.counters.stale += 1
                 return
             self._on_frame(item[1], item[2], item[3])
+        elif what == "stale":
+            self.counters.stale += 1
         elif what == "malformed":
             self._malformed(item[1], item[2])
         elif what == "placement":
