@@ -123,7 +123,6 @@ class Injector:
         conf = zenoh_config(mode="client", connect=[run.endpoint])  # reaches every worker
         with_credentials(conf, run.id, connect=False)
         with zenoh.open(conf) as session:
-            time.sleep(0.5)  # the run's subscribers are known to the new session
             messages.send(session, self.rng, fault.count, dashboard=False)
         self.fuzzed.append(messages.expected(len(run.placement.workers)))
         return f"{fault.count} malformed messages on {len(messages.round(dashboard=False))} keys"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import random
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -65,6 +66,27 @@ def _json_garbage() -> list[Make]:
     ]
 
 
+def _matched(publisher: zenoh.Publisher) -> bool:
+    """Whether Zenoh knows a subscriber of the publisher's key (eclipse-zenoh 1.10's stub
+    types `matching_status` as a bool; it is a MatchingStatus)."""
+    return bool(publisher.matching_status.matching)  # type: ignore[attr-defined]
+
+
+def _await_readers(session: zenoh.Session, keys: list[str], timeout: float = 10.0) -> None:
+    """Return once `session` knows a subscriber of each of `keys` (at most `timeout`): a
+    session opened just before a flood may not know the run's subscribers yet, and Zenoh
+    drops a put with no known reader (a scenario lost 332 of 2,835 so after a fixed 0.5 s
+    wait)."""
+    publishers = [session.declare_publisher(key) for key in keys]
+    deadline = time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline and not all(map(_matched, publishers)):
+            time.sleep(0.05)
+    finally:
+        for p in publishers:
+            p.undeclare()
+
+
 @dataclass
 class Flood:
     """The malformed messages of one round, by who reads them, and what was sent so far."""
@@ -89,9 +111,11 @@ class Flood:
     def send(
         self, session: zenoh.Session, rng: random.Random, count: int, dashboard: bool = True
     ) -> None:
-        """Put `count` messages, round after round, each blocking until Zenoh takes it."""
+        """Put `count` messages, round after round, each blocking until Zenoh takes it, once
+        Zenoh knows a reader of every key (see `_await_readers`)."""
         block = zenoh.CongestionControl.BLOCK
         messages = self.round(dashboard)
+        _await_readers(session, sorted({key for _, key, _ in messages}))
         for at in range(count):
             name, key, make = messages[at % len(messages)]
             tag = b"0" if name == "stale" else None  # placement version 0: long replaced
@@ -123,7 +147,8 @@ def flood(schema: Schema, placement: Placement, run: str, batch: int) -> Flood:
         for make in _frames(run, batch, (sum(f.width for f in fields),), ticks_last=True)
     ]
     first = placement.workers[0]
-    stale = (keys.link("src", first), encode(run, 0, np.zeros((6, batch)), ticks_last=True))
+    # a source frame of placement 0, in a layout of its own: stale, never malformed
+    stale = (keys.link("src", first), encode(run, 0, np.zeros((7, batch)), ticks_last=True))
     to_sinks = [
         (keys.link(w, "sink"), make)
         for w in placement.workers
