@@ -69,7 +69,7 @@ def _worker_rules(schema: Schema, k: RunKeys, worker: str) -> Grants:
     )
     own = [k.link(worker, "*"), k.ready(worker), k.telemetry(worker), k.telemetry(worker, "*")]
     return [
-        (_LISTEN, [f"{k.root}/**", *k.control()]),
+        (_LISTEN, [k.under("**"), *k.control()]),
         (("put",), [*_kind_keys(k, computed), *own]),
         (("declare_queryable", "reply"), [k.stats(worker), k.telemetry(worker, "layout")]),
         (("liveliness_token",), [k.worker(worker), k.host("*", worker)]),
@@ -77,14 +77,14 @@ def _worker_rules(schema: Schema, k: RunKeys, worker: str) -> Grants:
 
 
 def _kind_keys(k: RunKeys, kinds: Sequence[str]) -> list[str]:
-    return [e for kind in kinds for e in (f"{k.root}/{kind}", f"{k.root}/{kind}/**")]
+    return [e for kind in kinds for e in (k.nodes(kind, indexed=False), k.nodes(kind))]
 
 
 def _role_rules(schema: Schema, k: RunKeys) -> dict[str, Grants]:
     """Per role, the (messages, key expressions) it may send to the router."""
     constants = sorted({n.kind.name for n in schema.nodes if n.kind.constant})
     inputs = _kind_keys(k, SOURCE_KINDS)
-    listen = (_LISTEN, [f"{k.root}/**", *k.control()])
+    listen = (_LISTEN, [k.under("**"), *k.control()])
     served = [k.description, k.placement, k.clock, *_kind_keys(k, constants)]
     return {
         "driver": [
@@ -128,7 +128,7 @@ def access_control(
             "permission": "allow",
             "flows": ["egress"],
             "messages": list(ALL_MESSAGES),
-            "key_exprs": [f"{k.root}/**", *k.control()],
+            "key_exprs": [k.under("**"), *k.control()],
         }
     ]
     policies = []

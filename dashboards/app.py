@@ -174,7 +174,7 @@ def serve_dashboard(args: argparse.Namespace) -> int:
                 keys.telemetry("*", "counters"), lambda s: put(("counters", s))
             ),
             session.declare_subscriber(keys.telemetry("*", "layout"), lambda s: put(("layout", s))),
-            session.declare_subscriber(f"{keys.root}/QD/*", lambda s: put(("QD", s, time.time()))),
+            session.declare_subscriber(keys.under("QD/*"), lambda s: put(("QD", s, time.time()))),
             session.liveliness().declare_subscriber(
                 keys.worker(), lambda s: put(("worker", s)), history=True
             ),
@@ -183,9 +183,9 @@ def serve_dashboard(args: argparse.Namespace) -> int:
             ),
         ]
         for kind in ("q", "dq", "ddq", "fext"):
-            subs.append(session.declare_subscriber(f"{keys.root}/{kind}", _tagged(put, kind)))
+            subs.append(session.declare_subscriber(keys.nodes(kind, False), _tagged(put, kind)))
         if not args.no_robot:
-            subs.append(session.declare_subscriber(f"{keys.root}/A/*", lambda s: put(("A", s))))
+            subs.append(session.declare_subscriber(keys.under("A/*"), lambda s: put(("A", s))))
         for reply in session.get(keys.telemetry("*", "layout"), timeout=5.0):
             if reply.ok is not None:
                 with contextlib.suppress(MalformedPayloadError):

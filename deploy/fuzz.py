@@ -159,7 +159,7 @@ def flood(schema: Schema, placement: Placement, run: str, batch: int) -> Flood:
     to_all += [(keys.stop, lambda r: r.randbytes(r.randrange(0, 40)))]
     shapes = {"q": (n,), "dq": (n,), "ddq": (n,), "fext": (n, 6), "QD/1": ()}
     to_dashboard = [
-        (f"{keys.root}/{k}", make)
+        (keys.under(k), make)
         for k, shape in shapes.items()
         for make in _frames(run, batch, shape, False)
     ]
@@ -169,5 +169,5 @@ def flood(schema: Schema, placement: Placement, run: str, batch: int) -> Flood:
         for part in ("counters", "layout")
         for make in _json_garbage()
     ]
-    to_dashboard += [(f"{keys.root}/QD/99", lambda r: encode(run, 0, np.zeros(batch)))]
+    to_dashboard += [(keys.under("QD/99"), lambda r: encode(run, 0, np.zeros(batch)))]
     return Flood(to_workers, stale, to_sinks, to_ready, to_all, to_dashboard)
