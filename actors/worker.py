@@ -379,8 +379,8 @@ class Worker:
                 frame = decode(sample.payload.to_bytes(), run, expect)
                 if on_grid:
                     check_batch(frame, batch)
-            except MalformedPayloadError as exc:
-                put(("malformed", channel, exc))
+            except MalformedPayloadError as exc:  # its traceback would keep the payload alive
+                put(("malformed", channel, exc.with_traceback(None)))
                 return
             if channel.key and lane_for(frame.first // batch) != lane:
                 return  # a source frame of a batch another lane computes: not even queued
