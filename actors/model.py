@@ -195,7 +195,7 @@ def batch_costs(
     `hosts`: each process's host ("driver" too); a message between two hosts takes the
     profile's hop between hosts (none given: all on one host)."""
     p = profile
-    where = dict(hosts or {})
+    where = hosts or {}
     hostings = {w: host(schema, lane, w, "link") for w in lane.workers}
     states = {w: WorkerState(h.wiring) for w, h in hostings.items()}
     cpu = {w: p.batch_s for w in lane.workers} | {"driver": p.driver_batch_s}

@@ -20,7 +20,7 @@ from .placement import actors
 from .run import Run
 from .trajectory import Trajectory
 
-__all__ = ["accuracy", "percentiles", "summarize"]
+__all__ = ["accuracy", "malformed_payloads", "percentiles", "summarize"]
 
 
 def percentiles(seconds: list[float]) -> dict[str, float]:
@@ -93,6 +93,11 @@ def _timeline(run: Run, bin_s: float = 0.5) -> dict[str, Any]:
     return {"bin_s": bin_s, "ticks_per_s": bins}
 
 
+def malformed_payloads(run: Run, stats: list[dict[str, Any]]) -> int:
+    """The malformed frames the driver and the workers (their `stats`) counted."""
+    return run.malformed + sum(s["malformed"] for s in stats)
+
+
 def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict[str, Any]:
     """The run's summary object (a contract: keys are only ever added)."""
     completed = sum(len(tau) for _, tau in run.results)
@@ -113,7 +118,7 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         "latency_ms": percentiles(per_tick),
         "levels": _levels(run),
         "messages": run.messages + sum(s["sent"] + s["published"] for s in stats),
-        "malformed_payloads": run.malformed + sum(s["malformed"] for s in stats),
+        "malformed_payloads": malformed_payloads(run, stats),
         "malformed_control": _merged(
             [run.rejections.by_kind, *(s.get("malformed_control", {}) for s in stats)]
         ),

@@ -384,7 +384,7 @@ class Worker:
                 return
             if channel.key and lane_for(frame.first // batch) != lane:
                 return  # a source frame of a batch another lane computes: not even queued
-            put(("frame", channel, frame, time.time(), version, tag))
+            put(("frame", channel, frame, time.time(), version))
 
         return on_sample
 
@@ -434,7 +434,7 @@ class Worker:
         what = item[0]
         if what == "frame":
             assert self.hosting is not None
-            if item[4] != self.hosting.version or item[5] not in (None, self._tag):
+            if item[4] != self.hosting.version:  # queued under an older placement
                 self.counters.stale += 1
                 return
             self._on_frame(item[1], item[2], item[3])

@@ -29,7 +29,7 @@ import msgspec
 from zendyn.actors.calibrate import HOST_BATCHES, End, calibrate, host_hops
 from zendyn.actors.model import Prediction, Profile, predict
 from zendyn.actors.placement import place
-from zendyn.deploy.labrun import lab_hosts, run_across
+from zendyn.deploy.labrun import lab_hosts, run_across, worker_hosts
 from zendyn.deploy.netns import Lab
 from zendyn.schema import build_schema, load_robot
 
@@ -59,9 +59,9 @@ def predicted(
     layout: dict[str, int], policy: str, batch: int, window: int, profile: Profile
 ) -> Prediction:
     """The model's figures for `policy` over the layout's workers, on their hosts."""
-    workers = [f"{h}-w{i}" for h, n in layout.items() for i in range(n)]
-    hosts = {w: w.rsplit("-w", 1)[0] for w in workers} | {"driver": "driver"}
-    return predict(UR5, place(UR5, workers, policy), batch, window, profile, hosts)
+    hosts = worker_hosts(layout)
+    return predict(UR5, place(UR5, list(hosts), policy), batch, window, profile,
+                   hosts | {"driver": "driver"})  # fmt: skip
 
 
 def main() -> None:

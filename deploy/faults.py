@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import zenoh
 from zendyn.actors.credentials import with_credentials
+from zendyn.actors.report import malformed_payloads
 from zendyn.actors.run import Run
 from zendyn.actors.transport import zenoh_config
 from zendyn.actors.wire import MalformedPayloadError, decode, encode
@@ -173,7 +174,7 @@ class Injector:
         deadline = time.monotonic() + seconds
         while self.fuzzed and time.monotonic() < deadline:
             stats = self.run.collect_stats()
-            if self.run.malformed + sum(s["malformed"] for s in stats) >= want:
+            if malformed_payloads(self.run, stats) >= want:
                 return
             time.sleep(0.2)
 

@@ -29,6 +29,7 @@ __all__ = [
     "start_router",
     "start_workers",
     "wait_for_router",
+    "worker_hosts",
 ]
 
 ROUTER_PORT = 7447
@@ -82,14 +83,19 @@ def start_workers(
     """`workers[h]` workers on each host h (ids `<h>-w<i>`), connected to `router`; in peer
     mode they also listen on their host's address, so peers can reach each other."""
     procs = {}
-    for host, count in workers.items():
+    for wid, host in worker_hosts(workers).items():
         listen = ["--listen", f"tcp/{lab.address(host)}:0"] if mode == "peer" else []
-        for i in range(count):
-            procs[f"{host}-w{i}"] = lab.popen(host, [
-                *CLI, "worker", "--run", run, "--id", f"{host}-w{i}", "--host", host,
-                "--mode", mode, "--connect", router, *listen,
-            ], stdin=subprocess.DEVNULL)  # fmt: skip
+        procs[wid] = lab.popen(host, [
+            *CLI, "worker", "--run", run, "--id", wid, "--host", host,
+            "--mode", mode, "--connect", router, *listen,
+        ], stdin=subprocess.DEVNULL)  # fmt: skip
     return procs
+
+
+def worker_hosts(workers: Mapping[str, int]) -> dict[str, str]:
+    """The ids of a layout's workers (`<host>-w<i>`, `workers[h]` on each host h), each
+    with its host."""
+    return {f"{host}-w{i}": host for host, count in workers.items() for i in range(count)}
 
 
 def driver_command(
