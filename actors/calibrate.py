@@ -45,10 +45,11 @@ from .model import (
     frame_bytes,
     kernel_seconds,
 )
+from .options import new_run_id
 from .output import emit
 from .placement import Placement
 from .report import percentiles
-from .run import Run, RunOptions, new_run_id
+from .run import Run, RunOptions
 from .state import Channel, Dest
 from .trajectory import make_trajectory
 from .transport import add_transport_options, zenoh_config

@@ -19,13 +19,14 @@ from zendyn.schema.commands import add_robot_options, examples, schema_from_args
 from .credentials import open_run_session
 from .description import add_allow_extension, extension_modules
 from .hosting import SOURCES
+from .keys import checked_worker_id
 from .output import emit
 from .processes import end_process
 from .report import accuracy, summarize
 from .run import Run, RunOptions
 from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
 from .transport import add_transport_options, describe_transport, zenoh_config
-from .worker import Worker, checked_worker_id
+from .worker import Worker
 
 __all__ = ["WORKER_SWITCH_INTERVAL_S", "finish_dashboard", "register", "start_dashboard"]
 

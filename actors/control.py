@@ -144,8 +144,13 @@ class Rejections:
 
     def count(self, kind: str, key: str, error: Exception) -> None:
         """A malformed control message of `kind` on `key`."""
-        self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
-        self.warn(kind, key, error)
+        self.record(kind, key, error, control=True)
+
+    def record(self, what: str, key: str, error: Exception | str, control: bool) -> None:
+        """A message refused (a core's `Rejected`): control ones counted by kind."""
+        if control:
+            self.by_kind[what] = self.by_kind.get(what, 0) + 1
+        self.warn(what, key, error)
 
     def warn(self, what: str, key: str, error: Exception | str) -> None:
         """Say once per (what, key) that a message was refused (the caller counts it)."""

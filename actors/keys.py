@@ -24,18 +24,43 @@ answer queries on their node keys, so a late actor still gets them.
 
 from __future__ import annotations
 
+import os
+import socket
 from dataclasses import dataclass
 
-from zendyn.schema import MalformedPayloadError, NodeId
+from zendyn.schema import MalformedPayloadError, NodeId, RunError
 
+from .hosting import SINK, SOURCE
 from .state import Channel, Dest
 
-__all__ = ["Key", "RunKeys", "key_chunk"]
+__all__ = [
+    "Key", "RunKeys", "checked_worker_id", "default_host", "default_worker_id", "key_chunk",
+]  # fmt: skip
 
 
 def key_chunk(text: str) -> str:
     """`text` made fit for one chunk of a key expression (host names, worker ids)."""
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in text) or "_"
+
+
+def default_host() -> str:
+    """This machine's host name, fit for a key expression."""
+    return key_chunk(socket.gethostname())
+
+
+def default_worker_id() -> str:
+    """`<host>-<pid>`, with the characters a key expression cannot hold replaced."""
+    return f"{default_host()}-{os.getpid()}"
+
+
+def checked_worker_id(worker_id: str | None) -> str:
+    """A worker's id: the given one as a key chunk, else a fresh one; the names of the
+    driver's own links are refused."""
+    chosen = key_chunk(worker_id) if worker_id else default_worker_id()
+    if chosen in (SOURCE, SINK):
+        msg = f"worker id {chosen!r} is reserved (the driver's links); choose another"
+        raise RunError(msg)
+    return chosen
 
 
 @dataclass(frozen=True)

@@ -55,11 +55,12 @@ class Placement:
     lanes: tuple[Placement, ...] = ()
 
     def lane(self, worker: str) -> tuple[int, Placement]:
-        """The lane `worker` belongs to, and its placement (the whole one without lanes)."""
+        """The lane `worker` belongs to, and its placement (the whole one without lanes; an
+        empty one for a worker in no lane, such as one that joined after it was made)."""
         for at, lane in enumerate(self.lanes):
             if worker in lane.workers:
                 return at, lane
-        return 0, self
+        return 0, Placement(self.version, (), {}) if self.lanes else self
 
     def lane_for(self, batch_index: int) -> int:
         """The lane that computes the run's `batch_index`-th batch (first tick // batch) when

@@ -9,12 +9,16 @@ remembers which channels have arrived and answers with instructions:
   before it that feed it, have delivered); run its kernel;
 - `Send(batch, dst)`: everything the link to `dst` carries has been computed;
 - `Release(batch)`: all channels arrived, all groups fired, all links sent: free it;
-- `Duplicate(batch, channel)`: a channel already seen for that batch (or a batch already
-  released): ignored, which keeps actors idempotent by tick;
+- `Duplicate(batch, channel)`: a channel already seen for that batch (or a batch released
+  less than the expiry ago): ignored, which keeps actors idempotent by tick. A frame of a
+  batch released longer ago is its batch driven again (the driver redrives a batch that did
+  not complete in its expiry, twice the workers'): the batch opens anew, so every worker of
+  its lane computes and sends it again and a worker that had expired it half-filled gets
+  every input once more;
 - `Expire(batch, missing)`: a batch whose inputs did not all arrive within the expiry.
 
 State (all per batch): `pending` batch -> `_Batch` (arrived channel mask, fired groups,
-sent links, first arrival time); `released`, the recent released batch ids.
+sent links, first arrival time); `released`, the recent released batch ids and when.
 """
 
 from __future__ import annotations
@@ -162,20 +166,22 @@ class WorkerState:
         self.expire_after = expire_after
         self.remember = remember
         self.pending: dict[int, _Batch] = {}
-        self.released: OrderedDict[int, None] = OrderedDict()
+        self.released: OrderedDict[int, float] = OrderedDict()  # batch -> released at
 
     def arrived(self, batch: int, channel: Channel, now: float) -> list[Instruction]:
         """Channel `channel` delivered its values for `batch`."""
         if batch in self.released:
-            return [Duplicate(batch, channel)]
+            if now - self.released[batch] <= self.expire_after:
+                return [Duplicate(batch, channel)]
+            del self.released[batch]  # driven again: see the module docstring
         state = self.pending.setdefault(batch, _Batch(now))
         bit = self.wiring.bit(channel)
         if state.arrived & bit:
             return [Duplicate(batch, channel)]
         state.arrived |= bit
-        return self._advance(batch, state)
+        return self._advance(batch, state, now)
 
-    def _advance(self, batch: int, state: _Batch) -> list[Instruction]:
+    def _advance(self, batch: int, state: _Batch, now: float) -> list[Instruction]:
         out: list[Instruction] = []
         have = state.arrived
         for group, need in enumerate(self.wiring.group_needs):
@@ -188,7 +194,7 @@ class WorkerState:
                 out.append(Send(batch, dst))
         if have == self.wiring.full and len(state.fired) == len(self.wiring.group_needs):
             del self.pending[batch]
-            self.released[batch] = None
+            self.released[batch] = now
             while len(self.released) > self.remember:
                 self.released.popitem(last=False)
             out.append(Release(batch))

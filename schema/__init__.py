@@ -11,7 +11,7 @@ from .build import DEFAULT_GRAVITY, Extension, Schema, SchemaBuilder, build_sche
 from .crosscheck import max_rel_diff, pinocchio_dynamics
 from .errors import InputError, MalformedPayloadError, RobotError, RunError, ZendynError
 from .nodes import PAPER_LEVELS, Kind, Node, NodeId, Ops, Role
-from .plan import Plan
+from .plan import Plan, constant_values
 from .reference import Dynamics, Evaluator, forward_dynamics, inverse_dynamics
 from .robot import BUILTIN_ROBOTS, Robot, load_robot
 
@@ -37,6 +37,7 @@ __all__ = [
     "SchemaBuilder",
     "ZendynError",
     "build_schema",
+    "constant_values",
     "forward_dynamics",
     "inverse_dynamics",
     "load_robot",

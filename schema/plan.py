@@ -21,7 +21,7 @@ from . import kernels
 from .build import Schema
 from .nodes import Kind, Node, NodeId, Params
 
-__all__ = ["Group", "Plan", "Program", "Values"]
+__all__ = ["Group", "Plan", "Program", "Values", "constant_values"]
 
 
 class Values(dict[str, np.ndarray]):
@@ -272,3 +272,12 @@ class Plan:
             else:
                 kernels.run(values.flat, values.ticks, segment[0], segment[1], self.program)
         return values
+
+
+def constant_values(schema: Schema) -> dict[NodeId, np.ndarray]:
+    """Every constant node's value (H_k, F_Gk, the base frame), evaluated once: what a
+    run's driver serves and its workers assemble with `Plan.constant_arrays`."""
+    ids = [n.id for n in schema.nodes if n.kind.constant]
+    plan = Plan(schema, ids)
+    values = plan.constants()
+    return {i: values[i.kind][plan.slots[i], ..., 0] for i in ids}

@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CLI
+from zendyn.actors.fetch import fetch_constants
 from zendyn.actors.keys import RunKeys
-from zendyn.actors.run import Run
+from zendyn.actors.serving import constants_handler
 from zendyn.actors.transport import loopback_endpoint, open_session, zenoh_config
 from zendyn.actors.wire import encode
-from zendyn.actors.worker import Worker
 from zendyn.deploy.labrun import (
     driver_command,
     lab_hosts,
@@ -30,7 +30,7 @@ from zendyn.deploy.labrun import (
     start_workers,
 )
 from zendyn.deploy.netns import Lab
-from zendyn.schema import NodeId, Plan, RunError, build_schema, load_robot
+from zendyn.schema import NodeId, RunError, build_schema, constant_values, load_robot
 
 
 def _children(pid: int) -> list[int]:
@@ -260,28 +260,26 @@ def test_a_worker_asks_for_the_run_s_constants_until_they_are_served() -> None:
     serves is still a one-line error once its patience is spent."""
     schema = build_schema(load_robot("ur5"))
     ids = tuple(n.id for n in schema.nodes if n.kind.name == "FG")
-    plan = Plan(schema, list(ids))
-    values = plan.constants()["FG"]
+    values = constant_values(schema)
     keys = RunKeys("late1")
-    replies = {keys.node(i): encode("late1", 0, values[plan.slots[i], ..., 0][None]) for i in ids}
+    replies = {keys.node(i): encode("late1", 0, values[i][None]) for i in ids}
     endpoint = loopback_endpoint()
     with (
         open_session(zenoh_config(listen=[endpoint])) as server,
         open_session(zenoh_config(connect=[endpoint])) as session,
     ):
-        worker = Worker(session, "late1", "w0")
-        worker.schema = schema
+        known: dict[NodeId, np.ndarray] = {}
         t0 = time.monotonic()
         assert not list(session.get(keys.nodes("FG"), timeout=5.0))  # no queryable: no reply
         assert time.monotonic() - t0 < 2.5  # and at once, not after its timeout
         timer = threading.Timer(1.0, lambda: server.declare_queryable(
-            keys.nodes("FG"), Run._constants_handler(keys, "FG", replies)))  # fmt: skip
+            keys.nodes("FG"), constants_handler(keys, "FG", replies)))  # fmt: skip
         timer.start()
-        got = worker._fetch_constants(ids)
+        got = fetch_constants(session, keys, schema, known, ids)
         timer.join()
         assert set(got) == set(ids)
-        assert all(np.array_equal(got[i], values[plan.slots[i], ..., 0]) for i in ids)
+        assert all(np.array_equal(got[i], values[i]) for i in ids)
         t0 = time.monotonic()
         with pytest.raises(RunError, match=r"constants not served by the run: \['H/1'"):
-            worker._fetch_constants((NodeId.parse("H/1"),), patience=1.0)
+            fetch_constants(session, keys, schema, known, (NodeId.parse("H/1"),), patience=1.0)
         assert 1.0 <= time.monotonic() - t0 < 8.0

@@ -1,0 +1,195 @@
+"""The driver's Zenoh shell: what arrives becomes events for its `DriverCore`, and the
+core's instructions become puts (zendyn.actors.events). No decision is made here.
+
+Zenoh callbacks only enqueue (`inbox`); `pump` hands the events to the core one by one, in
+arrival order, on the run's thread, and carries out what comes back: batches published to
+their lane's workers and to the public source keys, placements, deliveries (`delivered`,
+for the run to yield), refusals, and the warnings of redrives and recoveries.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import zenoh
+from zendyn.schema import NodeId, RunError
+
+from .bus import Link, Message, ZenohBus
+from .control import Rejections
+from .driver_core import DriverCore
+from .events import (
+    Deliver,
+    DriverEvent,
+    DriverInstruction,
+    Fail,
+    HostToken,
+    Placed,
+    Publish,
+    PublishPlacement,
+    ReadyIn,
+    Recovered,
+    Redriven,
+    Rejected,
+    ResultIn,
+    SeenIn,
+    WorkerToken,
+)  # fmt: skip
+from .hosting import SINK, SOURCE, SOURCE_KINDS, pack_sources
+from .keys import RunKeys
+from .placement import Placement
+from .recovery import Recovery
+from .trajectory import Trajectory
+from .wire import encode
+
+__all__ = ["Driver"]
+
+log = logging.getLogger("zendyn.run")
+BLOCK = zenoh.CongestionControl.BLOCK
+
+
+class Driver:
+    """The shell of `core` for run `keys.run`; `declare(session)` subscribes on a session."""
+
+    session: zenoh.Session
+
+    def __init__(self, keys: RunKeys, core: DriverCore) -> None:
+        self.keys, self.core, self.id = keys, core, keys.run
+        self.inbox: queue.SimpleQueue[DriverEvent] = queue.SimpleQueue()
+        self.rejections = Rejections(log, f"run {self.id}")  # malformed messages
+        self.sources: dict[str, zenoh.Publisher] = {}  # source kind -> its public key
+        self._observed: set[str] = set()  # source kinds something subscribes to
+        self._feed_pubs: dict[str, Link] = {}  # worker -> its sources' link
+        self.messages = 0
+        self.trajectory: Trajectory | None = None  # what `Publish` sends from
+        self.delivered: list[tuple[int, np.ndarray]] = []  # (first tick, Q_D) to yield
+
+    def declare(self, session: zenoh.Session) -> list[Any]:
+        """Subscribe to the workers' tokens, ready messages, counters and results."""
+        self.session = s = session
+        return [
+            s.liveliness().declare_subscriber(self.keys.host(), self._on_host, history=True),
+            s.liveliness().declare_subscriber(self.keys.worker(), self._on_worker, history=True),
+            s.declare_subscriber(self.keys.telemetry("*", "counters"), self._on_counters),
+            s.declare_subscriber(self.keys.ready(), self._on_ready),
+            ZenohBus(s).subscribe(self.keys.link("*", SINK), self._on_sink),
+        ]
+
+    def declare_sources(self) -> list[Any]:
+        """Publishers on the public source keys, each watching whether anything reads it."""
+        listeners = []
+        for kind in SOURCE_KINDS:
+            key = self.keys.node(NodeId(kind))
+            pub = self.session.declare_publisher(key, congestion_control=BLOCK)
+            listeners.append(pub.declare_matching_listener(self._observer(kind)))
+            self.sources[kind] = pub
+        return listeners
+
+    def _on_host(self, sample: zenoh.Sample) -> None:
+        token, alive = self.keys.parse(str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT
+        self.inbox.put(HostToken(token.worker, token.host, alive, time.time()))
+
+    def _on_worker(self, sample: zenoh.Sample) -> None:
+        alive = sample.kind == zenoh.SampleKind.PUT
+        self.inbox.put(WorkerToken(self._worker_of(sample), alive, time.time()))
+
+    def _on_counters(self, sample: zenoh.Sample) -> None:
+        self.inbox.put(SeenIn(self._worker_of(sample), time.time()))
+
+    def _on_ready(self, sample: zenoh.Sample) -> None:
+        worker, key, payload = self._worker_of(sample), str(sample.key_expr), sample.payload
+        self.inbox.put(ReadyIn(worker, key, payload.to_bytes(), time.time()))
+
+    def _worker_of(self, sample: zenoh.Sample) -> str:
+        return self.keys.parse(str(sample.key_expr)).worker
+
+    def _on_sink(self, message: Message) -> None:
+        worker = self.keys.parse(message.key).worker
+        self.inbox.put(ResultIn(worker, message.key, message.payload, message.tag, time.time()))
+
+    def _observer(self, kind: str) -> Callable[[zenoh.MatchingStatus], None]:
+        """Track whether something subscribes to source `kind`'s public key."""
+
+        def on_status(status: zenoh.MatchingStatus) -> None:
+            (self._observed.add if status.matching else self._observed.discard)(kind)
+
+        return on_status
+
+    # --- events in, instructions out ----------------------------------------------------------
+    def pump(self, timeout: float) -> bool:
+        """Hand one event to the core if one arrives within `timeout`; True if one did."""
+        try:
+            event = self.inbox.get(timeout=timeout)
+        except queue.Empty:
+            return False
+        self.execute(self.core.handle(event))
+        return True
+
+    def execute(self, todo: list[DriverInstruction]) -> None:
+        """Carry out the core's instructions."""
+        for ins in todo:
+            if isinstance(ins, Publish):
+                self._publish(ins)
+            elif isinstance(ins, Deliver):
+                self.delivered.append((ins.first, ins.tau))
+            elif isinstance(ins, PublishPlacement):
+                payload = ins.placement.to_json()
+                self.session.put(self.keys.placement, payload, congestion_control=BLOCK)
+            elif isinstance(ins, Placed):
+                self._feed(ins.placement)
+            elif isinstance(ins, Rejected):
+                self.rejections.record(ins.what, ins.key, ins.error, ins.control)
+            elif isinstance(ins, Redriven):
+                log.warning("run %s: batch %d not completed in %.0f s; driving it again",
+                            self.id, ins.first, ins.after)  # fmt: skip
+            elif isinstance(ins, Recovered):
+                self._log_recovery(ins.events, ins.version)
+            elif isinstance(ins, Fail):
+                raise RunError(ins.message)
+
+    def _log_recovery(self, events: tuple[Recovery, ...], version: int) -> None:
+        for e in events:
+            log.warning(
+                "run %s: worker %s %s; placement %d moved %d actors, replayed %d ticks",
+                self.id, e.worker, e.event, version, e.actors_moved, e.ticks_replayed,
+            )  # fmt: skip
+
+    def _feed(self, placement: Placement) -> None:
+        """The links to the workers that read sources (one publisher per worker, kept
+        across placements; those to workers now unplaced go)."""
+        bus = ZenohBus(self.session)
+        for lane in self.core.lanes:
+            for w, _ in lane.feeds:
+                if w not in self._feed_pubs:
+                    self._feed_pubs[w] = bus.publisher(self.keys.link(SOURCE, w))
+        for w in self._feed_pubs.keys() - set(placement.workers):
+            with contextlib.suppress(zenoh.ZError):
+                self._feed_pubs.pop(w).undeclare()
+
+    def _publish(self, ins: Publish) -> None:
+        """Send a batch to its lane's workers (link sources), and to the public source keys
+        when something subscribes to them (or the workers read them: keys sources)."""
+        assert self.trajectory is not None and self.core.placement is not None
+        q, dq, ddq, fext = self.trajectory.slice(ins.first, ins.first + ins.count)
+        values = dict(zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True))
+        tag = str(self.core.placement.version).encode()
+        if ins.lane is not None:
+            for w, ids in self.core.lanes[ins.lane].feeds:
+                self._feed_pubs[w].put(encode(self.id, ins.first, pack_sources(values, ids)), tag)
+                self.messages += 1
+        for kind, pub in self.sources.items():
+            if self.core.sources == "keys" or kind in self._observed:
+                pub.put(encode(self.id, ins.first, values[kind]))
+                self.messages += 1
+
+    def close(self) -> None:
+        """Undeclare the source keys and the links to workers."""
+        declared: list[Any] = [*self.sources.values(), *self._feed_pubs.values()]
+        for d in declared:
+            with contextlib.suppress(zenoh.ZError):
+                d.undeclare()

@@ -1,0 +1,391 @@
+"""The driver's decisions, apart from its transport: typed events in, typed instructions out
+(zendyn.actors.events).
+
+The shell (`zendyn.actors.run.Run` over Zenoh, `zendyn.actors.local` in memory) turns what
+arrives into events and carries out what comes back; this core holds every choice of the
+driver, with no I/O and no clock of its own (times come with the events):
+
+- membership: which workers are live, on which hosts, which took which placement;
+- placement: when to place (at the start, after a worker was lost or joined, again if a
+  placed worker is lost while placing), over which workers (the shell's `place` policy);
+- streaming: at most `window` batches in flight, each sent to the least busy lane (link
+  sources); results accepted once, in tick order, from the lane and placement that own
+  them (stale, malformed and duplicate ones counted and dropped); batches not completed
+  within `expire_after` driven again; after a re-placement, every batch in flight driven
+  again; no progress for `stall_timeout`, or no worker for `rejoin_timeout`: a failure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from zendyn.schema import MalformedPayloadError, NodeId, Schema
+
+from .control import Ready, decode_control
+from .events import (
+    Deliver,
+    DriverEvent,
+    DriverInstruction,
+    Fail,
+    FaultInjected,
+    HostToken,
+    Placed,
+    Publish,
+    PublishPlacement,
+    ReadyIn,
+    Recovered,
+    Redriven,
+    Rejected,
+    ResultIn,
+    SeenIn,
+    Timer,
+    WorkerToken,
+)  # fmt: skip
+from .hosting import SINK, SOURCE, link_nodes
+from .placement import Placement
+from .recovery import Recovery, ticks_spans
+from .state import Channel, Duplicate, Release, Wiring, WorkerState
+from .wire import decode
+
+__all__ = ["DriverCore", "Lane", "Placer"]
+
+
+Placer = Callable[[list[str], int, dict[str, str]], Placement]  # workers, version, hosts
+
+
+@dataclass
+class Lane:
+    """A lane's ends at the driver (the whole placement without lanes): the workers that
+    read sources and what each reads (`link` sources), and its sink's channels and state."""
+
+    placement: Placement  # the one it was built for: results are checked against it
+    feeds: list[tuple[str, list[NodeId]]]  # per fed worker: its sources
+    columns: dict[Channel, np.ndarray]  # channel -> QD columns (0-based joints) it carries
+    state: WorkerState
+    pending: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class _Recovery:
+    events: list[Recovery]
+    old: Placement
+    deadline: float
+
+
+class DriverCore:
+    """The decisions of the driver of run `run` (see the module docstring). `place` makes a
+    placement over workers (sorted ids, a version, their hosts): the run's policy."""
+
+    def __init__(
+        self, schema: Schema, run: str, place: Placer,
+        batch: int = 1, window: int = 8, sources: str = "link", expire_after: float = 10.0,
+        stall_timeout: float = 60.0, rejoin_timeout: float = 10.0,
+    ) -> None:  # fmt: skip
+        self.schema, self.run, self._make = schema, run, place
+        self.batch, self.window, self.sources = batch, window, sources
+        self.expire_after, self.stall_timeout = expire_after, stall_timeout
+        self.rejoin_timeout = rejoin_timeout
+        self.live: dict[str, float] = {}
+        self.hosts: dict[str, str] = {}  # worker -> the host it announced
+        self.ready: dict[str, Ready] = {}
+        self.seen: dict[str, float] = {}  # worker -> its last telemetry
+        self.faults: dict[str, float] = {}  # worker -> when a fault was injected
+        self.placement: Placement | None = None  # the one results come under
+        self.placing: Placement | None = None  # published, not yet taken by every worker
+        self.lanes: list[Lane] = []
+        self.sinks: dict[str, Lane] = {}  # placed worker -> its lane
+        self.serving = False  # inputs from outside clients: results counted, not kept
+        self.served = 0
+        self.malformed = self.duplicates = self.stale = self.redriven = 0
+        self.ticks_sent = self.ticks_replayed = 0
+        self.publish_times: dict[int, tuple[float, int]] = {}  # first -> (time, count)
+        self.latencies: list[tuple[int, int, float]] = []  # (first tick, count, seconds)
+        self.recoveries: list[Recovery] = []
+        self._sent_to: dict[int, list[int]] = {}  # first tick -> the lanes it went to (link)
+        self._sent_at: dict[int, float] = {}  # first tick -> last (re)publish
+        self._done: dict[int, np.ndarray] = {}
+        self._lost: list[tuple[str, float]] = []  # placed workers lost while streaming
+        self._joined: list[tuple[str, float]] = []
+        self._mending: list[Recovery] = []  # recoveries waiting for their first delivery
+        self._recovery: _Recovery | None = None
+        self.streaming = False
+        self.ticks = 0
+        self._sent = self._delivered = 0
+        self._last_progress = 0.0
+        self._version = 0  # the last placement version published
+
+    # --- membership and placement -------------------------------------------------------
+    def enough(self, expect: int) -> bool:
+        """At least `expect` workers live, each with its host known: time to place."""
+        return len(self.live) >= expect and self.hosts.keys() >= self.live.keys()
+
+    def place(self) -> list[DriverInstruction]:
+        """Place over the live workers (their hosts known), as the next version (a worker
+        takes only a newer version than the one it holds)."""
+        workers = sorted(self.live)
+        self._version += 1
+        self.placing = self._make(workers, self._version, {w: self.hosts[w] for w in workers})
+        return [PublishPlacement(self.placing)]
+
+    @property
+    def published(self) -> Placement | None:
+        """The newest placement published (a worker that missed it asks for it)."""
+        return self.placing or self.placement
+
+    @property
+    def placed(self) -> bool:
+        return self.placing is None and self.placement is not None
+
+    def _took(self, now: float) -> list[DriverInstruction]:
+        """Every worker of the placement being placed took it: build its lanes' ends."""
+        placement, self.placing = self.placing, None
+        assert placement is not None
+        self.placement, self.lanes, self.sinks = placement, [], {}
+        self._sent_to = {}  # lanes of the old placement; batches in flight go out again
+        for lane in placement.lanes or (placement,):
+            columns = {}
+            for w in lane.workers:
+                ids = link_nodes(self.schema, lane, w).get(SINK, [])
+                if ids:
+                    columns[Channel(w)] = np.array([i.index[0] - 1 for i in ids])
+            wiring = Wiring(tuple(sorted(columns, key=str)), (), {})
+            feeds = list(link_nodes(self.schema, lane, SOURCE).items())
+            end = Lane(placement, feeds if self.sources == "link" else [], columns,
+                       WorkerState(wiring, expire_after=1e9))  # fmt: skip
+            self.lanes.append(end)
+            self.sinks |= dict.fromkeys(lane.workers, end)
+        self._joined = [(w, at) for w, at in self._joined if w not in placement.workers]
+        out: list[DriverInstruction] = [Placed(placement)]
+        if self._recovery is not None:
+            out += self._recovered(placement, now)
+        return out
+
+    def _membership(self, e: WorkerToken | HostToken | ReadyIn) -> list[DriverInstruction]:
+        if isinstance(e, HostToken):
+            if e.alive:
+                self.hosts[e.worker] = e.host
+            else:
+                self.hosts.pop(e.worker, None)
+            return []
+        if isinstance(e, ReadyIn):
+            try:
+                ready = decode_control(Ready, e.payload)
+            except MalformedPayloadError as exc:
+                return [Rejected("ready", e.key, exc, control=True)]
+            known = self.ready.get(e.worker)
+            if known is None or ready.version >= known.version:  # a late older one: ignored
+                self.ready[e.worker] = ready
+            p = self.placing
+            if p is not None and all(
+                w in self.ready and self.ready[w].version == p.version for w in p.workers
+            ):
+                return self._took(e.now)
+            return []
+        placed = self.placement is not None and e.worker in self.placement.workers
+        placing = self.placing is not None and e.worker in self.placing.workers
+        if e.alive:
+            self.live[e.worker] = e.now
+            if self.streaming and not placed:
+                self._joined.append((e.worker, e.now))
+        else:
+            self.live.pop(e.worker, None)
+            if self.streaming and (placed or placing):
+                self._lost.append((e.worker, e.now))
+            elif placing:  # lost before streaming: place again over the others
+                self.placing = None
+        return []
+
+    # --- results --------------------------------------------------------------------------
+    def _result(self, e: ResultIn) -> list[DriverInstruction]:
+        tag = e.tag or b""
+        sink_tag = b"" if self.placement is None else str(self.placement.version).encode()
+        if self.sinks and tag != sink_tag:
+            if tag.isdigit() and int(tag) < int(sink_tag):
+                self.stale += 1  # a result of an older placement: its batch is driven again
+                return []
+            self.malformed += 1  # no placement tag, or one this run never published
+            return [Rejected("result", e.key, "no placement tag of this run")]
+        channel = Channel(e.worker)
+        sink = self.sinks.get(e.worker)
+        if sink is None or channel not in sink.columns:
+            self.malformed += 1
+            return [Rejected("result", e.key, f"{e.worker} hosts no sink of this run")]
+        try:
+            frame = decode(e.payload, self.run, (len(sink.columns[channel]),))
+            # a late second result of a delivered batch (with lanes, a batch driven again
+            # may have gone to another lane, whose sink released it)
+            if any(frame.first in lane.state.released for lane in self.lanes):
+                self.duplicates += 1
+                return []
+            sent = self.publish_times.get(frame.first)
+            if not self.serving and (sent is None or sent[1] != frame.count):
+                msg = f"ticks {frame.first}+{frame.count} were not published by this run"
+                raise MalformedPayloadError(msg)
+            if sink.placement.lane(e.worker)[0] not in self._lanes_of(frame.first):
+                msg = f"ticks {frame.first}+{frame.count} belong to another lane than {e.worker}'s"
+                raise MalformedPayloadError(msg)
+        except MalformedPayloadError as exc:
+            self.malformed += 1
+            return [Rejected("payload", e.key, exc)]
+        todo = sink.state.arrived(frame.first, channel, e.now)
+        if todo and isinstance(todo[0], Duplicate):
+            self.duplicates += 1
+            return []
+        if self.serving:  # inputs come from an outside client: count, keep nothing
+            self.served += any(isinstance(t, Release) for t in todo)
+            return []
+        tau = sink.pending.setdefault(frame.first, np.zeros((frame.count, self.schema.n)))
+        tau[:, sink.columns[channel]] = frame.values
+        if any(isinstance(t, Release) for t in todo):
+            sent_at = self.publish_times.pop(frame.first)[0]
+            self.latencies.append((frame.first, frame.count, e.now - sent_at))
+            self._sent_at.pop(frame.first, None)
+            self._sent_to.pop(frame.first, None)
+            self._done[frame.first] = sink.pending.pop(frame.first)
+        return []
+
+    def _lanes_of(self, first: int) -> list[int]:
+        """The lanes that may send the result of batch `first`: those it went to, or with
+        keys sources, the one `Placement.lane_for` names (outside clients feed every lane)."""
+        if self.sources == "link":
+            return self._sent_to.get(first, [])
+        assert self.placement is not None
+        return [self.placement.lane_for(first // self.batch)]
+
+    # --- streaming ------------------------------------------------------------------------
+    def begin(self, ticks: int, now: float) -> None:
+        """Stream `ticks` ticks from now on (a run streams one trajectory: ticks are ids)."""
+        self.ticks, self.streaming, self._last_progress = ticks, True, now
+        self._sent = self._delivered = 0
+        self._done = {}
+
+    @property
+    def complete(self) -> bool:
+        return self._delivered * self.batch >= self.ticks
+
+    def _publish(self, first: int, now: float, again: bool = False) -> Publish:
+        count = min(self.batch, self.ticks - first)
+        lane = None
+        if self.sources == "link" and self.lanes:
+            in_flight = [0] * len(self.lanes)
+            for lanes in self._sent_to.values():
+                in_flight[lanes[-1]] += 1
+            lane = min(range(len(self.lanes)), key=in_flight.__getitem__)
+            self._sent_to.setdefault(first, []).append(lane)
+        self._sent_at[first] = now
+        if again:
+            self.ticks_replayed += count
+        else:
+            self.publish_times[first] = (now, count)
+            self.ticks_sent += count
+        return Publish(first, count, lane, again)
+
+    def _has_room(self) -> bool:
+        """A batch is left to send, and the window has room for it."""
+        return self._sent * self.batch < self.ticks and self._sent - self._delivered < self.window
+
+    def _inflight(self) -> list[int]:
+        firsts = range(self._delivered * self.batch, self._sent * self.batch, self.batch)
+        return [f for f in firsts if f not in self._done]
+
+    def _step(self, now: float) -> list[DriverInstruction]:
+        """What time calls for while streaming: recovery, new batches, deliveries in tick
+        order, batches driven again, a stall."""
+        out: list[DriverInstruction] = []
+        if (self._lost or self._joined) and self._recovery is None:
+            self._start_recovery(now)
+        if self._recovery is not None:
+            out += self._recover(now)
+        if self.placed and self._recovery is None:
+            while (
+                self._sent * self.batch < self.ticks and self._sent - self._delivered < self.window
+            ):
+                out.append(self._publish(self._sent * self.batch, now))
+                self._sent += 1
+        while not self.complete and (first := self._delivered * self.batch) in self._done:
+            out.append(Deliver(first, self._done.pop(first)))
+            self._delivered += 1
+            for r in self._mending:
+                r.recovered_at = now
+            self._mending = []
+        if self.placed and self._recovery is None:
+            for first in self._inflight():
+                if now - self._sent_at.get(first, now) > self.expire_after:
+                    self.redriven += 1
+                    out += [Redriven(first, self.expire_after), self._publish(first, now, True)]
+        if not self.complete and now - self._last_progress > self.stall_timeout:
+            spans = ticks_spans(self._inflight(), self.batch, self.ticks)
+            why = f"no progress for {self.stall_timeout:.0f} s"
+            out.append(Fail(f"run {self.run}: {why}; ticks not completed: {spans}"))
+        return out
+
+    # --- recovery -------------------------------------------------------------------------
+    def _lost_event(self, worker: str, detected_at: float) -> Recovery:
+        """A lost worker's recovery; its fault time: an injected fault's, else its last
+        telemetry."""
+        return Recovery(worker, "lost", detected_at, self.faults.get(worker, self.seen.get(worker)))
+
+    def _start_recovery(self, now: float) -> None:
+        assert self.placement is not None
+        events = [self._lost_event(w, at) for w, at in self._lost]
+        events += [Recovery(w, "joined", at, None) for w, at in self._joined]
+        self._lost, self._joined = [], []
+        self._recovery = _Recovery(events, self.placement, now + self.rejoin_timeout)
+        self.placing = None
+
+    def _recover(self, now: float) -> list[DriverInstruction]:
+        """Place again over the live workers (once their hosts are known); again if a
+        placed worker is lost meanwhile; fail if none is left for `rejoin_timeout`."""
+        r = self._recovery
+        assert r is not None
+        if self._lost:
+            r.events += [self._lost_event(w, at) for w, at in self._lost if w in r.old.workers]
+            self._lost = []
+            self.placing = None
+        if self.placing is not None:
+            return []
+        if self.live and self.hosts.keys() >= self.live.keys():
+            return self.place()
+        if not self.live and now > r.deadline:
+            lost = ", ".join(e.worker for e in r.events if e.event == "lost")
+            why = f"no worker left (lost: {lost}) for {self.rejoin_timeout:.0f} s"
+            spans = ticks_spans(self._inflight(), self.batch, self.ticks)
+            return [Fail(f"run {self.run}: {why}; ticks not completed: {spans}")]
+        return []
+
+    def _recovered(self, placement: Placement, now: float) -> list[DriverInstruction]:
+        """The re-placement is taken: drive again every batch in flight."""
+        r, self._recovery = self._recovery, None
+        assert r is not None
+        moved = sum(len(set(placement.hosted(w)) - set(r.old.hosted(w))) for w in placement.workers)
+        replays = [self._publish(first, now, True) for first in self._inflight()]
+        replayed = sum(p.count for p in replays)
+        for e in r.events:
+            e.actors_moved, e.ticks_replayed = moved, replayed
+        self.recoveries += r.events
+        self._mending += r.events
+        return [*replays, Recovered(tuple(r.events), placement.version)]
+
+    # --- events ---------------------------------------------------------------------------
+    def handle(self, event: DriverEvent) -> list[DriverInstruction]:
+        """The instructions `event` calls for, in order."""
+        if isinstance(event, Timer):
+            if self.streaming:
+                return self._step(event.now)
+            if self._version and self.placing is None and self.placement is None:
+                return self.place() if self.enough(1) else []  # lost while first placing
+            return []
+        out: list[DriverInstruction] = []
+        if isinstance(event, WorkerToken | HostToken | ReadyIn):
+            out = self._membership(event)
+        elif isinstance(event, SeenIn):
+            self.seen[event.worker] = event.now
+        elif isinstance(event, FaultInjected):
+            self.faults[event.worker] = event.now
+        else:
+            out = self._result(event)
+        if self.streaming:
+            self._last_progress = event.now
+        return out

@@ -1,0 +1,268 @@
+"""The typed events the runtime's cores take and the instructions they give back.
+
+A shell (over Zenoh: zendyn.actors.run, zendyn.actors.worker; in memory:
+zendyn.actors.local) turns what arrives into these events and carries the instructions
+out; the cores (zendyn.actors.driver_core, zendyn.actors.worker_core) decide. Every event
+carries the time it happened on, so the cores need no clock. docs/architecture.md lists
+them with the path a frame takes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .placement import Placement
+from .recovery import Recovery
+from .state import Channel, Instruction
+
+__all__ = [
+    "Adopt",
+    "Deliver",
+    "DriverEvent",
+    "DriverInstruction",
+    "DriverSeen",
+    "Fail",
+    "FaultInjected",
+    "FrameIn",
+    "HostToken",
+    "Leave",
+    "MalformedIn",
+    "Placed",
+    "PlacementIn",
+    "Publish",
+    "PublishPlacement",
+    "ReadyIn",
+    "Recovered",
+    "Redriven",
+    "Rejected",
+    "ResultIn",
+    "SeenIn",
+    "StaleIn",
+    "StopIn",
+    "Store",
+    "Timer",
+    "WorkerEvent",
+    "WorkerInstruction",
+    "WorkerToken",
+]
+
+
+# --- both ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Timer:
+    """Time passed: `now` on the clock the events' times use."""
+
+    now: float
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A message refused as malformed: `what` on `key`. Control messages (`control`) are
+    counted by kind; frames by the core that refused them."""
+
+    what: str
+    key: str
+    error: Exception | str
+    control: bool = False
+
+
+# --- the driver's events --------------------------------------------------------------
+@dataclass(frozen=True)
+class WorkerToken:
+    """A worker's liveliness token appeared (`alive`) or went, at `now`."""
+
+    worker: str
+    alive: bool
+    now: float
+
+
+@dataclass(frozen=True)
+class HostToken:
+    """A worker announced its host (`alive`), or that token went."""
+
+    worker: str
+    host: str
+    alive: bool
+    now: float
+
+
+@dataclass(frozen=True)
+class ReadyIn:
+    """A worker's ready message (JSON, maybe malformed) on `key`."""
+
+    worker: str
+    key: str
+    payload: bytes
+    now: float
+
+
+@dataclass(frozen=True)
+class SeenIn:
+    """A worker's telemetry counters arrived at `now` (its last sign of life)."""
+
+    worker: str
+    now: float
+
+
+@dataclass(frozen=True)
+class ResultIn:
+    """A frame on the sink link of `worker` (`key`), tagged `tag`, at `now`."""
+
+    worker: str
+    key: str
+    payload: bytes
+    tag: bytes | None
+    now: float
+
+
+@dataclass(frozen=True)
+class FaultInjected:
+    """The shell injected a fault into `worker` at `now` (a chaos kill): the fault's time."""
+
+    worker: str
+    now: float
+
+
+DriverEvent = WorkerToken | HostToken | ReadyIn | SeenIn | ResultIn | FaultInjected | Timer
+
+
+# --- the driver's instructions --------------------------------------------------------
+@dataclass(frozen=True)
+class PublishPlacement:
+    """Publish `placement`; the workers answer with ready messages."""
+
+    placement: Placement
+
+
+@dataclass(frozen=True)
+class Placed:
+    """Every worker of `placement` took it: results now come under it."""
+
+    placement: Placement
+
+
+@dataclass(frozen=True)
+class Publish:
+    """Send the batch of ticks [first, first + count) to `lane` (None: to the public keys
+    only); `again`: once more, after a fault or an expiry."""
+
+    first: int
+    count: int
+    lane: int | None
+    again: bool = False
+
+
+@dataclass(frozen=True)
+class Deliver:
+    """Q_D of ticks [first, first + len(tau)), complete: the next in tick order."""
+
+    first: int
+    tau: np.ndarray
+
+
+@dataclass(frozen=True)
+class Redriven:
+    """The batch at `first` did not complete within `after` seconds: driven again."""
+
+    first: int
+    after: float
+
+
+@dataclass(frozen=True)
+class Recovered:
+    """A re-placement after `events` (lost or joined workers) is published and taken."""
+
+    events: tuple[Recovery, ...]
+    version: int
+
+
+@dataclass(frozen=True)
+class Fail:
+    """The run cannot go on: a one-line reason."""
+
+    message: str
+
+
+DriverInstruction = (
+    PublishPlacement | Placed | Publish | Deliver | Rejected | Redriven | Recovered | Fail
+)
+
+
+# --- a worker's events ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FrameIn:
+    """A decoded frame for ticks [first, first + count) on `channel`, received while the
+    worker held placement `version`, at time `now`."""
+
+    channel: Channel
+    first: int
+    count: int
+    now: float
+    version: int
+
+
+@dataclass(frozen=True)
+class StaleIn:
+    """A frame tagged with another placement, dropped undecoded where it arrived."""
+
+
+@dataclass(frozen=True)
+class MalformedIn:
+    """A frame that did not decode, or fell off the run's grid, on `channel`."""
+
+    channel: Channel
+    error: Exception
+
+
+@dataclass(frozen=True)
+class PlacementIn:
+    """A placement published by the driver (its JSON), maybe not a valid one."""
+
+    payload: bytes
+
+
+@dataclass(frozen=True)
+class StopIn:
+    """The stop signal's payload (the id of the run it stops)."""
+
+    payload: bytes
+
+
+@dataclass(frozen=True)
+class DriverSeen:
+    """The driver's liveliness token appeared (`alive`) or went, at `now`."""
+
+    alive: bool
+    now: float
+
+
+WorkerEvent = FrameIn | StaleIn | MalformedIn | PlacementIn | StopIn | DriverSeen | Timer
+
+
+# --- a worker's instructions, beyond WorkerState's (Fire, Send, Release, Expire) ----
+@dataclass(frozen=True)
+class Store:
+    """The frame just handled is admitted: write its values into its batch (first of the
+    instructions it calls for)."""
+
+    batch: int
+    channel: Channel
+
+
+@dataclass(frozen=True)
+class Adopt:
+    """Take `placement`: build its actors (`WorkerCore.took` when done)."""
+
+    placement: Placement
+
+
+@dataclass(frozen=True)
+class Leave:
+    """Leave the run, for `reason`."""
+
+    reason: str
+
+
+WorkerInstruction = Instruction | Store | Adopt | Rejected | Leave

@@ -1,0 +1,44 @@
+"""How a run is set up (`RunOptions`), and a fresh run id."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["RunOptions", "new_run_id"]
+
+
+def new_run_id() -> str:
+    """A run id unique on this machine and unlikely elsewhere: the PID and 24 random bits."""
+    return f"r{os.getpid()}x{os.urandom(3).hex()}"
+
+
+@dataclass
+class RunOptions:
+    """How a run is set up. `expect_workers` defaults to the local worker count (>= 1)."""
+
+    workers: int = 3
+    batch: int = 1
+    window: int = 8
+    placement: str = "balanced"
+    sources: str = "link"  # one of SOURCES: the driver's links to workers, or the public keys
+    run_id: str | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config: Path | None = None
+    worker_config: Path | None = None  # local workers' Zenoh config (default: `config`)
+    cfg: tuple[str, ...] = ()
+    mode: str | None = None
+    expect_workers: int | None = None
+    startup_timeout: float = 60.0
+    stall_timeout: float = 60.0
+    expire_after: float = 10.0  # a batch not completed this long after it was sent is re-driven
+    rejoin_timeout: float = 10.0  # how long a run with no live worker waits for one
+    chaos: int = 0  # faults to inject: SIGKILL of a random local worker, then a replacement
+    chaos_seed: int = 0
+    record_events: bool = False
+    telemetry: bool = True  # workers publish spans on @telemetry (the dashboard's data)
+    worker_log: Path | None = None  # where local workers' stderr goes (default: inherited)
+    insecure: bool = False  # a local run without per-run credentials: any local process joins
+    profile: Path | None = None  # the model's calibration, for placement "auto"

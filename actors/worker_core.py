@@ -1,0 +1,190 @@
+"""A worker's decisions, apart from its transport: typed events in, typed instructions out
+(zendyn.actors.events).
+
+The shell (`zendyn.actors.worker.Worker` over Zenoh, `zendyn.actors.local` in memory) turns
+what arrives into events and carries out what comes back; this core holds every choice in
+between, with no I/O and no clock of its own (times come with the events):
+
+- which placement to take (a newer one than the current, checked against the schema);
+- which frames to admit (`Admission`, asked where a frame arrives: another placement's
+  frames are stale, a source frame of another lane's batch is not this worker's), and which
+  of the admitted ones are malformed (a batch's tick count changed, more batches open than
+  the window allows) or duplicates;
+- when a batch's groups fire, its links go out, it is released or expires (`WorkerState`);
+- when to leave: the run's stop (its own run id only), or its driver gone past the grace.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from zendyn.schema import MalformedPayloadError, Schema
+
+from .events import (
+    Adopt,
+    DriverSeen,
+    FrameIn,
+    Leave,
+    MalformedIn,
+    PlacementIn,
+    Rejected,
+    StaleIn,
+    StopIn,
+    Store,
+    WorkerEvent,
+    WorkerInstruction,
+)  # fmt: skip
+from .hosting import Hosting, host
+from .keys import RunKeys
+from .placement import Placement
+from .state import Channel, Duplicate, Expire, Release, WorkerState
+
+__all__ = ["Admission", "Counts", "WorkerCore"]
+
+EXPIRY_EVERY_S = 0.5  # how often the open batches are checked for expiry
+
+
+@dataclass(frozen=True)
+class Admission:
+    """What the place a frame arrives at decides before queueing it (thread-safe: frozen,
+    made per placement): a frame tagged with another placement than `tag` is stale; with
+    lanes, a source frame of a batch another lane computes is not this worker's."""
+
+    tag: bytes
+    lane: int
+    lane_for: Callable[[int], int]
+    batch: int
+    on_grid: bool  # the driver makes the batches: a frame must be one batch of its grid
+
+    def stale(self, tag: bytes | None) -> bool:
+        return tag is not None and tag != self.tag
+
+    def wanted(self, channel: Channel, first: int) -> bool:
+        return not channel.key or self.lane_for(first // self.batch) == self.lane
+
+
+@dataclass
+class Counts:
+    """The frames the core judged, by verdict (a worker's stats report them)."""
+
+    frames: int = 0
+    malformed: int = 0
+    duplicates: int = 0
+    expired: int = 0
+    stale: int = 0
+
+
+@dataclass
+class WorkerCore:
+    """The decisions of worker `worker` of a run of `schema` (see the module docstring)."""
+
+    schema: Schema
+    worker: str
+    run: str
+    sources: str = "link"
+    batch: int = 1
+    window: int = 8
+    expire_after: float = 30.0
+    driver_grace: float = 10.0
+    hosting: Hosting | None = None
+    state: WorkerState | None = None
+    admission: Admission | None = None
+    counts: Counts = field(default_factory=Counts)
+    open: dict[int, int] = field(default_factory=dict)  # open batch -> its tick count
+    _driver_lost: float | None = None
+    _last_expiry: float | None = None
+
+    @property
+    def open_limit(self) -> int:
+        """Batches kept open at most: the window several times over (for batches driven
+        again, and ones waiting to expire); a flood of ticks opens no more."""
+        return 4 * self.window + 8
+
+    def took(self, placement: Placement) -> Hosting:
+        """The shell built `placement`'s actors: its hosting, a fresh state, an admission."""
+        self.hosting = host(self.schema, placement.lane(self.worker)[1], self.worker, self.sources)
+        self.state = WorkerState(self.hosting.wiring, self.expire_after)
+        lane = placement.lane(self.worker)[0]
+        tag = str(placement.version).encode()
+        self.admission = Admission(
+            tag, lane, placement.lane_for, self.batch, self.sources == "link"
+        )
+        self.open.clear()
+        return self.hosting
+
+    def handle(self, event: WorkerEvent) -> list[WorkerInstruction]:
+        """The instructions `event` calls for, in order."""
+        if isinstance(event, FrameIn):
+            return self._frame(event)
+        if isinstance(event, StaleIn):
+            self.counts.stale += 1
+            return []
+        if isinstance(event, MalformedIn):
+            return self._malformed(str(event.channel), event.error)
+        if isinstance(event, PlacementIn):
+            return self._placement(event.payload)
+        if isinstance(event, StopIn):
+            if event.payload == self.run.encode():
+                return [Leave("the run stopped")]
+            wrong = ValueError(f"{event.payload[:40]!r}")
+            return [Rejected("stop", RunKeys(self.run).stop, wrong, control=True)]
+        if isinstance(event, DriverSeen):
+            self._driver_lost = None if event.alive else event.now
+            return []
+        return self._timer(event.now)
+
+    def _placement(self, payload: bytes) -> list[WorkerInstruction]:
+        try:
+            placement = Placement.from_json(payload)
+            placement.check(self.schema)
+        except MalformedPayloadError as exc:
+            return [Rejected("placement", RunKeys(self.run).placement, exc, control=True)]
+        if self.hosting is None or placement.version > self.hosting.version:
+            return [Adopt(placement)]
+        return []
+
+    def _malformed(self, where: str, error: Exception) -> list[WorkerInstruction]:
+        self.counts.frames += 1
+        self.counts.malformed += 1
+        return [Rejected("payload", where, error)]
+
+    def _frame(self, e: FrameIn) -> list[WorkerInstruction]:
+        if self.hosting is None or self.state is None or e.version != self.hosting.version:
+            self.counts.stale += 1  # queued under an older placement
+            return []
+        known = self.open.get(e.first)
+        if known is not None and known != e.count:
+            msg = f"{e.count} ticks for batch {e.first}, which has {known}"
+            return self._malformed(str(e.channel), MalformedPayloadError(msg))
+        if known is None and len(self.open) >= self.open_limit:
+            msg = f"batch {e.first} beyond the {self.open_limit} this worker keeps open"
+            return self._malformed(str(e.channel), MalformedPayloadError(msg))
+        self.counts.frames += 1
+        todo: list[WorkerInstruction] = list(self.state.arrived(e.first, e.channel, e.now))
+        if todo and isinstance(todo[0], Duplicate):
+            self.counts.duplicates += 1
+            return []
+        self.open[e.first] = e.count
+        todo.insert(0, Store(e.first, e.channel))
+        for ins in todo:
+            if isinstance(ins, Release):
+                del self.open[ins.batch]
+        return todo
+
+    def _timer(self, now: float) -> list[WorkerInstruction]:
+        lost = self._driver_lost
+        if lost is not None and now - lost > self.driver_grace:
+            return [Leave("the run's driver is gone")]
+        if self._last_expiry is None:
+            self._last_expiry = now
+        if self.state is None or now - self._last_expiry <= EXPIRY_EVERY_S:
+            return []
+        self._last_expiry = now
+        expired: list[WorkerInstruction] = []
+        for ins in self.state.expire(now):
+            assert isinstance(ins, Expire)
+            self.counts.expired += 1
+            self.open.pop(ins.batch, None)
+            expired.append(ins)
+        return expired

@@ -1,0 +1,206 @@
+"""The driver's and the workers' decisions, event by event, with no transport and no clock
+(zendyn.actors.driver_core, zendyn.actors.worker_core)."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+import pytest
+from zendyn.actors.control import Ready
+from zendyn.actors.driver_core import DriverCore
+from zendyn.actors.events import (
+    Adopt,
+    Deliver,
+    DriverSeen,
+    Fail,
+    FrameIn,
+    HostToken,
+    Leave,
+    Placed,
+    PlacementIn,
+    Publish,
+    PublishPlacement,
+    ReadyIn,
+    Redriven,
+    Rejected,
+    ResultIn,
+    StaleIn,
+    StopIn,
+    Store,
+    Timer,
+    WorkerToken,
+)  # fmt: skip
+from zendyn.actors.hosting import SINK, link_nodes
+from zendyn.actors.keys import RunKeys
+from zendyn.actors.placement import Placement, place
+from zendyn.actors.state import Expire, Fire
+from zendyn.actors.wire import encode
+from zendyn.actors.worker_core import WorkerCore
+from zendyn.schema import Schema, build_schema, load_robot
+
+KEYS = RunKeys("r1")
+
+
+@pytest.fixture(scope="module")
+def ur5() -> Schema:
+    return build_schema(load_robot("ur5"))
+
+
+# --- a worker ---------------------------------------------------------------------------
+def _worker(schema: Schema, policy: str = "balanced") -> tuple[WorkerCore, Placement]:
+    """Worker w1 of a balanced placement over two: it reads the sources and w0's link."""
+    core = WorkerCore(schema, "w1", "r1", batch=4, window=2, expire_after=1.0, driver_grace=2.0)
+    placement = place(schema, ["w0", "w1"], policy, 3)
+    assert core.handle(PlacementIn(placement.to_json().encode())) == [Adopt(placement)]
+    core.took(placement)
+    return core, placement
+
+
+def test_a_worker_takes_only_newer_valid_placements(ur5: Schema) -> None:
+    core, placement = _worker(ur5)
+    assert core.handle(PlacementIn(placement.to_json().encode())) == []  # the same version
+    older = place(ur5, ["w0", "w1"], "balanced", 2)
+    assert core.handle(PlacementIn(older.to_json().encode())) == []
+    (refused,) = core.handle(PlacementIn(b'{"version": 9}'))
+    assert isinstance(refused, Rejected) and refused.control and refused.what == "placement"
+
+
+def test_a_worker_leaves_on_its_run_s_stop_only(ur5: Schema) -> None:
+    core, _ = _worker(ur5)
+    (refused,) = core.handle(StopIn(b"r2"))
+    assert isinstance(refused, Rejected) and refused.what == "stop"
+    assert core.handle(StopIn(b"r1")) == [Leave("the run stopped")]
+
+
+def test_a_worker_leaves_once_its_driver_is_gone_past_the_grace(ur5: Schema) -> None:
+    core, _ = _worker(ur5)
+    core.handle(DriverSeen(False, 10.0))
+    assert not [i for i in core.handle(Timer(11.9)) if isinstance(i, Leave)]
+    core.handle(DriverSeen(True, 11.95))  # back (a router restart): the grace starts over
+    core.handle(DriverSeen(False, 12.0))
+    assert not [i for i in core.handle(Timer(13.5)) if isinstance(i, Leave)]
+    assert core.handle(Timer(14.1)) == [Leave("the run's driver is gone")]
+
+
+def test_a_worker_judges_frames(ur5: Schema) -> None:
+    """Stale (another placement), malformed (a batch's tick count changed, too many open),
+    duplicate; an admitted frame is stored before anything fires."""
+    core, _ = _worker(ur5)
+    assert core.hosting is not None and core.admission is not None
+    channel = core.hosting.wiring.channels[0]
+    assert core.admission.stale(b"2") and not core.admission.stale(b"3")
+    assert not core.admission.stale(None)
+    core.handle(StaleIn())
+    assert core.handle(FrameIn(channel, 0, 4, 0.0, version=2)) == []  # queued under v2
+    assert core.counts.stale == 2
+    todo = core.handle(FrameIn(channel, 0, 4, 0.0, 3))
+    assert todo[0] == Store(0, channel)
+    assert all(isinstance(i, Fire) for i in todo[1:])
+    assert core.handle(FrameIn(channel, 0, 4, 0.1, 3)) == [] and core.counts.duplicates == 1
+    (bad,) = core.handle(FrameIn(core.hosting.wiring.channels[-1], 0, 3, 0.1, 3))
+    assert isinstance(bad, Rejected) and "3 ticks for batch 0, which has 4" in str(bad.error)
+    for first in range(4, 4 * core.open_limit, 4):
+        core.handle(FrameIn(channel, first, 4, 0.2, 3))
+    (bad,) = core.handle(FrameIn(channel, 4 * core.open_limit, 4, 0.2, 3))
+    assert isinstance(bad, Rejected) and "beyond the 16 this worker keeps open" in str(bad.error)
+    assert core.counts.malformed == 2
+
+
+def test_a_worker_expires_a_half_filled_batch_and_recomputes_a_batch_driven_again(
+    ur5: Schema,
+) -> None:
+    core, _ = _worker(ur5)
+    assert core.hosting is not None
+    channel = core.hosting.wiring.channels[0]
+    core.handle(Timer(0.0))
+    core.handle(FrameIn(channel, 0, 4, 0.0, 3))
+    assert core.handle(Timer(0.4)) == []
+    (expired,) = core.handle(Timer(1.2))
+    assert isinstance(expired, Expire) and expired.batch == 0 and channel not in expired.missing
+    assert not core.open
+    assert core.handle(FrameIn(channel, 0, 4, 1.3, 3))[0] == Store(0, channel)  # anew
+
+
+# --- the driver -------------------------------------------------------------------------
+def _driver(schema: Schema, policy: str = "replicas", window: int = 4) -> DriverCore:
+    def placer(workers: list[str], version: int, hosts: dict[str, str]) -> Placement:
+        return place(schema, workers, policy, version, hosts)
+
+    core = DriverCore(schema, "r1", placer, batch=4, window=window, expire_after=1.0,
+                      stall_timeout=5.0)  # fmt: skip
+    for w in ("w0", "w1"):
+        core.handle(HostToken(w, "h", True, 0.0))
+        core.handle(WorkerToken(w, True, 0.0))
+    assert core.enough(2)
+    (published,) = core.place()
+    assert isinstance(published, PublishPlacement)
+    for w in ("w0", "w1"):
+        ready = msgspec.json.encode(Ready(published.placement.version, 1, 1))
+        out = core.handle(ReadyIn(w, KEYS.ready(w), ready, 0.1))
+    assert out == [Placed(published.placement)] and core.placed
+    return core
+
+
+def _result(core: DriverCore, worker: str, first: int, tag: bytes | None = b"1") -> ResultIn:
+    assert core.placement is not None
+    lane = core.placement.lane(worker)[1]
+    columns = len(link_nodes(core.schema, lane, worker)[SINK])
+    payload = encode("r1", first, np.ones((4, columns)))
+    return ResultIn(worker, KEYS.link(worker, SINK), payload, tag, 0.5)
+
+
+def test_the_driver_fills_its_window_lane_by_lane(ur5: Schema) -> None:
+    core = _driver(ur5)
+    core.begin(40, 0.2)
+    sent = core.handle(Timer(0.2))
+    assert sent == [Publish(f, 4, f // 4 % 2) for f in range(0, 16, 4)]  # 2 lanes, window 4
+    assert core.handle(Timer(0.3)) == []
+
+
+def test_the_driver_accepts_each_result_once_from_its_lane(ur5: Schema) -> None:
+    core = _driver(ur5)
+    core.begin(40, 0.2)
+    core.handle(Timer(0.2))
+    (bad,) = core.handle(_result(core, "w1", 0))  # batch 0 went to lane 0 (w0)
+    assert isinstance(bad, Rejected) and "belong to another lane than w1's" in str(bad.error)
+    assert core.handle(_result(core, "w0", 0, tag=b"0")) == [] and core.stale == 1
+    (bad,) = core.handle(_result(core, "w0", 0, tag=None))
+    assert isinstance(bad, Rejected) and bad.error == "no placement tag of this run"
+    assert core.handle(_result(core, "w0", 0)) == []
+    delivered = core.handle(Timer(0.6))
+    assert isinstance(delivered[0], Deliver) and delivered[0].first == 0
+    assert core.handle(_result(core, "w0", 0)) == [] and core.duplicates == 1
+    (bad,) = core.handle(_result(core, "w0", 36))
+    assert isinstance(bad, Rejected) and "were not published by this run" in str(bad.error)
+    assert core.malformed == 3
+
+
+def test_the_driver_drives_late_batches_again_then_fails_on_a_stall(ur5: Schema) -> None:
+    core = _driver(ur5, window=1)
+    core.begin(8, 0.2)
+    core.handle(Timer(0.2))
+    assert core.handle(Timer(1.1)) == []
+    assert core.handle(Timer(1.3)) == [Redriven(0, 1.0), Publish(0, 4, 1, again=True)]
+    *redriven, fail = core.handle(Timer(5.3))
+    assert redriven == [Redriven(0, 1.0), Publish(0, 4, 0, again=True)]  # the other lane now
+    assert isinstance(fail, Fail)
+    assert "no progress for 5 s; ticks not completed: 0-3" in fail.message
+
+
+def test_the_driver_places_again_when_a_worker_is_lost_while_placing(ur5: Schema) -> None:
+    core = _driver(ur5)
+    core.begin(40, 0.2)
+    core.handle(Timer(0.2))
+    core.handle(WorkerToken("w1", False, 0.3))
+    (again,) = core.handle(Timer(0.3))
+    assert isinstance(again, PublishPlacement) and again.placement.workers == ("w0",)
+    assert again.placement.version == 2
+    ready = msgspec.json.encode(Ready(2, 1, 1))
+    out = core.handle(ReadyIn("w0", KEYS.ready("w0"), ready, 0.4))
+    assert out[0] == Placed(again.placement)
+    assert out[1:-1] == [Publish(f, 4, 0, again=True) for f in range(0, 16, 4)]  # in flight
+    (lost,) = core.recoveries
+    assert (lost.worker, lost.event, lost.ticks_replayed) == ("w1", "lost", 16)
+    late = msgspec.json.encode(Ready(1, 1, 1))  # an older ready, arriving late: ignored
+    core.handle(ReadyIn("w0", KEYS.ready("w0"), late, 0.41))
+    assert core.ready["w0"].version == 2

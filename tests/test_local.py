@@ -1,0 +1,145 @@
+"""The runtime in one process over the in-memory bus (zendyn.actors.local): the driver's and
+workers' cores, the real kernels, keys and wire format, deliveries in a seeded order with
+injected faults. Exactly-once delivery and recovery are checked exactly (the ticks
+delivered, the cores' instructions); the runtime tests that mean "the runtime does X" run
+over the bus and over Zenoh (real processes on loopback)."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from zendyn.actors.local import Faults, LocalRun
+from zendyn.actors.run import Run, RunOptions
+from zendyn.actors.trajectory import Trajectory, make_trajectory
+from zendyn.schema import Evaluator, RunError, Schema, build_schema, load_robot
+
+TICKS, BATCH = 160, 8
+
+
+@pytest.fixture(scope="module")
+def ur5() -> Schema:
+    return build_schema(load_robot("ur5"))
+
+
+def _trajectory(schema: Schema, ticks: int = TICKS) -> Trajectory:
+    return make_trajectory(schema.robot, "random", ticks, seed=1)
+
+
+def _every_tick_once(schema: Schema, traj: Trajectory, out: list[tuple[int, np.ndarray]]) -> None:
+    """Each batch once, in tick order, and equal to the reference evaluator."""
+    assert [first for first, _ in out] == list(range(0, traj.ticks, BATCH))
+    tau = np.concatenate([t for _, t in out])
+    ref = Evaluator(schema)(*traj.slice(0, traj.ticks)).tau
+    assert np.max(np.abs(tau - ref) / np.maximum(1, np.abs(ref))) <= 1e-12
+
+
+def _local(schema: Schema, policy: str = "balanced", **kw: object) -> LocalRun:
+    return LocalRun(schema, 3, policy, batch=BATCH, **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("policy", "sources", "seed"),
+    list(itertools.product(["balanced", "replicas", "level"], ["link", "keys"], [0, 1])),
+)
+def test_every_tick_once_whatever_the_faults(
+    ur5: Schema, policy: str, sources: str, seed: int
+) -> None:
+    """Reordered, late, repeated and dropped frames, a lost worker, a hung one that resumes
+    with frames of its old placement, a worker joining: every tick once, exact."""
+    faults = Faults(late=0.05, repeat=0.05, drop=0.02, lose={"w1": 20 + seed},
+                    hang={"w2": (35, 1.5)}, join={"w4": 50})  # fmt: skip
+    run = _local(ur5, policy, seed=seed, faults=faults, sources=sources)
+    traj = _trajectory(ur5)
+    _every_tick_once(ur5, traj, run.stream(traj))
+    events = {(r.worker, r.event) for r in run.driver.recoveries}
+    assert {("w1", "lost"), ("w2", "lost")} <= events
+
+
+def test_the_same_seed_gives_the_same_run(ur5: Schema) -> None:
+    faults = Faults(late=0.1, repeat=0.1, lose={"w0": 50})
+    logs = []
+    for seed in (7, 7, 8):
+        run = _local(ur5, seed=seed, faults=faults)
+        run.stream(_trajectory(ur5))
+        logs.append(run.log)
+    assert logs[0] == logs[1]
+    assert logs[0] != logs[2]
+
+
+def test_a_lost_worker_is_placed_around_and_its_batches_in_flight_replayed(ur5: Schema) -> None:
+    """The driver publishes placement 2 over the two left, and once both took it, drives
+    again exactly the batches that were in flight (not delivered), each once."""
+    run = _local(ur5, seed=3, faults=Faults(lose={"w1": 60}))
+    traj = _trajectory(ur5)
+    _every_tick_once(ur5, traj, run.stream(traj))
+    driver = [ins for who, ins in run.log if who == "driver"]
+    placed = driver.index("Placed(v2)")
+    assert "PublishPlacement(v2)" in driver[:placed]
+    assert driver[placed + 1 :].index("Recovered(2)") >= 0
+    replays = [
+        i for i in driver[placed + 1 : driver.index("Recovered(2)")] if i.startswith("Publish(")
+    ]
+    (lost,) = run.driver.recoveries
+    assert (lost.worker, lost.event) == ("w1", "lost")
+    assert lost.ticks_replayed == BATCH * len(replays) > 0
+    assert lost.actors_moved > 0
+    delivered_before = sum(1 for i in driver[:placed] if i.startswith("Deliver("))
+    assert len(replays) <= run.window and delivered_before + len(replays) <= TICKS // BATCH
+
+
+def test_a_dropped_link_frame_is_driven_again_and_recomputed(ur5: Schema) -> None:
+    """With frames lost between workers, a batch stalls until the driver drives it again;
+    every worker of the lane then computes it anew (a batch released longer ago than the
+    expiry opens again), and the run completes instead of stalling."""
+    run = _local(ur5, seed=2, faults=Faults(drop=0.05))
+    traj = _trajectory(ur5)
+    _every_tick_once(ur5, traj, run.stream(traj))
+    assert run.driver.redriven > 0
+    assert any(i.startswith("Redriven(") for _, i in run.log)
+
+
+def test_a_hung_worker_s_late_frames_are_stale(ur5: Schema) -> None:
+    """A worker that hangs past its lease is placed around; when it resumes, what it sends
+    under its old placement is counted stale (by workers and the driver), never mixed in;
+    it then rejoins."""
+    run = _local(ur5, "replicas", seed=5, faults=Faults(hang={"w2": (30, 0.6)}))
+    traj = _trajectory(ur5, 480)
+    _every_tick_once(ur5, traj, run.stream(traj))
+    events = [(r.worker, r.event) for r in run.driver.recoveries]
+    assert events[:2] == [("w2", "lost"), ("w2", "joined")]
+    assert run.driver.stale > 0  # its results of placement 1, after placement 2
+
+
+def test_a_worker_joining_a_replicas_run_gets_a_lane(ur5: Schema) -> None:
+    """A worker that joins takes the current placement (which has no lane for it) and then
+    the next, which gives it one."""
+    run = _local(ur5, "replicas", seed=1, faults=Faults(join={"w3": 20}))
+    traj = _trajectory(ur5)
+    _every_tick_once(ur5, traj, run.stream(traj))
+    assert [(r.worker, r.event) for r in run.driver.recoveries] == [("w3", "joined")]
+    assert run.driver.placement is not None and "w3" in run.driver.placement.workers
+
+
+def test_no_worker_left_fails_naming_the_ticks_not_completed(ur5: Schema) -> None:
+    faults = Faults(lose={"w0": 30, "w1": 30, "w2": 30})
+    run = _local(ur5, seed=0, faults=faults, rejoin_timeout=2.0)
+    with pytest.raises(
+        RunError, match=r"no worker left \(lost: w\d, w\d, w\d\) for 2 s; ticks not"
+    ):
+        run.stream(_trajectory(ur5))
+
+
+@pytest.mark.parametrize("transport", ["memory", "zenoh"])
+@pytest.mark.parametrize("policy", ["balanced", "replicas"])
+def test_the_runtime_delivers_every_tick_once(ur5: Schema, transport: str, policy: str) -> None:
+    """The same runtime, over the in-memory bus and over Zenoh (3 worker processes)."""
+    traj = _trajectory(ur5)
+    if transport == "memory":
+        out = _local(ur5, policy).stream(traj)
+    else:
+        with Run(ur5, RunOptions(workers=3, batch=BATCH, placement=policy)) as run:
+            out = list(run.stream(traj))
+        assert run.malformed == run.stale == run.duplicates == 0
+    _every_tick_once(ur5, traj, out)
