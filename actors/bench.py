@@ -14,26 +14,21 @@ above 1e-9 the command writes its output and exits 2).
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import subprocess
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import zenoh
-from zendyn.schema import Evaluator, Schema, ZendynError
-from zendyn.schema.commands import add_robot_options, examples, schema_from_args
+from zendyn.schema import Evaluator, Schema
 from zendyn.schema.crosscheck import pinocchio_ticks
 
 from .model import Profile, RunConfig, load_profile, prediction
-from .output import emit
-from .peers import PEERS, check_engines, measure_peers
-from .peers.compare import compare, peers_table
-from .placement import place
+from .peers import measure_peers
+from .peers.compare import compare
 from .report import accuracy, percentiles, summarize
 from .run import Run, RunOptions
 from .trajectory import make_trajectory
@@ -251,109 +246,3 @@ def bench(
         measured = measure_peers(schema, list(peers), workers, batches, window, seconds)
         result |= compare(entries, measured)
     return result
-
-
-def table(result: dict[str, Any]) -> str:
-    """The results as text, one row per batch size."""
-    cpus = result["machine"]["cpus"]
-    lines = [
-        f"zendyn bench: {result['robot']}, {result['workers']} workers, {cpus} CPUs;"
-        f" placement {result['placement']}, the best of"
-        f" {', '.join(p['placement'] for p in result['placements'])}",
-        f"{'batch':>6} {'reference t/s':>14} {'zendyn t/s':>11} {'ratio':>6} {'zendyn msg/s':>13}"
-        f" {'predicted t/s':>14}",
-    ]
-    for r in result["by_batch"]:
-        lines.append(
-            f"{r['batch']:>6} {r['reference_ticks_per_s']:>14.0f} {r['zendyn_ticks_per_s']:>11.0f}"
-            f" {r['ratio_vs_reference']:>6.2f} {r['zendyn_msgs_per_s']:>13.0f}"
-            f" {r['predicted_ticks_per_s']:>14.0f}"
-        )
-    lat, tel = result["latency_ms"], result["telemetry"]
-    lines += [
-        f"best ratio {result['ratio_vs_reference']:.2f} at batch {result['best_batch']}",
-        f"single-tick latency (window 1, batch 1): p50 {lat['p50']:.2f} ms,"
-        f" p99 {lat['p99']:.2f} ms",
-        f"raw Zenoh 64 B puts between two processes: {result['zenoh_msgs_per_s']:.0f} msg/s",
-        f"Pinocchio (rnea, crba, Coriolis matrix, gravity) at batch {result['best_batch']}:"
-        f" {result['pinocchio_ticks_per_s']:.0f} ticks/s (rnea alone"
-        f" {result['pinocchio_rnea_ticks_per_s']:.0f}); the reference evaluator at"
-        f" {result['reference_vs_pinocchio']:.2f}x Pinocchio",
-        f"every runtime result against the reference: max |diff|"
-        f" {result['max_abs_diff_reference']:.1e}",
-        f"telemetry at batch {tel['batch']}: {tel['ticks_per_s_with']:.0f} ticks/s with,"
-        f" {tel['ticks_per_s_without']:.0f} without ({100 * tel['overhead']:.1f}% cost)",
-    ]
-    for p in result["placements"]:
-        ratios = ", ".join(f"{r['ratio_vs_reference']:.2f}" for r in p["by_batch"])
-        lines.append(
-            f"placement {p['placement']}: ratio by batch {ratios};"
-            f" best {p['ratio_vs_reference']:.2f} at batch {p['best_batch']};"
-            f" latency p50 {p['latency_ms']['p50']:.2f} ms,"
-            f" p99 {p['latency_ms']['p99']:.2f} ms"
-        )
-    return "\n".join(lines)
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    """Add `bench` to the CLI."""
-    p = commands.add_parser(
-        "bench", help="the actor runtime beside the reference, raw Zenoh and Pinocchio",
-        **examples(
-            "zendyn bench",
-            "zendyn bench --batches 1,64 --placement replicas --json bench.json",
-            "zendyn bench --robot ur5 --workers 3 --peers dask,ray --json bench.json",
-        ),
-    )  # fmt: skip
-    add_robot_options(p)
-    p.add_argument("--workers", type=int, default=3)
-    p.add_argument("--batches", default=",".join(map(str, BATCHES)), help="batch sizes to measure")
-    p.add_argument("--seconds", type=float, default=2.0, help="time per measurement (about)")
-    p.add_argument("--window", type=int, default=8, help="batches in flight for ticks/s")
-    p.add_argument(
-        "--placement", default=",".join(PLACEMENTS), metavar="P[,P...]",
-        help="placement policies to measure side by side; the top-level figures are the "
-        "best one's (default balanced,replicas,auto)",
-    )  # fmt: skip
-    p.add_argument(
-        "--peers", default="", metavar="ENGINES",
-        help=f"also run the schema on {','.join(PEERS)} (pip install zendyn[peers]), inside "
-        "a loopback-only network namespace",
-    )  # fmt: skip
-    p.add_argument(
-        "--profile", type=Path, metavar="FILE",
-        help="the model's calibration for the predicted figures (default: `zendyn calibrate`'s)",
-    )  # fmt: skip
-    p.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
-
-    def run(args: argparse.Namespace) -> int:
-        batches = tuple(int(b) for b in args.batches.split(","))
-        peers = tuple(e for e in args.peers.split(",") if e)
-        check_engines(list(peers))
-        if peers and (1 not in batches or max(batches) > 1024):
-            msg = f"--batches {args.batches}: with --peers, batch 1 and none above 1024"
-            raise ZendynError(msg)
-        schema = schema_from_args(args)
-        placements = tuple(p for p in args.placement.split(",") if p) or PLACEMENTS
-        for policy in placements:  # a wrong name fails now, not after minutes of measuring
-            if policy != "auto":
-                place(schema, ["w0"], policy)
-        profile = load_profile(args.profile, say=lambda m: print(m, file=sys.stderr))
-        result = bench(
-            schema, args.workers, batches, args.seconds, peers, args.window, placements, profile
-        )
-        text = table(result) + ("\n" + peers_table(result) if peers else "")
-        emit(result, args.json, text)
-        if result["max_abs_diff_reference"] > ACCURACY:
-            msg = (
-                f"runtime results differ from the reference by"
-                f" {result['max_abs_diff_reference']:.1e} (more than {ACCURACY:g})"
-            )
-            raise ZendynError(msg)
-        if peers and not result["peers_equal_reference"]:
-            worst = result["peers_max_abs_diff_reference"]
-            msg = f"peer results differ from the reference by {worst:.1e} (scaled): unequal work"
-            raise ZendynError(msg)
-        return 0
-
-    p.set_defaults(func=run)

@@ -40,7 +40,7 @@ class Subscription(Protocol):
 
 
 class Bus(Protocol):
-    """Publishers and subscribers on keys (key expressions with `*` for subscribers)."""
+    """Publishers and subscribers on keys (key expressions, wildcards too, for subscribers)."""
 
     def publisher(self, key: str) -> Link: ...
 
@@ -79,9 +79,8 @@ class ZenohBus:
 
 
 def matches(pattern: str, key: str) -> bool:
-    """Whether `key` falls under `pattern`, whose chunks may be `*` (any one chunk)."""
-    want, have = pattern.split("/"), key.split("/")
-    return len(want) == len(have) and all(w in ("*", h) for w, h in zip(want, have, strict=True))
+    """Whether `key` falls under the key expression `pattern` (Zenoh's own matching)."""
+    return zenoh.KeyExpr(pattern).intersects(zenoh.KeyExpr(key))
 
 
 @dataclass

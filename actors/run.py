@@ -90,7 +90,7 @@ class Run:
         )  # fmt: skip
         self.driver = Driver(self.keys, self.core)
         self.local: dict[str, subprocess.Popen[bytes]] = {}  # local worker id -> process
-        self.session: zenoh.Session | None = None
+        self.session: zenoh.Session | None = None  # public: tools add to the run (the lab)
         self._declared: list[Any] = []
         self.results: list[tuple[int, np.ndarray]] = []  # (first tick, (count, n)) in order
         self.worker_stats: list[dict[str, Any]] = []
@@ -115,6 +115,10 @@ class Run:
     redriven = property(lambda self: self.core.redriven)
     ticks_sent = property(lambda self: self.core.ticks_sent)
     ticks_replayed = property(lambda self: self.core.ticks_replayed)
+
+    def local_workers(self) -> dict[str, int]:
+        """The run's own local worker processes: id -> PID (the lab's faults end them)."""
+        return {wid: p.pid for wid, p in self.local.items()}
 
     # --- set-up -------------------------------------------------------------------------
     def __enter__(self) -> Run:

@@ -4,7 +4,7 @@ each beside the cost model's prediction (zendyn.actors.model).
     sudo python benchmarks/bench_hosts.py [--rounds 2] [--ticks 30000]
         [--placements auto,balanced] [--json FILE]
 
-Each layout is a fresh namespace lab (zendyn.deploy.netns): a router host, a driver host
+Each layout is a fresh namespace lab (zendyn.deploy.lab.netns): a router host, a driver host
 and the worker hosts, every link a veth pair on one bridge. Layouts are measured in
 turn, `--rounds` times, so a change in the machine's load hits all of them alike.
 Throughput: batch 16, window 8 (the defaults). Latency: batch 1, window 1 (one tick in
@@ -29,8 +29,8 @@ import msgspec
 from zendyn.actors.calibrate import HOST_BATCHES, End, calibrate, host_hops
 from zendyn.actors.model import Prediction, Profile, predict
 from zendyn.actors.placement import place
-from zendyn.deploy.labrun import lab_hosts, run_across, worker_hosts
-from zendyn.deploy.netns import Lab
+from zendyn.deploy.lab.labrun import lab_hosts, run_across, worker_hosts
+from zendyn.deploy.lab.netns import Lab
 from zendyn.schema import build_schema, load_robot
 
 LAYOUTS = {1: {"h1": 3}, 2: {"h1": 2, "h2": 1}, 3: {"h1": 1, "h2": 1, "h3": 1}}

@@ -2,7 +2,7 @@
 
     sudo python benchmarks/bench_recovery.py [--ticks 90000] [--json FILE]
 
-Every run: UR5 on namespace hosts (zendyn.deploy.netns), a router host, a driver host,
+Every run: UR5 on namespace hosts (zendyn.deploy.lab.netns), a router host, a driver host,
 h1 with one worker and h2 with two, every session a client of the router, batch 16,
 window 8. The fault comes 3 s into the stream:
 - sigkill: SIGKILL of worker h2-w0;
@@ -25,14 +25,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from zendyn.deploy.labrun import (
+from zendyn.deploy.lab.labrun import (
     driver_command,
     lab_hosts,
     router_endpoint,
     start_router,
     start_workers,
 )
-from zendyn.deploy.netns import Lab
+from zendyn.deploy.lab.netns import Lab
 
 LAYOUT = {"h1": 1, "h2": 2}
 STARTUP_S = 3.0  # workers start and the driver places them (about 2 s here)

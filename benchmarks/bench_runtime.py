@@ -14,7 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
-from zendyn.actors.bench import BATCHES, PLACEMENTS, bench, table
+from zendyn.actors.bench import BATCHES, PLACEMENTS, bench
+from zendyn.actors.cli.bench import table
 from zendyn.schema import build_schema, load_robot
 from zendyn.schema.allocator import keep_temporaries_in_heap
 

@@ -9,14 +9,11 @@ ends exactly the processes this spawn started.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
 import shlex
-import signal
 import subprocess
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -25,13 +22,12 @@ from typing import Any
 import zenoh
 from zendyn.actors.acl import identity_config
 from zendyn.actors.keys import RunKeys
-from zendyn.actors.transport import add_transport_options, open_session, zenoh_config
+from zendyn.actors.transport import open_session
 from zendyn.schema import RunError
-from zendyn.schema.commands import examples
 
-from .inventory import Host, Inventory, load_inventory
+from .inventory import Host, Inventory
 
-__all__ = ["register", "spawn", "spawned", "stop"]
+__all__ = ["announced", "spawn", "spawned", "state_path", "stop"]
 
 
 def _ssh(host: Host, remote: str, timeout: float = 30) -> str:
@@ -63,13 +59,13 @@ def _start(host: Host, args: list[str], log: str) -> int:
         raise RunError(msg) from None
 
 
-def _state_path(inventory: Inventory, run: str, state: Path | None) -> Path:
+def state_path(inventory: Inventory, run: str, state: Path | None) -> Path:
     return state or inventory.path.with_name(f".spawn-{run}.json")
 
 
 def stop(inventory: Inventory, run: str, state: Path | None = None) -> int:
     """End the processes a spawn of `run` started (SIGTERM by PID); returns how many."""
-    path = _state_path(inventory, run, state)
+    path = state_path(inventory, run, state)
     if not path.exists():
         msg = f"no spawn of run {run!r} recorded in {path}"
         raise RunError(msg)
@@ -83,7 +79,7 @@ def stop(inventory: Inventory, run: str, state: Path | None = None) -> int:
     return sum(map(len, by_host.values()))
 
 
-def _announced(session: zenoh.Session, keys: RunKeys) -> set[str]:
+def announced(session: zenoh.Session, keys: RunKeys) -> set[str]:
     return {
         keys.parse(str(r.ok.key_expr)).worker
         for r in session.liveliness().get(keys.worker(), timeout=2.0)
@@ -100,7 +96,7 @@ def spawn(
     Returns the worker ids."""
     keys = RunKeys(run)
     started: list[dict[str, Any]] = []
-    path = _state_path(inventory, run, state)
+    path = state_path(inventory, run, state)
 
     def record(host: Host, what: str, pid: int) -> None:
         started.append({"host": host.name, "what": what, "pid": pid})
@@ -129,7 +125,7 @@ def spawn(
     session = open_session(conf)
     try:
         deadline = time.monotonic() + timeout
-        while (live := _announced(session, keys)) < expected:
+        while (live := announced(session, keys)) < expected:
             if time.monotonic() > deadline:
                 late = sorted(expected - live)
                 msg = f"workers {late} did not announce themselves within {timeout:.0f} s"
@@ -149,53 +145,5 @@ def spawned(
     try:
         yield spawn(inventory, run, conf, timeout)
     finally:
-        if _state_path(inventory, run, None).exists():
+        if state_path(inventory, run, None).exists():
             stop(inventory, run)
-
-
-def _spawn_command(args: argparse.Namespace) -> int:
-    inventory = load_inventory(args.hosts)
-    if args.stop:
-        print(f"stopped {stop(inventory, args.run, args.state)} processes", flush=True)
-        return 0
-    connect = args.connect or list(inventory.connect)
-    conf = zenoh_config(args.config, args.mode or "client", connect, args.listen, args.cfg)
-    try:
-        workers = spawn(inventory, args.run, conf, args.timeout, args.state)
-    except BaseException:
-        if _state_path(inventory, args.run, args.state).exists():
-            stop(inventory, args.run, args.state)
-        raise
-    names = ", ".join(sorted(workers))
-    print(f"spawned run {args.run}: {len(workers)} workers announced ({names})", flush=True)
-    if args.detach:
-        return 0
-    done = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: done.set())
-    with open_session(conf) as session:
-        keys = RunKeys(args.run)
-        while not done.wait(1.0) and _announced(session, keys):
-            pass  # until Ctrl-C, or until the run ends and its workers leave
-    print(f"stopped {stop(inventory, args.run, args.state)} processes", flush=True)
-    return 0
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    """Add `spawn` to the CLI."""
-    p = commands.add_parser(
-        "spawn", help="start a lab's router and workers over SSH",
-        **examples(
-            "zendyn spawn --hosts hosts.toml --run lab-1",
-            "zendyn spawn --hosts hosts.toml --run lab-1 --detach",
-            "zendyn spawn --hosts hosts.toml --run lab-1 --stop",
-        ),
-    )  # fmt: skip
-    p.add_argument("--hosts", type=Path, required=True, help="the inventory (hosts.toml)")
-    p.add_argument("--run", required=True, help="the run id the workers serve")
-    p.add_argument("--stop", action="store_true", help="stop what a spawn of --run started")
-    p.add_argument("--detach", action="store_true", help="return once every worker announced")
-    p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for workers")
-    p.add_argument("--state", type=Path, help="state file (default: next to the inventory)")
-    add_transport_options(p)
-    p.set_defaults(func=_spawn_command)

@@ -5,6 +5,9 @@ Build a schema from a robot, evaluate it in process, and check it against Pinocc
     robot = load_robot("ur5")
     schema = build_schema(robot)
     dyn = Evaluator(schema)(q, dq, ddq)        # batched: (ticks, n)
+
+The bottom layer (docs/architecture.md): it imports no other zendyn package, and every
+other one may import it. Its errors (`errors`) are the project's only exceptions module.
 """
 
 from .build import DEFAULT_GRAVITY, Extension, Schema, SchemaBuilder, build_schema

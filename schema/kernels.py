@@ -1,7 +1,8 @@
-"""The compiled kernels: the arithmetic of every built-in node kind, as machine code (numba).
+"""The compiled kernels: the arithmetic of every built-in node kind (zendyn.schema.arithmetic),
+as machine code (numba), and the dispatcher that runs a plan's nodes.
 
 A plan lays every node's value out as rows of one buffer V of shape (rows, ticks): ticks
-last, so each inner loop below runs over a contiguous vector of ticks, which the compiler
+last, so each inner loop runs over a contiguous vector of ticks, which the compiler
 vectorises, and no kernel allocates anything per node. A node is lowered by its kind to an
 operation code, the rows it reads (`args`) and its constants (`pars`); `run` executes a
 range of such nodes over the batch, TILE ticks at a time (docs/schema.md has the
@@ -21,6 +22,19 @@ from typing import Any
 import numba
 import numpy as np
 
+from .arithmetic import (
+    constant,
+    derivative,
+    dot,
+    gravity,
+    inertia,
+    linear,
+    loads,
+    quadratic,
+    second_derivative,
+    times_inertia,
+    transform,
+)  # fmt: skip
 from .errors import InputError
 
 __all__ = ["OPS", "SCRATCH_ROWS", "TILE", "compile_kernels", "padded", "run"]
@@ -33,276 +47,6 @@ def _jit(fn: Callable[..., None]) -> Any:
     """Compiled with numba, cached on disk (every process of a machine shares the cache);
     fused multiply-adds allowed, no other reordering of the arithmetic."""
     return numba.njit(cache=True, nogil=True, fastmath={"contract"})(fn)
-
-
-# Every kernel: (V, t0, t1, out, args, a, pars, p, S) -> None. Node rows start at `out`; its
-# input rows are args[a:], its constants pars[p:]; S is scratch (SCRATCH_ROWS, tile).
-
-
-def constant(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """A given 4x4 constant (the base frame A_00): pars[p:p+16], row-major."""
-    for r in range(16):
-        for t in range(t0, t1):
-            V[out + r, t] = pars[p + r]
-
-
-def inertia(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """H = [[Sigma, m c], [m c^T, m]], Sigma = tr(I_o)/2 E - I_o, I_o = I_c + m(|c|^2 E - c c^T):
-    pars mass, com (3), inertia about the COM (9, row-major)."""
-    m = pars[p]
-    c = (pars[p + 1], pars[p + 2], pars[p + 3])
-    cc = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
-    io = np.empty((3, 3))  # once per run: a constant
-    for i in range(3):
-        for j in range(3):
-            io[i, j] = pars[p + 4 + 3 * i + j] + m * ((cc if i == j else 0.0) - c[i] * c[j])
-    half = 0.5 * (io[0, 0] + io[1, 1] + io[2, 2])
-    for t in range(t0, t1):
-        for i in range(3):
-            for j in range(3):
-                V[out + 4 * i + j, t] = (half if i == j else 0.0) - io[i, j]
-            V[out + 4 * i + 3, t] = m * c[i]
-            V[out + 12 + i, t] = m * c[i]
-        V[out + 15, t] = m
-
-
-def gravity(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """F_G = g~ (m c~)^T, g~ = (g, 0), from H's last column (args: H), pars g (3), eq. (5)."""
-    h = args[a]
-    for t in range(t0, t1):
-        for i in range(4):
-            g = pars[p + i] if i < 3 else 0.0
-            for j in range(4):
-                V[out + 4 * i + j, t] = g * V[h + 4 * j + 3, t]
-
-
-def transform(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """A_0k = A_0,parent · P_k exp(Delta q_k): the joint's local transform from premultiplied
-    constants (Rodrigues: R_P + sin q R_P K + (1 - cos q) R_P K^2, translation t_P; or, for
-    a prismatic joint, R_P and t_P + q R_P a), then the parent's frame times it.
-    args: parent (16 rows), q_k; pars: R_P, R_P K, R_P K^2 (9 each), t_P, R_P a (3 each),
-    prismatic."""
-    pa, qk = args[a], args[a + 1]
-    prismatic = pars[p + 33] != 0.0
-    for t in range(t0, t1):
-        q = V[qk, t]
-        r00 = r01 = r02 = r10 = r11 = r12 = r20 = r21 = r22 = 0.0
-        l0, l1, l2 = pars[p + 27], pars[p + 28], pars[p + 29]
-        if prismatic:
-            r00, r01, r02 = pars[p], pars[p + 1], pars[p + 2]
-            r10, r11, r12 = pars[p + 3], pars[p + 4], pars[p + 5]
-            r20, r21, r22 = pars[p + 6], pars[p + 7], pars[p + 8]
-            l0 = l0 + q * pars[p + 30]
-            l1 = l1 + q * pars[p + 31]
-            l2 = l2 + q * pars[p + 32]
-        else:
-            s = np.sin(q)
-            c1 = 1.0 - np.cos(q)
-            r00 = pars[p] + s * pars[p + 9] + c1 * pars[p + 18]
-            r01 = pars[p + 1] + s * pars[p + 10] + c1 * pars[p + 19]
-            r02 = pars[p + 2] + s * pars[p + 11] + c1 * pars[p + 20]
-            r10 = pars[p + 3] + s * pars[p + 12] + c1 * pars[p + 21]
-            r11 = pars[p + 4] + s * pars[p + 13] + c1 * pars[p + 22]
-            r12 = pars[p + 5] + s * pars[p + 14] + c1 * pars[p + 23]
-            r20 = pars[p + 6] + s * pars[p + 15] + c1 * pars[p + 24]
-            r21 = pars[p + 7] + s * pars[p + 16] + c1 * pars[p + 25]
-            r22 = pars[p + 8] + s * pars[p + 17] + c1 * pars[p + 26]
-        for i in range(3):
-            b0, b1, b2 = V[pa + 4 * i, t], V[pa + 4 * i + 1, t], V[pa + 4 * i + 2, t]
-            V[out + 4 * i, t] = b0 * r00 + b1 * r10 + b2 * r20
-            V[out + 4 * i + 1, t] = b0 * r01 + b1 * r11 + b2 * r21
-            V[out + 4 * i + 2, t] = b0 * r02 + b1 * r12 + b2 * r22
-            V[out + 4 * i + 3, t] = b0 * l0 + b1 * l1 + b2 * l2 + V[pa + 4 * i + 3, t]
-        V[out + 12, t] = 0.0
-        V[out + 13, t] = 0.0
-        V[out + 14, t] = 0.0
-        V[out + 15, t] = 1.0
-
-
-def derivative(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """dA_0k/dq_s = W_s A_0k (3x4 top rows), with w = R_0s a_s: [w x R_k | w x (p_k - p_s)]
-    for a revolute joint s, [0 | w] for a prismatic one. args: A_s, A_k; pars: a_s (3),
-    prismatic."""
-    As, Ak = args[a], args[a + 1]
-    ax, ay, az = pars[p], pars[p + 1], pars[p + 2]
-    prismatic = pars[p + 3] != 0.0
-    for t in range(t0, t1):
-        w0 = V[As, t] * ax + V[As + 1, t] * ay + V[As + 2, t] * az
-        w1 = V[As + 4, t] * ax + V[As + 5, t] * ay + V[As + 6, t] * az
-        w2 = V[As + 8, t] * ax + V[As + 9, t] * ay + V[As + 10, t] * az
-        if prismatic:
-            for col in range(3):
-                V[out + col, t] = 0.0
-                V[out + 4 + col, t] = 0.0
-                V[out + 8 + col, t] = 0.0
-            V[out + 3, t] = w0
-            V[out + 7, t] = w1
-            V[out + 11, t] = w2
-        else:
-            for col in range(4):
-                x0, x1, x2 = V[Ak + col, t], V[Ak + 4 + col, t], V[Ak + 8 + col, t]
-                if col == 3:
-                    x0 = x0 - V[As + 3, t]
-                    x1 = x1 - V[As + 7, t]
-                    x2 = x2 - V[As + 11, t]
-                V[out + col, t] = w1 * x2 - w2 * x1
-                V[out + 4 + col, t] = w2 * x0 - w0 * x2
-                V[out + 8 + col, t] = w0 * x1 - w1 * x0
-
-
-def second_derivative(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """d2A_0k/dq_i dq_j = W_i dA_0k/dq_j: w_i x every column of dA_0k/dq_j, w_i = R_0i a_i.
-    args: A_i, dA_kj; pars: a_i (3)."""
-    Ai, d = args[a], args[a + 1]
-    ax, ay, az = pars[p], pars[p + 1], pars[p + 2]
-    for t in range(t0, t1):
-        w0 = V[Ai, t] * ax + V[Ai + 1, t] * ay + V[Ai + 2, t] * az
-        w1 = V[Ai + 4, t] * ax + V[Ai + 5, t] * ay + V[Ai + 6, t] * az
-        w2 = V[Ai + 8, t] * ax + V[Ai + 9, t] * ay + V[Ai + 10, t] * az
-        for col in range(4):
-            x0, x1, x2 = V[d + col, t], V[d + 4 + col, t], V[d + 8 + col, t]
-            V[out + col, t] = w1 * x2 - w2 * x1
-            V[out + 4 + col, t] = w2 * x0 - w0 * x2
-            V[out + 8 + col, t] = w0 * x1 - w1 * x0
-
-
-def times_inertia(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """dA_0k/dq_s · H_k: (3x4) @ (4x4). args: dA, H."""
-    d, h = args[a], args[a + 1]
-    for j in range(4):  # H is constant over the ticks: its column, read once
-        h0, h1, h2, h3 = V[h + j, t0], V[h + 4 + j, t0], V[h + 8 + j, t0], V[h + 12 + j, t0]
-        for i in range(3):
-            for t in range(t0, t1):
-                V[out + 4 * i + j, t] = (V[d + 4 * i, t] * h0 + V[d + 4 * i + 1, t] * h1) + (
-                    V[d + 4 * i + 2, t] * h2 + V[d + 4 * i + 3, t] * h3
-                )
-
-
-def dot(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """sum over pairs of V[x] V[y]: traces tr(X Y^T) (m, c, Q_G), row products ([M_s]{ddq})
-    and single products. args: pairs count, then the pairs' rows."""
-    pairs = args[a]
-    k = 0
-    while k < pairs:  # four pairs per pass over the ticks: fewer loads and stores of out
-        if pairs - k >= 4:
-            x0, y0, x1, y1 = (
-                args[a + 1 + 2 * k],
-                args[a + 2 + 2 * k],
-                args[a + 3 + 2 * k],
-                args[a + 4 + 2 * k],
-            )
-            x2, y2, x3, y3 = (
-                args[a + 5 + 2 * k],
-                args[a + 6 + 2 * k],
-                args[a + 7 + 2 * k],
-                args[a + 8 + 2 * k],
-            )
-            if k == 0:
-                for t in range(t0, t1):
-                    V[out, t] = (
-                        V[x0, t] * V[y0, t]
-                        + V[x1, t] * V[y1, t]
-                        + (V[x2, t] * V[y2, t] + V[x3, t] * V[y3, t])
-                    )
-            else:
-                for t in range(t0, t1):
-                    V[out, t] += (
-                        V[x0, t] * V[y0, t]
-                        + V[x1, t] * V[y1, t]
-                        + (V[x2, t] * V[y2, t] + V[x3, t] * V[y3, t])
-                    )
-            k += 4
-        else:
-            x, y = args[a + 1 + 2 * k], args[a + 2 + 2 * k]
-            if k == 0:
-                for t in range(t0, t1):
-                    V[out, t] = V[x, t] * V[y, t]
-            else:
-                for t in range(t0, t1):
-                    V[out, t] += V[x, t] * V[y, t]
-            k += 1
-
-
-def linear(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """Per output entry e: const_e + sum of +-V[r] (scatter-sums into [M_s] and [C_s], Q_s,
-    Q_Ds, cascade adders). args: entries, then per entry its term count and rows; pars: per
-    entry its constant, then +1/-1 per term. A zero constant costs nothing."""
-    entries = args[a]
-    at, pt = a + 1, p
-    for e in range(entries):
-        terms = args[at]
-        const = pars[pt]
-        if terms == 0:
-            for t in range(t0, t1):
-                V[out + e, t] = const
-        for k in range(terms):
-            r, sign = args[at + 1 + k], pars[pt + 1 + k]
-            if k == 0:
-                if sign > 0.0:
-                    for t in range(t0, t1):
-                        V[out + e, t] = V[r, t]
-                else:
-                    for t in range(t0, t1):
-                        V[out + e, t] = -V[r, t]
-            elif sign > 0.0:
-                for t in range(t0, t1):
-                    V[out + e, t] += V[r, t]
-            else:
-                for t in range(t0, t1):
-                    V[out + e, t] -= V[r, t]
-        if terms > 0 and const != 0.0:
-            for t in range(t0, t1):
-                V[out + e, t] += const
-        at += 1 + terms
-        pt += 1 + terms
-
-
-def quadratic(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """{dq}^T [C_s] {dq} as dq . (C dq). args: C (n x n rows), dq (n rows), n."""
-    C, dq, n = args[a], args[a + 1], args[a + 2]
-    for i in range(n):
-        for t in range(t0, t1):
-            S[1, t - t0] = V[C + n * i, t] * V[dq, t]
-        for j in range(1, n):
-            for t in range(t0, t1):
-                S[1, t - t0] += V[C + n * i + j, t] * V[dq + j, t]
-        if i == 0:
-            for t in range(t0, t1):
-                S[0, t - t0] = V[dq, t] * S[1, t - t0]
-        else:
-            for t in range(t0, t1):
-                S[0, t - t0] += V[dq + i, t] * S[1, t - t0]
-    for t in range(t0, t1):
-        V[out, t] = S[0, t - t0]
-
-
-def loads(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """Q_Fs = sum over k >= s of f_k . dp_k/dq_s + (sum of mu_k) . R_0s a_s (the moment term
-    for a revolute s only), eq. (6). args: fext (n x 6 rows), A_s, K, then per link k its
-    index and dA_0k/dq_s; pars: a_s (3), prismatic."""
-    fx, As, K = args[a], args[a + 1], args[a + 2]
-    prismatic = pars[p + 3] != 0.0
-    for t in range(t0, t1):
-        force = 0.0
-        m0 = m1 = m2 = 0.0
-        for k in range(K):
-            f, d = fx + 6 * args[a + 3 + 2 * k], args[a + 4 + 2 * k]
-            term = V[f, t] * V[d + 3, t] + V[f + 1, t] * V[d + 7, t] + V[f + 2, t] * V[d + 11, t]
-            force = term if k == 0 else force + term
-            if prismatic:
-                continue
-            if k == 0:
-                m0, m1, m2 = V[f + 3, t], V[f + 4, t], V[f + 5, t]
-            else:
-                m0, m1, m2 = m0 + V[f + 3, t], m1 + V[f + 4, t], m2 + V[f + 5, t]
-        if prismatic:
-            V[out, t] = force
-        else:
-            ax, ay, az = pars[p], pars[p + 1], pars[p + 2]
-            w0 = V[As, t] * ax + V[As + 1, t] * ay + V[As + 2, t] * az
-            w1 = V[As + 4, t] * ax + V[As + 5, t] * ay + V[As + 6, t] * az
-            w2 = V[As + 8, t] * ax + V[As + 9, t] * ay + V[As + 10, t] * az
-            V[out, t] = force + (m0 * w0 + m1 * w1 + m2 * w2)
 
 
 # Operation codes, in the order of OPS (the index is the code a plan stores per node).

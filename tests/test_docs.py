@@ -28,7 +28,7 @@ import pytest
 from conftest import CLI
 from zendyn.actors.cli import build_parser
 from zendyn.actors.transport import free_port
-from zendyn.deploy.netns import Lab
+from zendyn.deploy.lab.netns import Lab
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = [ROOT / "README.md", ROOT / "deploy" / "README.md", *sorted((ROOT / "docs").glob("*.md"))]

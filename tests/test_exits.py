@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from conftest import CLI, children, listening, running
 from zendyn.actors.transport import free_port
-from zendyn.deploy.netns import _namespaces
+from zendyn.deploy.lab.netns import _namespaces
 
 ROOT = Path(__file__).resolve().parent.parent
 EXIT_WITHIN_S = 10.0

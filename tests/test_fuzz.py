@@ -18,7 +18,7 @@ from conftest import CLI, children
 from zendyn.actors.credentials import run_config
 from zendyn.actors.placement import place
 from zendyn.actors.transport import loopback_endpoint
-from zendyn.deploy.fuzz import flood
+from zendyn.deploy.lab.fuzz import flood
 from zendyn.schema import build_schema, load_robot
 
 RUN, BATCH, TICKS, WORKERS = "fuzz1", 16, 160_000, ("w0", "w1", "w2")

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from conftest import CLI
 from zendyn.actors.transport import free_port
-from zendyn.deploy.labrun import lab_hosts, run_across
-from zendyn.deploy.netns import Lab, sweep
+from zendyn.deploy.lab.labrun import lab_hosts, run_across
+from zendyn.deploy.lab.netns import Lab, sweep
 from zendyn.schema import ZendynError, build_schema, load_robot
 
 needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root")

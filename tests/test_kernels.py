@@ -18,8 +18,8 @@ from zendyn.schema import (
     kernels,
     load_robot,
 )
+from zendyn.schema.arithmetic import inertia
 from zendyn.schema.counting import count_ops
-from zendyn.schema.kernels import inertia
 
 
 def _A_of(ev: Evaluator, q: np.ndarray) -> np.ndarray:

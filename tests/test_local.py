@@ -143,3 +143,19 @@ def test_the_runtime_delivers_every_tick_once(ur5: Schema, transport: str, polic
             out = list(run.stream(traj))
         assert run.malformed == run.stale == run.duplicates == 0
     _every_tick_once(ur5, traj, out)
+
+
+@pytest.mark.parametrize("transport", ["memory", "zenoh"])
+def test_a_lost_worker_costs_no_tick(ur5: Schema, transport: str) -> None:
+    """A worker lost while streaming: placed around, its batches in flight replayed, every
+    tick once (in memory its token goes; over Zenoh `--chaos` SIGKILLs a worker process)."""
+    traj = _trajectory(ur5, 2000)
+    if transport == "memory":
+        run = _local(ur5, seed=4, faults=Faults(lose={"w2": 200}))
+        out, recoveries = run.stream(traj), run.driver.recoveries
+    else:
+        with Run(ur5, RunOptions(workers=3, batch=BATCH, chaos=1, chaos_seed=4)) as zrun:
+            out = list(zrun.stream(traj))
+        recoveries = zrun.recoveries
+    _every_tick_once(ur5, traj, out)
+    assert [r.event for r in recoveries][:1] == ["lost"] and recoveries[0].ticks_replayed > 0

@@ -22,14 +22,14 @@ from zendyn.actors.keys import RunKeys
 from zendyn.actors.serving import constants_handler
 from zendyn.actors.transport import loopback_endpoint, open_session, zenoh_config
 from zendyn.actors.wire import encode
-from zendyn.deploy.labrun import (
+from zendyn.deploy.lab.labrun import (
     driver_command,
     lab_hosts,
     router_endpoint,
     start_router,
     start_workers,
 )
-from zendyn.deploy.netns import Lab
+from zendyn.deploy.lab.netns import Lab
 from zendyn.schema import NodeId, RunError, build_schema, constant_values, load_robot
 
 

@@ -3,7 +3,9 @@
 They run in a child process inside a network namespace that has only a loopback
 interface (Ray binds the machine's routable address even when told 127.0.0.1), with their
 temporary files, Ray's `~/.ray` included, in a folder removed afterwards. Install them
-with `pip install zendyn[peers]`.
+with `pip install zendyn[peers]`. A part of the shells' layer (docs/architecture.md): they
+may import the schema and the runtime, never the dashboards, the lab, deployment or the
+command line.
 """
 
 from __future__ import annotations

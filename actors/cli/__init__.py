@@ -1,4 +1,5 @@
-"""The `zendyn` command: one CLI with subcommands; each layer registers its own.
+"""The `zendyn` command: one CLI with subcommands, one module each in this package (the
+command line: the top layer, which may import every other; docs/architecture.md).
 
 Every `ZendynError` becomes one line on stderr and exit code 2. SIGTERM (a service manager,
 a closing terminal) is raised like Ctrl-C, as `Terminated`, so that every `with` block ends
@@ -12,12 +13,10 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from zendyn.actors import analyze, bench, calibrate, router
-from zendyn.actors import commands as runtime_commands
-from zendyn.dashboards import app as dashboard_app
-from zendyn.deploy import scenario_run, spawn
-from zendyn.schema import ZendynError, commands
+from zendyn.schema import ZendynError
 from zendyn.schema.allocator import keep_temporaries_in_heap
+
+from . import analyze, bench, calibrate, dashboard, router, runtime, scenarios, schema, spawn
 
 __all__ = ["Terminated", "main"]
 
@@ -36,7 +35,7 @@ def _join_values(argv: list[str]) -> list[str]:
     out: list[str] = []
     it = iter(argv)
     for arg in it:
-        if arg in commands.VECTOR_OPTIONS:
+        if arg in schema.VECTOR_OPTIONS:
             value = next(it, None)
             out.append(arg if value is None else f"{arg}={value}")
         else:
@@ -50,15 +49,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="The Lagrange-Euler model of a manipulator as an object schema of actors.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    commands.register(sub)
-    runtime_commands.register(sub)
-    bench.register(sub)
-    router.register(sub)
-    analyze.register(sub)
-    calibrate.register(sub)
-    spawn.register(sub)
-    scenario_run.register(sub)
-    dashboard_app.register(sub)
+    for command in (
+        schema,
+        runtime,
+        bench,
+        router,
+        analyze,
+        calibrate,
+        spawn,
+        scenarios,
+        dashboard,
+    ):
+        command.register(sub)
     return parser
 
 
@@ -77,7 +79,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("zendyn: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -13,20 +12,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from zendyn.actors.cli.schema import add_robot_options, examples, schema_from_args
+from zendyn.actors.credentials import open_run_session
+from zendyn.actors.description import add_allow_extension
+from zendyn.actors.hosting import SOURCES
+from zendyn.actors.keys import checked_worker_id
+from zendyn.actors.output import emit
+from zendyn.actors.report import accuracy, summarize
+from zendyn.actors.run import Run, RunOptions
+from zendyn.actors.trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
+from zendyn.actors.transport import add_transport_options, describe_transport, zenoh_config
+from zendyn.actors.worker import Worker
+from zendyn.dashboards.launch import finish_dashboard, start_dashboard
 from zendyn.schema import InputError, RunError
-from zendyn.schema.commands import add_robot_options, examples, schema_from_args
-
-from .credentials import open_run_session
-from .description import add_allow_extension, extension_modules
-from .hosting import SOURCES
-from .keys import checked_worker_id
-from .output import emit
-from .processes import end_process
-from .report import accuracy, summarize
-from .run import Run, RunOptions
-from .trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
-from .transport import add_transport_options, describe_transport, zenoh_config
-from .worker import Worker
 
 __all__ = ["WORKER_SWITCH_INTERVAL_S", "finish_dashboard", "register", "start_dashboard"]
 
@@ -122,44 +120,6 @@ def _table(summary: dict[str, Any]) -> str:
     lines.append("  worker        pid  actors")
     lines += [f"  {w['id']:<10} {w['pid']:>6}  {w['actors']:>6}" for w in summary["workers"]]
     return "\n".join(lines)
-
-
-def start_dashboard(
-    run: Run, save: Path | None = None, web: bool = False, bind: str = "127.0.0.1",
-    port: int = 9090, quiet: bool = False,
-) -> subprocess.Popen[str]:  # fmt: skip
-    """`zendyn dashboard` for this run, in its own process; returns once it is subscribed."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "zendyn.actors.cli",
-        "dashboard",
-        "--run",
-        run.id,
-        "--connect",
-        run.endpoint,
-    ]
-    cmd += [a for m in extension_modules(run.schema) for a in ("--allow-extension", m)]
-    if save:
-        cmd += ["--save", str(save)]
-    if web:
-        cmd += ["--web", "--bind", bind, "--port", str(port)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    for line in proc.stdout:
-        if not quiet:
-            print(line.rstrip(), file=sys.stderr)
-        if line.startswith("dashboard ready"):
-            return proc
-    msg = f"the dashboard exited (code {proc.wait()}) before it was ready"
-    raise RunError(msg)
-
-
-def finish_dashboard(proc: subprocess.Popen[str] | None, timeout: float = 60.0) -> None:
-    """Let the dashboard write its last data and leave (it does when the run stops); after
-    `timeout` s (at once with 0, when the run failed), SIGTERM it: it then ends its viewer."""
-    if proc is not None:
-        end_process(proc, timeout, grace_s=10.0)
 
 
 def _options(args: argparse.Namespace) -> RunOptions:

@@ -195,7 +195,7 @@ def _alive(pid: int) -> bool:
 
 def local_workers(run: Run) -> list[Worker]:
     """The run's own local worker processes."""
-    return [Worker(wid, "local", p.pid) for wid, p in run.local.items()]
+    return [Worker(wid, "local", pid) for wid, pid in run.local_workers().items()]
 
 
 def popen_router(cmd: list[str]) -> subprocess.Popen[str]:

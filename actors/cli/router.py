@@ -15,11 +15,10 @@ import threading
 import time
 from pathlib import Path
 
+from zendyn.actors.acl import access_control, worker_ids
+from zendyn.actors.cli.schema import add_robot_options, examples, schema_from_args
+from zendyn.actors.transport import add_transport_options, config_value, open_session, zenoh_config
 from zendyn.schema import InputError
-from zendyn.schema.commands import add_robot_options, examples, schema_from_args
-
-from .acl import access_control, worker_ids
-from .transport import add_transport_options, config_value, open_session, zenoh_config
 
 __all__ = ["register"]
 

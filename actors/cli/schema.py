@@ -12,14 +12,13 @@ import sys
 from typing import Any
 
 import numpy as np
-
-from .build import DEFAULT_GRAVITY, Extension, Schema, build_schema
-from .crosscheck import pinocchio_dynamics
-from .errors import InputError
-from .products import GRANULARITIES
-from .reference import Evaluator
-from .robot import BUILTIN_ROBOTS, load_robot
-from .summary import schema_summary, summary_table
+from zendyn.schema.build import DEFAULT_GRAVITY, Extension, Schema, build_schema
+from zendyn.schema.crosscheck import pinocchio_dynamics
+from zendyn.schema.errors import InputError
+from zendyn.schema.products import GRANULARITIES
+from zendyn.schema.reference import Evaluator
+from zendyn.schema.robot import BUILTIN_ROBOTS, load_robot
+from zendyn.schema.summary import schema_summary, summary_table
 
 __all__ = [
     "VECTOR_OPTIONS",

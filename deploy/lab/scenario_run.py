@@ -9,7 +9,6 @@ inject the faults there; the lab is removed afterwards, also when the scenario f
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
@@ -21,15 +20,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from zendyn.actors.commands import finish_dashboard, start_dashboard
 from zendyn.actors.keys import key_chunk
-from zendyn.actors.output import emit
 from zendyn.actors.report import accuracy, summarize
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import Trajectory, load_trajectory, make_trajectory
 from zendyn.actors.transport import free_port
+from zendyn.dashboards.launch import finish_dashboard, start_dashboard
+from zendyn.deploy.secure import secured_folder
 from zendyn.schema import RunError, Schema, build_schema, load_robot
-from zendyn.schema.commands import examples
 
 from .faults import Injector, Worker, local_workers, popen_router
 from .labrun import (
@@ -41,11 +39,10 @@ from .labrun import (
     wait_for_router,
 )
 from .netns import Lab
-from .scenario import Host, Scenario, ScenarioError, load_scenario
-from .secure import secured_folder
-from .verdict import check, table
+from .scenario import Host, Scenario
+from .verdict import check
 
-__all__ = ["register", "run_scenario"]
+__all__ = ["run_inside", "run_scenario"]
 
 CLI = [sys.executable, "-m", "zendyn.actors.cli"]
 
@@ -195,7 +192,7 @@ def _on_lab(s: Scenario, save: Path | None) -> dict[str, Any]:
         return dict(json.loads(out.read_text())["scenarios"][0])
 
 
-def _inside(s: Scenario, topology_file: Path, save: Path | None) -> dict[str, Any]:
+def run_inside(s: Scenario, topology_file: Path, save: Path | None) -> dict[str, Any]:
     """The driver side of a lab scenario, on the lab's driver host."""
     topo = json.loads(topology_file.read_text())
     lab = Lab.attach(topo["tag"], topo["hosts"])
@@ -227,75 +224,3 @@ def run_scenario(s: Scenario, save: Path | None = None, web: bool = False) -> di
     schema = _schema(s)
     with _secured(s, schema) as env:
         return _drive(s, _options(s, **env.get("options", {})), env, save, web)
-
-
-def _save_path(save: Path | None, name: str, many: bool) -> Path | None:
-    if save is None or not many:
-        return save
-    return save.with_name(f"{save.stem}-{key_chunk(name)}{save.suffix}")
-
-
-def _load_all(files: list[Path]) -> list[Scenario]:
-    scenarios, problems = [], []
-    for path in files:
-        try:
-            scenarios.append(load_scenario(path))
-        except ScenarioError as exc:
-            problems.append(str(exc))
-    if problems:
-        raise ScenarioError("\n".join(problems) if len(problems) > 1 else problems[0])
-    return scenarios
-
-
-def _run_command(args: argparse.Namespace) -> int:
-    scenarios = _load_all(args.files)
-    if args.inside:
-        outcomes = [_inside(scenarios[0], args.inside, args.rerun_save)]
-    else:
-        outcomes = []
-        for s in scenarios:
-            save = _save_path(args.rerun_save, s.name, len(scenarios) > 1)
-            outcomes.append(run_scenario(s, save, args.dashboard))
-            if args.json != "-" and not args.inside:
-                print(table(s.name, outcomes[-1]["expectations"]), flush=True)
-    result = {"scenarios": outcomes}
-    emit(result, args.json, None)
-    return 0 if all(o["passed"] for o in outcomes) else 1
-
-
-def _check_command(args: argparse.Namespace) -> int:
-    for s in _load_all(args.files):
-        ticks = (
-            "ticks from its file" if s.trajectory.kind == "file" else f"{s.trajectory.ticks} ticks"
-        )
-        print(f"{s.path}: valid ({s.name}: {len(s.faults)} faults, {ticks})")
-    return 0
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    """Add `scenario run` and `scenario check` to the CLI."""
-    run_examples = (
-        "zendyn scenario run tests/scenarios/ur5-kill-one-worker.toml",
-        "zendyn scenario run tests/scenarios/ur5-baseline.toml --json - --rerun-save run.rrd",
-    )
-    check_examples = (
-        "zendyn scenario check tests/scenarios/*.toml",
-        "zendyn scenario check tests/scenarios/ur5-baseline.toml tests/scenarios/z1-min-jerk.toml",
-    )
-    p = commands.add_parser(
-        "scenario", help="run or check scenario files (TOML)",
-        **examples(*run_examples, check_examples[0]),
-    )  # fmt: skip
-    sub = p.add_subparsers(dest="scenario_command", required=True, metavar="ACTION")
-    r = sub.add_parser(
-        "run", help="run scenarios and check their expectations", **examples(*run_examples)
-    )
-    r.add_argument("files", nargs="+", type=Path, metavar="FILE")
-    r.add_argument("--json", help="write the outcomes as JSON to FILE, or - for stdout")
-    r.add_argument("--dashboard", action="store_true", help="serve each run's live dashboard")
-    r.add_argument("--rerun-save", type=Path, metavar="FILE.rrd", help="record each run")
-    r.add_argument("--inside", type=Path, help=argparse.SUPPRESS)  # the lab's driver side
-    r.set_defaults(func=_run_command)
-    c = sub.add_parser("check", help="validate scenario files only", **examples(*check_examples))
-    c.add_argument("files", nargs="+", type=Path, metavar="FILE")
-    c.set_defaults(func=_check_command)
