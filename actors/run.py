@@ -242,7 +242,8 @@ class Run:
                 raise RunError(msg)
             if waiting is not None:
                 waiting.poll(seen)
-            self.driver.pump(0.05)
+            if not self.driver.pump(0.05):  # time passed: the core may place again
+                self.driver.execute(self.core.handle(Timer(time.time())))
         return True
 
     # --- streaming ----------------------------------------------------------------------

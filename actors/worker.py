@@ -241,9 +241,7 @@ class Worker:
             return
         what, data = item
         if what == "frame":
-            t0 = time.perf_counter()
             self._execute(self.core.handle(data[0]), data)
-            self.measured.spent("receive", t0)
         elif what == "observe":
             (self.observed.add if data[1] else self.observed.discard)(data[0])
             assert self.batches is not None
@@ -267,8 +265,9 @@ class Worker:
         for ins in todo:
             if isinstance(ins, Store):
                 assert self.batches is not None and frame is not None
-                e = frame[0]
+                t0, e = time.perf_counter(), frame[0]
                 self.batches.arrive(e.first, e.count, e.channel, frame[1], e.now)
+                self.measured.spent("receive", t0)
                 if self.record_events:
                     self.measured.events.append([e.first, "arrive", str(e.channel), e.now])
             elif isinstance(ins, Fire):

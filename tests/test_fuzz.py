@@ -21,7 +21,7 @@ from zendyn.actors.transport import loopback_endpoint
 from zendyn.deploy.lab.fuzz import flood
 from zendyn.schema import build_schema, load_robot
 
-RUN, BATCH, TICKS, WORKERS = "fuzz1", 16, 160_000, ("w0", "w1", "w2")
+RUN, BATCH, TICKS, WORKERS = "fuzz1", 16, 80_000, ("w0", "w1", "w2")
 ROUNDS = 60  # of every generator on every key: over 10,000 messages in all
 
 

@@ -1,6 +1,7 @@
 """Failure recovery with real processes and real signals: a worker killed or hung mid-run,
-workers lost until none is left, a router restarted and a link cut (namespace hosts), and
-a chaos soak whose processes must keep a flat resident memory."""
+workers lost until none is left, and a chaos soak whose processes must keep a flat resident
+memory. A router restarted and a link cut on namespace hosts are scenarios
+(tests/scenarios/hosts-*.toml); the cores' recovery, fault by fault, is tests/test_local.py."""
 
 from __future__ import annotations
 
@@ -22,14 +23,6 @@ from zendyn.actors.keys import RunKeys
 from zendyn.actors.serving import constants_handler
 from zendyn.actors.transport import loopback_endpoint, open_session, zenoh_config
 from zendyn.actors.wire import encode
-from zendyn.deploy.lab.labrun import (
-    driver_command,
-    lab_hosts,
-    router_endpoint,
-    start_router,
-    start_workers,
-)
-from zendyn.deploy.lab.netns import Lab
 from zendyn.schema import NodeId, RunError, build_schema, constant_values, load_robot
 
 
@@ -212,45 +205,6 @@ def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None
         print(f"pid {pid}: {warm / 1024:.0f} -> {end / 1024:.0f} MiB over {len(later)} samples")
         checked += 1
     assert checked >= 2  # at least the driver and a worker that lived through the soak
-
-
-needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root")
-
-
-@needs_root
-def test_a_router_restart_and_a_cut_link_on_namespace_hosts(tmp_path: Path) -> None:
-    """Every session a client of the router: the router is killed and restarted, later
-    host h2's link is cut and restored. Clients reconnect, the run completes exactly."""
-    with Lab(lab_hosts({"h1": 1, "h2": 2})) as lab:
-        router = start_router(lab)
-        endpoint = router_endpoint(lab)
-        start_workers(lab, "rec", {"h1": 1, "h2": 2}, endpoint, mode="client")
-        out, tau = tmp_path / "summary.json", tmp_path / "tau.npz"
-        cmd = driver_command(lab, "rec", 3, endpoint, [
-            "--ticks", "150000", "--batch", "16", "--json", str(out), "--out", str(tau), "--quiet",
-        ], mode="client")  # fmt: skip
-        driver = subprocess.Popen(cmd, stderr=open(tmp_path / "stderr.txt", "w"))  # noqa: SIM115
-        try:
-            time.sleep(6.0)
-            assert driver.poll() is None, "the run ended before the faults"
-            router.kill()
-            router.wait()
-            time.sleep(1.0)
-            start_router(lab)
-            time.sleep(5.0)
-            assert driver.poll() is None, "the run ended before the link was cut"
-            lab.set_link("h2", up=False)
-            time.sleep(3.0)
-            lab.set_link("h2", up=True)
-            assert driver.wait(timeout=400) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
-        finally:
-            if driver.poll() is None:
-                driver.kill()
-    s = json.loads(out.read_text())
-    _check(s, tau, 150000)
-    lost = {r["worker"] for r in s["recoveries"] if r["event"] == "lost"}
-    assert {"h2-w0", "h2-w1"} <= lost  # lost on the cut (and on the router restart)
-    print("recoveries:", json.dumps(s["recoveries"]))
 
 
 def test_a_worker_asks_for_the_run_s_constants_until_they_are_served() -> None:
