@@ -291,25 +291,24 @@ class DriverCore:
         return [f for f in firsts if f not in self._done]
 
     def _step(self, now: float) -> list[DriverInstruction]:
-        """What time calls for while streaming: recovery, new batches, deliveries in tick
-        order, batches driven again, a stall."""
+        """What time calls for while streaming: recovery, deliveries in tick order, new
+        batches in the room they leave (at once: a slot freed waits for no other event),
+        batches driven again, a stall."""
         out: list[DriverInstruction] = []
         if (self._lost or self._joined) and self._recovery is None:
             self._start_recovery(now)
         if self._recovery is not None:
             out += self._recover(now)
-        if self.placed and self._recovery is None:
-            while (
-                self._sent * self.batch < self.ticks and self._sent - self._delivered < self.window
-            ):
-                out.append(self._publish(self._sent * self.batch, now))
-                self._sent += 1
         while not self.complete and (first := self._delivered * self.batch) in self._done:
             out.append(Deliver(first, self._done.pop(first)))
             self._delivered += 1
             for r in self._mending:
                 r.recovered_at = now
             self._mending = []
+        if self.placed and self._recovery is None:
+            while self._has_room():
+                out.append(self._publish(self._sent * self.batch, now))
+                self._sent += 1
         if self.placed and self._recovery is None:
             for first in self._inflight():
                 if now - self._sent_at.get(first, now) > self.expire_after:

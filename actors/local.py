@@ -61,7 +61,8 @@ from .worker_core import WorkerCore
 __all__ = ["Faults", "LocalRun"]
 
 STEP_S = 1e-4  # virtual seconds per delivery
-IDLE_S = 0.25  # virtual seconds that pass when nothing is pending (timers fire)
+IDLE_S = 0.25  # virtual seconds that pass when nothing is pending
+TIMER_S = 0.05  # virtual seconds between the workers' timers (as a busy Zenoh worker's)
 
 
 @dataclass
@@ -281,7 +282,9 @@ class LocalRun:
         return self.delivered
 
     def _settle(self, done: Callable[[], bool], streaming: bool = False) -> None:
-        """Deliver, in the seeded order, until `done()`; time passes when nothing is pending."""
+        """Deliver, in the seeded order, until `done()`; time passes with each delivery and
+        more when nothing is pending; the workers' timers run every TIMER_S of it."""
+        last_timers = self.now
         for _ in range(self.max_steps):
             if done():
                 return
@@ -290,6 +293,8 @@ class LocalRun:
             if not self._deliver_one():
                 self.now += IDLE_S
                 self._release_late(everything=not self.control and not self.bus.pending)
+            if self.now - last_timers >= TIMER_S:
+                last_timers = self.now
                 self._timers()
         msg = f"local run not done after {self.max_steps} deliveries"
         raise RunError(msg)
@@ -320,7 +325,7 @@ class LocalRun:
         self.now += STEP_S
         at = self.rng.randrange(pending)
         if at < len(self.control):
-            to, event = self.control.pop(at)
+            to, event = self.control.pop(0)  # control messages keep their order
             if to == "driver":
                 self._driver(self.driver.handle(event))  # type: ignore[arg-type]
             else:

@@ -265,8 +265,8 @@ class Run:
         self.core.begin(trajectory.ticks, time.time())
         delivered = 0
         try:
+            self.driver.execute(self.core.handle(Timer(time.time())))  # the first window
             while not self.core.complete:
-                self.driver.execute(self.core.handle(Timer(time.time())))
                 self.driver.pump(0.5)
                 self.driver.execute(self.core.handle(Timer(time.time())))
                 while self.driver.delivered:

@@ -55,6 +55,7 @@ from .worker_telemetry import WorkerTelemetry, layout
 __all__ = ["Worker"]
 
 log = logging.getLogger("zendyn.worker")
+TIMER_EVERY_S = 0.05  # how often a busy worker hands its core the time (grace, expiry)
 BLOCK = zenoh.CongestionControl.BLOCK
 
 
@@ -221,6 +222,7 @@ class Worker:
     def serve(self) -> None:
         """Process messages until the run's stop signal, or its driver gone for good."""
         assert self.core is not None
+        last_timer = 0.0
         while not self.stopping.is_set():
             try:
                 item = self.inbox.get(timeout=0.25)
@@ -230,7 +232,10 @@ class Worker:
                 self._handle(item)
             if self.measured.due():
                 self._flush_spans()
-            self._execute(self.core.handle(Timer(time.time())), None)
+            now = time.time()
+            if item is None or now - last_timer > TIMER_EVERY_S:  # the core's timers
+                last_timer = now
+                self._execute(self.core.handle(Timer(now)), None)
         if self.measured.spans:
             self._flush_spans()
 
@@ -305,9 +310,8 @@ class Worker:
 
     def _fire(self, first: int, g: int) -> None:
         assert self.batches is not None
-        t0 = time.perf_counter()
         avail, start, end = self.batches.fire(first, g)
-        self.measured.spent(f"fire:{self.batches.hosting.plan.groups[g].kind.name}", t0)
+        self.measured.add(f"fire:{self.batches.hosting.plan.groups[g].kind.name}", end - start)
         self.measured.fired += 1
         if self.record_events:
             self.measured.events.append([first, "fire", g, avail, start, end])

@@ -56,7 +56,11 @@ class WorkerTelemetry:
 
     def spent(self, phase: str, since: float) -> None:
         """`phase` took from `since` (perf_counter) until now."""
-        self.busy[phase] = self.busy.get(phase, 0.0) + time.perf_counter() - since
+        self.add(phase, time.perf_counter() - since)
+
+    def add(self, phase: str, seconds: float) -> None:
+        """`phase` took `seconds` more."""
+        self.busy[phase] = self.busy.get(phase, 0.0) + seconds
 
     def due(self) -> bool:
         return bool(self.spans) and time.monotonic() - self.last_flush > FLUSH_EVERY_S

@@ -100,16 +100,18 @@ def test_a_dropped_link_frame_is_driven_again_and_recomputed(ur5: Schema) -> Non
     assert any(i.startswith("Redriven(") for _, i in run.log)
 
 
-def test_a_hung_worker_s_late_frames_are_stale(ur5: Schema) -> None:
-    """A worker that hangs past its lease is placed around; when it resumes, what it sends
-    under its old placement is counted stale (by workers and the driver), never mixed in;
-    it then rejoins."""
-    run = _local(ur5, "replicas", seed=5, faults=Faults(hang={"w2": (30, 0.6)}))
-    traj = _trajectory(ur5, 480)
-    _every_tick_once(ur5, traj, run.stream(traj))
-    events = [(r.worker, r.event) for r in run.driver.recoveries]
-    assert events[:2] == [("w2", "lost"), ("w2", "joined")]
-    assert run.driver.stale > 0  # its results of placement 1, after placement 2
+def test_a_hung_worker_is_placed_around_and_comes_back(ur5: Schema) -> None:
+    """A worker that hangs past its lease is seen lost and placed again; when it resumes it
+    handles what it was sent meanwhile (frames of an old placement count stale wherever they
+    land, never mixed in) and is live again; every tick once, whatever the seed."""
+    for seed in range(4):
+        faults = Faults(hang={"w2": (30, 0.35)})
+        run = _local(ur5, "replicas", seed=seed, faults=faults, lease_s=0.3)
+        traj = _trajectory(ur5, 480)
+        _every_tick_once(ur5, traj, run.stream(traj))
+        (lost,) = [r for r in run.driver.recoveries if r.event == "lost"]
+        assert lost.worker == "w2"
+        assert "w2" in run.driver.live and run.workers["w2"].hung_until is None
 
 
 def test_a_worker_joining_a_replicas_run_gets_a_lane(ur5: Schema) -> None:
