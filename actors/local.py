@@ -21,7 +21,7 @@ from typing import Any
 
 import msgspec
 import numpy as np
-from zendyn.schema import MalformedPayloadError, NodeId, RunError, Schema, constant_values
+from zendyn.schema import NodeId, RunError, Schema, constant_values
 
 from .batches import Batches
 from .bus import MemoryBus, Message
@@ -36,14 +36,12 @@ from .events import (
     FrameIn,
     HostToken,
     Leave,
-    MalformedIn,
     Placed,
     PlacementIn,
     Publish,
     PublishPlacement,
     ReadyIn,
     ResultIn,
-    StaleIn,
     Store,
     Timer,
     WorkerEvent,
@@ -55,7 +53,7 @@ from .keys import RunKeys
 from .placement import Placement, place
 from .state import Channel, Expire, Fire, Release, Send
 from .trajectory import Trajectory
-from .wire import check_batch, decode, encode
+from .wire import encode
 from .worker_core import WorkerCore
 
 __all__ = ["Faults", "LocalRun"]
@@ -247,26 +245,14 @@ class LocalRun:
         self.control.append(("driver", ReadyIn(wid, self.keys.ready(wid), ready, self.now)))
 
     def _frames(self, wid: str, w: _Worker, channel: Channel) -> Callable[[Message], None]:
-        """Where a frame arrives: the core's admission, then decoding (as over Zenoh)."""
-        admission, hosting = w.core.admission, w.core.hosting
-        assert admission is not None and hosting is not None
-        fields = hosting.inputs[channel]
-        expect = fields[0].shape if channel.key else (sum(f.width for f in fields),)
+        """Where a frame arrives: the core's admission judges it (as over Zenoh)."""
+        admission = w.core.admission
+        assert admission is not None
 
         def on_message(message: Message) -> None:
-            if admission.stale(message.tag):
-                self._worker(wid, StaleIn())
-                return
-            try:
-                frame = decode(message.payload, self.keys.run, expect)
-                if admission.on_grid:
-                    check_batch(frame, admission.batch)
-            except MalformedPayloadError as exc:
-                self._worker(wid, MalformedIn(channel, exc))
-                return
-            if admission.wanted(channel, frame.first):
-                arrival = FrameIn(channel, frame.first, frame.count, self.now, hosting.version)
-                self._worker(wid, (arrival, frame.values))
+            judged = admission.judge(channel, message.payload, message.tag, self.now)
+            if judged is not None:
+                self._worker(wid, judged)
 
         return on_message
 

@@ -4,15 +4,18 @@ we hold)."""
 
 from __future__ import annotations
 
+import random
 import subprocess
 import sys
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 from .acl import identity_config
 from .transport import loopback_endpoint
 
-__all__ = ["end_process", "spawn_worker"]
+__all__ = ["LocalWorkers", "end_process", "spawn_worker"]
 
 
 def spawn_worker(
@@ -43,3 +46,47 @@ def end_process(proc: subprocess.Popen[Any], wait_s: float, grace_s: float) -> N
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+@dataclass
+class LocalWorkers:
+    """A run's own worker processes, `w0`, `w1`, ... (see `spawn_worker`)."""
+
+    run: str
+    endpoint: str
+    client: bool
+    extensions: list[str]
+    config: Path | None
+    stderr: IO[bytes] | None
+    processes: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+
+    def spawn(self, count: int) -> None:
+        """Start `count` more."""
+        for _ in range(count):
+            wid = f"w{len(self.processes)}"
+            self.processes[wid] = spawn_worker(
+                self.run, wid, self.endpoint, self.client, self.extensions, self.config,
+                self.stderr,
+            )  # fmt: skip
+
+    def exited(self) -> list[subprocess.Popen[bytes]]:
+        """The ones that have exited."""
+        return [p for p in self.processes.values() if p.poll() is not None]
+
+    def kill_one(self, rng: random.Random) -> tuple[str, int, float] | None:
+        """SIGKILL a live one drawn from `rng` and start a replacement: (id, PID, when), or
+        None if none is live."""
+        alive = sorted(w for w, p in self.processes.items() if p.poll() is None)
+        if not alive:
+            return None
+        victim = rng.choice(alive)
+        at = time.time()
+        self.processes[victim].kill()
+        self.spawn(1)
+        return victim, self.processes[victim].pid, at
+
+    def end(self, within_s: float) -> None:
+        """Let each leave (the run stopped) within `within_s` in all, then end it by PID."""
+        deadline = time.monotonic() + within_s
+        for p in self.processes.values():
+            end_process(p, max(0.1, deadline - time.monotonic()), grace_s=3.0)

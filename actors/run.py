@@ -50,7 +50,7 @@ from .keys import RunKeys
 from .model import Profile, choose, load_profile
 from .options import RunOptions, new_run_id
 from .placement import Placement, place
-from .processes import end_process, spawn_worker
+from .processes import LocalWorkers
 from .recovery import Chaos
 from .serving import serve_run
 from .trajectory import Trajectory
@@ -89,7 +89,7 @@ class Run:
             opt.stall_timeout, opt.rejoin_timeout,
         )  # fmt: skip
         self.driver = Driver(self.keys, self.core)
-        self.local: dict[str, subprocess.Popen[bytes]] = {}  # local worker id -> process
+        self.workers: LocalWorkers | None = None  # the run's own worker processes
         self.session: zenoh.Session | None = None  # public: tools add to the run (the lab)
         self._declared: list[Any] = []
         self.results: list[tuple[int, np.ndarray]] = []  # (first tick, (count, n)) in order
@@ -118,7 +118,12 @@ class Run:
 
     def local_workers(self) -> dict[str, int]:
         """The run's own local worker processes: id -> PID (the lab's faults end them)."""
-        return {wid: p.pid for wid, p in self.local.items()}
+        return {} if self.workers is None else {w: p.pid for w, p in self.local.items()}
+
+    @property
+    def local(self) -> dict[str, subprocess.Popen[bytes]]:
+        """The run's own worker processes by id."""
+        return {} if self.workers is None else self.workers.processes
 
     # --- set-up -------------------------------------------------------------------------
     def __enter__(self) -> Run:
@@ -153,7 +158,12 @@ class Run:
             *serve_run(s, self.keys, self.schema, description, lambda: self.core.published),
             *self.driver.declare(s),
         ]
-        self._spawn(opt.workers)
+        stderr = None if opt.worker_log is None else open(opt.worker_log, "ab")  # noqa: SIM115
+        self.workers = LocalWorkers(
+            self.id, self.endpoint, self.client, extension_modules(self.schema),
+            opt.worker_config or opt.config, stderr,
+        )  # fmt: skip
+        self.workers.spawn(opt.workers)
         expect = opt.expect_workers if opt.expect_workers is not None else max(1, opt.workers)
         self._wait(
             lambda: self.core.enough(expect),
@@ -201,17 +211,6 @@ class Run:
         conf.insert_json5("transport/auth/usrpwd", json.dumps(credentials.usrpwd()))
         return credentials
 
-    def _spawn(self, count: int) -> None:
-        """Start `count` local workers (see `processes.spawn_worker`)."""
-        opt = self.options
-        stderr = None if opt.worker_log is None else open(opt.worker_log, "ab")  # noqa: SIM115
-        for _ in range(count):
-            wid = f"w{len(self.local)}"
-            self.local[wid] = spawn_worker(
-                self.id, wid, self.endpoint, self.client, extension_modules(self.schema),
-                opt.worker_config or opt.config, stderr,
-            )  # fmt: skip
-
     def _wait(
         self,
         done: Callable[[], bool],
@@ -228,11 +227,10 @@ class Run:
         while not done():
             if abort():
                 return False
-            for p in self.local.values() if not self.core.streaming else ():
-                if p.poll() is not None:
-                    code = p.returncode
-                    msg = f"local worker (pid {p.pid}) exited (code {code}) waiting for {what}"
-                    raise RunError(msg)
+            for p in self.workers.exited() if self.workers and not self.core.streaming else ():
+                code = p.returncode
+                msg = f"local worker (pid {p.pid}) exited (code {code}) waiting for {what}"
+                raise RunError(msg)
             if time.monotonic() > deadline:
                 limit = self.options.startup_timeout
                 live = sorted(self.core.live)
@@ -284,17 +282,13 @@ class Run:
         self.stream_seconds += time.perf_counter() - t0
 
     def _kill_a_local_worker(self, chaos: Chaos) -> None:
-        """Chaos: SIGKILL a live local worker (drawn from the seeded schedule's generator)
-        and start a replacement."""
-        alive = sorted(w for w, p in self.local.items() if p.poll() is None)
-        if not alive:
-            return
-        victim = chaos.rng.choice(alive)
-        self.driver.inbox.put(FaultInjected(victim, time.time()))
-        self.local[victim].kill()
-        log.warning("run %s: chaos killed worker %s (pid %d)", self.id, victim,
-                    self.local[victim].pid)  # fmt: skip
-        self._spawn(1)
+        """Chaos: SIGKILL a live local worker (drawn from the seeded schedule's generator);
+        a replacement starts, as a supervisor would start one."""
+        killed = None if self.workers is None else self.workers.kill_one(chaos.rng)
+        if killed is not None:
+            victim, pid, at = killed
+            self.driver.inbox.put(FaultInjected(victim, at))
+            log.warning("run %s: chaos killed worker %s (pid %d)", self.id, victim, pid)
 
     def serve(self, until: Callable[[], bool]) -> int:
         """Keep the run up for clients that publish its inputs themselves (any Zenoh
@@ -306,7 +300,7 @@ class Run:
         self.core.serving = True
         while not until():
             self.driver.pump(0.2)
-            lost = [p.pid for p in self.local.values() if p.poll() is not None]
+            lost = [p.pid for p in self.workers.exited()] if self.workers else []
             if lost:
                 msg = f"run {self.id}: worker process(es) {lost} exited while serving"
                 raise RunError(msg)
@@ -339,9 +333,8 @@ class Run:
         deadline = time.monotonic() + 5.0
         while self.core.live and time.monotonic() < deadline:
             self.driver.pump(0.05)
-        deadline = time.monotonic() + 10.0
-        for p in self.local.values():
-            end_process(p, max(0.1, deadline - time.monotonic()), grace_s=3.0)
+        if self.workers is not None:
+            self.workers.end(within_s=10.0)
         self.driver.close()
         for d in self._declared:
             with contextlib.suppress(zenoh.ZError):

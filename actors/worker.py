@@ -24,7 +24,7 @@ from typing import Any
 import msgspec
 import numpy as np
 import zenoh
-from zendyn.schema import MalformedPayloadError, NodeId
+from zendyn.schema import NodeId
 
 from .batches import Batches
 from .bus import Link, Message, ZenohBus
@@ -34,10 +34,8 @@ from .events import (
     DriverSeen,
     FrameIn,
     Leave,
-    MalformedIn,
     PlacementIn,
     Rejected,
-    StaleIn,
     StopIn,
     Store,
     Timer,
@@ -48,7 +46,7 @@ from .fetch import fetch_constants, fetch_description, measure_clock
 from .keys import RunKeys, checked_worker_id, default_host, key_chunk
 from .placement import Placement
 from .state import Channel, Dest, Expire, Fire, Release, Send
-from .wire import check_batch, decode, encode
+from .wire import encode
 from .worker_core import WorkerCore
 from .worker_telemetry import WorkerTelemetry, layout
 
@@ -189,32 +187,18 @@ class Worker:
         )
 
     def _frame_callback(self, channel: Channel) -> Callable[[Message], None]:
-        """Where a frame arrives (Zenoh's thread): the core's admission drops another
-        placement's frames undecoded (laid out for that placement, they would not fit this
-        one's) and other lanes' source frames; the rest are decoded and queued with the
-        placement they arrived under. A malformed frame is only noted: a flood of them
-        waits in no queue."""
-        assert self.core is not None and self.core.hosting is not None
-        admission, hosting = self.core.admission, self.core.hosting
-        assert admission is not None
-        put, run, version = self.inbox.put, self.keys.run, hosting.version
-        fields = hosting.inputs[channel]
-        expect = fields[0].shape if channel.key else (sum(f.width for f in fields),)
+        """Where a frame arrives (Zenoh's thread): the core's admission judges it, and the
+        event it makes is queued with the placement it arrived under (a malformed frame is
+        only noted: a flood of them waits in no queue)."""
+        assert self.core is not None and self.core.admission is not None
+        admission, put = self.core.admission, self.inbox.put
 
         def on_message(message: Message) -> None:
-            if admission.stale(message.tag):
-                put(StaleIn())
-                return
-            try:
-                frame = decode(message.payload, run, expect)
-                if admission.on_grid:
-                    check_batch(frame, admission.batch)
-            except MalformedPayloadError as exc:  # its traceback would keep the payload alive
-                put(MalformedIn(channel, exc.with_traceback(None)))
-                return
-            if admission.wanted(channel, frame.first):
-                put(("frame", (FrameIn(channel, frame.first, frame.count, time.time(), version),
-                               frame.values)))  # fmt: skip
+            judged = admission.judge(channel, message.payload, message.tag, time.time())
+            if isinstance(judged, tuple):
+                put(("frame", judged))
+            elif judged is not None:
+                put(judged)
 
         return on_message
 

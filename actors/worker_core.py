@@ -16,9 +16,10 @@ between, with no I/O and no clock of its own (times come with the events):
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
+import numpy as np
 from zendyn.schema import MalformedPayloadError, Schema
 
 from .events import (
@@ -39,6 +40,7 @@ from .hosting import Hosting, host
 from .keys import RunKeys
 from .placement import Placement
 from .state import Channel, Duplicate, Expire, Release, WorkerState
+from .wire import check_batch, decode
 
 __all__ = ["Admission", "Counts", "WorkerCore"]
 
@@ -48,20 +50,45 @@ EXPIRY_EVERY_S = 0.5  # how often the open batches are checked for expiry
 @dataclass(frozen=True)
 class Admission:
     """What the place a frame arrives at decides before queueing it (thread-safe: frozen,
-    made per placement): a frame tagged with another placement than `tag` is stale; with
-    lanes, a source frame of a batch another lane computes is not this worker's."""
+    made per placement): a frame tagged with another placement than `tag` is stale, not
+    decoded (laid out for that placement, it would not fit this one's); one that does not
+    decode to its channel's shape, or falls off the run's grid, is malformed; with lanes,
+    a source frame of a batch another lane computes is not this worker's."""
 
-    tag: bytes
+    run: str
+    version: int
     lane: int
     lane_for: Callable[[int], int]
     batch: int
     on_grid: bool  # the driver makes the batches: a frame must be one batch of its grid
+    shapes: Mapping[Channel, tuple[int, ...]]  # what each channel's frame holds per tick
+
+    @property
+    def tag(self) -> bytes:
+        return str(self.version).encode()
 
     def stale(self, tag: bytes | None) -> bool:
         return tag is not None and tag != self.tag
 
     def wanted(self, channel: Channel, first: int) -> bool:
         return not channel.key or self.lane_for(first // self.batch) == self.lane
+
+    def judge(
+        self, channel: Channel, payload: bytes, tag: bytes | None, now: float
+    ) -> StaleIn | MalformedIn | tuple[FrameIn, np.ndarray] | None:
+        """A frame on `channel`: the event it makes (an admitted frame with its values, to
+        queue as they are), or None for another lane's source frame."""
+        if self.stale(tag):
+            return StaleIn()
+        try:
+            frame = decode(payload, self.run, self.shapes[channel])
+            if self.on_grid:
+                check_batch(frame, self.batch)
+        except MalformedPayloadError as exc:  # its traceback would keep the payload alive
+            return MalformedIn(channel, exc.with_traceback(None))
+        if not self.wanted(channel, frame.first):
+            return None
+        return FrameIn(channel, frame.first, frame.count, now, self.version), frame.values
 
 
 @dataclass
@@ -105,11 +132,15 @@ class WorkerCore:
         """The shell built `placement`'s actors: its hosting, a fresh state, an admission."""
         self.hosting = host(self.schema, placement.lane(self.worker)[1], self.worker, self.sources)
         self.state = WorkerState(self.hosting.wiring, self.expire_after)
-        lane = placement.lane(self.worker)[0]
-        tag = str(placement.version).encode()
+        lane, inputs = placement.lane(self.worker)[0], self.hosting.inputs
+        shapes = {
+            c: fields[0].shape if c.key else (sum(f.width for f in fields),)
+            for c, fields in inputs.items()
+        }
         self.admission = Admission(
-            tag, lane, placement.lane_for, self.batch, self.sources == "link"
-        )
+            self.run, placement.version, lane, placement.lane_for, self.batch,
+            self.sources == "link", shapes,
+        )  # fmt: skip
         self.open.clear()
         return self.hosting
 
