@@ -9,14 +9,14 @@ released batch reports.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from zendyn.schema import NodeId
 from zendyn.schema.allocator import release_free_memory
 
-from .hosting import Hosting, pack, unpack
+from .hosting import LOADS, Hosting, pack, unpack, without_loads
 from .levels import widen
 from .state import Channel, Dest
 
@@ -62,6 +62,7 @@ class Batch:
     avails: dict[int, float] = field(default_factory=dict)
     starts: dict[int, float] = field(default_factory=dict)
     sends: dict[Dest, float] = field(default_factory=dict)  # link -> handed to the transport
+    loaded: bool = False  # a source frame wrote the loads
 
 
 class Batches:
@@ -91,20 +92,43 @@ class Batches:
             buffer = free.pop() if free else plan.fill(plan.allocate(count), self.constant_values)
             b = self.open[first] = Batch(count, buffer)
         b.arrivals[channel] = at
-        unpack(b.values, self.hosting.inputs[channel], values)
+        segs = self.hosting.inputs[channel]
+        if values[0].size != sum(s.width for s in segs):  # the loads left off: they are zero
+            segs = without_loads(segs)
+        else:
+            b.loaded |= any(s.kind == LOADS for s in segs)
+        unpack(b.values, segs, values)
         return b
 
-    def fire(self, first: int, g: int) -> tuple[float, float, float]:
-        """Run group `g` on the batch at `first`; its (avail, start, end): avail is when its
-        last input was there (a channel's arrival or an earlier group's end)."""
-        b, info = self.open[first], self.groups[g]
-        avail = max([b.arrivals[c] for c in info.channels] + [b.ends[d] for d in info.deps],
-                    default=0.0)  # fmt: skip
-        start = self.clock()
-        self.hosting.plan.groups[g].run(b.values)
-        end = self.clock()
-        b.avails[g], b.starts[g], b.ends[g] = avail, start, end
-        return avail, start, end
+    def fire(self, first: int, groups: Sequence[int]) -> list[tuple[float, float, float]]:
+        """Run `groups` (ready, in plan order) on the batch at `first`; per group its (avail,
+        start, end): avail is when its last input was there (a channel's arrival or an
+        earlier group's end). Compiled groups run back to back in one call (the cycle
+        counter splits its time between them); an extension's group runs on its own."""
+        b, plan = self.open[first], self.hosting.plan
+        out: list[tuple[float, float, float]] = []
+        compiled = [plan.groups[g].kind.lower is not None for g in groups]
+        at = 0
+        while at < len(groups):
+            run = [groups[at]]
+            while compiled[at] and at + len(run) < len(groups) and compiled[at + len(run)]:
+                run.append(groups[at + len(run)])
+            start = self.clock()
+            if len(run) == 1:
+                plan.groups[run[0]].run(b.values)
+                shares = np.ones(1)
+            else:
+                shares = plan.run_groups(b.values, run)
+            took = self.clock() - start
+            for g, share in zip(run, shares, strict=True):
+                info = self.groups[g]
+                avail = max([b.arrivals[c] for c in info.channels] + [b.ends[d] for d in info.deps],
+                            default=0.0)  # fmt: skip
+                b.avails[g], b.starts[g] = avail, start
+                start = b.ends[g] = start + took * float(share)
+                out.append((avail, b.starts[g], b.ends[g]))
+            at += len(run)
+        return out
 
     def node_value(self, first: int, node_id: NodeId) -> np.ndarray:
         """A hosted node's values for the batch at `first`, ticks first (count, *shape)."""
@@ -146,6 +170,8 @@ class Batches:
         if b is not None:
             for kind in self.constant_values:
                 b.values.pop(kind, None)
+            if b.loaded:  # a pooled buffer's loads are zero, for frames that leave them off
+                b.values[LOADS][...] = 0.0
             if sum(map(len, self.pool.values())) < self.window + 1:  # a flood grows no pool
                 self.pool.setdefault(b.count, []).append(b.values)
 

@@ -40,7 +40,7 @@ from .events import (
     SeenIn,
     WorkerToken,
 )  # fmt: skip
-from .hosting import SINK, SOURCE, SOURCE_KINDS, pack_sources
+from .hosting import SINK, SOURCE, SOURCE_KINDS, source_frames
 from .keys import RunKeys
 from .placement import Placement
 from .recovery import Recovery
@@ -177,10 +177,11 @@ class Driver:
         assert self.trajectory is not None and self.core.placement is not None
         q, dq, ddq, fext = self.trajectory.slice(ins.first, ins.first + ins.count)
         values = dict(zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True))
-        tag = str(self.core.placement.version).encode()
+        tag = self.core.placement.tag
         if ins.lane is not None:
-            for w, ids in self.core.lanes[ins.lane].feeds:
-                self._feed_pubs[w].put(encode(self.id, ins.first, pack_sources(values, ids)), tag)
+            feeds = self.core.lanes[ins.lane].feeds
+            for w, payload in source_frames(self.id, ins.first, values, feeds):
+                self._feed_pubs[w].put(payload, tag)
                 self.messages += 1
         for kind, pub in self.sources.items():
             if self.core.sources == "keys" or kind in self._observed:

@@ -200,7 +200,7 @@ class DriverCore:
     # --- results --------------------------------------------------------------------------
     def _result(self, e: ResultIn) -> list[DriverInstruction]:
         tag = e.tag or b""
-        sink_tag = b"" if self.placement is None else str(self.placement.version).encode()
+        sink_tag = b"" if self.placement is None else self.placement.tag
         if self.sinks and tag != sink_tag:
             if tag.isdigit() and int(tag) < int(sink_tag):
                 self.stale += 1  # a result of an older placement: its batch is driven again

@@ -20,7 +20,7 @@ of depth < d, so no wait can go round. Pipelines keep one message.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,8 +28,10 @@ from zendyn.schema import NodeId, Plan, Schema
 
 from .placement import Placement
 from .state import Channel, Dest, Wiring, wire
+from .wire import encode
 
 __all__ = [
+    "LOADS",
     "SINK",
     "SOURCE",
     "SOURCES",
@@ -43,13 +45,16 @@ __all__ = [
     "pack",
     "pack_sources",
     "segments",
+    "source_frames",
     "unpack",
+    "without_loads",
 ]
 
 SINK = "sink"
 SOURCE = "src"  # the driver, as the sender of the sources' link (`link` mode)
 SOURCE_KINDS = ("q", "dq", "ddq", "fext")
 SOURCES = ("link", "keys")  # how sources reach the workers (see the module docstring)
+LOADS = "fext"  # the external loads: zero throughout most runs, so left off the link then
 
 
 @dataclass(frozen=True)
@@ -200,7 +205,29 @@ def pack_sources(arrays: Mapping[str, np.ndarray], ids: list[NodeId]) -> np.ndar
     """A source link's values, ticks first (ticks, L): the driver's per-kind arrays (q of
     (ticks, n), fext of (ticks, n, 6), ...) of the sources `ids`, each flattened, in order."""
     ticks = len(next(iter(arrays.values())))
+    if not ids:  # a worker that reads only the loads, when they are left off
+        return np.empty((ticks, 0))
     return np.concatenate([arrays[i.kind].reshape(ticks, -1) for i in ids], axis=1)
+
+
+def source_frames(
+    run: str, first: int, arrays: Mapping[str, np.ndarray],
+    feeds: Sequence[tuple[str, list[NodeId]]],
+) -> list[tuple[str, bytes]]:  # fmt: skip
+    """The driver's source link messages of the batch at `first`: per worker it feeds, the
+    sources that worker reads (`pack_sources`). In a batch without loads (every fext zero,
+    as in most runs) the fext fields are left off and the worker zeroes them
+    (`without_loads`): 3n values a tick instead of 9n for n joints."""
+    loads = bool(arrays[LOADS].any())
+    return [
+        (w, encode(run, first, pack_sources(arrays, [i for i in ids if loads or i.kind != LOADS])))
+        for w, ids in feeds
+    ]
+
+
+def without_loads(segs: tuple[Segment, ...]) -> tuple[Segment, ...]:
+    """A source link's layout when the driver leaves the loads off (`source_frames`)."""
+    return tuple(s for s in segs if s.kind != LOADS)
 
 
 def unpack(values: dict[str, np.ndarray], segs: tuple[Segment, ...], frame: np.ndarray) -> None:

@@ -48,10 +48,10 @@ from .events import (
     WorkerInstruction,
     WorkerToken,
 )
-from .hosting import SINK, SOURCE, SOURCE_KINDS, pack_sources
+from .hosting import SINK, SOURCE, SOURCE_KINDS, source_frames
 from .keys import RunKeys
-from .placement import Placement, place
-from .state import Channel, Expire, Fire, Release, Send
+from .placement import Placement, place, tag_of
+from .state import Channel, Expire, Fires, Release, Send, merge_fires
 from .trajectory import Trajectory
 from .wire import encode
 from .worker_core import WorkerCore
@@ -173,10 +173,10 @@ class LocalRun:
         assert self._trajectory is not None and self.driver.placement is not None
         values = dict(zip(SOURCE_KINDS, self._trajectory.slice(ins.first, ins.first + ins.count),
                           strict=True))  # fmt: skip
-        tag = str(self.driver.placement.version).encode()
         if ins.lane is not None:
-            for w, ids in self.driver.lanes[ins.lane].feeds:
-                self._feeds[w].put(encode(self.keys.run, ins.first, pack_sources(values, ids)), tag)
+            feeds = self.driver.lanes[ins.lane].feeds
+            for w, payload in source_frames(self.keys.run, ins.first, values, feeds):
+                self._feeds[w].put(payload, self.driver.placement.tag)
         if self.sources == "keys":
             for kind in SOURCE_KINDS:
                 self.bus.put(
@@ -198,26 +198,26 @@ class LocalRun:
             return
         frame = event if isinstance(event, tuple) else None
         todo = w.core.handle(event[0] if isinstance(event, tuple) else event)
-        for ins in todo:
-            self.log.append((wid, _name(ins)))
+        self.log += [(wid, _name(ins)) for ins in todo]
+        for ins in merge_fires(todo):
             self._carry_out(wid, w, ins, frame)
 
     def _carry_out(
-        self, wid: str, w: _Worker, ins: WorkerInstruction, frame: tuple[FrameIn, np.ndarray] | None
-    ) -> None:
+        self, wid: str, w: _Worker, ins: WorkerInstruction | Fires,
+        frame: tuple[FrameIn, np.ndarray] | None,
+    ) -> None:  # fmt: skip
         b = w.batches
         if isinstance(ins, Store):
             assert b is not None and frame is not None
             b.arrive(ins.batch, frame[0].count, ins.channel, frame[1], frame[0].now)
-        elif isinstance(ins, Fire):
+        elif isinstance(ins, Fires):
             assert b is not None
-            b.fire(ins.batch, ins.group)
+            b.fire(ins.batch, ins.groups)
         elif isinstance(ins, Send):
             assert b is not None and w.core.hosting is not None
             payload = encode(self.keys.run, ins.batch, b.link(ins.batch, ins.dst), ticks_last=True)
             b.sent(ins.batch, ins.dst)
-            tag = str(w.core.hosting.version).encode()
-            self.bus.put(self.keys.link(wid, ins.dst), payload, tag)
+            self.bus.put(self.keys.link(wid, ins.dst), payload, tag_of(w.core.hosting.version))
         elif isinstance(ins, Release):
             assert b is not None
             b.release(ins.batch, 0.0)

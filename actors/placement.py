@@ -39,6 +39,11 @@ from .control import PlacementMessage, decode_control
 __all__ = ["Placement", "place"]
 
 
+def tag_of(version: int) -> bytes:
+    """The frame tag of placement `version` (see `Placement.tag`)."""
+    return str(version).encode()
+
+
 @dataclass(frozen=True)
 class Placement:
     """A versioned assignment of actors to workers.
@@ -53,6 +58,12 @@ class Placement:
     workers: tuple[str, ...]
     assign: Mapping[NodeId, str]
     lanes: tuple[Placement, ...] = ()
+
+    @property
+    def tag(self) -> bytes:
+        """What every data frame sent under this placement carries (its version), so a
+        receiver can tell another placement's frames without decoding them."""
+        return tag_of(self.version)
 
     def lane(self, worker: str) -> tuple[int, Placement]:
         """The lane `worker` belongs to, and its placement (the whole one without lanes; an

@@ -28,7 +28,7 @@ import operator
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 from zendyn.schema import NodeId, Plan
 
@@ -38,11 +38,13 @@ __all__ = [
     "Duplicate",
     "Expire",
     "Fire",
+    "Fires",
     "Instruction",
     "Release",
     "Send",
     "Wiring",
     "WorkerState",
+    "merge_fires",
     "wire",
 ]
 
@@ -102,6 +104,31 @@ class Expire:
 
 
 Instruction = Fire | Send | Release | Duplicate | Expire
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Fires:
+    """Consecutive `Fire`s of one batch, for a shell to run in one compiled call."""
+
+    batch: int
+    groups: tuple[int, ...]
+
+
+def merge_fires(todo: Sequence[T]) -> list[T | Fires]:
+    """`todo` with every run of consecutive `Fire`s of one batch as one `Fires` (the state
+    answers an arrival with all the groups it makes ready, in plan order)."""
+    out: list[T | Fires] = []
+    for ins in todo:
+        if not isinstance(ins, Fire):
+            out.append(ins)
+            continue
+        last = out[-1] if out else None
+        if isinstance(last, Fires) and last.batch == ins.batch:
+            out[-1] = Fires(ins.batch, (*last.groups, ins.group))
+        else:
+            out.append(Fires(ins.batch, (ins.group,)))
+    return out
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ from .events import (
 from .fetch import fetch_constants, fetch_description, measure_clock
 from .keys import RunKeys, checked_worker_id, default_host, key_chunk
 from .placement import Placement
-from .state import Channel, Dest, Expire, Fire, Release, Send
+from .state import Channel, Dest, Expire, Fires, Release, Send, merge_fires
 from .wire import encode
 from .worker_core import WorkerCore
 from .worker_telemetry import WorkerTelemetry, layout
@@ -155,7 +155,7 @@ class Worker:
             self.session, self.keys, self.core.schema, self._constants, hosting.constants
         )
         self.batches = Batches(hosting, constants, self.core.window, time.time)
-        self._tag = str(placement.version).encode()
+        self._tag = placement.tag
         for channel in hosting.wiring.channels:
             key = self.keys.channel(channel, self.id)
             self._data.append(self.bus.subscribe(key, self._frame_callback(channel)))
@@ -251,7 +251,7 @@ class Worker:
     ) -> None:
         """Carry out the core's instructions; `frame`: the arrival they answer, if any (its
         values go into the batch before anything fires)."""
-        for ins in todo:
+        for ins in merge_fires(todo):
             if isinstance(ins, Store):
                 assert self.batches is not None and frame is not None
                 t0, e = time.perf_counter(), frame[0]
@@ -259,8 +259,8 @@ class Worker:
                 self.measured.spent("receive", t0)
                 if self.record_events:
                     self.measured.events.append([e.first, "arrive", str(e.channel), e.now])
-            elif isinstance(ins, Fire):
-                self._fire(ins.batch, ins.group)
+            elif isinstance(ins, Fires):
+                self._fire(ins.batch, ins.groups)
             elif isinstance(ins, Send):
                 self._send(ins.batch, ins.dst)
             elif isinstance(ins, Release):
@@ -292,17 +292,18 @@ class Worker:
         self.measured.spent("put", t0)
         self.measured.sent += 1
 
-    def _fire(self, first: int, g: int) -> None:
+    def _fire(self, first: int, groups: tuple[int, ...]) -> None:
         assert self.batches is not None
-        avail, start, end = self.batches.fire(first, g)
-        self.measured.add(f"fire:{self.batches.hosting.plan.groups[g].kind.name}", end - start)
-        self.measured.fired += 1
-        if self.record_events:
-            self.measured.events.append([first, "fire", g, avail, start, end])
-        for node_id in self._watched.get(g, ()):
-            value = self.batches.node_value(first, node_id)
-            self.node_pubs[node_id].put(encode(self.keys.run, first, value))
-            self.measured.published += 1
+        kinds = self.batches.hosting.plan.groups
+        for g, (avail, start, end) in zip(groups, self.batches.fire(first, groups), strict=True):
+            self.measured.add(f"fire:{kinds[g].kind.name}", end - start)
+            self.measured.fired += 1
+            if self.record_events:
+                self.measured.events.append([first, "fire", g, avail, start, end])
+            for node_id in self._watched.get(g, ()):
+                value = self.batches.node_value(first, node_id)
+                self.node_pubs[node_id].put(encode(self.keys.run, first, value))
+                self.measured.published += 1
 
     def _release(self, first: int) -> None:
         assert self.batches is not None

@@ -36,9 +36,9 @@ from .events import (
     WorkerEvent,
     WorkerInstruction,
 )  # fmt: skip
-from .hosting import Hosting, host
+from .hosting import SOURCE, Hosting, host, without_loads
 from .keys import RunKeys
-from .placement import Placement
+from .placement import Placement, tag_of
 from .state import Channel, Duplicate, Expire, Release, WorkerState
 from .wire import check_batch, decode
 
@@ -53,7 +53,8 @@ class Admission:
     made per placement): a frame tagged with another placement than `tag` is stale, not
     decoded (laid out for that placement, it would not fit this one's); one that does not
     decode to its channel's shape, or falls off the run's grid, is malformed; with lanes,
-    a source frame of a batch another lane computes is not this worker's."""
+    a source frame of a batch another lane computes is not this worker's. The driver's
+    source link may leave the loads off (`short`: its shape then)."""
 
     run: str
     version: int
@@ -62,10 +63,11 @@ class Admission:
     batch: int
     on_grid: bool  # the driver makes the batches: a frame must be one batch of its grid
     shapes: Mapping[Channel, tuple[int, ...]]  # what each channel's frame holds per tick
+    short: Mapping[Channel, tuple[int, ...]] = field(default_factory=dict)  # without loads
 
     @property
     def tag(self) -> bytes:
-        return str(self.version).encode()
+        return tag_of(self.version)
 
     def stale(self, tag: bytes | None) -> bool:
         return tag is not None and tag != self.tag
@@ -81,7 +83,11 @@ class Admission:
         if self.stale(tag):
             return StaleIn()
         try:
-            frame = decode(payload, self.run, self.shapes[channel])
+            short = self.short.get(channel)
+            frame = decode(payload, self.run, self.shapes[channel] if short is None else None)
+            if short is not None and frame.values.shape[1:] not in (self.shapes[channel], short):
+                msg = f"value shape {frame.values.shape[1:]}, expected {self.shapes[channel]}"
+                raise MalformedPayloadError(f"{msg} or {short} (without the loads)")
             if self.on_grid:
                 check_batch(frame, self.batch)
         except MalformedPayloadError as exc:  # its traceback would keep the payload alive
@@ -137,9 +143,14 @@ class WorkerCore:
             c: fields[0].shape if c.key else (sum(f.width for f in fields),)
             for c, fields in inputs.items()
         }
+        short = {
+            c: (sum(s.width for s in without_loads(segs)),)
+            for c, segs in inputs.items()
+            if c.sender == SOURCE and len(without_loads(segs)) < len(segs)
+        }
         self.admission = Admission(
             self.run, placement.version, lane, placement.lane_for, self.batch,
-            self.sources == "link", shapes,
+            self.sources == "link", shapes, short,
         )  # fmt: skip
         self.open.clear()
         return self.hosting

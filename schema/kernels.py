@@ -6,7 +6,9 @@ last, so each inner loop runs over a contiguous vector of ticks, which the compi
 vectorises, and no kernel allocates anything per node. A node is lowered by its kind to an
 operation code, the rows it reads (`args`) and its constants (`pars`); `run` executes a
 range of such nodes over the batch, TILE ticks at a time (docs/schema.md has the
-measurements behind TILE: passes over whole batches beat tiles that fit in L2). The same
+measurements behind TILE: passes over whole batches beat tiles that fit in L2);
+`run_groups` runs several groups in one call and tells how the call's time split between
+them (a worker fires every ready group of a batch so, with its spans kept). The same
 functions run uncompiled, on counting numbers, to count each node's scalar operations
 (zendyn.schema.counting).
 """
@@ -21,6 +23,9 @@ from typing import Any
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .arithmetic import (
     constant,
@@ -37,7 +42,7 @@ from .arithmetic import (
 )  # fmt: skip
 from .errors import InputError
 
-__all__ = ["OPS", "SCRATCH_ROWS", "TILE", "compile_kernels", "padded", "run"]
+__all__ = ["OPS", "SCRATCH_ROWS", "TILE", "compile_kernels", "padded", "run", "run_groups"]
 
 SCRATCH_ROWS = 2  # per tick, the most any kernel keeps between its loops
 TILE = 1024  # ticks per pass over the nodes (longer loops won over cache-sized tiles)
@@ -103,6 +108,29 @@ def _run(V, ticks, first, last, ops, outs, arg_at, args, par_at, pars, tile):  #
                 _loads(V, t0, t1, out, args, a, pars, p, S)
 
 
+@intrinsic
+def _cycles(typingctx):  # type: ignore[no-untyped-def]
+    """The CPU's cycle counter (LLVM's readcyclecounter: the TSC on x86; 0 where a target
+    has none): cheap enough to read between two groups inside a compiled call."""
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        counter = ir.FunctionType(ir.IntType(64), [])
+        fn = cgutils.get_or_insert_function(builder.module, counter, "llvm.readcyclecounter")
+        return builder.call(fn, [])
+
+    return numba.types.int64(), codegen
+
+
+@_jit
+def _run_groups(V, ticks, bounds, ops, outs, arg_at, args, par_at, pars, tile, stamps):  # type: ignore[no-untyped-def]
+    """Node ranges bounds[g] = (first, last) one after another, the cycle counter read
+    before the first (stamps[0]) and after each (stamps[g + 1])."""
+    stamps[0] = _cycles()
+    for g in range(bounds.shape[0]):
+        _run(V, ticks, bounds[g, 0], bounds[g, 1], ops, outs, arg_at, args, par_at, pars, tile)
+        stamps[g + 1] = _cycles()
+
+
 _SIG = (
     "void(float64[:, ::1], int64, int64, int64, int64[::1], int64, float64[::1], int64,"
     " float64[:, ::1])"
@@ -110,6 +138,10 @@ _SIG = (
 _RUN_SIG = (
     "void(float64[:, ::1], int64, int64, int64, int64[::1], int64[::1], int64[::1], int64[::1],"
     " int64[::1], float64[::1], int64)"
+)
+_GROUPS_SIG = (
+    "void(float64[:, ::1], int64, int64[:, ::1], int64[::1], int64[::1], int64[::1], int64[::1],"
+    " int64[::1], float64[::1], int64, int64[::1])"
 )
 _ready = threading.Lock()
 _compiled = False
@@ -126,6 +158,7 @@ def _name_the_failure() -> None:
             kernel.compile(_SIG)
         current = "the dispatcher"
         _run.compile(_RUN_SIG)
+        _run_groups.compile(_GROUPS_SIG)
     except Exception as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         msg = f"compiling kernel {current} failed: {first}"
@@ -152,6 +185,7 @@ def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
         threading.Thread(target=notice, daemon=True).start()
         try:
             _run.compile(_RUN_SIG)  # with its kernels; from the cache, in one load
+            _run_groups.compile(_GROUPS_SIG)
         except Exception:  # numba's errors are many classes: find the kernel, say it in a line
             _name_the_failure()
             raise
@@ -178,3 +212,17 @@ def run(V: np.ndarray, ticks: int, first: int, last: int, program: Any) -> None:
         compile_kernels()
     _run(V, ticks, first, last, program.ops, program.outs, program.arg_at, program.args,
          program.par_at, program.pars, TILE)  # fmt: skip
+
+
+def run_groups(V: np.ndarray, ticks: int, bounds: np.ndarray, program: Any) -> np.ndarray:
+    """Evaluate node ranges `bounds` (G, 2) of `program` one after another in one compiled
+    call (as `run` does each); returns the share of the call's time each range took (G,),
+    from the cycle counter (equal shares where the CPU has none)."""
+    if not _compiled:
+        compile_kernels()
+    stamps = np.zeros(len(bounds) + 1, dtype=np.int64)
+    _run_groups(V, ticks, bounds, program.ops, program.outs, program.arg_at, program.args,
+                program.par_at, program.pars, TILE, stamps)  # fmt: skip
+    spent = np.diff(stamps).astype(float)
+    total = spent.sum()
+    return spent / total if total > 0 else np.full(len(bounds), 1.0 / len(bounds))

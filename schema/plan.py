@@ -12,7 +12,7 @@ outside the set, and of sources, are given from outside ("external").
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -260,6 +260,13 @@ class Plan:
             if kind in self.constant_kinds and kind in values:
                 values[kind][...] = arr
         return values
+
+    def run_groups(self, values: Values, groups: Sequence[int]) -> np.ndarray:
+        """Evaluate compiled `groups` (indices of `groups`, inputs first) in one compiled
+        call; returns the share of its time each took (from the cycle counter)."""
+        bounds = np.array([(self.groups[g].first, self.groups[g].last) for g in groups],
+                          dtype=np.int64).reshape(-1, 2)  # fmt: skip
+        return kernels.run_groups(values.flat, values.ticks, bounds, self.program)
 
     def run(self, values: Values, constants: Mapping[str, np.ndarray] | None = None) -> Values:
         """Evaluate every per-tick group in order (compiled runs in one call each); with

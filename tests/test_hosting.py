@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from zendyn.actors.bus import Message
 from zendyn.actors.hosting import cycle_links
 from zendyn.actors.local import LocalRun
 from zendyn.actors.placement import place
 from zendyn.actors.trajectory import Trajectory
+from zendyn.actors.wire import decode
 from zendyn.schema import Evaluator, build_schema, load_robot
 
 
@@ -56,3 +58,29 @@ def test_a_placement_with_a_cycle_of_workers_completes(workers: int, batch: int)
     the cycle go in parts by depth, the workers fire depth by depth, and nothing waits
     for itself (one message per link would deadlock here)."""
     simulate("panda", workers, "level", batch, ticks=2 * batch + 1, seed=batch, cyclic=True)
+
+
+@pytest.mark.parametrize(("workers", "policy"), [(1, "balanced"), (3, "balanced"), (2, "replicas")])
+def test_batches_without_loads_leave_them_off_and_stay_exact(workers: int, policy: str) -> None:
+    """The driver leaves fext off a batch's source link when all its loads are zero (3n
+    values a tick instead of 9n); a worker zeroes them, also in a buffer that held loads
+    before: loads in every third batch only, and every tick equals the reference."""
+    schema = build_schema(load_robot("ur5"))
+    batch, ticks = 8, 8 * 12
+    rng = np.random.default_rng(workers)
+    q, dq, ddq = (rng.uniform(-2, 2, (ticks, schema.n)) for _ in range(3))
+    fext = rng.normal(size=(ticks, schema.n, 6))
+    fext[(np.arange(ticks) // batch) % 3 != 0] = 0.0
+    run = LocalRun(schema, workers, policy, batch=batch, seed=workers, window=2)
+    widths: dict[str, set[int]] = {}  # per source link, the values a tick its frames held
+
+    def seen(m: Message) -> None:
+        widths.setdefault(m.key, set()).add(decode(m.payload).values.shape[1])
+
+    run.bus.subscribe(run.keys.link("src", "*"), seen)
+    traj = Trajectory("file", schema.n, ticks, 1000.0, data=(q, dq, ddq, fext))
+    tau = np.concatenate([t for _, t in run.stream(traj)])
+    ref = Evaluator(schema)(q, dq, ddq, fext).tau
+    assert np.max(np.abs(tau - ref) / np.maximum(1, np.abs(ref))) <= 1e-12
+    loaded = [w for w in widths.values() if len(w) == 2]  # the links that carry fext
+    assert loaded and all(max(w) - min(w) == 6 * schema.n for w in loaded)
