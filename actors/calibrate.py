@@ -39,6 +39,7 @@ from .model import (
     Profile,
     batch_costs,
     frame_bytes,
+    input_bytes,
     kernel_seconds,
 )
 from .placement import Placement
@@ -110,7 +111,7 @@ def _features(
     for w in run.placement.workers:
         h = host(schema, run.placement, w, "link")
         kernel, fires = kernel_seconds(h.plan, batch, measured)
-        ins = {c: frame_bytes(segs, batch) for c, segs in h.inputs.items()}
+        ins = input_bytes(h, batch)
         outs = {d: frame_bytes(segs, batch) for d, segs in h.outputs.items()}
         workers[w] = [kernel, fires, len(outs), len(ins), sum(outs.values()), sum(ins.values())]
         src, sink = ins.get(Channel(SOURCE)), outs.get(Dest(SINK))
@@ -242,7 +243,7 @@ def _fit_hops(
         hosts = dict.fromkeys(placement.workers, "there") | {"driver": "here"} if across else None
         modelled = batch_costs(schema, placement, batch, profile, hosts)
         h = host(schema, placement, placement.workers[0], "link")
-        size = sum(frame_bytes(segs, batch) for segs in h.inputs.values())
+        size = sum(input_bytes(h, batch).values())
         size += frame_bytes(h.outputs[Dest(SINK)], batch)
         rows.append([2.0, float(size)])
         y.append(max(0.0, measured - modelled.latency_s))

@@ -21,7 +21,7 @@ from typing import Any
 import msgspec
 from zendyn.schema import InputError, Plan, Schema
 
-from .hosting import SINK, SOURCE, Segment, host
+from .hosting import SINK, SOURCE, Hosting, Segment, host, without_loads
 from .placement import Placement, place
 from .state import Channel, Fire, Send, WorkerState
 
@@ -34,6 +34,7 @@ __all__ = [
     "choose",
     "default_profile_path",
     "frame_bytes",
+    "input_bytes",
     "kernel_seconds",
     "load_profile",
     "predict",
@@ -185,6 +186,16 @@ def frame_bytes(segments: Iterable[Segment], batch: int) -> int:
     return HEADER_BYTES + 8 * batch * sum(s.width for s in segments)
 
 
+def input_bytes(h: Hosting, batch: int) -> dict[Channel, int]:
+    """Per input channel of `h`, the size of its frame of `batch` ticks: the driver's source
+    link without the loads, which it leaves off when they are zero (every built-in
+    trajectory, the calibration's runs)."""
+    return {
+        c: frame_bytes(without_loads(segs) if c == Channel(SOURCE) else segs, batch)
+        for c, segs in h.inputs.items()
+    }
+
+
 def batch_costs(
     schema: Schema, lane: Placement, batch: int, profile: Profile,
     hosts: Mapping[str, str] | None = None,
@@ -213,7 +224,7 @@ def batch_costs(
     t = 0.0
     for w, h in hostings.items():  # the driver's source links, one after the other
         if Channel(SOURCE) in h.inputs:
-            size = frame_bytes(h.inputs[Channel(SOURCE)], batch)
+            size = input_bytes(h, batch)[Channel(SOURCE)]
             t += p.driver_msg_s + p.byte_s * size
             post(t, "driver", w, Channel(SOURCE), size, f"{SOURCE}->{w}")
     cpu["driver"] += t
