@@ -7,8 +7,9 @@ from conftest import zendyn_json
 
 def test_bench_json_contract() -> None:
     r = zendyn_json(
-        "bench", "--workers", "2", "--batches", "1,16", "--seconds", "0.4", "--json", "-"
-    )
+        "bench", "--workers", "2", "--batches", "1,16", "--seconds", "0.4",
+        "--placement", "balanced,auto", "--json", "-",
+    )  # fmt: skip
     for key in ("reference_ticks_per_s", "zendyn_ticks_per_s", "ratio_vs_reference", "latency_ms",
                 "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s",
                 "pinocchio_rnea_ticks_per_s", "reference_vs_pinocchio"):  # fmt: skip
@@ -25,7 +26,7 @@ def test_bench_json_contract() -> None:
         for row in p["by_batch"]
     )
     assert [row["batch"] for row in r["by_batch"]] == [1, 16]
-    assert [p["placement"] for p in r["placements"]] == ["balanced", "replicas", "auto"]
+    assert [p["placement"] for p in r["placements"]] == ["balanced", "auto"]  # as asked
     # the model's prediction beside every measurement, and of every single-tick latency
     assert all(row["predicted_ticks_per_s"] > 0 for p in r["placements"] for row in p["by_batch"])
     assert all(p["predicted_latency_ms"] > 0 for p in r["placements"])
