@@ -108,9 +108,11 @@ def _features(
     measured = Profile(kernels=kernels, kernel_default=KernelCost(0.0, 0.0))
     workers: dict[str, list[float]] = {}
     driver = [0.0, 0.0]  # messages, bytes
+    calls = batch_costs(schema, run.placement, batch, measured).calls  # firing calls a batch
     for w in run.placement.workers:
         h = host(schema, run.placement, w, "link")
-        kernel, fires = kernel_seconds(h.plan, batch, measured)
+        kernel = kernel_seconds(h.plan, batch, measured)[0]
+        fires = calls.get(w, 1)
         ins = input_bytes(h, batch)
         outs = {d: frame_bytes(segs, batch) for d, segs in h.outputs.items()}
         workers[w] = [kernel, fires, len(outs), len(ins), sum(outs.values()), sum(ins.values())]

@@ -2,7 +2,7 @@
 calibrated profile of this machine (`zendyn calibrate`), the throughput, the single-tick
 latency, the critical path and the bottleneck. docs/model.md gives the equations.
 
-Every process's CPU per batch is the sum of its parts (each group firing, each message
+Every process's CPU per batch is the sum of its parts (each firing call, each message
 sent or received, a fixed part per batch); a batch's latency comes from simulating one
 batch through the workers, each firing what its arrived inputs allow, one thing at a
 time, with a hop latency per message. With W batches in flight, the period per batch is
@@ -14,7 +14,7 @@ from __future__ import annotations
 import heapq
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +23,7 @@ from zendyn.schema import InputError, Plan, Schema
 
 from .hosting import SINK, SOURCE, Hosting, Segment, host, without_loads
 from .placement import Placement, place
-from .state import Channel, Fire, Send, WorkerState
+from .state import Channel, Fires, Send, WorkerState, merge_fires
 
 __all__ = [
     "Costs",
@@ -88,7 +88,7 @@ class Profile(msgspec.Struct, frozen=True, kw_only=True):
     cores: int = 2  # CPUs the processes share
     kernels: dict[str, KernelCost] = msgspec.field(default_factory=dict)
     kernel_default: KernelCost = KernelCost(5e-6, 1e-8)  # a kind not measured
-    fire_s: float = 5e-6  # a worker's own cost per group firing (besides the kernel)
+    fire_s: float = 5e-6  # a worker's own cost per firing call (besides the kernels)
     batch_s: float = 20e-6  # a worker's fixed cost per batch
     send_s: float = 20e-6  # CPU per message sent (pack, encode, put)
     recv_s: float = 30e-6  # CPU per message received (decode, queue, unpack)
@@ -141,6 +141,7 @@ class Costs:
     kernel: dict[str, float]  # worker id: its kernels
     latency_s: float
     critical_path: list[str]  # what the last result waited for, first to last
+    calls: dict[str, int] = field(default_factory=dict)  # worker id: its firing calls
 
     def load(self, profile: Profile, loaded: bool) -> dict[str, float]:
         """CPU per process; `loaded`: with batches in flight (every process busy at once)."""
@@ -212,6 +213,7 @@ def batch_costs(
     cpu = {w: p.batch_s for w in lane.workers} | {"driver": p.driver_batch_s}
     free = dict.fromkeys(cpu, 0.0)
     kernels = dict.fromkeys(lane.workers, 0.0)
+    calls: dict[str, int] = {}
     events: list[tuple[float, int, str, Channel, int, str]] = []  # t, seq, to, channel, bytes, why
     seq = 0
 
@@ -242,12 +244,14 @@ def batch_costs(
         now = max(free[w], at) + p.recv_path_s + p.recv_path_byte_s * size
         cpu[w] += p.recv_s + p.byte_s * size
         trail = [*why_of.get(why, []), why]
-        for ins in states[w].arrived(0, channel, 0.0):
-            if isinstance(ins, Fire) and not (group := h.plan.groups[ins.group]).kind.constant:
-                kernel = _kernel(p, group.kind.name).seconds(len(group.ids), batch)
+        for ins in merge_fires(states[w].arrived(0, channel, 0.0)):
+            if isinstance(ins, Fires):  # the ready groups, in one call (as a worker fires)
+                groups = [h.plan.groups[g] for g in ins.groups]
+                kernel = sum(_kernel(p, g.kind.name).seconds(len(g.ids), batch) for g in groups)
                 now += p.fire_s + kernel
                 cpu[w] += p.fire_s
                 kernels[w] += kernel
+                calls[w] = calls.get(w, 0) + 1
             elif isinstance(ins, Send):
                 size_out = frame_bytes(h.outputs[ins.dst], batch)
                 now += p.send_path_s + p.send_path_byte_s * size_out
@@ -256,7 +260,7 @@ def batch_costs(
                 why_of[label] = trail
                 post(now, w, ins.dst.receiver, Channel(w, ins.dst.depth), size_out, label)
         free[w] = now
-    return Costs(cpu, kernels, done, path)
+    return Costs(cpu, kernels, done, path, calls)
 
 
 def predict(

@@ -16,6 +16,7 @@ from zendyn.actors.model import (
     KernelCost,
     Profile,
     RunConfig,
+    batch_costs,
     candidates,
     choose,
     load_profile,
@@ -55,6 +56,23 @@ def test_one_worker_runs_at_the_speed_of_its_kernels() -> None:
     assert p.latency_ms == pytest.approx(1e3 * 1e-6 * nodes * batch)
     assert p.bottleneck == "cpu of w0"
     assert reference_seconds_per_tick(UR5, batch, profile) == pytest.approx(1e-6 * nodes)
+
+
+def test_a_worker_pays_one_firing_call_for_the_groups_an_arrival_makes_ready() -> None:
+    """As a worker fires: one worker gets the sources in one message, so all its groups
+    fire in one call (one `fire_s`); on three, each worker pays a call per arrival that
+    makes groups ready, never one per group."""
+    free = only_kernels(per_node_tick=0.0)
+    costly = msgspec.structs.replace(free, fire_s=1e-3)
+    one = batch_costs(UR5, place(UR5, ["w0"]), 16, costly)
+    assert one.calls == {"w0": 1} and one.cpu["w0"] == pytest.approx(1e-3)
+    lane = place(UR5, worker_ids(3), "balanced")
+    three = batch_costs(UR5, lane, 16, costly)
+    for w in lane.workers:
+        channels = len(host(UR5, lane, w).wiring.channels)
+        groups = sum(not g.kind.constant for g in host(UR5, lane, w).plan.groups)
+        assert 1 <= three.calls[w] <= channels < groups
+        assert three.cpu[w] == pytest.approx(1e-3 * three.calls[w])
 
 
 def test_the_busiest_process_or_the_cores_bound_the_throughput() -> None:
