@@ -1,12 +1,14 @@
 """Reference evaluator vs Pinocchio, side by side in one run: microseconds per tick.
 
-    python benchmarks/bench_reference.py [--json FILE] [--repeat R]
+    python benchmarks/bench_reference.py [--json FILE] [--repeat R] [--chunks]
 
 Batches 1, 64 and 1024 for n = 6 (UR5), 7 (Panda) and 12 (a random revolute chain),
 beside Pinocchio computing the same outputs per tick (rnea, crba, computeCoriolisMatrix,
 computeGeneralizedGravity), plus the schema's scalar operation count beside the classic
-counts. Targets (issue 15): UR5 at batch 1024 at most 4 us per tick (reference_vs_pinocchio
->= 1), at batch 1 at most 100 us; Panda and the chain the same ratio or better.
+counts; with --chunks, batch 1024 evaluated at every chunk size instead (the evaluator's
+choice, `Evaluator.chunk`, is starred). Targets (issue 15): UR5 at batch 1024 at most 4 us
+per tick (reference_vs_pinocchio >= 1), at batch 1 at most 100 us; Panda and the chain
+the same ratio or better.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from zendyn.schema import Evaluator, Schema, build_schema, load_robot
+from zendyn.schema import Evaluator, Schema, build_schema, load_robot, reference
 from zendyn.schema.allocator import keep_temporaries_in_heap
 from zendyn.schema.chains import random_urdf, write_urdf
 from zendyn.schema.crosscheck import pinocchio_ticks
@@ -42,12 +44,36 @@ def _pinocchio_per_tick(schema: Schema, q, dq, ddq, repeat: int) -> float:
     return _median_seconds(pinocchio_ticks(schema, q, dq, ddq), repeat) / len(q)
 
 
-def measure(repeat: int) -> list[dict]:
+def _robots() -> list[tuple[str, Schema]]:
     folder = Path(tempfile.mkdtemp())
     chain = write_urdf(folder, "chain12", random_urdf(12, seed=12, kinds=("revolute",)))
+    robots = (("ur5", "ur5"), ("panda", "panda"), ("chain12", str(chain)))
+    return [(label, build_schema(load_robot(robot))) for label, robot in robots]
+
+
+def chunks(repeat: int) -> None:
+    """Batch 1024 at every chunk size, per robot: us per tick."""
+    sizes = (64, 128, 256, 512, 1024)
+    print("us per tick at batch 1024 by chunk (ticks per pass; * the evaluator's choice)")
+    print(f"{'robot':<8} " + " ".join(f"{c:>7}" for c in sizes))
+    chosen = reference.CHUNK_TICKS, reference.CHUNK_BYTES
+    for label, schema in _robots():
+        ev = Evaluator(schema)
+        best = ev.chunk
+        q, dq, ddq = (np.random.default_rng(0).uniform(-2, 2, (1024, schema.n)) for _ in range(3))
+        cells = []
+        for c in sizes:
+            reference.CHUNK_TICKS, reference.CHUNK_BYTES = c, 8 * ev.plan.height * c
+            state = (q, dq, ddq)
+            took = _median_seconds(lambda ev=ev, s=state: ev(*s), repeat) / 1024 * 1e6
+            cells.append(f"{took:>6.2f}" + ("*" if c == (best or 1024) else " "))
+        reference.CHUNK_TICKS, reference.CHUNK_BYTES = chosen
+        print(f"{label:<8} " + " ".join(cells))
+
+
+def measure(repeat: int) -> list[dict]:
     rows = []
-    for label, robot in (("ur5", "ur5"), ("panda", "panda"), ("chain12", str(chain))):
-        schema = build_schema(load_robot(robot))
+    for label, schema in _robots():
         ev = Evaluator(schema)
         rng = np.random.default_rng(0)
         for batch in BATCHES:
@@ -60,6 +86,7 @@ def measure(repeat: int) -> list[dict]:
                     "robot": label,
                     "n": schema.n,
                     "batch": batch,
+                    "chunk": min(batch, ev.chunk or batch),
                     "zendyn_us_per_tick": ours * 1e6,
                     "pinocchio_us_per_tick": ref * 1e6,
                     "reference_vs_pinocchio": ref / ours,
@@ -73,8 +100,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--repeat", type=int, default=40)
+    parser.add_argument("--chunks", action="store_true", help="the chunk sizes at batch 1024")
     args = parser.parse_args()
     tuned = keep_temporaries_in_heap()
+    if args.chunks:
+        chunks(args.repeat)
+        return
     rows = measure(args.repeat)
     print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
     print(f"malloc thresholds raised: {tuned}")

@@ -18,12 +18,17 @@ from .plan import Plan, Values
 from .products import quadratic_form
 
 __all__ = [
+    "CHUNK_BYTES",
+    "CHUNK_TICKS",
     "Dynamics",
     "Evaluator",
     "as_batch",
     "forward_dynamics",
     "inverse_dynamics",
 ]
+
+CHUNK_TICKS = 256  # ticks per pass of a large batch, when their values fit in:
+CHUNK_BYTES = 8 << 20  # a quarter of this machine's 32 MiB L3
 
 
 def as_batch(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
@@ -88,14 +93,10 @@ class Evaluator:
             for name, ids in rows.items()
         }
 
-    def values(
-        self, q: object, dq: object, ddq: object, fext: object | None = None, reuse: bool = False
-    ) -> Values:
-        """Every node's value for a batch of ticks, per kind (see `Plan`).
-
-        With `reuse`, the arrays are the evaluator's workspace for that batch size (no
-        allocation, no page faults), overwritten by the next call.
-        """
+    def _given(
+        self, q: object, dq: object, ddq: object, fext: object | None
+    ) -> dict[str, np.ndarray]:
+        """The inputs of a batch, checked: q, dq, ddq (B, n) and fext (B, n, 6)."""
         n = self.schema.n
         given = {
             "q": as_batch("q", q, (n,)),
@@ -107,27 +108,57 @@ class Evaluator:
             if arr.shape[0] != batch:
                 msg = f"{name} has {arr.shape[0]} ticks, q has {batch}"
                 raise InputError(msg)
-        loads = np.zeros((batch, n, 6)) if fext is None else as_batch("fext", fext, (n, 6))
-        if loads.shape[0] != batch:
-            msg = f"fext has {loads.shape[0]} ticks, q has {batch}"
+        given["fext"] = np.zeros((batch, n, 6)) if fext is None else as_batch("fext", fext, (n, 6))
+        if given["fext"].shape[0] != batch:
+            msg = f"fext has {given['fext'].shape[0]} ticks, q has {batch}"
             raise InputError(msg)
+        return given
+
+    def _evaluate(self, given: dict[str, np.ndarray], reuse: bool) -> Values:
         plan = self.plan
+        batch = len(given["q"])
         values = self._workspace.get(batch) if reuse else None
         if values is None:
             values = plan.fill(plan.allocate(batch), self.constants)
             if reuse:
                 self._workspace[batch] = values
-        for name, arr in (*given.items(), ("fext", loads)):
+        for name, arr in given.items():
             values[name][0] = arr.transpose(*range(1, arr.ndim), 0)  # ticks last
         return plan.run(values)
 
+    def values(
+        self, q: object, dq: object, ddq: object, fext: object | None = None, reuse: bool = False
+    ) -> Values:
+        """Every node's value for a batch of ticks, per kind (see `Plan`).
+
+        With `reuse`, the arrays are the evaluator's workspace for that batch size (no
+        allocation, no page faults), overwritten by the next call.
+        """
+        return self._evaluate(self._given(q, dq, ddq, fext), reuse)
+
+    @property
+    def chunk(self) -> int | None:
+        """Ticks `__call__` evaluates at a time: CHUNK_TICKS where that many ticks' values
+        fit in CHUNK_BYTES, so a pass's rows stay in cache (UR5, Panda); None (the whole
+        batch) for a larger schema (the 12-joint chain: chunks that do not fit gain nothing
+        and pay each node's fixed cost once more per chunk). docs/schema.md measures it."""
+        return CHUNK_TICKS if 8 * self.plan.height * CHUNK_TICKS <= CHUNK_BYTES else None
+
     def __call__(self, q: object, dq: object, ddq: object, fext: object | None = None) -> Dynamics:
-        """Inverse dynamics of a batch: equivalent to Pinocchio's rnea, crba and nle."""
-        v = self.values(q, dq, ddq, fext, reuse=True)
-        rows = {}
-        for name, (kind, slots) in self._rows.items():
-            arr = v[kind][slots]
-            rows[name] = arr.transpose(arr.ndim - 1, *range(arr.ndim - 1))  # ticks first
+        """Inverse dynamics of a batch: equivalent to Pinocchio's rnea, crba and nle. A
+        large batch is evaluated `chunk` ticks at a time, in a workspace that stays in
+        cache, and only the results are kept."""
+        given = self._given(q, dq, ddq, fext)
+        batch = len(given["q"])
+        step = self.chunk or batch
+        rows: dict[str, np.ndarray] = {}
+        for at in range(0, batch, step):
+            v = self._evaluate({k: a[at : at + step] for k, a in given.items()}, reuse=True)
+            for name, (kind, slots) in self._rows.items():
+                arr = v[kind][slots]
+                if name not in rows:
+                    rows[name] = np.empty((batch, *arr.shape[:-1]))
+                rows[name][at : at + step] = arr.transpose(arr.ndim - 1, *range(arr.ndim - 1))
         return Dynamics(
             tau=rows["QD"], M=rows["M"], coriolis=rows["dqCdq"], QG=rows["QG"], QF=rows["QF"],
             Q=rows["Q"],

@@ -13,6 +13,7 @@ from conftest import STATES, random_state
 from zendyn.schema import (
     Evaluator,
     InputError,
+    NodeId,
     build_schema,
     kernels,
     load_robot,
@@ -94,6 +95,13 @@ def test_batches_of_any_size_give_the_same_answers_as_single_ticks() -> None:
     np.testing.assert_allclose(small.tau, big.tau[:5], rtol=0, atol=1e-12)
     np.testing.assert_allclose(one.M[0], big.M[2], rtol=0, atol=1e-12)
     assert STATES >= 200
+    # evaluated in chunks (a workspace that stays in cache), and the last one partial:
+    # every tick as in one pass over the whole batch, and as Pinocchio has it
+    assert ev.chunk is not None and (2 * tile + 3) % ev.chunk and ev.chunk < tile
+    slots = [ev.plan.slots[NodeId("QD", (s,))] for s in range(1, schema.n + 1)]
+    whole = ev.values(q, dq, ddq, fext)["QD"][slots].T
+    np.testing.assert_array_equal(big.tau, whole)
+    assert max_rel_diff(big.tau, pinocchio_dynamics(schema, q, dq, ddq, fext).tau) <= TOL
 
 
 def test_inputs_are_checked_with_the_argument_named() -> None:
