@@ -116,7 +116,7 @@ class Batches:
             start = self.clock()
             if len(run) == 1:
                 plan.groups[run[0]].run(b.values)
-                shares = np.ones(1)
+                shares = [1.0]
             else:
                 shares = plan.run_groups(b.values, run)
             took = self.clock() - start
@@ -125,7 +125,7 @@ class Batches:
                 avail = max([b.arrivals[c] for c in info.channels] + [b.ends[d] for d in info.deps],
                             default=0.0)  # fmt: skip
                 b.avails[g], b.starts[g] = avail, start
-                start = b.ends[g] = start + took * float(share)
+                start = b.ends[g] = start + took * share
                 out.append((avail, b.starts[g], b.ends[g]))
             at += len(run)
         return out

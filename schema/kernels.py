@@ -15,6 +15,7 @@ functions run uncompiled, on counting numbers, to count each node's scalar opera
 
 from __future__ import annotations
 
+import itertools
 import sys
 import threading
 import time
@@ -214,15 +215,18 @@ def run(V: np.ndarray, ticks: int, first: int, last: int, program: Any) -> None:
          program.par_at, program.pars, TILE)  # fmt: skip
 
 
-def run_groups(V: np.ndarray, ticks: int, bounds: np.ndarray, program: Any) -> np.ndarray:
+def run_groups(V: np.ndarray, ticks: int, bounds: np.ndarray, program: Any) -> list[float]:
     """Evaluate node ranges `bounds` (G, 2) of `program` one after another in one compiled
-    call (as `run` does each); returns the share of the call's time each range took (G,),
-    from the cycle counter (equal shares where the CPU has none)."""
+    call (as `run` does each); returns the share of the call's time each range took, from
+    the cycle counter (equal shares where the CPU has none). Plain lists: G is small, and
+    numpy's per-call costs would outweigh the arithmetic."""
     if not _compiled:
         compile_kernels()
-    stamps = np.zeros(len(bounds) + 1, dtype=np.int64)
+    stamps = np.empty(len(bounds) + 1, dtype=np.int64)
     _run_groups(V, ticks, bounds, program.ops, program.outs, program.arg_at, program.args,
                 program.par_at, program.pars, TILE, stamps)  # fmt: skip
-    spent = np.diff(stamps).astype(float)
-    total = spent.sum()
-    return spent / total if total > 0 else np.full(len(bounds), 1.0 / len(bounds))
+    s = stamps.tolist()
+    total = s[-1] - s[0]
+    if total <= 0:
+        return [1.0 / len(bounds)] * len(bounds)
+    return [(b - a) / total for a, b in itertools.pairwise(s)]

@@ -129,6 +129,7 @@ class Plan:
             i.kind for i in self.external if schema.node(i).kind.constant
         }
         self._segments = self._runs()
+        self._bounds: dict[tuple[int, ...], np.ndarray] = {}  # run_groups' node ranges
 
     def _slot(self, node_id: NodeId) -> None:
         self.slots[node_id] = self.sizes.get(node_id.kind, 0)
@@ -261,11 +262,14 @@ class Plan:
                 values[kind][...] = arr
         return values
 
-    def run_groups(self, values: Values, groups: Sequence[int]) -> np.ndarray:
+    def run_groups(self, values: Values, groups: Sequence[int]) -> list[float]:
         """Evaluate compiled `groups` (indices of `groups`, inputs first) in one compiled
         call; returns the share of its time each took (from the cycle counter)."""
-        bounds = np.array([(self.groups[g].first, self.groups[g].last) for g in groups],
-                          dtype=np.int64).reshape(-1, 2)  # fmt: skip
+        key = tuple(groups)
+        bounds = self._bounds.get(key)
+        if bounds is None:  # a worker fires the same few runs of groups batch after batch
+            pairs = [(self.groups[g].first, self.groups[g].last) for g in groups]
+            bounds = self._bounds[key] = np.array(pairs, dtype=np.int64).reshape(-1, 2)
         return kernels.run_groups(values.flat, values.ticks, bounds, self.program)
 
     def run(self, values: Values, constants: Mapping[str, np.ndarray] | None = None) -> Values:
