@@ -40,6 +40,7 @@ def test_scenario(path: Path, tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=900)  # fmt: skip
     outcome = json.loads(out.read_text())["scenarios"][0]
     failed = [e for e in outcome["expectations"] if not e["passed"]]
+    print(done.stderr)  # every process's log, whole, in the report of a failure
     assert done.returncode == 0 and not failed, (failed, outcome["error"], done.stderr[-2000:])
     assert outcome["expectations"] and outcome["name"] == path.stem
 
