@@ -89,7 +89,7 @@ def count_ops(nodes: Sequence[Node]) -> dict[NodeId, Ops]:
     V = np.empty((total, 1), dtype=object)
     V[:, 0] = [Counted(0.1 + 0.001 * r) for r in range(total)]
     S = np.empty((SCRATCH_ROWS, 1), dtype=object)
-    kernels = dict(PYTHON_KERNELS)
+    kernels = {name: fn for name, fn, _ in PYTHON_KERNELS}
     out: dict[NodeId, Ops] = {}
     tally = Counted.tally
     for node, (op, args, pars) in lowered_program(nodes, rows.__getitem__):

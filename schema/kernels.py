@@ -3,10 +3,11 @@ as machine code (numba), and the dispatcher that runs a plan's nodes.
 
 A plan lays every node's value out as rows of one buffer V of shape (rows, ticks): ticks
 last, so each inner loop runs over a contiguous vector of ticks, which the compiler
-vectorises, and no kernel allocates anything per node. A node is lowered by its kind to an
-operation code, the rows it reads (`args`) and its constants (`pars`); `run` executes a
-range of such nodes over the batch, TILE ticks at a time (docs/schema.md has the
-measurements behind TILE: passes over whole batches beat tiles that fit in L2);
+vectorises where that pays (see PYTHON_KERNELS), and no kernel allocates anything per
+node. A node is lowered by its kind to an operation code, the rows it reads (`args`) and
+its constants (`pars`); `run` executes a range of such nodes over the batch, TILE ticks at
+a time (docs/schema.md has the measurements behind TILE: passes over whole batches beat
+tiles that fit in L2);
 `run_groups` runs several groups in one call and tells how the call's time split between
 them (a worker fires every ready group of a batch so, with its spans kept). The same
 functions run uncompiled, on counting numbers, to count each node's scalar operations
@@ -55,22 +56,27 @@ def _jit(fn: Callable[..., None]) -> Any:
     return numba.njit(cache=True, nogil=True, fastmath={"contract"})(fn)
 
 
-# Operation codes, in the order of OPS (the index is the code a plan stores per node).
-PYTHON_KERNELS: tuple[tuple[str, Callable[..., None]], ...] = (
-    ("constant", constant),
-    ("inertia", inertia),
-    ("gravity", gravity),
-    ("transform", transform),
-    ("derivative", derivative),
-    ("second_derivative", second_derivative),
-    ("times_inertia", times_inertia),
-    ("dot", dot),
-    ("linear", linear),
-    ("quadratic", quadratic),
-    ("loads", loads),
+# Operation codes, in the order of OPS (the index is the code a plan stores per node), and
+# whether the kernel takes its tick bounds unsigned. Numba wraps a negative index around, so a
+# loop over signed ticks is not vectorised; over unsigned ones it is (AVX2), and the traces,
+# dA·H and the sums ran 1.3-2x faster. The kernels that write twelve rows a tick from a
+# cross product (A, dA, d2A) ran up to 2x slower vectorised, so they keep signed bounds
+# (docs/schema.md has the figures).
+PYTHON_KERNELS: tuple[tuple[str, Callable[..., None], bool], ...] = (
+    ("constant", constant, True),
+    ("inertia", inertia, True),
+    ("gravity", gravity, True),
+    ("transform", transform, False),
+    ("derivative", derivative, False),
+    ("second_derivative", second_derivative, False),
+    ("times_inertia", times_inertia, True),
+    ("dot", dot, True),
+    ("linear", linear, True),
+    ("quadratic", quadratic, True),
+    ("loads", loads, True),
 )
-OPS = {name: code for code, (name, _) in enumerate(PYTHON_KERNELS)}
-_COMPILED = tuple(_jit(fn) for _, fn in PYTHON_KERNELS)
+OPS = {name: code for code, (name, _, _) in enumerate(PYTHON_KERNELS)}
+_COMPILED = tuple(_jit(fn) for _, fn, _ in PYTHON_KERNELS)
 (
     _constant, _inertia, _gravity, _transform, _derivative, _second, _times_inertia, _dot,
     _linear, _quadratic, _loads,
@@ -83,14 +89,15 @@ def _run(V, ticks, first, last, ops, outs, arg_at, args, par_at, pars, tile):  #
     S = np.empty((SCRATCH_ROWS, min(tile, max(ticks, 1))))
     for t0 in range(0, ticks, tile):
         t1 = min(ticks, t0 + tile)
+        u0, u1 = np.uint64(t0), np.uint64(t1)  # the bounds of the vectorised kernels
         for e in range(first, last):
             op, out, a, p = ops[e], outs[e], arg_at[e], par_at[e]
             if op == 0:
-                _constant(V, t0, t1, out, args, a, pars, p, S)
+                _constant(V, u0, u1, out, args, a, pars, p, S)
             elif op == 1:
-                _inertia(V, t0, t1, out, args, a, pars, p, S)
+                _inertia(V, u0, u1, out, args, a, pars, p, S)
             elif op == 2:
-                _gravity(V, t0, t1, out, args, a, pars, p, S)
+                _gravity(V, u0, u1, out, args, a, pars, p, S)
             elif op == 3:
                 _transform(V, t0, t1, out, args, a, pars, p, S)
             elif op == 4:
@@ -98,15 +105,15 @@ def _run(V, ticks, first, last, ops, outs, arg_at, args, par_at, pars, tile):  #
             elif op == 5:
                 _second(V, t0, t1, out, args, a, pars, p, S)
             elif op == 6:
-                _times_inertia(V, t0, t1, out, args, a, pars, p, S)
+                _times_inertia(V, u0, u1, out, args, a, pars, p, S)
             elif op == 7:
-                _dot(V, t0, t1, out, args, a, pars, p, S)
+                _dot(V, u0, u1, out, args, a, pars, p, S)
             elif op == 8:
-                _linear(V, t0, t1, out, args, a, pars, p, S)
+                _linear(V, u0, u1, out, args, a, pars, p, S)
             elif op == 9:
-                _quadratic(V, t0, t1, out, args, a, pars, p, S)
+                _quadratic(V, u0, u1, out, args, a, pars, p, S)
             else:
-                _loads(V, t0, t1, out, args, a, pars, p, S)
+                _loads(V, u0, u1, out, args, a, pars, p, S)
 
 
 @intrinsic
@@ -133,7 +140,7 @@ def _run_groups(V, ticks, bounds, ops, outs, arg_at, args, par_at, pars, tile, s
 
 
 _SIG = (
-    "void(float64[:, ::1], int64, int64, int64, int64[::1], int64, float64[::1], int64,"
+    "void(float64[:, ::1], {tick}, {tick}, int64, int64[::1], int64, float64[::1], int64,"
     " float64[:, ::1])"
 )
 _RUN_SIG = (
@@ -154,9 +161,9 @@ def _name_the_failure() -> None:
     (or the dispatcher, if they all compile)."""
     current = "the dispatcher"
     try:
-        for (name, _), kernel in zip(PYTHON_KERNELS, _COMPILED, strict=True):
+        for (name, _, unsigned), kernel in zip(PYTHON_KERNELS, _COMPILED, strict=True):
             current = name
-            kernel.compile(_SIG)
+            kernel.compile(_SIG.format(tick="uint64" if unsigned else "int64"))
         current = "the dispatcher"
         _run.compile(_RUN_SIG)
         _run_groups.compile(_GROUPS_SIG)

@@ -19,6 +19,7 @@ from .products import quadratic_form
 
 __all__ = [
     "CHUNK_BYTES",
+    "CHUNK_FLOOR",
     "CHUNK_TICKS",
     "Dynamics",
     "Evaluator",
@@ -27,8 +28,9 @@ __all__ = [
     "inverse_dynamics",
 ]
 
-CHUNK_TICKS = 256  # ticks per pass of a large batch, when their values fit in:
-CHUNK_BYTES = 8 << 20  # a quarter of this machine's 32 MiB L3
+CHUNK_TICKS = 256  # at most this many ticks per pass of a large batch, halved until
+CHUNK_BYTES = 16 << 20  # their values fit in half this machine's 32 MiB L3,
+CHUNK_FLOOR = 16  # but no fewer (each node's fixed cost is paid once per chunk)
 
 
 def as_batch(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
@@ -104,6 +106,9 @@ class Evaluator:
             "ddq": as_batch("ddq", ddq, (n,)),
         }
         batch = given["q"].shape[0]
+        if batch == 0:
+            msg = "q has no ticks: a batch needs at least one"
+            raise InputError(msg)
         for name, arr in given.items():
             if arr.shape[0] != batch:
                 msg = f"{name} has {arr.shape[0]} ticks, q has {batch}"
@@ -138,11 +143,14 @@ class Evaluator:
 
     @property
     def chunk(self) -> int | None:
-        """Ticks `__call__` evaluates at a time: CHUNK_TICKS where that many ticks' values
-        fit in CHUNK_BYTES, so a pass's rows stay in cache (UR5, Panda); None (the whole
-        batch) for a larger schema (the 12-joint chain: chunks that do not fit gain nothing
-        and pay each node's fixed cost once more per chunk). docs/schema.md measures it."""
-        return CHUNK_TICKS if 8 * self.plan.height * CHUNK_TICKS <= CHUNK_BYTES else None
+        """Ticks `__call__` evaluates at a time: CHUNK_TICKS, halved until that many ticks'
+        values fit in CHUNK_BYTES, so a pass's rows stay in cache (UR5 and Panda 256, the
+        12-joint chain 128); None (the whole batch) for a schema too large for CHUNK_FLOOR
+        ticks. docs/schema.md measures it."""
+        chunk = CHUNK_TICKS
+        while chunk > CHUNK_FLOOR and 8 * self.plan.height * chunk > CHUNK_BYTES:
+            chunk //= 2
+        return chunk if 8 * self.plan.height * chunk <= CHUNK_BYTES else None
 
     def __call__(self, q: object, dq: object, ddq: object, fext: object | None = None) -> Dynamics:
         """Inverse dynamics of a batch: equivalent to Pinocchio's rnea, crba and nle. A

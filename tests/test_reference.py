@@ -19,6 +19,7 @@ from zendyn.schema import (
     load_robot,
     max_rel_diff,
     pinocchio_dynamics,
+    reference,
 )
 from zendyn.schema.robot import robot_from_model
 
@@ -104,6 +105,20 @@ def test_batches_of_any_size_give_the_same_answers_as_single_ticks() -> None:
     assert max_rel_diff(big.tau, pinocchio_dynamics(schema, q, dq, ddq, fext).tau) <= TOL
 
 
+def test_a_larger_schema_is_evaluated_in_smaller_chunks(random_robot) -> None:
+    # the 12-joint chain's 256 ticks (26.6 MB) do not fit in CHUNK_BYTES: 128 ticks do
+    schema = build_schema(random_robot(12, seed=12, kinds=("revolute",)))
+    ev = Evaluator(schema)
+    per_tick = 8 * ev.plan.height
+    assert ev.chunk is not None and ev.chunk < reference.CHUNK_TICKS
+    assert ev.chunk * per_tick <= reference.CHUNK_BYTES < 2 * ev.chunk * per_tick
+    q, dq, ddq, fext = random_state(schema.robot, seed=4, ticks=ev.chunk + 5)
+    chunked = ev(q, dq, ddq, fext)
+    slots = [ev.plan.slots[NodeId("QD", (s,))] for s in range(1, schema.n + 1)]
+    np.testing.assert_array_equal(chunked.tau, ev.values(q, dq, ddq, fext)["QD"][slots].T)
+    assert max_rel_diff(chunked.tau, pinocchio_dynamics(schema, q, dq, ddq, fext).tau) <= TOL
+
+
 def test_inputs_are_checked_with_the_argument_named() -> None:
     ev = Evaluator(build_schema(load_robot("ur5")))
     z = np.zeros(6)
@@ -115,3 +130,6 @@ def test_inputs_are_checked_with_the_argument_named() -> None:
         ev(z, z, z, fext=z)
     with pytest.raises(InputError, match="ddq has 2 ticks, q has 1"):
         ev(z, z, np.zeros((2, 6)))
+    none = np.zeros((0, 6))
+    with pytest.raises(InputError, match=r"^q has no ticks: a batch needs at least one$"):
+        ev(none, none, none)
