@@ -10,14 +10,14 @@ released batch reports.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from zendyn.schema import NodeId
 from zendyn.schema.allocator import release_free_memory
 
 from .hosting import LOADS, Hosting, pack, unpack, without_loads
-from .levels import widen
+from .levels import DepthWindows
 from .state import Channel, Dest
 
 __all__ = ["Batch", "Batches", "GroupInfo", "group_info"]
@@ -53,15 +53,26 @@ def group_info(hosting: Hosting) -> list[GroupInfo]:
     return out
 
 
+def _padded_rows(rows: Sequence[Sequence[int]], pad: int) -> np.ndarray:
+    """`rows` of indices as one (len(rows), widest) array, short rows filled with `pad` (an
+    index whose value is 0.0: a group with no channel, dependency or link)."""
+    out = np.full((len(rows), max(map(len, rows), default=0) or 1), pad, dtype=np.intp)
+    for at, row in enumerate(rows):
+        out[at, : len(row)] = row
+    return out
+
+
 @dataclass
 class Batch:
+    """An open batch: its values, and its times as arrays (each with a last, zero entry
+    that padded index rows read): per channel its arrival; per group its avail, start and
+    end; per link when it was handed to the transport."""
+
     count: int
     values: dict[str, np.ndarray]
-    arrivals: dict[Channel, float] = field(default_factory=dict)
-    ends: dict[int, float] = field(default_factory=dict)
-    avails: dict[int, float] = field(default_factory=dict)
-    starts: dict[int, float] = field(default_factory=dict)
-    sends: dict[Dest, float] = field(default_factory=dict)  # link -> handed to the transport
+    arrivals: np.ndarray  # (channels + 1,)
+    times: np.ndarray  # (3, groups + 1): avail, start, end
+    sends: np.ndarray  # (links + 1,)
     loaded: bool = False  # a source frame wrote the loads
 
 
@@ -79,6 +90,18 @@ class Batches:
         self.clock = clock
         self.open: dict[int, Batch] = {}
         self.pool: dict[int, list[dict[str, np.ndarray]]] = {}
+        # the timing's index rows, so that a batch's times are a few array operations
+        channels, links = hosting.wiring.channels, list(hosting.outputs)
+        self._channel_at = {c: at for at, c in enumerate(channels)}
+        self._link_at = {d: at for at, d in enumerate(links)}
+        self._channels = _padded_rows(
+            [[self._channel_at[c] for c in g.channels] for g in self.groups], len(channels)
+        )
+        self._deps = _padded_rows([g.deps for g in self.groups], len(self.groups))
+        self._links = _padded_rows(
+            [[self._link_at[d] for d in g.links] for g in self.groups], len(links)
+        )
+        self._windows = DepthWindows([g.depths for g in self.groups])
 
     def arrive(
         self, first: int, count: int, channel: Channel, values: np.ndarray, at: float
@@ -90,8 +113,11 @@ class Batches:
             plan = self.hosting.plan
             free = self.pool.get(count)
             buffer = free.pop() if free else plan.fill(plan.allocate(count), self.constant_values)
-            b = self.open[first] = Batch(count, buffer)
-        b.arrivals[channel] = at
+            b = self.open[first] = Batch(
+                count, buffer, np.zeros(len(self._channel_at) + 1),
+                np.zeros((3, len(self.groups) + 1)), np.zeros(len(self._link_at) + 1),
+            )  # fmt: skip
+        b.arrivals[self._channel_at[channel]] = at
         segs = self.hosting.inputs[channel]
         if values[0].size != sum(s.width for s in segs):  # the loads left off: they are zero
             segs = without_loads(segs)
@@ -106,7 +132,7 @@ class Batches:
         earlier group's end). Compiled groups run back to back in one call (the cycle
         counter splits its time between them); an extension's group runs on its own."""
         b, plan = self.open[first], self.hosting.plan
-        out: list[tuple[float, float, float]] = []
+        avails, starts, ends = b.times
         compiled = [plan.groups[g].kind.lower is not None for g in groups]
         at = 0
         while at < len(groups):
@@ -116,19 +142,18 @@ class Batches:
             start = self.clock()
             if len(run) == 1:
                 plan.groups[run[0]].run(b.values)
-                shares = [1.0]
+                shares: list[float] = [1.0]
             else:
                 shares = plan.run_groups(b.values, run)
             took = self.clock() - start
-            for g, share in zip(run, shares, strict=True):
-                info = self.groups[g]
-                avail = max([b.arrivals[c] for c in info.channels] + [b.ends[d] for d in info.deps],
-                            default=0.0)  # fmt: skip
-                b.avails[g], b.starts[g] = avail, start
-                start = b.ends[g] = start + took * share
-                out.append((avail, b.starts[g], b.ends[g]))
+            idx = np.asarray(run)
+            ends[idx] = start + took * np.cumsum(shares)
+            starts[idx] = np.concatenate(([start], ends[idx[:-1]]))
+            avails[idx] = np.maximum(
+                b.arrivals[self._channels[idx]].max(axis=1), ends[self._deps[idx]].max(axis=1)
+            )
             at += len(run)
-        return out
+        return b.times[:, groups].T.tolist()
 
     def node_value(self, first: int, node_id: NodeId) -> np.ndarray:
         """A hosted node's values for the batch at `first`, ticks first (count, *shape)."""
@@ -142,25 +167,19 @@ class Batches:
 
     def sent(self, first: int, dst: Dest) -> float:
         """The link to `dst` went out now; the time."""
-        now = self.open[first].sends[dst] = self.clock()
+        now = self.open[first].sends[self._link_at[dst]] = self.clock()
         return now
 
-    def release(
-        self, first: int, offset: float
-    ) -> tuple[list[list[float]], dict[int, list[float]]]:
-        """The batch at `first` is done: its spans, one per group (first tick, ticks, group,
-        avail, start, end, published), and its level window per emerged depth, on the
-        driver's clock (`offset` added); its buffer goes back to the pool."""
-        b = self.open[first]
-        spans: list[list[float]] = []
-        depths: dict[int, list[float]] = {}
-        for g, info in enumerate(self.groups):
-            # published: when the last link carrying its outputs went out (or its end)
-            published = max([b.ends[g]] + [b.sends[d] for d in info.links])
-            times = (b.avails[g], b.starts[g], b.ends[g], published)
-            spans.append([first, b.count, g, *(t + offset for t in times)])
-            for d in info.depths:
-                widen(depths, d, b.avails[g] + offset, published + offset)
+    def release(self, first: int, offset: float) -> tuple[np.ndarray, dict[int, list[float]]]:
+        """The batch at `first` is done: its spans, one row per group (first tick, ticks,
+        group, avail, start, end, published), and its level window per emerged depth, on
+        the driver's clock (`offset` added); its buffer goes back to the pool."""
+        b, n = self.open[first], len(self.groups)
+        # published: when the last link carrying a group's outputs went out (or its end)
+        published = np.maximum(b.times[2, :n], b.sends[self._links].max(axis=1))
+        times = np.vstack((b.times[:, :n], published)) + offset
+        spans = np.vstack((np.full(n, first), np.full(n, b.count), np.arange(n), times)).T
+        depths = self._windows(times[0], times[3])
         self.drop(first)
         return spans, depths
 

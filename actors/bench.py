@@ -73,7 +73,7 @@ def _runtime(
     schema: Schema, workers: int, batch: int, window: int, ticks: int, telemetry: bool = True,
     placement: str = "balanced",
 ) -> dict[str, Any]:  # fmt: skip
-    traj = make_trajectory(schema.robot, "sinusoid", ticks)
+    traj = make_trajectory(schema.robot, "sinusoid", ticks).computed()  # as the reference's
     options = RunOptions(
         workers=workers, batch=batch, window=window, telemetry=telemetry, placement=placement
     )

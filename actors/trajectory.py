@@ -12,7 +12,7 @@ length holds only the ticks in flight. Generators:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,12 @@ class Trajectory:
     def has_loads(self) -> bool:
         return self.data is not None and len(self.data) == 4
 
+    def computed(self) -> Trajectory:
+        """This trajectory with every state computed now and held (as a file's are): a
+        benchmark's clock then times the run, not the generator's sines."""
+        q, dq, ddq, fext = self.slice(0, self.ticks)
+        return replace(self, data=(q, dq, ddq, fext) if self.has_loads else (q, dq, ddq))
+
     def slice(self, start: int, stop: int) -> tuple[np.ndarray, ...]:
         """(q, dq, ddq, fext) for ticks [start, stop); fext is zeros without loads."""
         stop = min(stop, self.ticks)
@@ -59,9 +65,10 @@ class Trajectory:
             assert self.centre is not None and self.amplitude is not None
             w = 2 * np.pi * np.asarray(self.frequency)
             phase = w * t[:, None] + np.arange(self.n)
-            q = self.centre + self.amplitude * np.sin(phase)
+            sin = np.sin(phase)  # once: numpy's float64 sine is scalar code, ~15 ns a value
+            q = self.centre + self.amplitude * sin
             dq = self.amplitude * w * np.cos(phase)
-            ddq = -self.amplitude * w**2 * np.sin(phase)
+            ddq = -self.amplitude * w**2 * sin
         elif self.kind == "random":
             r = self._uniform(start, stop).reshape(-1, 3, self.n)
             assert self.centre is not None and self.amplitude is not None

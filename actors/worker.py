@@ -82,6 +82,7 @@ class Worker:
         self.core: WorkerCore | None = None
         self.batches: Batches | None = None
         self._tag = b"0"  # the placement version, attached to every link message
+        self._phases: list[str] = []  # per group of the placement, its busy_s key
         self._constants: dict[NodeId, np.ndarray] = {}  # fetched once per run
         self.observed: set[NodeId] = set()
         self.telemetry = True
@@ -156,6 +157,7 @@ class Worker:
         )
         self.batches = Batches(hosting, constants, self.core.window, time.time)
         self._tag = placement.tag
+        self._phases = [f"fire:{g.kind.name}" for g in hosting.plan.groups]
         for channel in hosting.wiring.channels:
             key = self.keys.channel(channel, self.id)
             self._data.append(self.bus.subscribe(key, self._frame_callback(channel)))
@@ -294,9 +296,8 @@ class Worker:
 
     def _fire(self, first: int, groups: tuple[int, ...]) -> None:
         assert self.batches is not None
-        kinds = self.batches.hosting.plan.groups
         for g, (avail, start, end) in zip(groups, self.batches.fire(first, groups), strict=True):
-            self.measured.add(f"fire:{kinds[g].kind.name}", end - start)
+            self.measured.add(self._phases[g], end - start)
             self.measured.fired += 1
             if self.record_events:
                 self.measured.events.append([first, "fire", g, avail, start, end])
@@ -310,7 +311,7 @@ class Worker:
         count = self.batches.open[first].count
         spans, depths = self.batches.release(first, self.clock_offset)
         if self.telemetry:
-            self.measured.spans += spans
+            self.measured.spans.append(spans)
         self.measured.levels.append([first, count, depths])
 
     def _flush_spans(self) -> None:

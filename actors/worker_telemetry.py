@@ -50,7 +50,7 @@ class WorkerTelemetry:
     # most recent batches only, so a long run's memory stays flat
     levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=2048))
     events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
-    spans: list[list[float]] = field(default_factory=list)  # since the last flush
+    spans: list[np.ndarray] = field(default_factory=list)  # per batch since the last flush
     publisher: zenoh.Publisher | None = None  # @telemetry/<worker>
     last_flush: float = field(default_factory=time.monotonic)
 
@@ -69,7 +69,7 @@ class WorkerTelemetry:
         """Publish the spans gathered since the last flush: one message, best effort (a
         congested link drops telemetry before it slows the data), and the counters."""
         self.last_flush = time.monotonic()
-        rows, self.spans = np.array(self.spans), []
+        rows, self.spans = np.concatenate(self.spans), []
         if self.publisher is not None:
             self.publisher.put(encode(keys.run, 0, rows))
         c = counts

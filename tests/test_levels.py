@@ -4,8 +4,9 @@ is its own (with groups of a whole kind, depths 4 to 9 of c shared one window)."
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
-from zendyn.actors.levels import widen
+from zendyn.actors.levels import DepthWindows, widen
 from zendyn.actors.report import summarize
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import make_trajectory
@@ -20,6 +21,19 @@ def test_every_group_is_one_kind_at_one_depth() -> None:
         assert {(n.kind.name, n.depth) for n in nodes} == {(group.kind.name, group.depth)}
     c_depths = {g.depth for g in plan.groups if g.kind.name == "c"}
     assert len(c_depths) >= 5  # c spans several emerged depths, one group each
+
+
+def test_depth_windows_of_a_batch_equal_widening_group_by_group() -> None:
+    """A worker's array reduction over its groups gives the windows `widen` would."""
+    rng = np.random.default_rng(4)
+    depths = [(3,), (1,), (3,), (2, 5), (1,), (5,), ()]  # a group with two depths, one with none
+    available, published = rng.uniform(0, 9, len(depths)), rng.uniform(9, 20, len(depths))
+    expected: dict[int, list[float]] = {}
+    for g, ds in enumerate(depths):
+        for d in ds:
+            widen(expected, d, float(available[g]), float(published[g]))
+    assert DepthWindows(depths)(available, published) == expected
+    assert DepthWindows([(), ()])(available[:2], published[:2]) == {}
 
 
 @pytest.mark.parametrize("workers", [1, 3])

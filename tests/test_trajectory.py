@@ -24,6 +24,15 @@ def test_generators_are_slice_invariant_and_within_limits(kind: str) -> None:
     assert np.all(q >= ROBOT.lower - 1e-12) and np.all(q <= ROBOT.upper + 1e-12)
 
 
+@pytest.mark.parametrize("kind", GENERATORS)
+def test_a_computed_trajectory_holds_the_same_states(kind: str) -> None:
+    traj = make_trajectory(ROBOT, kind, 500, seed=2)
+    held = traj.computed()
+    assert held.data is not None and not held.has_loads and held.ticks == traj.ticks
+    for a, b in zip(held.slice(40, 300), traj.slice(40, 300), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("kind", ["sinusoid", "min-jerk"])
 def test_smooth_generators_have_consistent_derivatives(kind: str) -> None:
     q, dq, ddq, _ = make_trajectory(ROBOT, kind, 4000).slice(0, 4000)
