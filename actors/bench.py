@@ -1,6 +1,7 @@
 """`zendyn bench`: the actor runtime beside its baselines, measured in one run.
 
-- the reference evaluator (one process, the same kernels) at each batch size;
+- the reference evaluator (one process, the same kernels) at each batch size, before and
+  after each placement's run there (the ratio divides by the mean of the two);
 - the actor runtime on N local workers at each batch size, and its single-tick latency
   (window 1, batch 1);
 - raw Zenoh: 64-byte puts from this process to a subscriber in another, the message-rate
@@ -143,7 +144,8 @@ def bench(
     profile: Profile | None = None,
 ) -> dict[str, Any]:
     """Every figure of the benchmark, measured now, side by side. Each placement is
-    measured batch by batch beside the same reference (`placements`); the top-level
+    measured batch by batch between two measurements of the reference, whose mean is its
+    figure there (a shared machine's load drifts within seconds; `placements`); the top-level
     zendyn figures are those of the placement with the best ratio (named in `placement`).
     With `peers`, the same schema on those engines too (see `zendyn.actors.peers`). Each
     row has the model's prediction beside the measurement (`profile`: its calibration)."""
@@ -151,16 +153,19 @@ def bench(
     entries = []
     per: dict[str, list[dict[str, Any]]] = {p: [] for p in placements}
     for batch in batches:
-        ref = _reference(schema, batch, seconds / 2)
+        ref = before = _reference(schema, batch, seconds / 4)
         ticks = _ticks(batch, ref["ticks_per_s"], seconds)
         for p in placements:
             ours = _runtime(schema, workers, batch, window, ticks, placement=p)
+            after = _reference(schema, batch, seconds / 4)
+            reference = (before["ticks_per_s"] + after["ticks_per_s"]) / 2
+            before = after
             per[p].append(
                 {
                     "batch": batch,
-                    "reference_ticks_per_s": ref["ticks_per_s"],
+                    "reference_ticks_per_s": reference,
                     "zendyn_ticks_per_s": ours["ticks_per_s"],
-                    "ratio_vs_reference": ours["ticks_per_s"] / ref["ticks_per_s"],
+                    "ratio_vs_reference": ours["ticks_per_s"] / reference,
                     "zendyn_msgs_per_s": ours["msgs_per_s"],
                     "max_abs_diff_reference": ours["max_abs_diff_reference"],
                     "predicted_ticks_per_s": prediction(

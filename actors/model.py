@@ -53,12 +53,16 @@ def default_profile_path() -> Path:
     return Path(base) / "zendyn" / "profile.json"
 
 
+_FELL_BACK: set[Path] = set()  # missing calibrations already told of, once per process
+
+
 def load_profile(path: Path | None, say: Callable[[str], None] | None = print) -> Profile:
     """The profile at `path`, else the user's calibrated one, else the shipped default
-    (saying so: its figures are another machine's)."""
+    (saying so, once per process: its figures are another machine's)."""
     chosen = path or default_profile_path()
     if path is None and not chosen.is_file():
-        if say is not None:
+        if say is not None and chosen not in _FELL_BACK:
+            _FELL_BACK.add(chosen)
             say(f"zendyn: no calibration at {chosen}: using the shipped profile ({SHIPPED.name});"
                 " `zendyn calibrate` measures this machine")  # fmt: skip
         chosen = SHIPPED
