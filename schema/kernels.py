@@ -188,7 +188,7 @@ def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
 
         def notice() -> None:
             if not done.wait(COMPILE_NOTICE_S):
-                say("compiling the kernels (the first run on this machine; cached after)")
+                say("preparing the kernels (compiled on a machine's first run, loaded after)")
 
         threading.Thread(target=notice, daemon=True).start()
         try:
@@ -200,8 +200,9 @@ def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
         finally:
             done.set()
         took = time.monotonic() - started
-        if took > COMPILE_NOTICE_S:
-            say(f"kernels compiled in {took:.1f} s")
+        if took > COMPILE_NOTICE_S:  # a busy machine can take that long to load the cache
+            compiled = any(d.stats.cache_misses for d in (_run, _run_groups))
+            say(f"kernels {'compiled' if compiled else 'loaded from the cache'} in {took:.1f} s")
         _compiled = True
         return took
 

@@ -1,8 +1,12 @@
 """Kernels called directly, without a runtime: analytic derivatives against finite
 differences, the pseudo-inertia against point masses, a hand-picked plan subset, the
-operation counts taken from the kernels, and a kernel that fails to compile."""
+operation counts taken from the kernels, a kernel that fails to compile, and the cache."""
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import numba
 import numpy as np
@@ -128,3 +132,22 @@ def test_a_kernel_that_does_not_compile_is_one_line_naming_it(monkeypatch) -> No
     with pytest.raises(InputError, match=r"^compiling kernel dot failed: ") as err:
         kernels.compile_kernels(progress=lambda _text: None)
     assert "\n" not in str(err.value)
+
+
+def test_a_fresh_cache_compiles_and_a_warm_one_loads_saying_which(tmp_path) -> None:
+    """On a fresh numba cache the kernels compile; the next process loads them, and a slow
+    load (here: any, the notice threshold at zero) says it loaded rather than compiled."""
+    code = (
+        "from zendyn.schema import kernels; kernels.COMPILE_NOTICE_S = 0.0;"
+        " kernels.compile_kernels()"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    run = [sys.executable, "-c", code]
+    said = [
+        subprocess.run(
+            run, env=env, capture_output=True, text=True, timeout=300, check=True
+        ).stderr.splitlines()[-1]
+        for _ in range(2)
+    ]
+    assert said[0].startswith("zendyn: kernels compiled in "), said
+    assert said[1].startswith("zendyn: kernels loaded from the cache in "), said
