@@ -55,7 +55,7 @@ def group_info(hosting: Hosting) -> list[GroupInfo]:
 
 def _padded_rows(rows: Sequence[Sequence[int]], pad: int) -> np.ndarray:
     """`rows` of indices as one (len(rows), widest) array, short rows filled with `pad` (an
-    index whose value is 0.0: a group with no channel, dependency or link)."""
+    index whose time is 0.0: a group with no channel, dependency or link)."""
     out = np.full((len(rows), max(map(len, rows), default=0) or 1), pad, dtype=np.intp)
     for at, row in enumerate(rows):
         out[at, : len(row)] = row
@@ -64,15 +64,18 @@ def _padded_rows(rows: Sequence[Sequence[int]], pad: int) -> np.ndarray:
 
 @dataclass
 class Batch:
-    """An open batch: its values, and its times as arrays (each with a last, zero entry
-    that padded index rows read): per channel its arrival; per group its avail, start and
-    end; per link when it was handed to the transport."""
+    """An open batch: its values, and its times, each list ending in a 0.0 that padded
+    index rows read: per channel its arrival; per group its avail, start and end; per link
+    when it was handed to the transport. Plain lists: a firing sets a few of them (numpy's
+    per-call cost is tens of µs here), a release reads them all as arrays."""
 
     count: int
     values: dict[str, np.ndarray]
-    arrivals: np.ndarray  # (channels + 1,)
-    times: np.ndarray  # (3, groups + 1): avail, start, end
-    sends: np.ndarray  # (links + 1,)
+    arrivals: list[float]  # channels + 1
+    avails: list[float]  # groups + 1, and so starts and ends
+    starts: list[float]
+    ends: list[float]
+    sends: list[float]  # links + 1
     loaded: bool = False  # a source frame wrote the loads
 
 
@@ -90,14 +93,15 @@ class Batches:
         self.clock = clock
         self.open: dict[int, Batch] = {}
         self.pool: dict[int, list[dict[str, np.ndarray]]] = {}
-        # the timing's index rows, so that a batch's times are a few array operations
+        # per group, the channels, earlier groups and links whose times bound its own (rows
+        # padded with the index of a 0.0): a firing reads them in Python, a release as arrays
         channels, links = hosting.wiring.channels, list(hosting.outputs)
         self._channel_at = {c: at for at, c in enumerate(channels)}
         self._link_at = {d: at for at, d in enumerate(links)}
         self._channels = _padded_rows(
             [[self._channel_at[c] for c in g.channels] for g in self.groups], len(channels)
-        )
-        self._deps = _padded_rows([g.deps for g in self.groups], len(self.groups))
+        ).tolist()
+        self._deps = _padded_rows([g.deps for g in self.groups], len(self.groups)).tolist()
         self._links = _padded_rows(
             [[self._link_at[d] for d in g.links] for g in self.groups], len(links)
         )
@@ -113,9 +117,10 @@ class Batches:
             plan = self.hosting.plan
             free = self.pool.get(count)
             buffer = free.pop() if free else plan.fill(plan.allocate(count), self.constant_values)
+            g = len(self.groups) + 1
             b = self.open[first] = Batch(
-                count, buffer, np.zeros(len(self._channel_at) + 1),
-                np.zeros((3, len(self.groups) + 1)), np.zeros(len(self._link_at) + 1),
+                count, buffer, [0.0] * (len(self._channel_at) + 1), [0.0] * g, [0.0] * g,
+                [0.0] * g, [0.0] * (len(self._link_at) + 1),
             )  # fmt: skip
         b.arrivals[self._channel_at[channel]] = at
         segs = self.hosting.inputs[channel]
@@ -132,7 +137,7 @@ class Batches:
         earlier group's end). Compiled groups run back to back in one call (the cycle
         counter splits its time between them); an extension's group runs on its own."""
         b, plan = self.open[first], self.hosting.plan
-        avails, starts, ends = b.times
+        arrivals, avails, starts, ends = b.arrivals, b.avails, b.starts, b.ends
         compiled = [plan.groups[g].kind.lower is not None for g in groups]
         at = 0
         while at < len(groups):
@@ -142,18 +147,17 @@ class Batches:
             start = self.clock()
             if len(run) == 1:
                 plan.groups[run[0]].run(b.values)
-                shares: list[float] = [1.0]
+                shares = [1.0]
             else:
                 shares = plan.run_groups(b.values, run)
             took = self.clock() - start
-            idx = np.asarray(run)
-            ends[idx] = start + took * np.cumsum(shares)
-            starts[idx] = np.concatenate(([start], ends[idx[:-1]]))
-            avails[idx] = np.maximum(
-                b.arrivals[self._channels[idx]].max(axis=1), ends[self._deps[idx]].max(axis=1)
-            )
+            for g, share in zip(run, shares, strict=True):
+                avails[g] = max(max([arrivals[c] for c in self._channels[g]]),
+                                max([ends[d] for d in self._deps[g]]))  # fmt: skip
+                starts[g] = start
+                start = ends[g] = start + took * share
             at += len(run)
-        return b.times[:, groups].T.tolist()
+        return [(avails[g], starts[g], ends[g]) for g in groups]
 
     def node_value(self, first: int, node_id: NodeId) -> np.ndarray:
         """A hosted node's values for the batch at `first`, ticks first (count, *shape)."""
@@ -175,9 +179,10 @@ class Batches:
         group, avail, start, end, published), and its level window per emerged depth, on
         the driver's clock (`offset` added); its buffer goes back to the pool."""
         b, n = self.open[first], len(self.groups)
+        fired = np.array((b.avails, b.starts, b.ends))[:, :n]
         # published: when the last link carrying a group's outputs went out (or its end)
-        published = np.maximum(b.times[2, :n], b.sends[self._links].max(axis=1))
-        times = np.vstack((b.times[:, :n], published)) + offset
+        published = np.maximum(fired[2], np.array(b.sends)[self._links].max(axis=1))
+        times = np.vstack((fired, published)) + offset
         spans = np.vstack((np.full(n, first), np.full(n, b.count), np.arange(n), times)).T
         depths = self._windows(times[0], times[3])
         self.drop(first)
