@@ -29,8 +29,8 @@ __all__ = [
 ]
 
 CHUNK_TICKS = 256  # at most this many ticks per pass of a large batch, halved until
-CHUNK_BYTES = 16 << 20  # their values fit in half this machine's 32 MiB L3,
-CHUNK_FLOOR = 16  # but no fewer (each node's fixed cost is paid once per chunk)
+CHUNK_BYTES = 16 << 20  # their values fit in this (measured: docs/schema.md; above the 8 MiB
+CHUNK_FLOOR = 16  # L3, as a pass reads a few rows at a time), but no fewer than this
 
 
 def as_batch(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
