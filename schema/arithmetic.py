@@ -7,10 +7,11 @@ ticks). Plain Python on numpy arrays: `zendyn.schema.kernels` compiles them (num
 from __future__ import annotations
 
 import numpy as np
+from numba.extending import register_jitable
 
 __all__ = [
     "constant", "derivative", "dot", "gravity", "inertia", "linear", "loads", "quadratic",
-    "second_derivative", "times_inertia", "transform",
+    "second_derivative", "times_inertia", "traces", "transform",
 ]  # fmt: skip
 
 
@@ -98,51 +99,56 @@ def transform(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-d
         V[out + 15, t] = 1.0
 
 
+@register_jitable
+def _axis(V, t0, t1, A, ax, ay, az, S):  # type: ignore[no-untyped-def]
+    """w = R_0i a_i, the joint axis in the base frame, into scratch rows S[0:3]."""
+    for t in range(t0, t1):
+        S[0, t - t0] = V[A, t] * ax + V[A + 1, t] * ay + V[A + 2, t] * az
+        S[1, t - t0] = V[A + 4, t] * ax + V[A + 5, t] * ay + V[A + 6, t] * az
+        S[2, t - t0] = V[A + 8, t] * ax + V[A + 9, t] * ay + V[A + 10, t] * az
+
+
+@register_jitable
+def _cross(V, t0, t1, out, x, S):  # type: ignore[no-untyped-def]
+    """Column out (rows out, out + 4, out + 8) = w x column x, w in S[0:3] (x may be out):
+    one column a pass, so that each loop reads and writes few rows and vectorises."""
+    for t in range(t0, t1):
+        w0, w1, w2 = S[0, t - t0], S[1, t - t0], S[2, t - t0]
+        x0, x1, x2 = V[x, t], V[x + 4, t], V[x + 8, t]
+        V[out, t] = w1 * x2 - w2 * x1
+        V[out + 4, t] = w2 * x0 - w0 * x2
+        V[out + 8, t] = w0 * x1 - w1 * x0
+
+
 def derivative(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
     """dA_0k/dq_s = W_s A_0k (3x4 top rows), with w = R_0s a_s: [w x R_k | w x (p_k - p_s)]
     for a revolute joint s, [0 | w] for a prismatic one. args: A_s, A_k; pars: a_s (3),
     prismatic."""
     As, Ak = args[a], args[a + 1]
-    ax, ay, az = pars[p], pars[p + 1], pars[p + 2]
-    prismatic = pars[p + 3] != 0.0
-    for t in range(t0, t1):
-        w0 = V[As, t] * ax + V[As + 1, t] * ay + V[As + 2, t] * az
-        w1 = V[As + 4, t] * ax + V[As + 5, t] * ay + V[As + 6, t] * az
-        w2 = V[As + 8, t] * ax + V[As + 9, t] * ay + V[As + 10, t] * az
-        if prismatic:
-            for col in range(3):
-                V[out + col, t] = 0.0
-                V[out + 4 + col, t] = 0.0
-                V[out + 8 + col, t] = 0.0
-            V[out + 3, t] = w0
-            V[out + 7, t] = w1
-            V[out + 11, t] = w2
-        else:
-            for col in range(4):
-                x0, x1, x2 = V[Ak + col, t], V[Ak + 4 + col, t], V[Ak + 8 + col, t]
-                if col == 3:
-                    x0 = x0 - V[As + 3, t]
-                    x1 = x1 - V[As + 7, t]
-                    x2 = x2 - V[As + 11, t]
-                V[out + col, t] = w1 * x2 - w2 * x1
-                V[out + 4 + col, t] = w2 * x0 - w0 * x2
-                V[out + 8 + col, t] = w0 * x1 - w1 * x0
+    _axis(V, t0, t1, As, pars[p], pars[p + 1], pars[p + 2], S)
+    if pars[p + 3] != 0.0:  # prismatic
+        for t in range(t0, t1):
+            for r in range(3):
+                V[out + 4 * r, t] = 0.0
+                V[out + 4 * r + 1, t] = 0.0
+                V[out + 4 * r + 2, t] = 0.0
+                V[out + 4 * r + 3, t] = S[r, t - t0]
+        return
+    for col in range(3):
+        _cross(V, t0, t1, out + col, Ak + col, S)
+    for t in range(t0, t1):  # p_k - p_s, crossed in place
+        for r in range(3):
+            V[out + 4 * r + 3, t] = V[Ak + 4 * r + 3, t] - V[As + 4 * r + 3, t]
+    _cross(V, t0, t1, out + 3, out + 3, S)
 
 
 def second_derivative(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
     """d2A_0k/dq_i dq_j = W_i dA_0k/dq_j: w_i x every column of dA_0k/dq_j, w_i = R_0i a_i.
     args: A_i, dA_kj; pars: a_i (3)."""
     Ai, d = args[a], args[a + 1]
-    ax, ay, az = pars[p], pars[p + 1], pars[p + 2]
-    for t in range(t0, t1):
-        w0 = V[Ai, t] * ax + V[Ai + 1, t] * ay + V[Ai + 2, t] * az
-        w1 = V[Ai + 4, t] * ax + V[Ai + 5, t] * ay + V[Ai + 6, t] * az
-        w2 = V[Ai + 8, t] * ax + V[Ai + 9, t] * ay + V[Ai + 10, t] * az
-        for col in range(4):
-            x0, x1, x2 = V[d + col, t], V[d + 4 + col, t], V[d + 8 + col, t]
-            V[out + col, t] = w1 * x2 - w2 * x1
-            V[out + 4 + col, t] = w2 * x0 - w0 * x2
-            V[out + 8 + col, t] = w0 * x1 - w1 * x0
+    _axis(V, t0, t1, Ai, pars[p], pars[p + 1], pars[p + 2], S)
+    for col in range(4):
+        _cross(V, t0, t1, out + col, d + col, S)
 
 
 def times_inertia(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
@@ -158,8 +164,8 @@ def times_inertia(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyp
 
 
 def dot(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """sum over pairs of V[x] V[y]: traces tr(X Y^T) (m, c, Q_G), row products ([M_s]{ddq})
-    and single products. args: pairs count, then the pairs' rows."""
+    """sum over pairs of V[x] V[y]: sums of traces (Q_G), row products ([M_s]{ddq}) and single
+    products. args: pairs count, then the pairs' rows."""
     pairs = args[a]
     k = 0
     while k < pairs:  # four pairs per pass over the ticks: fewer loads and stores of out
@@ -176,20 +182,7 @@ def dot(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
                 args[a + 7 + 2 * k],
                 args[a + 8 + 2 * k],
             )
-            if k == 0:
-                for t in range(t0, t1):
-                    V[out, t] = (
-                        V[x0, t] * V[y0, t]
-                        + V[x1, t] * V[y1, t]
-                        + (V[x2, t] * V[y2, t] + V[x3, t] * V[y3, t])
-                    )
-            else:
-                for t in range(t0, t1):
-                    V[out, t] += (
-                        V[x0, t] * V[y0, t]
-                        + V[x1, t] * V[y1, t]
-                        + (V[x2, t] * V[y2, t] + V[x3, t] * V[y3, t])
-                    )
+            _four_pairs(V, t0, t1, out, x0, y0, x1, y1, x2, y2, x3, y3, k == 0)
             k += 4
         else:
             x, y = args[a + 1 + 2 * k], args[a + 2 + 2 * k]
@@ -200,6 +193,84 @@ def dot(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
                 for t in range(t0, t1):
                     V[out, t] += V[x, t] * V[y, t]
             k += 1
+
+
+@register_jitable
+def _four_pairs(V, t0, t1, out, x0, y0, x1, y1, x2, y2, x3, y3, first):  # type: ignore[no-untyped-def]
+    """V[out] = (or, unless `first`, +=) the sum of four products V[x] V[y]: one pass."""
+    if first:
+        for t in range(t0, t1):
+            V[out, t] = (
+                V[x0, t] * V[y0, t]
+                + V[x1, t] * V[y1, t]
+                + (V[x2, t] * V[y2, t] + V[x3, t] * V[y3, t])
+            )
+    else:
+        for t in range(t0, t1):
+            V[out, t] += (
+                V[x0, t] * V[y0, t]
+                + V[x1, t] * V[y1, t]
+                + (V[x2, t] * V[y2, t] + V[x3, t] * V[y3, t])
+            )
+
+
+@register_jitable
+def _trace(V, t0, t1, out, x, y):  # type: ignore[no-untyped-def]
+    """tr(X Y^T) of two 3x4 objects (rows x.., y..), four of the 12 row pairs a pass."""
+    for e in range(0, 12, 4):
+        _four_pairs(V, t0, t1, out, x + e, y + e, x + e + 1, y + e + 1, x + e + 2, y + e + 2,
+                    x + e + 3, y + e + 3, e == 0)  # fmt: skip
+
+
+@register_jitable
+def _traces_2x2(V, t0, t1, o0, o1, xa, xb, ya, yb):  # type: ignore[no-untyped-def]
+    """tr(X_a Y_a^T), tr(X_a Y_b^T) into rows o0, o0 + 1 and X_b's into o1, o1 + 1, four row
+    pairs a pass: each row read once for two traces."""
+    for e in range(0, 12, 4):
+        a0, a1, a2, a3 = xa + e, xa + e + 1, xa + e + 2, xa + e + 3
+        b0, b1, b2, b3 = xb + e, xb + e + 1, xb + e + 2, xb + e + 3
+        c0, c1, c2, c3 = ya + e, ya + e + 1, ya + e + 2, ya + e + 3
+        d0, d1, d2, d3 = yb + e, yb + e + 1, yb + e + 2, yb + e + 3
+        if e == 0:
+            for t in range(t0, t1):
+                p0, p1, p2, p3 = V[a0, t], V[a1, t], V[a2, t], V[a3, t]
+                r0, r1, r2, r3 = V[b0, t], V[b1, t], V[b2, t], V[b3, t]
+                u0, u1, u2, u3 = V[c0, t], V[c1, t], V[c2, t], V[c3, t]
+                w0, w1, w2, w3 = V[d0, t], V[d1, t], V[d2, t], V[d3, t]
+                V[o0, t] = p0 * u0 + p1 * u1 + (p2 * u2 + p3 * u3)
+                V[o0 + 1, t] = p0 * w0 + p1 * w1 + (p2 * w2 + p3 * w3)
+                V[o1, t] = r0 * u0 + r1 * u1 + (r2 * u2 + r3 * u3)
+                V[o1 + 1, t] = r0 * w0 + r1 * w1 + (r2 * w2 + r3 * w3)
+        else:
+            for t in range(t0, t1):
+                p0, p1, p2, p3 = V[a0, t], V[a1, t], V[a2, t], V[a3, t]
+                r0, r1, r2, r3 = V[b0, t], V[b1, t], V[b2, t], V[b3, t]
+                u0, u1, u2, u3 = V[c0, t], V[c1, t], V[c2, t], V[c3, t]
+                w0, w1, w2, w3 = V[d0, t], V[d1, t], V[d2, t], V[d3, t]
+                V[o0, t] += p0 * u0 + p1 * u1 + (p2 * u2 + p3 * u3)
+                V[o0 + 1, t] += p0 * w0 + p1 * w1 + (p2 * w2 + p3 * w3)
+                V[o1, t] += r0 * u0 + r1 * u1 + (r2 * u2 + r3 * u3)
+                V[o1 + 1, t] += r0 * w0 + r1 * w1 + (r2 * w2 + r3 * w3)
+
+
+def traces(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
+    """tr(X_i Y_j^T) of 3x4 objects, every X_i with every Y_j, into row out + i ny + j: the
+    m (2) and c (3) elements a plan found side by side (one node: nx = ny = 1). Two X by two
+    Y at a time, so a row is read once for two traces; Y outermost, so each Y comes from
+    memory once while the Xs stay in cache. args: nx, ny, the Xs' rows, the Ys'."""
+    nx, ny = args[a], args[a + 1]
+    xs, ys = a + 2, a + 2 + nx
+    for j in range(0, ny - 1, 2):
+        for i in range(0, nx - 1, 2):
+            o = out + i * ny + j
+            _traces_2x2(V, t0, t1, o, o + ny, args[xs + i], args[xs + i + 1], args[ys + j],
+                        args[ys + j + 1])  # fmt: skip
+    if ny % 2:  # what the pairs left: the last Y with every X, the last X with every Y
+        for i in range(nx):
+            _trace(V, t0, t1, out + i * ny + ny - 1, args[xs + i], args[ys + ny - 1])
+    if nx % 2:
+        for j in range(ny - ny % 2):
+            _trace(V, t0, t1, out + (nx - 1) * ny + j, args[xs + nx - 1], args[ys + j])
 
 
 def linear(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]

@@ -16,11 +16,14 @@ functions run uncompiled, on counting numbers, to count each node's scalar opera
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import itertools
 import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numba
@@ -29,6 +32,7 @@ from llvmlite import ir
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from . import arithmetic
 from .arithmetic import (
     constant,
     derivative,
@@ -40,13 +44,17 @@ from .arithmetic import (
     quadratic,
     second_derivative,
     times_inertia,
+    traces,
     transform,
 )  # fmt: skip
 from .errors import InputError
 
-__all__ = ["OPS", "SCRATCH_ROWS", "TILE", "compile_kernels", "padded", "run", "run_groups"]
+__all__ = [
+    "OPS", "SCRATCH_ROWS", "TILE", "Entry", "compile_kernels", "fuse", "padded", "run",
+    "run_groups",
+]  # fmt: skip
 
-SCRATCH_ROWS = 2  # per tick, the most any kernel keeps between its loops
+SCRATCH_ROWS = 3  # per tick, the most any kernel keeps between its loops (w = R a)
 TILE = 1024  # ticks per pass over the nodes (longer loops won over cache-sized tiles)
 
 
@@ -59,28 +67,73 @@ def _jit(fn: Callable[..., None]) -> Any:
 # Operation codes, in the order of OPS (the index is the code a plan stores per node), and
 # whether the kernel takes its tick bounds unsigned. Numba wraps a negative index around, so a
 # loop over signed ticks is not vectorised; over unsigned ones it is (AVX2), and the traces,
-# dA·H and the sums ran 1.3-2x faster. The kernels that write twelve rows a tick from a
-# cross product (A, dA, d2A) ran up to 2x slower vectorised, so they keep signed bounds
-# (docs/schema.md has the figures).
+# dA·H and the sums ran 1.3-2x faster. The transform (twelve rows a tick from one loop) ran
+# slower vectorised and keeps signed bounds; the derivatives pay once they work column by
+# column (docs/schema.md has the figures).
 PYTHON_KERNELS: tuple[tuple[str, Callable[..., None], bool], ...] = (
     ("constant", constant, True),
     ("inertia", inertia, True),
     ("gravity", gravity, True),
     ("transform", transform, False),
-    ("derivative", derivative, False),
-    ("second_derivative", second_derivative, False),
+    ("derivative", derivative, True),
+    ("second_derivative", second_derivative, True),
     ("times_inertia", times_inertia, True),
     ("dot", dot, True),
     ("linear", linear, True),
     ("quadratic", quadratic, True),
     ("loads", loads, True),
+    ("traces", traces, True),
 )
 OPS = {name: code for code, (name, _, _) in enumerate(PYTHON_KERNELS)}
 _COMPILED = tuple(_jit(fn) for _, fn, _ in PYTHON_KERNELS)
 (
     _constant, _inertia, _gravity, _transform, _derivative, _second, _times_inertia, _dot,
-    _linear, _quadratic, _loads,
+    _linear, _quadratic, _loads, _traces,
 ) = _COMPILED  # fmt: skip
+
+
+Entry = tuple[
+    str, int, list[int], list[float]
+]  # a lowered node: kernel, output row, rows, constants
+
+
+def _merge(entries: list[Entry], joins: Callable[[Entry, Entry], Entry | None]) -> list[Entry]:
+    """`entries` with each one that `joins` the entry before it folded into that entry."""
+    out: list[Entry] = []
+    for entry in entries:
+        joined = joins(out[-1], entry) if out else None
+        if joined is None:
+            out.append(entry)
+        else:
+            out[-1] = joined
+    return out
+
+
+def _one_more_y(last: Entry, new: Entry) -> Entry | None:
+    """A trace of the same X as a row of traces `last`, into the row after it."""
+    (op, row, args, _), (new_op, new_row, new_args, _) = last, new
+    one_x = op == new_op == "traces" and args[0] == 1 and new_args[:2] == [1, 1]
+    if one_x and new_args[2] == args[2] and new_row == row + args[1]:
+        return "traces", row, [1, args[1] + 1, *args[2:], new_args[3]], []
+    return None
+
+
+def _one_more_x(last: Entry, new: Entry) -> Entry | None:
+    """A row of traces with the Ys of block `last`, into the rows after it."""
+    (op, row, args, _), (new_op, new_row, new_args, _) = last, new
+    if not op == new_op == "traces":
+        return None
+    nx, ny = args[0], args[1]
+    if new_args[0] == 1 and args[2 + nx :] == new_args[3:] and new_row == row + nx * ny:
+        return "traces", row, [nx + 1, ny, *args[2 : 2 + nx], new_args[2], *args[2 + nx :]], []
+    return None
+
+
+def fuse(entries: list[Entry]) -> list[Entry]:
+    """One group's lowered nodes with the traces that lie side by side as one `traces`
+    entry: traces of one X into consecutive rows make a row, rows with the same Ys one after
+    another a block (a link's c elements), which `traces` computes two by two."""
+    return _merge(_merge(entries, _one_more_y), _one_more_x)
 
 
 @_jit
@@ -101,9 +154,9 @@ def _run(V, ticks, first, last, ops, outs, arg_at, args, par_at, pars, tile):  #
             elif op == 3:
                 _transform(V, t0, t1, out, args, a, pars, p, S)
             elif op == 4:
-                _derivative(V, t0, t1, out, args, a, pars, p, S)
+                _derivative(V, u0, u1, out, args, a, pars, p, S)
             elif op == 5:
-                _second(V, t0, t1, out, args, a, pars, p, S)
+                _second(V, u0, u1, out, args, a, pars, p, S)
             elif op == 6:
                 _times_inertia(V, u0, u1, out, args, a, pars, p, S)
             elif op == 7:
@@ -112,8 +165,10 @@ def _run(V, ticks, first, last, ops, outs, arg_at, args, par_at, pars, tile):  #
                 _linear(V, u0, u1, out, args, a, pars, p, S)
             elif op == 9:
                 _quadratic(V, u0, u1, out, args, a, pars, p, S)
-            else:
+            elif op == 10:
                 _loads(V, u0, u1, out, args, a, pars, p, S)
+            else:
+                _traces(V, u0, u1, out, args, a, pars, p, S)
 
 
 @intrinsic
@@ -173,6 +228,24 @@ def _name_the_failure() -> None:
         raise InputError(msg) from None
 
 
+def _compile_dispatchers() -> None:
+    """Compile (or load) the dispatchers with their kernels. Numba checks a cached function
+    against its own file only, so the dispatchers' cached code, which holds the kernels,
+    would outlive a change to zendyn.schema.arithmetic alone: the arithmetic's digest is
+    kept beside that cache, and a cache compiled from other arithmetic is dropped first."""
+    stamp = Path(_run._cache._cache_path) / "arithmetic.sha256"
+    digest = hashlib.sha256(Path(arithmetic.__file__).read_bytes()).hexdigest()
+    stale = not stamp.is_file() or stamp.read_text() != digest
+    if stale:
+        for dispatcher in (_run, _run_groups):
+            dispatcher._cache.flush()
+    _run.compile(_RUN_SIG)  # with its kernels; from the cache, in one load
+    _run_groups.compile(_GROUPS_SIG)
+    if stale:
+        with contextlib.suppress(OSError):  # an unwritable cache: numba cannot keep it either
+            stamp.write_text(digest)
+
+
 def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
     """Compile (or load from numba's on-disk cache) every kernel and the dispatcher, once
     per process; returns the seconds it took. If that takes longer than COMPILE_NOTICE_S
@@ -192,8 +265,7 @@ def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
 
         threading.Thread(target=notice, daemon=True).start()
         try:
-            _run.compile(_RUN_SIG)  # with its kernels; from the cache, in one load
-            _run_groups.compile(_GROUPS_SIG)
+            _compile_dispatchers()
         except Exception:  # numba's errors are many classes: find the kernel, say it in a line
             _name_the_failure()
             raise

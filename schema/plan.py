@@ -123,8 +123,8 @@ class Plan:
         for kind, size in self.sizes.items():
             self.rows[kind] = self.height
             self.height += (size + 1) * int(np.prod(self.shapes[kind], dtype=np.int64))
-        self.program = self._lower([n for b in batches for n in b if n.kind.lower is not None])
-        self.groups = self._groups(batches)
+        self.program, entries = self._lower(batches)
+        self.groups = self._groups(batches, entries)
         self.constant_kinds = {g.kind.name for g in self.groups if g.kind.constant} | {
             i.kind for i in self.external if schema.node(i).kind.constant
         }
@@ -151,39 +151,51 @@ class Plan:
         keys = sorted(by_key, key=lambda k: (k[0], k[1], order[k[2]]))
         return [by_key[k] for k in keys]
 
-    def _lower(self, nodes: list[Node]) -> Program:
-        ops, outs, arg_at, par_at = [], [], [], []
+    def _lower(self, batches: list[list[Node]]) -> tuple[Program, list[tuple[int, int]]]:
+        """The compiled nodes of every batch, lowered and fused (`kernels.fuse`), and per
+        batch the range of its entries in the program."""
+        ops: list[int] = []
+        outs: list[int] = []
+        arg_at: list[int] = []
+        par_at: list[int] = []
         args: list[int] = []
         pars: list[float] = []
-        for node in nodes:
-            assert node.kind.lower is not None
-            op, a, p = node.kind.lower(node, self.row)
-            ops.append(kernels.OPS[op])
-            outs.append(self.row(node.id))
-            arg_at.append(len(args))
-            par_at.append(len(pars))
-            args += a
-            pars += p
+        ranges = []
+        for nodes in batches:
+            lowered: list[kernels.Entry] = []
+            for node in nodes:
+                if node.kind.lower is not None:
+                    op, a, p = node.kind.lower(node, self.row)
+                    lowered.append((op, self.row(node.id), a, p))
+            fused = kernels.fuse(lowered)
+            ranges.append((len(ops), len(ops) + len(fused)))
+            for op, out, a, p in fused:
+                ops.append(kernels.OPS[op])
+                outs.append(out)
+                arg_at.append(len(args))
+                par_at.append(len(pars))
+                args += a
+                pars += p
 
         def ints(x: list[int]) -> np.ndarray:
             return np.asarray(x, dtype=np.int64)
 
-        return Program(
+        program = Program(
             ints(ops), ints(outs), ints(arg_at), ints(args), ints(par_at),
             np.asarray(pars, dtype=float),
         )  # fmt: skip
+        return program, ranges
 
-    def _groups(self, batches: list[list[Node]]) -> list[Group]:
-        groups, at = [], 0
-        for nodes in batches:
+    def _groups(self, batches: list[list[Node]], entries: list[tuple[int, int]]) -> list[Group]:
+        groups = []
+        for nodes, (first, last) in zip(batches, entries, strict=True):
             kind = nodes[0].kind
             start = self.slots[nodes[0].id]
             assert [self.slots[n.id] for n in nodes] == list(range(start, start + len(nodes)))
             ids = tuple(n.id for n in nodes)
             if kind.lower is not None:
                 group = Group(kind, ids, nodes[0].depth, start, start + len(nodes), self.program,
-                              at, at + len(nodes))  # fmt: skip
-                at += len(nodes)
+                              first, last)  # fmt: skip
             else:
                 gathers = self._gathers(kind, nodes)
                 params = _stack_params(kind, nodes, gathers)

@@ -136,7 +136,9 @@ def test_a_kernel_that_does_not_compile_is_one_line_naming_it(monkeypatch) -> No
 
 def test_a_fresh_cache_compiles_and_a_warm_one_loads_saying_which(tmp_path) -> None:
     """On a fresh numba cache the kernels compile; the next process loads them, and a slow
-    load (here: any, the notice threshold at zero) says it loaded rather than compiled."""
+    load (here: any, the notice threshold at zero) says it loaded rather than compiled. A
+    cache whose arithmetic digest differs (zendyn.schema.arithmetic changed alone, which
+    numba does not see) is compiled afresh."""
     code = (
         "from zendyn.schema import kernels; kernels.COMPILE_NOTICE_S = 0.0;"
         " kernels.compile_kernels()"
@@ -151,3 +153,8 @@ def test_a_fresh_cache_compiles_and_a_warm_one_loads_saying_which(tmp_path) -> N
     ]
     assert said[0].startswith("zendyn: kernels compiled in "), said
     assert said[1].startswith("zendyn: kernels loaded from the cache in "), said
+    (stamp,) = tmp_path.rglob("arithmetic.sha256")
+    stamp.write_text("the digest of other arithmetic")
+    again = subprocess.run(run, env=env, capture_output=True, text=True, timeout=300, check=True)
+    assert again.stderr.splitlines()[-1].startswith("zendyn: kernels compiled in "), again.stderr
+    assert stamp.read_text() != "the digest of other arithmetic"
