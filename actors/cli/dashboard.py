@@ -10,7 +10,6 @@ from zendyn.actors.description import (
     add_allow_extension,
 )
 from zendyn.actors.transport import add_transport_options
-from zendyn.dashboards.app import serve_dashboard
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -33,4 +32,12 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout", type=float, default=60.0, help="wait this long for the run")
     add_allow_extension(p)
     add_transport_options(p)
-    p.set_defaults(func=serve_dashboard)
+    p.set_defaults(func=_serve)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    """`zendyn dashboard`: Rerun is imported here, not by every other command (0.3 s a
+    process: the driver and each worker)."""
+    from zendyn.dashboards.app import serve_dashboard
+
+    return serve_dashboard(args)
