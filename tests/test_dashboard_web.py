@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -21,19 +22,35 @@ from zendyn.dashboards.app import _end_viewer, _rerun_binary
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def screenshot(url: str, path: Path) -> Image.Image:
-    """Debian's Chromium, driven by Playwright, loads `url` and waits until Rerun's viewer
-    (a wasm application) has drawn; returns the screenshot."""
+def screenshot(url: str, path: Path, drawn: Callable[[Image.Image], bool]) -> Image.Image:
+    """Debian's Chromium, driven by Playwright, loads `url`; Rerun's viewer (a wasm
+    application, compiled and drawn in software) is looked at every few seconds until
+    `drawn` says it has drawn, or for at most DRAW_S; returns the last screenshot."""
     args = ["--no-sandbox", "--disable-quic", "--no-first-run", "--disable-background-networking",
             "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader"]  # fmt: skip
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=args)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(url)
-        page.wait_for_timeout(15_000)  # the wasm bundle compiles in real time
-        page.screenshot(path=str(path), timeout=180_000, animations="disabled")
+        deadline = time.monotonic() + DRAW_S
+        while True:
+            page.wait_for_timeout(3_000)
+            page.screenshot(path=str(path), timeout=180_000, animations="disabled")
+            image = Image.open(path).convert("RGB")
+            if drawn(image) or time.monotonic() > deadline:
+                break
         browser.close()
-    return Image.open(path).convert("RGB")
+    return image
+
+
+DRAW_S = 90  # a loaded machine took over 15 s to draw the panels of a recording
+
+
+def viewer_drew(image: Image.Image) -> bool:
+    """Rerun's loading screen is dark and nearly uniform (about 300 colours at most); its
+    drawn UI, panels, graph and tables, is light with well over a thousand."""
+    colours = len(image.getcolors(maxcolors=1_000_000) or [])
+    return colours > 800 and float(np.asarray(image.convert("L")).mean()) > 100
 
 
 needs_chromium = pytest.mark.skipif(
@@ -86,14 +103,10 @@ def test_web_viewer_renders_and_binds_loopback_only(
         sockets = listening(owned)
         assert ("127.0.0.1", port) in sockets
         assert all(ip in ("127.0.0.1", "::1") for ip, _ in sockets), sockets
-        image = screenshot(url, tmp_path / "viewer.png")
-        # Rerun's loading screen is dark and nearly uniform (about 300 colours at most);
-        # its drawn UI, panels, graph and tables, is light with well over a thousand.
+        image = screenshot(url, tmp_path / "viewer.png", viewer_drew)
         colours = len(image.getcolors(maxcolors=1_000_000) or [])
         brightness = float(np.asarray(image.convert("L")).mean())
-        assert colours > 800 and brightness > 100, (
-            f"the viewer did not draw ({colours}, {brightness:.0f})"
-        )
+        assert viewer_drew(image), f"the viewer did not draw ({colours}, {brightness:.0f})"
     finally:
         started = children(run.pid) | (children(dash.pid) if dash is not None else set())
         for proc in (dash, run):
@@ -161,7 +174,7 @@ def test_every_panel_draws(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     try:
         time.sleep(2.0)
         url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
-        image = screenshot(url, tmp_path / "panels.png")
+        image = screenshot(url, tmp_path / "panels.png", lambda shot: not blank_panels(shot))
     finally:
         _end_viewer(viewer)
     assert not blank_panels(image), f"blank panels (colour, ink): {blank_panels(image)}"
