@@ -13,7 +13,7 @@ from collections import Counter
 from typing import Any
 
 import numpy as np
-from zendyn.schema import Evaluator, pinocchio_dynamics
+from zendyn.schema import Evaluator, pinocchio_tau
 
 from .levels import widen
 from .placement import actors
@@ -75,7 +75,7 @@ def accuracy(
         ref_diff = max(ref_diff, float(np.max(np.abs(ref.tau - tau))))
         if budget > 0:
             k = min(budget, len(tau))
-            pin_tau = pinocchio_dynamics(run.schema, q[:k], dq[:k], ddq[:k], fext[:k]).tau
+            pin_tau = pinocchio_tau(run.schema, q[:k], dq[:k], ddq[:k], fext[:k])
             model = tau[:k] - (ref.tau - ref.tau_model)[:k]
             pin_diff = max(pin_diff, float(np.max(np.abs(pin_tau - model))))
             budget -= k

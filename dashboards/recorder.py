@@ -21,7 +21,7 @@ import numpy as np
 import rerun as rr
 import rerun.urdf
 from zendyn.actors.levels import widen
-from zendyn.schema import MalformedPayloadError, NodeId, Schema, pinocchio_dynamics
+from zendyn.schema import MalformedPayloadError, NodeId, Schema, pinocchio_tau
 
 from .graph import group_graph, group_id, groups, schema_graph
 from .timeline import Firing, critical_path, timeline_entities
@@ -297,7 +297,7 @@ class Recorder:
         self.tick_seen[first] = (seen, max(seen, done))
         _bounded(self.tick_seen)
         self._split(first)
-        ref = pinocchio_dynamics(self.schema, got["q"], got["dq"], got["ddq"], got["fext"]).tau
+        ref = pinocchio_tau(self.schema, got["q"], got["dq"], got["ddq"], got["fext"])
         ticks = (first + np.arange(len(tau))).tolist()
         self.joint_values.append((first, got["q"]))
         for j in range(self.schema.n):

@@ -11,7 +11,7 @@ other one may import it. Its errors (`errors`) are the project's only exceptions
 """
 
 from .build import DEFAULT_GRAVITY, Extension, Schema, SchemaBuilder, build_schema
-from .crosscheck import max_rel_diff, pinocchio_dynamics
+from .crosscheck import max_rel_diff, pinocchio_dynamics, pinocchio_tau
 from .errors import InputError, MalformedPayloadError, RobotError, RunError, ZendynError
 from .nodes import PAPER_LEVELS, Kind, Node, NodeId, Ops, Role
 from .plan import Plan, constant_values
@@ -46,4 +46,5 @@ __all__ = [
     "load_robot",
     "max_rel_diff",
     "pinocchio_dynamics",
+    "pinocchio_tau",
 ]
