@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from zendyn.schema import NodeId
 from zendyn.schema.allocator import release_free_memory
+from zendyn.schema.plan import Values
+from zendyn.schema.reference import chunk_ticks
 
 from .hosting import LOADS, Hosting, pack, unpack, without_loads
 from .levels import DepthWindows
@@ -70,7 +72,7 @@ class Batch:
     per-call cost is tens of µs here), a release reads them all as arrays."""
 
     count: int
-    values: dict[str, np.ndarray]
+    values: Values
     arrivals: list[float]  # channels + 1
     avails: list[float]  # groups + 1, and so starts and ends
     starts: list[float]
@@ -92,7 +94,7 @@ class Batches:
         self.window = window
         self.clock = clock
         self.open: dict[int, Batch] = {}
-        self.pool: dict[int, list[dict[str, np.ndarray]]] = {}
+        self.pool: dict[int, list[Values]] = {}
         # per group, the channels, earlier groups and links whose times bound its own (rows
         # padded with the index of a 0.0): a firing reads them in Python, a release as arrays
         channels, links = hosting.wiring.channels, list(hosting.outputs)
@@ -106,6 +108,10 @@ class Batches:
             [[self._link_at[d] for d in g.links] for g in self.groups], len(links)
         )
         self._windows = DepthWindows([g.depths for g in self.groups])
+        self.kept: frozenset[NodeId] = frozenset()  # observed nodes: kept in the batch's buffer
+        self.chunk = chunk_ticks(hosting.plan)
+        self._scratch: Values | None = None  # `chunk` ticks of values, the constants filled in
+        self._rows: dict[tuple[tuple[int, ...], frozenset[NodeId]], tuple[np.ndarray, ...]] = {}
 
     def arrive(
         self, first: int, count: int, channel: Channel, values: np.ndarray, at: float
@@ -145,11 +151,11 @@ class Batches:
             while compiled[at] and at + len(run) < len(groups) and compiled[at + len(run)]:
                 run.append(groups[at + len(run)])
             start = self.clock()
-            if len(run) == 1:
+            if compiled[at]:
+                shares = self._run(b, run)
+            else:
                 plan.groups[run[0]].run(b.values)
                 shares = [1.0]
-            else:
-                shares = plan.run_groups(b.values, run)
             took = self.clock() - start
             for g, share in zip(run, shares, strict=True):
                 avails[g] = max(max([arrivals[c] for c in self._channels[g]]),
@@ -158,6 +164,50 @@ class Batches:
                 start = ends[g] = start + took * share
             at += len(run)
         return [(avails[g], starts[g], ends[g]) for g in groups]
+
+    def _run(self, b: Batch, run: list[int]) -> list[float]:
+        """Compiled groups `run` on batch `b` in one call, or, for a batch longer than the
+        plan's chunk, one call per chunk of ticks in a buffer that stays in cache (as the
+        reference evaluator does; a worker's batches are in buffers of their own, cold by the
+        time they fire): the rows the run reads are copied in, and the rows that leave the
+        worker or that later groups and observers read are copied back."""
+        plan = self.hosting.plan
+        if self.chunk is None or b.count <= self.chunk:
+            return plan.run_groups(b.values, run)
+        if self._scratch is None:
+            self._scratch = plan.fill(plan.allocate(self.chunk), self.constant_values)
+        rows_in, rows_out = self._chunk_rows(tuple(run))
+        batch, scratch = b.values.flat, self._scratch.flat
+        shares = np.zeros(len(run))
+        for t0 in range(0, b.count, self.chunk):
+            ticks = min(self.chunk, b.count - t0)
+            scratch[rows_in, :ticks] = batch[rows_in, t0 : t0 + ticks]
+            shares += ticks * np.asarray(plan.run_groups(Values(scratch, ticks, {}), run))
+            batch[rows_out, t0 : t0 + ticks] = scratch[rows_out, :ticks]
+        return (shares / b.count).tolist()
+
+    def _chunk_rows(self, run: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+        """The buffer rows a run of groups reads from outside it (constants aside: the
+        chunk's buffer has them) and the rows of its outputs that anything else reads."""
+        key = (run, self.kept)
+        if key not in self._rows:
+            plan, schema = self.hosting.plan, self.hosting.plan.schema
+            made = {i for g in run for i in plan.groups[g].ids}
+            later = {
+                s for g, group in enumerate(plan.groups) if g not in run
+                for i in group.ids for s in schema.node(i).input_ids()
+            } | {i for ids in self.hosting.links.values() for i in ids} | self.kept  # fmt: skip
+            reads = {s for i in made for s in schema.node(i).input_ids()} - made
+            given = [i for i in reads if not schema.node(i).kind.constant]
+            self._rows[key] = (self._row_indices(given), self._row_indices(made & later))
+        return self._rows[key]
+
+    def _row_indices(self, ids: Sequence[NodeId] | set[NodeId]) -> np.ndarray:
+        plan = self.hosting.plan
+        spans = [(plan.row(i), int(np.prod(plan.shapes[i.kind], dtype=np.int64))) for i in ids]
+        return np.array(
+            sorted(r for at, size in spans for r in range(at, at + size)), dtype=np.intp
+        )
 
     def node_value(self, first: int, node_id: NodeId) -> np.ndarray:
         """A hosted node's values for the batch at `first`, ticks first (count, *shape)."""
@@ -204,5 +254,6 @@ class Batches:
         had = bool(self.pool)
         self.open.clear()
         self.pool.clear()
+        self._scratch = None
         if had:
             release_free_memory()

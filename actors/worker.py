@@ -236,6 +236,7 @@ class Worker:
         elif what == "observe":
             (self.observed.add if data[1] else self.observed.discard)(data[0])
             assert self.batches is not None
+            self.batches.kept = frozenset(self.observed)
             self._watched = {
                 g: [i for i in info.ids if i in self.observed]
                 for g, info in enumerate(self.batches.groups)

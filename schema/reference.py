@@ -24,6 +24,7 @@ __all__ = [
     "Dynamics",
     "Evaluator",
     "as_batch",
+    "chunk_ticks",
     "forward_dynamics",
     "inverse_dynamics",
 ]
@@ -31,6 +32,17 @@ __all__ = [
 CHUNK_TICKS = 256  # at most this many ticks per pass of a large batch, halved until
 CHUNK_BYTES = 16 << 20  # their values fit in this (measured: docs/schema.md; above the 8 MiB
 CHUNK_FLOOR = 16  # L3, as a pass reads a few rows at a time), but no fewer than this
+
+
+def chunk_ticks(plan: Plan) -> int | None:
+    """Ticks of a large batch to evaluate at a time, in a buffer of their own: CHUNK_TICKS,
+    halved until that many ticks' values fit in CHUNK_BYTES, so a pass's rows stay in cache
+    (UR5 and Panda 256, the 12-joint chain 128); None (the whole batch) for a plan too large
+    for CHUNK_FLOOR ticks. docs/schema.md measures it."""
+    chunk = CHUNK_TICKS
+    while chunk > CHUNK_FLOOR and 8 * plan.height * chunk > CHUNK_BYTES:
+        chunk //= 2
+    return chunk if 8 * plan.height * chunk <= CHUNK_BYTES else None
 
 
 def as_batch(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
@@ -143,14 +155,8 @@ class Evaluator:
 
     @property
     def chunk(self) -> int | None:
-        """Ticks `__call__` evaluates at a time: CHUNK_TICKS, halved until that many ticks'
-        values fit in CHUNK_BYTES, so a pass's rows stay in cache (UR5 and Panda 256, the
-        12-joint chain 128); None (the whole batch) for a schema too large for CHUNK_FLOOR
-        ticks. docs/schema.md measures it."""
-        chunk = CHUNK_TICKS
-        while chunk > CHUNK_FLOOR and 8 * self.plan.height * chunk > CHUNK_BYTES:
-            chunk //= 2
-        return chunk if 8 * self.plan.height * chunk <= CHUNK_BYTES else None
+        """Ticks `__call__` evaluates at a time (`chunk_ticks` of its plan)."""
+        return chunk_ticks(self.plan)
 
     def __call__(self, q: object, dq: object, ddq: object, fext: object | None = None) -> Dynamics:
         """Inverse dynamics of a batch: equivalent to Pinocchio's rnea, crba and nle. A

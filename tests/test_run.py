@@ -52,10 +52,20 @@ def run_schema(robot: str, batch: int, ticks: int, **kw):
     return schema, traj, run, delivered
 
 
-@pytest.mark.parametrize(("robot", "batch"), [("ur5", 1), ("ur5", 16), ("panda", 1), ("panda", 16)])
-def test_multi_process_run_equals_reference_and_pinocchio(robot: str, batch: int) -> None:
-    ticks = 120 if batch == 1 else 400
-    schema, traj, run, delivered = run_schema(robot, batch, ticks)
+@pytest.mark.parametrize(
+    ("robot", "batch", "placement"),
+    [("ur5", 1, "balanced"), ("ur5", 16, "balanced"), ("panda", 1, "balanced"),
+     ("panda", 16, "balanced"),
+     ("ur5", 600, "balanced"), ("panda", 600, "replicas")],
+)  # fmt: skip
+def test_multi_process_run_equals_reference_and_pinocchio(
+    robot: str, batch: int, placement: str
+) -> None:
+    """Batches of 600 ticks fire in chunks of the plan's chunk (256: three, the last short),
+    and the batch of the last 300 ticks in two; node-parallel, each fire copies the rows its
+    links and later groups read back into the batch."""
+    ticks = {1: 120, 16: 400}.get(batch, 1500)
+    schema, traj, run, delivered = run_schema(robot, batch, ticks, placement=placement)
     assert delivered == list(range(0, ticks, batch))  # every batch, in tick order
     q, dq, ddq, fext = traj.slice(0, ticks)
     tau = np.concatenate([t for _, t in run.results])
@@ -66,7 +76,8 @@ def test_multi_process_run_equals_reference_and_pinocchio(robot: str, batch: int
     assert np.max(np.abs(tau - pin_tau) / np.maximum(1.0, np.abs(pin_tau))) <= 1e-9
     summary = summarize(run, traj, accuracy(run, traj))
     assert summary["completed"] == ticks and len(summary["workers"]) == 3
-    assert sum(w["actors"] for w in summary["workers"]) == len(run.placement.assign)
+    lanes = run.placement.lanes or [run.placement]  # replicas: a whole schema per worker
+    assert sum(w["actors"] for w in summary["workers"]) == sum(len(p.assign) for p in lanes)
     assert not processes_of(run.id)
 
 
