@@ -111,7 +111,9 @@ class Batches:
         self.kept: frozenset[NodeId] = frozenset()  # observed nodes: kept in the batch's buffer
         self.chunk = chunk_ticks(hosting.plan)
         self._scratch: Values | None = None  # `chunk` ticks of values, the constants filled in
-        self._rows: dict[tuple[tuple[int, ...], frozenset[NodeId]], tuple[np.ndarray, ...]] = {}
+        self._rows: dict[
+            tuple[tuple[int, ...], frozenset[NodeId]], tuple[np.ndarray, np.ndarray] | None
+        ] = {}  # `_chunk_rows` per run of groups and observed set
 
     def arrive(
         self, first: int, count: int, channel: Channel, values: np.ndarray, at: float
@@ -170,13 +172,16 @@ class Batches:
         plan's chunk, one call per chunk of ticks in a buffer that stays in cache (as the
         reference evaluator does; a worker's batches are in buffers of their own, cold by the
         time they fire): the rows the run reads are copied in, and the rows that leave the
-        worker or that later groups and observers read are copied back."""
+        worker or that later groups and observers read are copied back. Only where those
+        copies are under half the rows the run writes (most of them then never leave the
+        cache); a run that reads or passes on most of what it touches stays in one call."""
         plan = self.hosting.plan
-        if self.chunk is None or b.count <= self.chunk:
+        rows = None if self.chunk is None or b.count <= self.chunk else self._chunk_rows(tuple(run))
+        if rows is None:
             return plan.run_groups(b.values, run)
         if self._scratch is None:
             self._scratch = plan.fill(plan.allocate(self.chunk), self.constant_values)
-        rows_in, rows_out = self._chunk_rows(tuple(run))
+        rows_in, rows_out = rows
         batch, scratch = b.values.flat, self._scratch.flat
         shares = np.zeros(len(run))
         for t0 in range(0, b.count, self.chunk):
@@ -186,9 +191,10 @@ class Batches:
             batch[rows_out, t0 : t0 + ticks] = scratch[rows_out, :ticks]
         return (shares / b.count).tolist()
 
-    def _chunk_rows(self, run: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+    def _chunk_rows(self, run: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray] | None:
         """The buffer rows a run of groups reads from outside it (constants aside: the
-        chunk's buffer has them) and the rows of its outputs that anything else reads."""
+        chunk's buffer has them) and the rows of its outputs that anything else reads; None
+        where they are half the rows the run writes or more (see `_run`)."""
         key = (run, self.kept)
         if key not in self._rows:
             plan, schema = self.hosting.plan, self.hosting.plan.schema
@@ -199,7 +205,11 @@ class Batches:
             } | {i for ids in self.hosting.links.values() for i in ids} | self.kept  # fmt: skip
             reads = {s for i in made for s in schema.node(i).input_ids()} - made
             given = [i for i in reads if not schema.node(i).kind.constant]
-            self._rows[key] = (self._row_indices(given), self._row_indices(made & later))
+            rows_in, rows_out = self._row_indices(given), self._row_indices(made & later)
+            written = len(self._row_indices(made))
+            self._rows[key] = (
+                (rows_in, rows_out) if 2 * (len(rows_in) + len(rows_out)) < written else None
+            )
         return self._rows[key]
 
     def _row_indices(self, ids: Sequence[NodeId] | set[NodeId]) -> np.ndarray:
