@@ -92,9 +92,8 @@ _COMPILED = tuple(_jit(fn) for _, fn, _ in PYTHON_KERNELS)
 ) = _COMPILED  # fmt: skip
 
 
-Entry = tuple[
-    str, int, list[int], list[float]
-]  # a lowered node: kernel, output row, rows, constants
+# A lowered node: its kernel, first output row, the rows it reads, its constants.
+Entry = tuple[str, int, list[int], list[float]]
 
 
 def _merge(entries: list[Entry], joins: Callable[[Entry, Entry], Entry | None]) -> list[Entry]:

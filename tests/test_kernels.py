@@ -92,6 +92,37 @@ def test_a_plan_over_a_subset_takes_its_inputs_from_outside() -> None:
         )
 
 
+def test_side_by_side_traces_fuse_into_blocks_that_compute_the_same() -> None:
+    """Each link k's c elements are one `traces` block (its k dA·H by its k(k+1)/2 d2A), the
+    m elements of one dA·H a row; every m and c node is in exactly one entry, and a plan of
+    some of them (a worker's: c of one s only, no block) gives the same values."""
+    schema = build_schema(load_robot("ur5"))
+    plan = Plan(schema)
+    prog, code = plan.program, kernels.OPS["traces"]
+    shapes = [
+        (int(prog.args[prog.arg_at[e]]), int(prog.args[prog.arg_at[e] + 1]))
+        for e in range(len(prog.ops)) if prog.ops[e] == code
+    ]  # fmt: skip
+    blocks = {sh for sh in shapes if sh[0] > 1}
+    assert blocks == {(k, k * (k + 1) // 2) for k in range(2, 7)}
+    traced = sum(nx * ny for nx, ny in shapes)
+    assert traced == sum(1 for n in schema.nodes if n.kind.name in ("m", "c"))
+    q = np.random.default_rng(5).uniform(-2, 2, (300, 6))
+    full = Evaluator(schema).values(q, q, q)
+    some = [n.id for n in schema.nodes if n.kind.name == "c" and n.id.index[0] == 2]
+    part = Plan(schema, some)
+    assert not any(part.program.ops[e] == code and part.program.args[part.program.arg_at[e]] > 1
+                   for e in range(len(part.program.ops)))  # fmt: skip
+    values = part.allocate(300)
+    for node_id in part.external:
+        values[node_id.kind][part.slots[node_id]] = full[node_id.kind][plan.slots[node_id]]
+    part.run(values, part.constants())
+    for node_id in some:
+        np.testing.assert_allclose(
+            values["c"][part.slots[node_id]], full["c"][plan.slots[node_id]], rtol=0, atol=1e-12
+        )
+
+
 def test_operation_counts_are_the_kernels_own(random_robot) -> None:
     """`zendyn schema --json` reports what an instrumented evaluation of one tick counts,
     and for UR5 that is the count the old hand-written formulas gave."""
