@@ -21,7 +21,8 @@ from zendyn.actors.transport import loopback_endpoint
 from zendyn.deploy.lab.fuzz import flood
 from zendyn.schema import build_schema, load_robot
 
-RUN, BATCH, TICKS, WORKERS = "fuzz1", 16, 80_000, ("w0", "w1", "w2")
+RUN, BATCH, TICKS, WORKERS = "fuzz1", 16, 300_000, ("w0", "w1", "w2")
+STREAMED = f"{TICKS}/{TICKS} ticks"  # the progress bar's end: then the run checks its results
 ROUNDS = 60  # of every generator on every key: over 10,000 messages in all
 
 
@@ -41,7 +42,7 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
     out = tmp_path / "run.json"
     run = subprocess.Popen(
         [*CLI, "run", "--run", RUN, "--listen", endpoint, "--ticks", str(TICKS), "--batch",
-         str(BATCH), "--placement", "balanced", "--json", str(out), "--quiet"],
+         str(BATCH), "--placement", "balanced", "--json", str(out), "--quiet", "--progress"],
         stderr=(tmp_path / "run.err").open("w"),
     )  # fmt: skip
     dash = subprocess.Popen(
@@ -66,8 +67,10 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
             assert count >= 10_000, count
             assert run.poll() is None, "the run ended before the flood did: make it longer"
         time.sleep(3.0)  # the flood worked through (it waits in the readers' queues)
-        assert run.poll() is None, "the run ended before the flood was worked through"
         after = {pid: rss_mb(pid) for pid in pids | {dash.pid}}
+        # still streaming: after it, the driver checks every tick (and allocates for that)
+        streaming = STREAMED not in (tmp_path / "run.err").read_text()
+        assert streaming, "the run streamed its last tick before the flood was worked through"
         flood_s = time.monotonic() - flood_began
         assert run.wait(timeout=300) == 0, (tmp_path / "run.err").read_text()[-2000:]
         assert dash.wait(timeout=120) == 0
