@@ -35,8 +35,9 @@ class Values(dict[str, np.ndarray]):
 
 @dataclass(frozen=True, eq=False)
 class Program:
-    """A plan's compiled nodes, lowered (see zendyn.schema.kernels): per node its operation
-    code, first output row and where its rows and constants start in `args` and `pars`."""
+    """A plan's compiled nodes, lowered (see zendyn.schema.kernels): per entry (a node, or
+    traces fused by `kernels.fuse`) its operation code, first output row and where its rows
+    and constants start in `args` and `pars`."""
 
     ops: np.ndarray
     outs: np.ndarray
@@ -48,7 +49,7 @@ class Program:
 
 @dataclass(frozen=True, eq=False)
 class Group:
-    """Nodes of one kind at one emerged depth, in slots start:stop of the kind: nodes
+    """Nodes of one kind at one emerged depth, in slots start:stop of the kind: entries
     first:last of the plan's program, or for an extension's kind, one call of its kernel
     on the gathered inputs."""
 
