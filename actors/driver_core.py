@@ -12,7 +12,8 @@ driver, with no I/O and no clock of its own (times come with the events):
   sources); results accepted once, in tick order, from the lane and placement that own
   them (stale, malformed and duplicate ones counted and dropped); batches not completed
   within `expire_after` driven again; after a re-placement, every batch in flight driven
-  again; no progress for `stall_timeout`, or no worker for `rejoin_timeout`: a failure.
+  again; no progress for `stall_timeout`, or no worker for `rejoin_timeout`: a failure;
+  stopped by the user, no new batch, and the run ends once those in flight are delivered.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from .events import (
     Rejected,
     ResultIn,
     SeenIn,
+    StopSending,
     Timer,
     WorkerToken,
 )  # fmt: skip
@@ -111,6 +113,7 @@ class DriverCore:
         self._mending: list[Recovery] = []  # recoveries waiting for their first delivery
         self._recovery: _Recovery | None = None
         self.streaming = False
+        self.stopped_early = False  # the user stopped the run before its last tick was sent
         self.ticks = 0
         self._sent = self._delivered = 0
         self._last_progress = 0.0
@@ -383,6 +386,9 @@ class DriverCore:
             self.seen[event.worker] = event.now
         elif isinstance(event, FaultInjected):
             self.faults[event.worker] = event.now
+        elif isinstance(event, StopSending):
+            self.stopped_early = self.streaming and self._sent * self.batch < self.ticks
+            self.ticks = min(self.ticks, self._sent * self.batch)
         else:
             out = self._result(event)
         if self.streaming:

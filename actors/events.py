@@ -41,6 +41,7 @@ __all__ = [
     "SeenIn",
     "StaleIn",
     "StopIn",
+    "StopSending",
     "Store",
     "Timer",
     "WorkerEvent",
@@ -125,7 +126,17 @@ class FaultInjected:
     now: float
 
 
-DriverEvent = WorkerToken | HostToken | ReadyIn | SeenIn | ResultIn | FaultInjected | Timer
+@dataclass(frozen=True)
+class StopSending:
+    """The user stopped the run (Ctrl-C, SIGTERM) at `now`: send no new batch; the ones in
+    flight still complete, so the run ends with every tick it sent."""
+
+    now: float
+
+
+DriverEvent = (
+    WorkerToken | HostToken | ReadyIn | SeenIn | ResultIn | FaultInjected | StopSending | Timer
+)
 
 
 # --- the driver's instructions --------------------------------------------------------

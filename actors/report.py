@@ -109,6 +109,7 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         "dof": run.schema.n,
         "ticks": trajectory.ticks,
         "completed": completed,
+        "stopped_early": run.stopped_early,  # by Ctrl-C or SIGTERM: completed < ticks
         "batch": run.options.batch,
         "window": run.options.window,
         "placement": run.options.placement,

@@ -43,6 +43,7 @@ from .driver import Driver
 from .driver_core import DriverCore
 from .events import (
     FaultInjected,
+    StopSending,
     Timer,
 )
 from .hosting import SOURCES
@@ -115,6 +116,7 @@ class Run:
     redriven = property(lambda self: self.core.redriven)
     ticks_sent = property(lambda self: self.core.ticks_sent)
     ticks_replayed = property(lambda self: self.core.ticks_replayed)
+    stopped_early = property(lambda self: self.core.stopped_early)
 
     def local_workers(self) -> dict[str, int]:
         """The run's own local worker processes: id -> PID (the lab's faults end them)."""
@@ -246,9 +248,13 @@ class Run:
 
     # --- streaming ----------------------------------------------------------------------
     def stream(
-        self, trajectory: Trajectory, progress: Callable[[int, int], None] | None = None
+        self,
+        trajectory: Trajectory,
+        progress: Callable[[int, int], None] | None = None,
+        stop: Callable[[], bool] = lambda: False,
     ) -> Iterator[tuple[int, np.ndarray]]:
-        """Drive the trajectory through the run; yield (first tick, Q_D (count, n)) in order."""
+        """Drive the trajectory through the run; yield (first tick, Q_D (count, n)) in order.
+        Once `stop()`, no new batch goes out, and the stream ends after those in flight."""
         if trajectory.n != self.schema.n:
             msg = f"trajectory has {trajectory.n} joints, the robot {self.schema.n}"
             raise RunError(msg)
@@ -261,10 +267,13 @@ class Run:
         t0 = time.perf_counter()
         self.started_at = self.started_at or time.time()
         self.core.begin(trajectory.ticks, time.time())
-        delivered = 0
+        delivered, stopping = 0, False
         try:
             self.driver.execute(self.core.handle(Timer(time.time())))  # the first window
             while not self.core.complete:
+                if stop() and not stopping:
+                    stopping = True
+                    self.driver.execute(self.core.handle(StopSending(time.time())))
                 self.driver.pump(0.5)
                 self.driver.execute(self.core.handle(Timer(time.time())))
                 while self.driver.delivered:

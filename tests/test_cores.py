@@ -26,6 +26,7 @@ from zendyn.actors.events import (
     ResultIn,
     StaleIn,
     StopIn,
+    StopSending,
     Store,
     Timer,
     WorkerToken,
@@ -173,6 +174,20 @@ def test_the_driver_accepts_each_result_once_from_its_lane(ur5: Schema) -> None:
     (bad,) = core.handle(_result(core, "w0", 36))
     assert isinstance(bad, Rejected) and "were not published by this run" in str(bad.error)
     assert core.malformed == 3
+
+
+def test_a_stopped_driver_sends_nothing_new_and_completes_what_it_sent(ur5: Schema) -> None:
+    core = _driver(ur5)
+    core.begin(40, 0.2)
+    core.handle(Timer(0.2))  # the window: batches 0, 4, 8, 12
+    assert core.handle(StopSending(0.3)) == [] and core.stopped_early
+    delivered: list[int] = []
+    for first in range(0, 16, 4):
+        assert core.handle(_result(core, f"w{first // 4 % 2}", first)) == []
+        out = core.handle(Timer(0.4))
+        assert not [i for i in out if isinstance(i, Publish)], "nothing new after the stop"
+        delivered += [i.first for i in out if isinstance(i, Deliver)]
+    assert delivered == [0, 4, 8, 12] and core.complete and core.ticks_sent == 16
 
 
 def test_the_driver_drives_late_batches_again_then_fails_on_a_stall(ur5: Schema) -> None:

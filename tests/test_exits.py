@@ -1,9 +1,10 @@
 """Clean exits: SIGTERM or SIGINT to a zendyn process ends everything it started (workers,
 the Rerun viewer, routers and namespace hosts of a scenario) within 10 s, and no listener
-of its tree is left."""
+of its tree is left; a run stopped so still writes its checked summary."""
 
 from __future__ import annotations
 
+import json
 import os
 import selectors
 import signal
@@ -11,6 +12,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import CLI, children, listening, running
 from zendyn.actors.transport import free_port
@@ -60,9 +62,9 @@ def test_a_signal_to_run_with_the_dashboard_ends_workers_viewer_and_listeners(
     for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
         monkeypatch.setenv(var, str(tmp_path / var.lower()))
     port = free_port()
-    out = tmp_path / "tau.npz"
+    out, summary = tmp_path / "tau.npz", tmp_path / "run.json"
     cmd = [*CLI, "run", "--dashboard", "--port", str(port), "--ticks", "400000", "--batch", "1",
-           "--progress", "--out", str(out)]  # fmt: skip
+           "--progress", "--out", str(out), "--json", str(summary)]  # fmt: skip
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)  # fmt: skip
     try:
@@ -77,6 +79,11 @@ def test_a_signal_to_run_with_the_dashboard_ends_workers_viewer_and_listeners(
     assert ("127.0.0.1", port) in sockets, sockets
     assert not listening(tree)
     assert out.is_file(), "what was computed before the signal is written (--out)"
+    # the run stopped gently: the batches in flight completed, every tick checked
+    ran, ticks = json.loads(summary.read_text()), np.load(out)["tick"]
+    assert ran["stopped_early"] and 0 < ran["completed"] < ran["ticks"] == 400_000
+    assert ticks.tolist() == list(range(ran["completed"]))
+    assert ran["max_abs_diff_pinocchio"] <= 1e-9 * 1e3
 
 
 def test_sigterm_to_a_lab_scenario_ends_its_router_workers_and_namespaces(tmp_path: Path) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import random
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -21,8 +22,7 @@ from zendyn.actors.transport import loopback_endpoint
 from zendyn.deploy.lab.fuzz import flood
 from zendyn.schema import build_schema, load_robot
 
-RUN, BATCH, TICKS, WORKERS = "fuzz1", 16, 300_000, ("w0", "w1", "w2")
-STREAMED = f"{TICKS}/{TICKS} ticks"  # the progress bar's end: then the run checks its results
+RUN, BATCH, TICKS, WORKERS = "fuzz1", 16, 5_000_000, ("w0", "w1", "w2")  # stopped by SIGINT
 ROUNDS = 60  # of every generator on every key: over 10,000 messages in all
 
 
@@ -42,7 +42,7 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
     out = tmp_path / "run.json"
     run = subprocess.Popen(
         [*CLI, "run", "--run", RUN, "--listen", endpoint, "--ticks", str(TICKS), "--batch",
-         str(BATCH), "--placement", "balanced", "--json", str(out), "--quiet", "--progress"],
+         str(BATCH), "--placement", "balanced", "--json", str(out), "--quiet"],
         stderr=(tmp_path / "run.err").open("w"),
     )  # fmt: skip
     dash = subprocess.Popen(
@@ -68,11 +68,10 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
             assert run.poll() is None, "the run ended before the flood did: make it longer"
         time.sleep(3.0)  # the flood worked through (it waits in the readers' queues)
         after = {pid: rss_mb(pid) for pid in pids | {dash.pid}}
-        # still streaming: after it, the driver checks every tick (and allocates for that)
-        streaming = STREAMED not in (tmp_path / "run.err").read_text()
-        assert streaming, "the run streamed its last tick before the flood was worked through"
+        assert run.poll() is None, (tmp_path / "run.err").read_text()[-2000:]
         flood_s = time.monotonic() - flood_began
-        assert run.wait(timeout=300) == 0, (tmp_path / "run.err").read_text()[-2000:]
+        run.send_signal(signal.SIGINT)  # it stops gently: what it sent completes, is checked
+        assert run.wait(timeout=300) == 130, (tmp_path / "run.err").read_text()[-2000:]
         assert dash.wait(timeout=120) == 0
         done = dash.stdout.read()
     finally:
@@ -81,7 +80,8 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
                 proc.kill()
                 proc.wait()
     summary = json.loads(out.read_text())
-    assert summary["completed"] == TICKS and summary["recoveries"] == []
+    assert summary["stopped_early"] and summary["recoveries"] == []
+    assert 0 < summary["completed"] < TICKS and summary["completed"] % BATCH == 0
     assert summary["max_abs_diff_pinocchio"] <= 1e-9 * 1e3
     assert sorted(w["id"] for w in summary["workers"]) == list(WORKERS)
     # every message accounted for, by its readers

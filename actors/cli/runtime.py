@@ -88,6 +88,40 @@ class _Progress:
             self.open = False
 
 
+class _StopOnSignal:
+    """While a run streams, the first Ctrl-C or SIGTERM stops it gently: no new batch, those
+    in flight complete and are checked, the summary follows, then exit 130 or 143. A
+    second one aborts at once, as before streaming (what was computed goes to --out)."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopOnSignal:
+        self.previous = {
+            sig: signal.signal(sig, self._on) for sig in (signal.SIGINT, signal.SIGTERM)
+        }
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def _on(self, signum: int, frame: Any) -> None:
+        if self.signum is not None and callable(self.previous[signum]):
+            self.previous[signum](signum, frame)  # the second: raise, as the CLI does
+        self.signum = signum
+        print("\nzendyn: stopping after the batches in flight (again to abort)", file=sys.stderr)
+
+    def __call__(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def exit_code(self) -> int:
+        """0, or the shell's code for the signal that stopped the run (128 + its number)."""
+        return 0 if self.signum is None else 128 + self.signum
+
+
 def _chosen(summary: dict[str, Any]) -> str:
     """` -> replicas, predicted 91000 ticks/s` when the model chose the placement."""
     chosen = summary.get("placement_chosen")
@@ -102,7 +136,8 @@ def _table(summary: dict[str, Any]) -> str:
     lat = summary["latency_ms"]
     lines = [
         f"zendyn run {summary['run']}: {summary['robot']},"
-        f" {summary['completed']}/{summary['ticks']} ticks on {len(summary['workers'])} workers"
+        f" {summary['completed']}/{summary['ticks']} ticks"
+        f"{' (stopped)' if summary['stopped_early'] else ''} on {len(summary['workers'])} workers"
         f" (batch {summary['batch']}, window {summary['window']},"
         f" placement {summary['placement']}{_chosen(summary)})",
         f"  throughput   {summary['throughput_ticks_per_s']:.0f} ticks/s",
@@ -156,6 +191,7 @@ def _run(args: argparse.Namespace) -> int:
     trajectory = _trajectory(args, schema.robot)
     options = _options(args)
     progress = _Progress(args.progress or (sys.stderr.isatty() and not args.quiet))
+    stopped = _StopOnSignal()
     dashboard = None
     try:
         with Run(schema, options) as run:
@@ -164,8 +200,10 @@ def _run(args: argparse.Namespace) -> int:
                     run, args.rerun_save, args.dashboard, args.bind, args.port, args.quiet
                 )
             try:
-                for _ in run.stream(trajectory, progress):
-                    pass
+                with stopped:
+                    for _ in run.stream(trajectory, progress, stopped):
+                        pass
+                progress.close()  # a stopped run's bar ends short of its total
             except (RunError, KeyboardInterrupt):
                 progress.close()
                 if args.out:  # keep what was computed before the run failed or was stopped
@@ -175,12 +213,12 @@ def _run(args: argparse.Namespace) -> int:
     except BaseException:
         finish_dashboard(dashboard, timeout=0)
         raise
-    finish_dashboard(dashboard)
+    finish_dashboard(dashboard, timeout=0 if stopped() else 60)  # stopped: it ends now
     if args.out:
         _write_results(Path(args.out), run, trajectory)
     summary = summarize(run, trajectory, accuracy(run, trajectory))
     emit(summary, args.json, None if args.quiet else _table(summary))
-    return 0
+    return stopped.exit_code
 
 
 def _worker(args: argparse.Namespace) -> int:
