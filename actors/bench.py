@@ -35,9 +35,12 @@ from .run import Run, RunOptions
 from .trajectory import make_trajectory
 from .transport import loopback_endpoint, zenoh_config
 
-__all__ = ["BATCHES", "PLACEMENTS", "bench"]
+__all__ = ["BATCHES", "PEER_BATCHES", "PLACEMENTS", "bench"]
 
-BATCHES = (1, 16, 64, 256, 1024)
+# up to 4096: at 1024 a batch's messages (442 KB of UR5 sources in, its Q_D out) still cost
+# the runtime a fifth to a third of its throughput; the peers (--peers) stop at 1024
+BATCHES = (1, 16, 64, 256, 1024, 4096)
+PEER_BATCHES = tuple(b for b in BATCHES if b <= 1024)
 # node parallelism, data parallelism over batches, and the cost model's choice at each batch
 PLACEMENTS = ("balanced", "replicas", "auto")
 ACCURACY = 1e-9  # the most a runtime result may differ from the reference

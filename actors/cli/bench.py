@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from zendyn.actors.bench import ACCURACY, BATCHES, PLACEMENTS, bench
+from zendyn.actors.bench import ACCURACY, BATCHES, PEER_BATCHES, PLACEMENTS, bench
 from zendyn.actors.cli.schema import add_robot_options, examples, schema_from_args
 from zendyn.actors.model import load_profile
 from zendyn.actors.output import emit
@@ -72,7 +72,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     add_robot_options(p)
     p.add_argument("--workers", type=int, default=3)
-    p.add_argument("--batches", default=",".join(map(str, BATCHES)), help="batch sizes to measure")
+    p.add_argument(
+        "--batches",
+        help=f"batch sizes to measure (default {','.join(map(str, BATCHES))}; with --peers"
+        f" {','.join(map(str, PEER_BATCHES))})",
+    )
     p.add_argument("--seconds", type=float, default=2.0, help="time per measurement (about)")
     p.add_argument("--window", type=int, default=8, help="batches in flight for ticks/s")
     p.add_argument(
@@ -92,8 +96,12 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
 
     def run(args: argparse.Namespace) -> int:
-        batches = tuple(int(b) for b in args.batches.split(","))
         peers = tuple(e for e in args.peers.split(",") if e)
+        batches = (
+            tuple(int(b) for b in args.batches.split(","))
+            if args.batches
+            else (PEER_BATCHES if peers else BATCHES)
+        )
         check_engines(list(peers))
         if peers and (1 not in batches or max(batches) > 1024):
             msg = f"--batches {args.batches}: with --peers, batch 1 and none above 1024"
