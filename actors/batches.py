@@ -206,15 +206,19 @@ class Batches:
             reads = {s for i in made for s in schema.node(i).input_ids()} - made
             given = [i for i in reads if not schema.node(i).kind.constant]
             rows_in, rows_out = self._row_indices(given), self._row_indices(made & later)
-            written = len(self._row_indices(made))
+            written = sum(size for _, size in self._spans(made))
             self._rows[key] = (
                 (rows_in, rows_out) if 2 * (len(rows_in) + len(rows_out)) < written else None
             )
         return self._rows[key]
 
-    def _row_indices(self, ids: Sequence[NodeId] | set[NodeId]) -> np.ndarray:
+    def _spans(self, ids: Sequence[NodeId] | set[NodeId]) -> list[tuple[int, int]]:
+        """(first buffer row, rows) of each node of `ids`."""
         plan = self.hosting.plan
-        spans = [(plan.row(i), int(np.prod(plan.shapes[i.kind], dtype=np.int64))) for i in ids]
+        return [(plan.row(i), int(np.prod(plan.shapes[i.kind], dtype=np.int64))) for i in ids]
+
+    def _row_indices(self, ids: Sequence[NodeId] | set[NodeId]) -> np.ndarray:
+        spans = self._spans(ids)
         return np.array(
             sorted(r for at, size in spans for r in range(at, at + size)), dtype=np.intp
         )
