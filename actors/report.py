@@ -20,7 +20,7 @@ from .placement import actors
 from .run import Run
 from .trajectory import Trajectory
 
-__all__ = ["accuracy", "malformed_payloads", "percentiles", "summarize"]
+__all__ = ["accuracy", "malformed_payloads", "percentiles", "stale_results", "summarize"]
 
 
 def percentiles(seconds: list[float]) -> dict[str, float]:
@@ -98,6 +98,11 @@ def malformed_payloads(run: Run, stats: list[dict[str, Any]]) -> int:
     return run.malformed + sum(s["malformed"] for s in stats)
 
 
+def stale_results(run: Run, stats: list[dict[str, Any]]) -> int:
+    """The results of an older placement the driver and the workers (their `stats`) dropped."""
+    return run.stale + sum(s.get("stale", 0) for s in stats)
+
+
 def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict[str, Any]:
     """The run's summary object (a contract: keys are only ever added)."""
     completed = sum(len(tau) for _, tau in run.results)
@@ -125,7 +130,7 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict
         ),
         "duplicates_suppressed": run.duplicates + sum(s["duplicates"] for s in stats),
         "expired_batches": sum(s["expired"] for s in stats),
-        "stale_results": run.stale + sum(s.get("stale", 0) for s in stats),
+        "stale_results": stale_results(run, stats),
         "redriven_batches": run.redriven,
         "ticks_replayed": run.ticks_replayed,
         "recoveries": [r.summary(run.started_at) for r in run.recoveries],

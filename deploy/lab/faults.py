@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import zenoh
 from zendyn.actors.credentials import with_credentials
-from zendyn.actors.report import malformed_payloads
+from zendyn.actors.report import malformed_payloads, stale_results
 from zendyn.actors.run import Run
 from zendyn.actors.transport import zenoh_config
 from zendyn.actors.wire import MalformedPayloadError, decode, encode
@@ -167,14 +167,22 @@ class Injector:
 
     def settle(self, seconds: float = 10.0) -> None:
         """After the stream, wait (at most `seconds`) until the workers and the driver have
-        received as many frames as the fuzz faults sent them: when the run ends, some may
+        counted as many frames as the fuzz faults sent them: when the run ends, some may
         still be on their way to a busy worker (CI saw 23 of 2,835 arrive too late for the
-        count). A message that never arrives still fails `fuzz_accounted`."""
-        want = sum(f["malformed_payloads"] for f in self.fuzzed)
+        count), or in the driver's inbox, which it now works through (CI counted 2,828 of
+        2,835: the driver's last ones, left in its inbox). A message that never arrives
+        still fails `fuzz_accounted`."""
+        want = {k: sum(f[k] for f in self.fuzzed) for k in ("malformed_payloads", "stale_results")}
         deadline = time.monotonic() + seconds
         while self.fuzzed and time.monotonic() < deadline:
+            while self.run.driver.pump(0.0):  # what reached the driver after its last tick
+                pass
             stats = self.run.collect_stats()
-            if malformed_payloads(self.run, stats) >= want:
+            got = {
+                "malformed_payloads": malformed_payloads(self.run, stats),
+                "stale_results": stale_results(self.run, stats),
+            }
+            if all(got[k] >= want[k] for k in want):
                 return
             time.sleep(0.2)
 
