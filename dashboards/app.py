@@ -22,7 +22,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgspec
 import rerun as rr
@@ -83,9 +83,23 @@ def _grid(batch: int, driven: bool) -> Callable[[Frame], Frame]:
     return (lambda frame: check_batch(frame, batch)) if driven else (lambda frame: frame)
 
 
-def _tagged(put: Any, kind: str) -> Any:
-    """A subscriber callback that queues an input sample with its kind and arrival time."""
-    return lambda sample: put(("input", kind, sample, time.time()))
+class Received(NamedTuple):
+    """A sample's key, payload and kind, copied in the subscriber's callback: with zenoh
+    1.10 a Sample kept past its callback can find its payload overwritten once the reader
+    fell behind (a paused dashboard read "bad magic" spans, 72-90 in 3,750 batches)."""
+
+    key: str
+    payload: bytes
+    kind: zenoh.SampleKind
+
+
+def _received(put: Any, *what: Any) -> Callable[[zenoh.Sample], None]:
+    """A subscriber callback that queues (*what, the sample copied, its arrival time)."""
+
+    def on_sample(s: zenoh.Sample) -> None:
+        put((*what, Received(str(s.key_expr), s.payload.to_bytes(), s.kind), time.time()))
+
+    return on_sample
 
 
 def _rerun_binary() -> str:
@@ -167,23 +181,23 @@ def serve_dashboard(args: argparse.Namespace) -> int:
         inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         put = inbox.put
         subs = [
-            session.declare_subscriber(keys.telemetry(), lambda s: put(("spans", s))),
-            session.declare_subscriber(
-                keys.telemetry("*", "counters"), lambda s: put(("counters", s))
-            ),
-            session.declare_subscriber(keys.telemetry("*", "layout"), lambda s: put(("layout", s))),
-            session.declare_subscriber(keys.under("QD/*"), lambda s: put(("QD", s, time.time()))),
+            session.declare_subscriber(keys.telemetry(), _received(put, "spans")),
+            session.declare_subscriber(keys.telemetry("*", "counters"), _received(put, "counters")),
+            session.declare_subscriber(keys.telemetry("*", "layout"), _received(put, "layout")),
+            session.declare_subscriber(keys.under("QD/*"), _received(put, "QD")),
             session.liveliness().declare_subscriber(
-                keys.worker(), lambda s: put(("worker", s)), history=True
+                keys.worker(), _received(put, "worker"), history=True
             ),
             session.liveliness().declare_subscriber(
-                keys.driver, lambda s: put(("driver", s)), history=True
+                keys.driver, _received(put, "driver"), history=True
             ),
         ]
         for kind in ("q", "dq", "ddq", "fext"):
-            subs.append(session.declare_subscriber(keys.nodes(kind, False), _tagged(put, kind)))
+            subs.append(
+                session.declare_subscriber(keys.nodes(kind, False), _received(put, "input", kind))
+            )
         if not args.no_robot:
-            subs.append(session.declare_subscriber(keys.under("A/*"), lambda s: put(("A", s))))
+            subs.append(session.declare_subscriber(keys.under("A/*"), _received(put, "A")))
         for reply in session.get(keys.telemetry("*", "layout"), timeout=5.0):
             if reply.ok is not None:
                 with contextlib.suppress(MalformedPayloadError):
@@ -211,35 +225,33 @@ def serve_dashboard(args: argparse.Namespace) -> int:
                 what = item[0]
                 try:
                     if what == "spans":
-                        worker = keys.parse(str(item[1].key_expr)).worker
-                        recorder.spans(worker, decode(item[1].payload.to_bytes(), args.run).values)
+                        worker = keys.parse(item[1].key).worker
+                        recorder.spans(worker, decode(item[1].payload, args.run).values)
                     elif what == "counters":
-                        worker = keys.parse(str(item[1].key_expr)).worker
-                        recorder.counters_of(worker, _control(Counters, item[1].payload.to_bytes()))
+                        worker = keys.parse(item[1].key).worker
+                        recorder.counters_of(worker, _control(Counters, item[1].payload))
                     elif what == "layout":
-                        recorder.layout(_control(Layout, item[1].payload.to_bytes()))
+                        recorder.layout(_control(Layout, item[1].payload))
                     elif what == "input":
-                        frame = on_grid(
-                            decode(item[2].payload.to_bytes(), args.run, shapes[item[1]])
-                        )
+                        frame = on_grid(decode(item[2].payload, args.run, shapes[item[1]]))
                         recorder.input_values(item[1], frame.first, frame.values, item[3])
                     elif what == "QD":
-                        s = _joint(keys, str(item[1].key_expr), schema.n)
-                        frame = on_grid(decode(item[1].payload.to_bytes(), args.run, ()))
+                        s = _joint(keys, item[1].key, schema.n)
+                        frame = on_grid(decode(item[1].payload, args.run, ()))
                         recorder.result(s, frame.first, frame.values, item[2])
                     elif what == "A":
-                        k = _joint(keys, str(item[1].key_expr), schema.n)
-                        frame = on_grid(decode(item[1].payload.to_bytes(), args.run, (4, 4)))
+                        k = _joint(keys, item[1].key, schema.n)
+                        frame = on_grid(decode(item[1].payload, args.run, (4, 4)))
                         recorder.frame(k, frame.first, frame.values)
                     elif what == "worker":
-                        worker = keys.parse(str(item[1].key_expr)).worker
+                        worker = keys.parse(item[1].key).worker
                         up = item[1].kind == zenoh.SampleKind.PUT
                         (workers.add if up else workers.discard)(worker)
                         recorder.alive(worker, up)
                     elif what == "driver" and item[1].kind == zenoh.SampleKind.DELETE:
                         driver_gone, gone_at = True, time.monotonic()
                 except MalformedPayloadError as exc:
-                    key = str(item[2 if what == "input" else 1].key_expr)
+                    key = item[2 if what == "input" else 1].key
                     rejections.count(what, key, exc)
                     continue
             if time.monotonic() - last_flush > 0.25:

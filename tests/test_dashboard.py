@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import time
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
@@ -10,9 +13,10 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pytest
-from conftest import zendyn_json
+from conftest import CLI, zendyn_json
 from rerun.chunk import RrdReader
 from zendyn.actors.placement import place
+from zendyn.actors.transport import loopback_endpoint
 from zendyn.dashboards.timeline import ROW, WIDTH, Firing, critical_path
 from zendyn.schema import Schema, build_schema, load_robot
 
@@ -179,3 +183,38 @@ def test_critical_path_walks_back_through_the_latest_inputs() -> None:
     d = firing("d", 3.0, 4.0)
     assert critical_path([late, a, d, c, b]) == [d, c, b]
     assert critical_path([]) == []
+
+
+def test_a_dashboard_that_fell_behind_reads_no_corrupt_message(tmp_path: Path) -> None:
+    """Paused mid-run (as a busy or profiled process is), the dashboard then works through
+    its backlog: every message it queued must still read as sent. Samples kept past their
+    callback read overwritten payloads here (72-90 "bad magic" spans in 3,750 batches)."""
+    endpoint = loopback_endpoint()
+    run = subprocess.Popen(
+        [*CLI, "run", "--run", "behind1", "--listen", endpoint, "--ticks", "60000", "--batch",
+         "16", "--placement", "balanced", "--quiet"], stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    dash = subprocess.Popen(
+        [*CLI, "dashboard", "--run", "behind1", "--connect", endpoint, "--save",
+         str(tmp_path / "d.rrd"), "--no-robot"], stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert dash.stdout is not None
+        assert any(line.startswith("dashboard ready") for line in dash.stdout)
+        time.sleep(2.0)
+        for _ in range(4):
+            dash.send_signal(signal.SIGSTOP)
+            time.sleep(1.5)
+            dash.send_signal(signal.SIGCONT)
+            time.sleep(1.0)
+        assert run.wait(timeout=300) == 0
+        assert dash.wait(timeout=300) == 0
+        done = dash.stdout.read()
+    finally:
+        for proc in (run, dash):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGCONT)
+                proc.kill()
+                proc.wait()
+    batches, rejected = (int(part.split()[0]) for part in done.split(": ")[1].split(", "))
+    assert rejected == 0 and batches > 0, done
