@@ -86,7 +86,8 @@ def _grid(batch: int, driven: bool) -> Callable[[Frame], Frame]:
 class Received(NamedTuple):
     """A sample's key, payload and kind, copied in the subscriber's callback: with zenoh
     1.10 a Sample kept past its callback can find its payload overwritten once the reader
-    fell behind (a paused dashboard read "bad magic" spans, 72-90 in 3,750 batches)."""
+    fell behind (a paused dashboard read "bad magic" spans, 72-90 in 3,750 batches; 0-6
+    copied so, see tests/test_dashboard.py)."""
 
     key: str
     payload: bytes
