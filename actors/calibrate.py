@@ -83,8 +83,10 @@ def _kernels(schema: Schema, repeat: int = 20) -> dict[str, KernelCost]:
     for kind, pts in points.items():
         x = np.array([[1.0, n] for n, _ in pts])
         y = np.array([t for _, t in pts])
-        call, per = np.linalg.lstsq(x, y, rcond=None)[0]
-        out[kind] = KernelCost(max(float(call), 0.0), max(float(per), 0.0))
+        call, per = _nonnegative(x, y)
+        if per <= 0:  # noise hid the growth with work: at most the cheapest point's rate
+            per = float(np.min(y / x[:, 1]))
+        out[kind] = KernelCost(float(call), float(per))
     return out
 
 
