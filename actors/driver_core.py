@@ -159,9 +159,11 @@ class DriverCore:
                        WorkerState(wiring, expire_after=1e9))  # fmt: skip
             self.lanes.append(end)
             self.sinks |= dict.fromkeys(lane.workers, end)
+        took = [(w, at) for w, at in self._joined if w in placement.workers]
         self._joined = [(w, at) for w, at in self._joined if w not in placement.workers]
         out: list[DriverInstruction] = [Placed(placement)]
-        if self._recovery is not None:
+        if self._recovery is not None:  # a worker that joined while re-placing is one of its events
+            self._recovery.events += [Recovery(w, "joined", at, None) for w, at in took]
             out += self._recovered(placement, now)
         return out
 

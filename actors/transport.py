@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import ipaddress
 import json
+import os
 import socket
 from collections.abc import Sequence
 from pathlib import Path
@@ -73,6 +74,13 @@ PEER_AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
 LEASE_MS = 1500  # a hung peer is declared lost within about this long (Zenoh's own: 10 s)
 
+# Zenoh 1.10 reads every link of a process on a pool of 2 "rx" threads, and closing the
+# transport of a peer whose link was cut holds one of them for about 10 s: a host with two
+# workers cut off stalled every other link of the router that long (4 runs in 10 of
+# hosts-cut-heal-link, which then failed under load). With 8, 8 runs in 8 recovered in < 1 s.
+# A process's own ZENOH_RUNTIME (read when its first session opens) is kept.
+RUNTIME = "(rx: (worker_threads: 8))"
+
 
 class _Lease(argparse.Action):
     """`--lease-ms N` is `--cfg transport/link/tx/lease:N`."""
@@ -110,7 +118,8 @@ def zenoh_config(
 ) -> zenoh.Config:
     """A Zenoh config: the file (if any), else the loopback defaults (peer mode, multicast
     scouting off, listening only where `listen` says; client mode when the only thing said
-    is to connect to another host), then the overrides."""
+    is to connect to another host), then the overrides. Sets `RUNTIME` unless set."""
+    os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)  # for this process and those it starts
     if config is None and mode is None and not listen and not all(map(is_loopback, connect)):
         mode = "client"
     if config is not None:

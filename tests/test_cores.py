@@ -219,3 +219,24 @@ def test_the_driver_places_again_when_a_worker_is_lost_while_placing(ur5: Schema
     late = msgspec.json.encode(Ready(1, 1, 1))  # an older ready, arriving late: ignored
     core.handle(ReadyIn("w0", KEYS.ready("w0"), late, 0.41))
     assert core.ready["w0"].version == 2
+
+
+def test_every_worker_a_re_placement_takes_in_is_a_joined_event(ur5: Schema) -> None:
+    """Two workers of a healed host come back one after the other: the re-placement waits
+    for the first one's host, takes both, and records both (it once recorded the first)."""
+    core = _driver(ur5)
+    core.begin(40, 0.2)
+    core.handle(Timer(0.2))
+    core.handle(WorkerToken("w2", True, 0.3))
+    assert core.handle(Timer(0.3)) == []  # w2's host not known yet
+    core.handle(WorkerToken("w3", True, 0.35))
+    core.handle(HostToken("w3", "h2", True, 0.35))
+    core.handle(HostToken("w2", "h2", True, 0.4))
+    (again,) = core.handle(Timer(0.4))
+    assert isinstance(again, PublishPlacement)
+    assert again.placement.workers == ("w0", "w1", "w2", "w3")
+    for w in again.placement.workers:
+        ready = msgspec.json.encode(Ready(again.placement.version, 1, 1))
+        out = core.handle(ReadyIn(w, KEYS.ready(w), ready, 0.5))
+    assert out[0] == Placed(again.placement)
+    assert [(r.worker, r.event) for r in core.recoveries] == [("w2", "joined"), ("w3", "joined")]

@@ -3,7 +3,9 @@ connect there, and waiting processes that say what they see."""
 
 from __future__ import annotations
 
+import os
 import subprocess
+import sys
 
 import pytest
 from conftest import CLI
@@ -82,3 +84,28 @@ def test_a_worker_waiting_for_its_run_says_what_it_sees() -> None:
         for ln in lines
     ), done.stderr
     assert f"(mode peer, listening on {endpoint}, connecting to nothing)" in lines[-1]
+
+
+_RX_THREADS = """
+import collections, os, time
+from zendyn.actors.transport import loopback_endpoint, open_session, zenoh_config
+endpoint = loopback_endpoint()
+with open_session(zenoh_config(listen=[endpoint])), open_session(zenoh_config(connect=[endpoint])):
+    time.sleep(0.5)  # the rx threads start with the first link
+    names = [open(f"/proc/self/task/{t}/comm").read() for t in os.listdir("/proc/self/task")]
+print(sum(n.startswith("rx-") for n in names))
+"""
+
+
+@pytest.mark.parametrize(("runtime", "threads"), [(None, 8), ("(rx: (worker_threads: 3))", 3)])
+def test_links_are_read_on_eight_threads_unless_the_process_says(
+    runtime: str | None, threads: int
+) -> None:
+    """A closing transport holds an rx thread ~10 s in Zenoh 1.10: 2 (its default) let a host
+    cut off with two workers stall every other link; a user's ZENOH_RUNTIME is kept."""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    env |= {"ZENOH_RUNTIME": runtime} if runtime else {}
+    done = subprocess.run([sys.executable, "-c", _RX_THREADS], env=env, capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert int(done.stdout) == threads

@@ -94,6 +94,7 @@ class Expect(_Table):
     max_recovery_ms: float | None = None
     max_detection_ms: float | None = None
     min_recoveries: int | None = None
+    min_rejoins: int | None = None  # workers that joined the run again (or anew) mid-stream
     min_throughput_ticks_per_s: float | None = None
     max_latency_p50_ms: float | None = None
     max_latency_p99_ms: float | None = None

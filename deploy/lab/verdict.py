@@ -52,6 +52,8 @@ def check(
                      max(recovered) if recovered and None not in recovered else None)  # fmt: skip
     rows += _at_most("max_detection_ms", expect.max_detection_ms, max(detected, default=None))
     rows += _at_least("min_recoveries", expect.min_recoveries, len(lost))
+    joined = [r for r in summary["recoveries"] if r["event"] == "joined"]
+    rows += _at_least("min_rejoins", expect.min_rejoins, len(joined))
     rows += _at_least("min_throughput_ticks_per_s", expect.min_throughput_ticks_per_s,
                       summary["throughput_ticks_per_s"])  # fmt: skip
     rows += _at_most("max_latency_p50_ms", expect.max_latency_p50_ms, latency["p50"])
