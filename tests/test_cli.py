@@ -121,3 +121,12 @@ def test_error_reserved_worker_id(worker_id: str) -> None:
     """`src` and `sink` name the driver's ends of the links: a worker cannot take them."""
     out = zendyn("worker", "--run", "reserved1", "--id", worker_id)
     _one_line_error(out, f"worker id {worker_id!r} is reserved")
+
+
+@pytest.mark.parametrize(
+    ("batches", "pattern"),
+    [("16,64", "--batches 16,64: with --peers, batch 1"), ("1,4096", "none above 1024")],
+)
+def test_error_peer_batches(batches: str, pattern: str) -> None:
+    """The peers are measured at batch 1 and up to the largest of PEER_BATCHES only."""
+    _one_line_error(zendyn("bench", "--peers", "dask", "--batches", batches), pattern)

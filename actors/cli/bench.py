@@ -103,8 +103,9 @@ def register(commands: argparse._SubParsersAction) -> None:
             else (PEER_BATCHES if peers else BATCHES)
         )
         check_engines(list(peers))
-        if peers and (1 not in batches or max(batches) > 1024):
-            msg = f"--batches {args.batches}: with --peers, batch 1 and none above 1024"
+        top = max(PEER_BATCHES)
+        if peers and (1 not in batches or max(batches) > top):
+            msg = f"--batches {args.batches}: with --peers, batch 1 and none above {top}"
             raise ZendynError(msg)
         schema = schema_from_args(args)
         placements = tuple(p for p in args.placement.split(",") if p) or PLACEMENTS
