@@ -254,7 +254,9 @@ class Run:
         stop: Callable[[], bool] = lambda: False,
     ) -> Iterator[tuple[int, np.ndarray]]:
         """Drive the trajectory through the run; yield (first tick, Q_D (count, n)) in order.
-        Once `stop()`, no new batch goes out, and the stream ends after those in flight."""
+        `progress(done, total)` after each delivery, and every half second while none comes
+        (a scenario's faults due at a time fire during a stall too). Once `stop()`, no new
+        batch goes out, and the stream ends after those in flight."""
         if trajectory.n != self.schema.n:
             msg = f"trajectory has {trajectory.n} joints, the robot {self.schema.n}"
             raise RunError(msg)
@@ -267,7 +269,8 @@ class Run:
         t0 = time.perf_counter()
         self.started_at = self.started_at or time.time()
         self.core.begin(trajectory.ticks, time.time())
-        delivered, stopping = 0, False
+        delivered, done, stopping = 0, 0, False
+        told = time.monotonic()  # when `progress` was last called
         try:
             self.driver.execute(self.core.handle(Timer(time.time())))  # the first window
             while not self.core.complete:
@@ -276,14 +279,19 @@ class Run:
                     self.driver.execute(self.core.handle(StopSending(time.time())))
                 self.driver.pump(0.5)
                 self.driver.execute(self.core.handle(Timer(time.time())))
+                if progress is not None and time.monotonic() - told > 0.5:
+                    told = time.monotonic()
+                    progress(done, trajectory.ticks)
                 while self.driver.delivered:
                     first, tau = self.driver.delivered.pop(0)
                     self.results.append((first, tau))
                     self.deliveries.append((time.time(), len(tau)))
                     yield first, tau
                     delivered += 1
+                    done = min(first + len(tau), trajectory.ticks)
                     if progress is not None:
-                        progress(min(first + len(tau), trajectory.ticks), trajectory.ticks)
+                        told = time.monotonic()
+                        progress(done, trajectory.ticks)
                     if chaos.due(delivered):
                         self._kill_a_local_worker(chaos)
         finally:

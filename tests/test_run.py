@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -344,3 +345,39 @@ def test_serving_outside_clients_needs_their_source_keys() -> None:
         Run(schema, RunOptions(sources="link")).serve(lambda: True)
     with pytest.raises(RunError, match="sources must be one of link, keys, got 'wire'"):
         Run(schema, RunOptions(sources="wire"))
+
+
+def test_progress_is_told_while_the_stream_stalls() -> None:
+    """A hook on `progress` runs every half second while nothing is delivered (a scenario's
+    fault due at a time, say): here it resumes the run's only worker, which it stopped."""
+    schema = build_schema(load_robot("ur5"))
+    traj = make_trajectory(schema.robot, "random", 2000, seed=3)
+    options = RunOptions(workers=1, batch=8, window=2, rejoin_timeout=2.0)
+    with Run(schema, options) as run:
+        assert run.workers is not None
+        pid = run.workers.processes["w0"].pid
+        stalled: list[float] = []  # seconds into the stop of each call with nothing new
+        stop: dict[str, float] = {}
+        last = [-1]
+
+        def progress(done: int, total: int) -> None:
+            now, same = time.monotonic(), done == last[0]
+            last[0] = done
+            if not stop and done >= 400:
+                stop["at"] = now
+                os.kill(pid, signal.SIGSTOP)
+            elif stop and "resumed" not in stop:
+                if same:
+                    stalled.append(now - stop["at"])
+                if same and now - stop["at"] >= 0.4:  # well inside the worker's lease (1.5 s)
+                    stop["resumed"] = now
+                    os.kill(pid, signal.SIGCONT)
+
+        try:
+            results = dict(run.stream(traj, progress))
+        finally:
+            os.kill(pid, signal.SIGCONT)
+    assert "resumed" in stop and stalled and max(stalled) < 1.5
+    tau = np.concatenate([results[f] for f in sorted(results)])
+    ref = Evaluator(schema)(*traj.slice(0, traj.ticks)).tau
+    assert np.max(np.abs(tau - ref)) <= 1e-9 * max(1.0, float(np.max(np.abs(ref))))
