@@ -1,6 +1,6 @@
 """Detection time, recovery time and throughput dip for each fault type, one run each.
 
-    sudo python benchmarks/bench_recovery.py [--ticks 90000] [--json FILE]
+    sudo python benchmarks/bench_recovery.py [--ticks 300000] [--json FILE]
 
 Every run: UR5 on namespace hosts (zendyn.deploy.lab.netns), a router host, a driver host,
 h1 with one worker and h2 with two, every session a client of the router, batch 16,
@@ -73,18 +73,22 @@ def measure(name: str, ticks: int, folder: Path) -> dict:
             raise SystemExit(f"{name}: the run failed")
     s = json.loads(out.read_text())
     lost = [r for r in s["recoveries"] if r["event"] == "lost"]
+    if not lost:
+        raise SystemExit(f"{name}: no worker was lost; did the run end before the fault? (--ticks)")
     bins, width = s["timeline"]["ticks_per_s"], s["timeline"]["bin_s"]
-    at = (lost[0]["at_s"] - (lost[0]["detected_after_ms"] or 0) / 1e3) if lost else None
-    before = bins[1 : int(at / width)] if at else bins[1:-1]
+    at = lost[0]["at_s"] - (lost[0]["detected_after_ms"] or 0) / 1e3
+    before = bins[1 : int(at / width)]
     baseline = statistics.median(before) if before else float("nan")
-    window = bins[int(at / width) : int((at + 5.0) / width)] if at else []
+    # the 5 s after the fault, if the run lasted that long (a run that ended delivered nothing)
+    lasted = at + 5.0 <= len(bins) * width
+    window = bins[int(at / width) : int((at + 5.0) / width)] if lasted else []
     delivered = sum(window) * width
     return {
         "fault": name,
         "completed": s["completed"] == ticks,
         "max_abs_diff_pinocchio": s["max_abs_diff_pinocchio"],
-        "detected_after_ms": lost[0]["detected_after_ms"] if lost else None,
-        "recovered_after_ms": max((r["recovered_after_ms"] or 0) for r in lost) if lost else None,
+        "detected_after_ms": lost[0]["detected_after_ms"],
+        "recovered_after_ms": max((r["recovered_after_ms"] or 0) for r in lost),
         "workers_lost": len(lost),
         "ticks_replayed": s["ticks_replayed"],
         "baseline_ticks_per_s": baseline,
@@ -99,7 +103,7 @@ def _ms(value: float | None) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--ticks", type=int, default=90000)
+    parser.add_argument("--ticks", type=int, default=300000)  # a run outlasts its dip window
     parser.add_argument("--faults", default="sigkill,sigstop,router-restart,link-cut")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
