@@ -354,8 +354,7 @@ def test_progress_is_told_while_the_stream_stalls() -> None:
     traj = make_trajectory(schema.robot, "random", 2000, seed=3)
     options = RunOptions(workers=1, batch=8, window=2, rejoin_timeout=2.0)
     with Run(schema, options) as run:
-        assert run.workers is not None
-        pid = run.workers.processes["w0"].pid
+        pid = run.local_workers()["w0"]
         stalled: list[float] = []  # seconds into the stop of each call with nothing new
         stop: dict[str, float] = {}
         last = [-1]
