@@ -102,10 +102,18 @@ class Evaluator:
         n = schema.n
         rows = {k: [NodeId(k, (s,)) for s in range(1, n + 1)] for k in ("QD", "M", "QG", "QF", "Q")}
         rows["dqCdq"] = [quadratic_form(schema, s) for s in range(1, n + 1)]
-        self._rows = {  # name -> (kind, slots of joints 1..n)
-            name: (ids[0].kind, np.array([self.plan.slots[i] for i in ids]))
-            for name, ids in rows.items()
-        }
+        # The results' rows in the plan's buffer, gathered in one step per chunk: name ->
+        # its columns in that gather and its shape per tick ((n,), or (n, n) for M).
+        self._gather = np.concatenate([
+            np.arange(self.plan.row(i), self.plan.row(i) + (n if name == "M" else 1))
+            for name, ids in rows.items() for i in ids
+        ])  # fmt: skip
+        self._results: dict[str, tuple[slice, tuple[int, ...]]] = {}
+        at = 0
+        for name in rows:
+            shape = (n, n) if name == "M" else (n,)
+            self._results[name] = (slice(at, at + int(np.prod(shape))), shape)
+            at += int(np.prod(shape))
 
     def _given(
         self, q: object, dq: object, ddq: object, fext: object | None
@@ -165,17 +173,15 @@ class Evaluator:
         given = self._given(q, dq, ddq, fext)
         batch = len(given["q"])
         step = self.chunk or batch
-        rows: dict[str, np.ndarray] = {}
+        results = np.empty((batch, len(self._gather)))  # every result of a tick side by side
         for at in range(0, batch, step):
             v = self._evaluate({k: a[at : at + step] for k, a in given.items()}, reuse=True)
-            for name, (kind, slots) in self._rows.items():
-                arr = v[kind][slots]
-                if name not in rows:
-                    rows[name] = np.empty((batch, *arr.shape[:-1]))
-                rows[name][at : at + step] = arr.transpose(arr.ndim - 1, *range(arr.ndim - 1))
+            results[at : at + step] = v.flat[self._gather, : v.ticks].T
+        out = {name: results[:, cols].reshape(batch, *shape)
+               for name, (cols, shape) in self._results.items()}  # fmt: skip
         return Dynamics(
-            tau=rows["QD"], M=rows["M"], coriolis=rows["dqCdq"], QG=rows["QG"], QF=rows["QF"],
-            Q=rows["Q"],
+            tau=out["QD"], M=out["M"], coriolis=out["dqCdq"], QG=out["QG"], QF=out["QF"],
+            Q=out["Q"],
         )  # fmt: skip
 
     def forward(self, q: object, dq: object, tau: object, fext: object | None = None) -> np.ndarray:
