@@ -1,12 +1,14 @@
 """Reference evaluator vs Pinocchio, side by side in one run: microseconds per tick.
 
-    python benchmarks/bench_reference.py [--json FILE] [--repeat R] [--chunks]
+    python benchmarks/bench_reference.py [--json FILE] [--repeat R] [--chunks] [--dofs 4-12]
 
 Batches 1, 64 and 1024 for n = 6 (UR5), 7 (Panda) and 12 (a random revolute chain),
 beside Pinocchio computing the same outputs per tick (rnea, crba, computeCoriolisMatrix,
 computeGeneralizedGravity), plus the schema's scalar operation count beside the classic
 counts; with --chunks, batch 1024 evaluated at every chunk size instead (the evaluator's
-choice, `Evaluator.chunk`, is starred). Targets (issue 15): UR5 at batch 1024 at most 4 us
+choice, `Evaluator.chunk`, is starred); with --dofs, random revolute chains of each size
+at batch 1024 beside Pinocchio, alternated: where the schema's work (its c elements grow
+as n^4) overtakes Pinocchio's recursions. Targets (issue 15): UR5 at batch 1024 at most 4 us
 per tick (reference_vs_pinocchio >= 1), at batch 1 at most 100 us; Panda and the chain
 the same ratio or better.
 """
@@ -71,6 +73,40 @@ def chunks(repeat: int) -> None:
         print(f"{label:<8} " + " ".join(cells))
 
 
+def dofs(sizes: list[int], repeat: int) -> list[dict]:
+    """Random revolute chains of each size at batch 1024, the evaluator and Pinocchio
+    alternated five times (a noisy host moves both alike): median us per tick each."""
+    folder = Path(tempfile.mkdtemp())
+    print("random revolute chains, batch 1024, us per tick (medians of 5 alternations)")
+    print(f"{'n':>2} {'ops':>7} {'zendyn':>7} {'pinocchio':>9} {'ratio':>6} {'ns/op':>6}")
+    rows = []
+    for n in sizes:
+        urdf = write_urdf(folder, f"chain{n}", random_urdf(n, seed=n, kinds=("revolute",)))
+        schema = build_schema(load_robot(str(urdf)))
+        ev = Evaluator(schema)
+        q, dq, ddq = (np.random.default_rng(0).uniform(-2, 2, (1024, n)) for _ in range(3))
+        ours, theirs = [], []
+        for _ in range(5):
+            ours.append(_median_seconds(lambda ev=ev, s=(q, dq, ddq): ev(*s), repeat // 8 + 1))
+            theirs.append(_pinocchio_per_tick(schema, q[:64], dq[:64], ddq[:64], repeat // 8 + 1))
+        us, pin = float(np.median(ours)) / 1024 * 1e6, float(np.median(theirs)) * 1e6
+        ops = schema.ops().mul + schema.ops().add
+        rows.append({"n": n, "ops": ops, "zendyn_us_per_tick": us, "pinocchio_us_per_tick": pin,
+                     "reference_vs_pinocchio": pin / us})  # fmt: skip
+        print(f"{n:>2} {ops:>7} {us:>7.2f} {pin:>9.2f} {pin / us:>6.2f} {us / ops * 1e3:>6.3f}")
+    return rows
+
+
+def _sizes(text: str) -> list[int]:
+    """'4-12' or '6,9,12': numbers of joints, each at least 1."""
+    low, _, high = text.partition("-")
+    sizes = list(range(int(low), int(high) + 1)) if high else [int(x) for x in text.split(",")]
+    if not sizes or min(sizes) < 1:
+        msg = f"--dofs {text!r}: give joints as 4-12 or 6,9,12, each at least 1"
+        raise argparse.ArgumentTypeError(msg)
+    return sizes
+
+
 def measure(repeat: int) -> list[dict]:
     rows = []
     for label, schema in _robots():
@@ -101,10 +137,16 @@ def main() -> None:
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--repeat", type=int, default=40)
     parser.add_argument("--chunks", action="store_true", help="the chunk sizes at batch 1024")
+    parser.add_argument("--dofs", type=_sizes, help="random chains of these joints: 4-12, 6,9,12")
     args = parser.parse_args()
     tuned = keep_temporaries_in_heap()
     if args.chunks:
         chunks(args.repeat)
+        return
+    if args.dofs:
+        swept = dofs(args.dofs, args.repeat)
+        if args.json:
+            Path(args.json).write_text(json.dumps({"dofs": swept}, indent=2))
         return
     rows = measure(args.repeat)
     print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
