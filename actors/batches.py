@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from operator import itemgetter
 
 import numpy as np
 from zendyn.schema import NodeId
@@ -55,10 +56,10 @@ def group_info(hosting: Hosting) -> list[GroupInfo]:
     return out
 
 
-def _padded_rows(rows: Sequence[Sequence[int]], pad: int) -> np.ndarray:
-    """`rows` of indices as one (len(rows), widest) array, short rows filled with `pad` (an
-    index whose time is 0.0: a group with no channel, dependency or link)."""
-    out = np.full((len(rows), max(map(len, rows), default=0) or 1), pad, dtype=np.intp)
+def _padded_rows(rows: Sequence[Sequence[int]], pad: int, width: int = 1) -> np.ndarray:
+    """`rows` of indices as one (len(rows), widest or `width`) array, short rows filled with
+    `pad` (an index whose time is 0.0: a group with no channel, dependency or link)."""
+    out = np.full((len(rows), max(width, *map(len, rows), 0)), pad, dtype=np.intp)
     for at, row in enumerate(rows):
         out[at, : len(row)] = row
     return out
@@ -96,14 +97,20 @@ class Batches:
         self.open: dict[int, Batch] = {}
         self.pool: dict[int, list[Values]] = {}
         # per group, the channels, earlier groups and links whose times bound its own (rows
-        # padded with the index of a 0.0): a firing reads them in Python, a release as arrays
+        # padded with the index of a 0.0): a firing reads the first two in Python, as one
+        # tuple each (`itemgetter` of at least two indices), a release the links as arrays
         channels, links = hosting.wiring.channels, list(hosting.outputs)
         self._channel_at = {c: at for at, c in enumerate(channels)}
         self._link_at = {d: at for at, d in enumerate(links)}
-        self._channels = _padded_rows(
-            [[self._channel_at[c] for c in g.channels] for g in self.groups], len(channels)
-        ).tolist()
-        self._deps = _padded_rows([g.deps for g in self.groups], len(self.groups)).tolist()
+        self._inputs_of = [
+            (itemgetter(*chans), itemgetter(*deps))
+            for chans, deps in zip(
+                _padded_rows([[self._channel_at[c] for c in g.channels] for g in self.groups],
+                             len(channels), width=2).tolist(),
+                _padded_rows([g.deps for g in self.groups], len(self.groups), width=2).tolist(),
+                strict=True,
+            )
+        ]  # fmt: skip
         self._links = _padded_rows(
             [[self._link_at[d] for d in g.links] for g in self.groups], len(links)
         )
@@ -160,8 +167,8 @@ class Batches:
                 shares = [1.0]
             took = self.clock() - start
             for g, share in zip(run, shares, strict=True):
-                avails[g] = max(max([arrivals[c] for c in self._channels[g]]),
-                                max([ends[d] for d in self._deps[g]]))  # fmt: skip
+                channels_of, deps_of = self._inputs_of[g]
+                avails[g] = max(max(channels_of(arrivals)), max(deps_of(ends)))
                 starts[g] = start
                 start = ends[g] = start + took * share
             at += len(run)

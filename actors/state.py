@@ -119,15 +119,21 @@ def merge_fires(todo: Sequence[T]) -> list[T | Fires]:
     """`todo` with every run of consecutive `Fire`s of one batch as one `Fires` (the state
     answers an arrival with all the groups it makes ready, in plan order)."""
     out: list[T | Fires] = []
+    run: list[int] = []  # the groups of the run of Fires being gathered, of batch `batch`
+    batch = 0
     for ins in todo:
-        if not isinstance(ins, Fire):
-            out.append(ins)
+        if isinstance(ins, Fire) and run and ins.batch == batch:
+            run.append(ins.group)
             continue
-        last = out[-1] if out else None
-        if isinstance(last, Fires) and last.batch == ins.batch:
-            out[-1] = Fires(ins.batch, (*last.groups, ins.group))
+        if run:
+            out.append(Fires(batch, tuple(run)))
+            run = []
+        if isinstance(ins, Fire):
+            batch, run = ins.batch, [ins.group]
         else:
-            out.append(Fires(ins.batch, (ins.group,)))
+            out.append(ins)
+    if run:
+        out.append(Fires(batch, tuple(run)))
     return out
 
 

@@ -297,15 +297,16 @@ class Worker:
 
     def _fire(self, first: int, groups: tuple[int, ...]) -> None:
         assert self.batches is not None
+        measured, phases, watched = self.measured, self._phases, self._watched
+        measured.fired += len(groups)
         for g, (avail, start, end) in zip(groups, self.batches.fire(first, groups), strict=True):
-            self.measured.add(self._phases[g], end - start)
-            self.measured.fired += 1
+            measured.add(phases[g], end - start)
             if self.record_events:
-                self.measured.events.append([first, "fire", g, avail, start, end])
-            for node_id in self._watched.get(g, ()):
+                measured.events.append([first, "fire", g, avail, start, end])
+            for node_id in watched.get(g, ()):
                 value = self.batches.node_value(first, node_id)
                 self.node_pubs[node_id].put(encode(self.keys.run, first, value))
-                self.measured.published += 1
+                measured.published += 1
 
     def _release(self, first: int) -> None:
         assert self.batches is not None

@@ -2,7 +2,17 @@
 
 from __future__ import annotations
 
-from zendyn.actors.state import Duplicate, Expire, Fire, Release, Send, Wiring, WorkerState
+from zendyn.actors.state import (
+    Duplicate,
+    Expire,
+    Fire,
+    Fires,
+    Release,
+    Send,
+    Wiring,
+    WorkerState,
+    merge_fires,
+)
 
 # Two channels; group 0 needs a, group 1 needs a and b; the link to x needs group 0 only.
 WIRING = Wiring(channels=("a", "b"), group_needs=(0b01, 0b11), link_needs={"x": 0b01})
@@ -60,3 +70,12 @@ def test_a_sink_with_no_groups_releases_when_every_channel_arrived() -> None:
     s = WorkerState(Wiring(("w:a", "w:b"), (), {}))
     assert s.arrived(0, "w:b", 0.0) == []
     assert s.arrived(0, "w:a", 0.0) == [Release(0)]
+
+
+def test_merge_fires_keeps_the_order_and_joins_only_runs_of_one_batch() -> None:
+    todo = [Fire(0, 0), Fire(0, 1), Send(0, "x"), Fire(0, 2), Fire(16, 0), Fire(16, 3), Release(0)]
+    assert merge_fires(todo) == [
+        Fires(0, (0, 1)), Send(0, "x"), Fires(0, (2,)), Fires(16, (0, 3)), Release(0),
+    ]  # fmt: skip
+    assert merge_fires([Send(0, "x")]) == [Send(0, "x")]
+    assert merge_fires([]) == []
