@@ -103,17 +103,17 @@ class Evaluator:
         rows = {k: [NodeId(k, (s,)) for s in range(1, n + 1)] for k in ("QD", "M", "QG", "QF", "Q")}
         rows["dqCdq"] = [quadratic_form(schema, s) for s in range(1, n + 1)]
         # The results' rows in the plan's buffer, gathered in one step per chunk: name ->
-        # its columns in that gather and its shape per tick ((n,), or (n, n) for M).
-        self._gather = np.concatenate([
-            np.arange(self.plan.row(i), self.plan.row(i) + (n if name == "M" else 1))
-            for name, ids in rows.items() for i in ids
-        ])  # fmt: skip
+        # its columns in that gather and its shape per tick (joints x the node's shape).
+        columns: list[np.ndarray] = []
         self._results: dict[str, tuple[slice, tuple[int, ...]]] = {}
         at = 0
-        for name in rows:
-            shape = (n, n) if name == "M" else (n,)
-            self._results[name] = (slice(at, at + int(np.prod(shape))), shape)
-            at += int(np.prod(shape))
+        for name, ids in rows.items():
+            size = int(np.prod(self.plan.shapes[ids[0].kind], dtype=np.int64))
+            columns += [np.arange(self.plan.row(i), self.plan.row(i) + size) for i in ids]
+            shape = (len(ids), *self.plan.shapes[ids[0].kind])
+            self._results[name] = (slice(at, at + len(ids) * size), shape)
+            at += len(ids) * size
+        self._gather = np.concatenate(columns)
 
     def _given(
         self, q: object, dq: object, ddq: object, fext: object | None
