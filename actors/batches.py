@@ -1,17 +1,16 @@
 """The values of a worker's open batches, and their timing: the compute a shell runs on the
-core's `Fire` and `Send` instructions. No I/O.
+core's `Store` and `Advance` instructions. No I/O.
 
 Each open batch is one plan buffer (constants copied in once, buffers reused from a small
-pool), filled by the frames that arrive and by the groups that fire; its times (arrivals,
-each group's avail, start and end, each link's send) make the spans and level windows a
-released batch reports.
+pool), filled by the frames that arrive and by the groups that fire; its raw times
+(arrivals, each compiled call with its cycle counts, each link's send) go to `timings`
+when it is released, which makes them spans and level windows in bulk (zendyn.actors.timing).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from operator import itemgetter
 
 import numpy as np
 from zendyn.schema import NodeId
@@ -19,11 +18,13 @@ from zendyn.schema.allocator import release_free_memory
 from zendyn.schema.plan import Values
 from zendyn.schema.reference import chunk_ticks
 
-from .hosting import LOADS, Hosting, pack, unpack, without_loads
-from .levels import DepthWindows
+from .hosting import LOADS, Hosting, buffer_rows, without_loads
 from .state import Channel, Dest
+from .timing import Fired, Released, Timings
 
 __all__ = ["Batch", "Batches", "GroupInfo", "group_info"]
+
+_ONE_GROUP = np.array([0, 1], dtype=np.int64)  # an extension's group: the whole call
 
 
 @dataclass(frozen=True)
@@ -56,30 +57,20 @@ def group_info(hosting: Hosting) -> list[GroupInfo]:
     return out
 
 
-def _padded_rows(rows: Sequence[Sequence[int]], pad: int, width: int = 1) -> np.ndarray:
-    """`rows` of indices as one (len(rows), widest or `width`) array, short rows filled with
-    `pad` (an index whose time is 0.0: a group with no channel, dependency or link)."""
-    out = np.full((len(rows), max(width, *map(len, rows), 0)), pad, dtype=np.intp)
-    for at, row in enumerate(rows):
-        out[at, : len(row)] = row
-    return out
-
-
-@dataclass
 class Batch:
-    """An open batch: its values, and its times, each list ending in a 0.0 that padded
-    index rows read: per channel its arrival; per group its avail, start and end; per link
-    when it was handed to the transport. Plain lists: a firing sets a few of them (numpy's
-    per-call cost is tens of µs here), a release reads them all as arrays."""
+    """An open batch: its values, and its raw times (see `Released`): per channel its
+    arrival and per link its send, each list ending in a 0.0 that padded rows read, and
+    its compiled calls. Plain lists: a firing sets a few of them (numpy's per-call cost
+    would be most of the bookkeeping)."""
 
-    count: int
-    values: Values
-    arrivals: list[float]  # channels + 1
-    avails: list[float]  # groups + 1, and so starts and ends
-    starts: list[float]
-    ends: list[float]
-    sends: list[float]  # links + 1
-    loaded: bool = False  # a source frame wrote the loads
+    __slots__ = ("arrivals", "count", "fired", "loaded", "sends", "values")
+
+    def __init__(self, count: int, values: Values, channels: int, links: int) -> None:
+        self.count, self.values = count, values
+        self.arrivals = [0.0] * (channels + 1)
+        self.sends = [0.0] * (links + 1)
+        self.fired: list[Fired] = []
+        self.loaded = False  # a source frame wrote the loads
 
 
 class Batches:
@@ -96,25 +87,23 @@ class Batches:
         self.clock = clock
         self.open: dict[int, Batch] = {}
         self.pool: dict[int, list[Values]] = {}
-        # per group, the channels, earlier groups and links whose times bound its own (rows
-        # padded with the index of a 0.0): a firing reads the first two in Python, as one
-        # tuple each (`itemgetter` of at least two indices), a release the links as arrays
         channels, links = hosting.wiring.channels, list(hosting.outputs)
         self._channel_at = {c: at for at, c in enumerate(channels)}
         self._link_at = {d: at for at, d in enumerate(links)}
-        self._inputs_of = [
-            (itemgetter(*chans), itemgetter(*deps))
-            for chans, deps in zip(
-                _padded_rows([[self._channel_at[c] for c in g.channels] for g in self.groups],
-                             len(channels), width=2).tolist(),
-                _padded_rows([g.deps for g in self.groups], len(self.groups), width=2).tolist(),
-                strict=True,
-            )
-        ]  # fmt: skip
-        self._links = _padded_rows(
-            [[self._link_at[d] for d in g.links] for g in self.groups], len(links)
-        )
-        self._windows = DepthWindows([g.depths for g in self.groups])
+        self.timings = Timings(
+            [[self._channel_at[c] for c in g.channels] for g in self.groups], len(channels),
+            [g.deps for g in self.groups],
+            [[self._link_at[d] for d in g.links] for g in self.groups], len(links),
+            [g.depths for g in self.groups],
+        )  # fmt: skip
+        self._runs: dict[tuple[int, ...], list[tuple[tuple[int, ...], bool]]] = {}  # `_split`
+        plan = hosting.plan
+        self._inputs = {  # per channel: its buffer rows, width, whether it has loads, without them
+            c: (buffer_rows(plan, segs), sum(s.width for s in segs),
+                any(s.kind == LOADS for s in segs), buffer_rows(plan, without_loads(segs)))
+            for c, segs in hosting.inputs.items()
+        }  # fmt: skip
+        self._outputs = {dst: buffer_rows(plan, segs) for dst, segs in hosting.outputs.items()}
         self.kept: frozenset[NodeId] = frozenset()  # observed nodes: kept in the batch's buffer
         self.chunk = chunk_ticks(hosting.plan)
         self._scratch: Values | None = None  # `chunk` ticks of values, the constants filled in
@@ -132,50 +121,48 @@ class Batches:
             plan = self.hosting.plan
             free = self.pool.get(count)
             buffer = free.pop() if free else plan.fill(plan.allocate(count), self.constant_values)
-            g = len(self.groups) + 1
-            b = self.open[first] = Batch(
-                count, buffer, [0.0] * (len(self._channel_at) + 1), [0.0] * g, [0.0] * g,
-                [0.0] * g, [0.0] * (len(self._link_at) + 1),
-            )  # fmt: skip
+            b = self.open[first] = Batch(count, buffer, len(self._channel_at), len(self._link_at))
         b.arrivals[self._channel_at[channel]] = at
-        segs = self.hosting.inputs[channel]
-        if values[0].size != sum(s.width for s in segs):  # the loads left off: they are zero
-            segs = without_loads(segs)
+        rows, width, loads, short = self._inputs[channel]
+        frame = values.reshape(count, -1)
+        if frame.shape[1] != width:  # the loads left off: they are zero
+            rows = short
         else:
-            b.loaded |= any(s.kind == LOADS for s in segs)
-        unpack(b.values, segs, values)
+            b.loaded |= loads
+        b.values.flat[rows, :count] = frame.T
         return b
 
-    def fire(self, first: int, groups: Sequence[int]) -> list[tuple[float, float, float]]:
-        """Run `groups` (ready, in plan order) on the batch at `first`; per group its (avail,
-        start, end): avail is when its last input was there (a channel's arrival or an
-        earlier group's end). Compiled groups run back to back in one call (the cycle
-        counter splits its time between them); an extension's group runs on its own."""
-        b, plan = self.open[first], self.hosting.plan
-        arrivals, avails, starts, ends = b.arrivals, b.avails, b.starts, b.ends
-        compiled = [plan.groups[g].kind.lower is not None for g in groups]
-        at = 0
-        while at < len(groups):
-            run = [groups[at]]
-            while compiled[at] and at + len(run) < len(groups) and compiled[at + len(run)]:
-                run.append(groups[at + len(run)])
-            start = self.clock()
-            if compiled[at]:
-                shares = self._run(b, run)
+    def fire(self, first: int, groups: tuple[int, ...]) -> None:
+        """Run `groups` (ready, in plan order) on the batch at `first`: compiled groups back
+        to back in one call (the cycle counter splits its time between them), an extension's
+        group on its own; their times are kept raw (`Fired`)."""
+        b, clock = self.open[first], self.clock
+        runs = self._runs.get(groups)
+        if runs is None:
+            runs = self._runs[groups] = self._split(groups)
+        for run, compiled in runs:
+            start = clock()
+            if compiled:
+                stamps = self._run(b, run)
             else:
-                plan.groups[run[0]].run(b.values)
-                shares = [1.0]
-            took = self.clock() - start
-            for g, share in zip(run, shares, strict=True):
-                channels_of, deps_of = self._inputs_of[g]
-                avails[g] = max(max(channels_of(arrivals)), max(deps_of(ends)))
-                starts[g] = start
-                start = ends[g] = start + took * share
-            at += len(run)
-        return [(avails[g], starts[g], ends[g]) for g in groups]
+                self.hosting.plan.groups[run[0]].run(b.values)
+                stamps = _ONE_GROUP
+            b.fired.append(Fired(run, start, clock() - start, stamps))
 
-    def _run(self, b: Batch, run: list[int]) -> list[float]:
-        """Compiled groups `run` on batch `b` in one call, or, for a batch longer than the
+    def _split(self, groups: tuple[int, ...]) -> list[tuple[tuple[int, ...], bool]]:
+        """`groups` in runs of compiled ones (one call each) and single extension groups."""
+        runs: list[tuple[list[int], bool]] = []
+        for g in groups:
+            compiled = self.hosting.plan.groups[g].kind.lower is not None
+            if compiled and runs and runs[-1][1]:
+                runs[-1][0].append(g)
+            else:
+                runs.append(([g], compiled))
+        return [(tuple(run), compiled) for run, compiled in runs]
+
+    def _run(self, b: Batch, run: Sequence[int]) -> np.ndarray:
+        """Compiled groups `run` on batch `b` in one call (the cycle counter at the groups'
+        boundaries, as `Plan.run_groups` gives it), or, for a batch longer than the
         plan's chunk, one call per chunk of ticks in a buffer that stays in cache (as the
         reference evaluator does; a worker's batches are in buffers of their own, cold by the
         time they fire): the rows the run reads are copied in, and the rows that leave the
@@ -190,13 +177,13 @@ class Batches:
             self._scratch = plan.fill(plan.allocate(self.chunk), self.constant_values)
         rows_in, rows_out = rows
         batch, scratch = b.values.flat, self._scratch.flat
-        shares = np.zeros(len(run))
+        cycles = np.zeros(len(run), dtype=np.int64)
         for t0 in range(0, b.count, self.chunk):
             ticks = min(self.chunk, b.count - t0)
             scratch[rows_in, :ticks] = batch[rows_in, t0 : t0 + ticks]
-            shares += ticks * np.asarray(plan.run_groups(Values(scratch, ticks, {}), run))
+            cycles += np.diff(plan.run_groups(Values(scratch, ticks, {}), run))
             batch[rows_out, t0 : t0 + ticks] = scratch[rows_out, :ticks]
-        return (shares / b.count).tolist()
+        return np.concatenate(([0], np.cumsum(cycles)))
 
     def _chunk_rows(self, run: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray] | None:
         """The buffer rows a run of groups reads from outside it (constants aside: the
@@ -213,22 +200,17 @@ class Batches:
             reads = {s for i in made for s in schema.node(i).input_ids()} - made
             given = [i for i in reads if not schema.node(i).kind.constant]
             rows_in, rows_out = self._row_indices(given), self._row_indices(made & later)
-            written = sum(size for _, size in self._spans(made))
+            written = len(self._row_indices(made))
             self._rows[key] = (
                 (rows_in, rows_out) if 2 * (len(rows_in) + len(rows_out)) < written else None
             )
         return self._rows[key]
 
-    def _spans(self, ids: Sequence[NodeId] | set[NodeId]) -> list[tuple[int, int]]:
-        """(first buffer row, rows) of each node of `ids`."""
-        plan = self.hosting.plan
-        return [(plan.row(i), int(np.prod(plan.shapes[i.kind], dtype=np.int64))) for i in ids]
-
     def _row_indices(self, ids: Sequence[NodeId] | set[NodeId]) -> np.ndarray:
-        spans = self._spans(ids)
-        return np.array(
-            sorted(r for at, size in spans for r in range(at, at + size)), dtype=np.intp
-        )
+        """The buffer rows of nodes `ids`, sorted."""
+        plan = self.hosting.plan
+        parts = [plan.rows_at(i.kind, [plan.slots[i]]) for i in ids]
+        return np.sort(np.concatenate(parts)) if parts else np.empty(0, dtype=np.intp)
 
     def node_value(self, first: int, node_id: NodeId) -> np.ndarray:
         """A hosted node's values for the batch at `first`, ticks first (count, *shape)."""
@@ -238,26 +220,18 @@ class Batches:
     def link(self, first: int, dst: Dest) -> np.ndarray:
         """The message of the link to `dst` for the batch at `first` (L, ticks)."""
         b = self.open[first]
-        return pack(b.values, self.hosting.outputs[dst], b.count)
+        return b.values.flat[self._outputs[dst], : b.count]
 
     def sent(self, first: int, dst: Dest) -> float:
         """The link to `dst` went out now; the time."""
         now = self.open[first].sends[self._link_at[dst]] = self.clock()
         return now
 
-    def release(self, first: int, offset: float) -> tuple[np.ndarray, dict[int, list[float]]]:
-        """The batch at `first` is done: its spans, one row per group (first tick, ticks,
-        group, avail, start, end, published), and its level window per emerged depth, on
-        the driver's clock (`offset` added); its buffer goes back to the pool."""
-        b, n = self.open[first], len(self.groups)
-        fired = np.array((b.avails, b.starts, b.ends))[:, :n]
-        # published: when the last link carrying a group's outputs went out (or its end)
-        published = np.maximum(fired[2], np.array(b.sends)[self._links].max(axis=1))
-        times = np.vstack((fired, published)) + offset
-        spans = np.vstack((np.full(n, first), np.full(n, b.count), np.arange(n), times)).T
-        depths = self._windows(times[0], times[3])
+    def release(self, first: int) -> None:
+        """The batch at `first` is done: its times go to `timings`, its buffer to the pool."""
+        b = self.open[first]
+        self.timings.add(Released(first, b.count, b.arrivals, b.sends, b.fired))
         self.drop(first)
-        return spans, depths
 
     def drop(self, first: int) -> None:
         """Forget the batch at `first` (released or expired); keep its buffer for another."""

@@ -27,6 +27,7 @@ import zenoh
 from zendyn.schema import Evaluator, Schema
 from zendyn.schema.crosscheck import pinocchio_ticks
 
+from .cpu import thread_times
 from .model import Profile, RunConfig, load_profile, prediction
 from .peers import measure_peers
 from .peers.compare import compare
@@ -75,24 +76,71 @@ def _pinocchio(
 
 def _runtime(
     schema: Schema, workers: int, batch: int, window: int, ticks: int, telemetry: bool = True,
-    placement: str = "balanced",
+    placement: str = "balanced", profile: Profile | None = None,
 ) -> dict[str, Any]:  # fmt: skip
+    """One run of `ticks` on local workers: ticks/s, latency, CPU per batch, accuracy;
+    `profile`: the model's calibration a run of placement `auto` places by."""
     traj = make_trajectory(schema.robot, "sinusoid", ticks).computed()  # as the reference's
     options = RunOptions(
         workers=workers, batch=batch, window=window, telemetry=telemetry, placement=placement
     )
-    with Run(schema, options) as run:
+    run = Run(schema, options)
+    run.profile = profile  # None: the one `zendyn calibrate` wrote, or the shipped one
+    with run:
+        workers_before, driver_before = run.collect_stats(), thread_times()
         for _ in run.stream(traj):
             pass
+        driver_after = thread_times()
         run.collect_stats()
     checked = accuracy(run, traj, pinocchio_ticks=0)  # every tick against the reference
     s = summarize(run, traj, checked)
+    batches = -(-ticks // batch)
     return {
         "ticks_per_s": s["throughput_ticks_per_s"],
         "msgs_per_s": s["messages"] / s["seconds"],
         "latency_ms": s["latency_ms"],
         "max_abs_diff_reference": checked["max_abs_diff_reference"],
+        "cpu_us_per_batch": cpu_per_batch(
+            driver_before, driver_after, workers_before, run.worker_stats, batches
+        ),
     }
+
+
+def _us(seconds: float, batches: int) -> float:
+    return round(1e6 * seconds / batches, 1)
+
+
+def cpu_per_batch(
+    driver_before: dict[str, float], driver_after: dict[str, float],
+    workers_before: list[dict[str, Any]], workers_after: list[dict[str, Any]], batches: int,
+) -> dict[str, Any]:  # fmt: skip
+    """Each process's CPU per batch over a stream of `batches`, by thread
+    (zendyn.actors.cpu): the driver's main thread (`rest`), Zenoh's threads and its
+    callbacks' threads; a worker's main thread split into its kernels (its `fire:` busy
+    time) and the `rest`, per batch it computed (a lane computes only its share)."""
+    driver = {k: _us(driver_after[k] - driver_before.get(k, 0.0), batches) for k in driver_after}
+    out: dict[str, Any] = {
+        "driver": {"rest": driver.pop("main", 0.0), **driver,
+                   "total": _us(sum(driver_after.values()) - sum(driver_before.values()), batches)},
+        "workers": {},
+    }  # fmt: skip
+    before = {w["id"]: w for w in workers_before}
+    for w in workers_after:
+        was = before.get(w["id"], {"cpu_threads": {}, "busy_s": {}, "batches": 0})
+        cpu = {k: v - was["cpu_threads"].get(k, 0.0) for k, v in w["cpu_threads"].items()}
+        own = max(1, w["batches"] - was["batches"])
+
+        def fire(stats: dict[str, Any]) -> float:
+            return sum(v for k, v in stats["busy_s"].items() if k.startswith("fire:"))
+
+        kernels = fire(w) - fire(was)
+        out["workers"][w["id"]] = {
+            "batches": own, "kernels": _us(kernels, own),
+            "rest": _us(cpu.get("main", 0.0) - kernels, own),
+            "zenoh": _us(cpu.get("zenoh", 0.0), own),
+            "callbacks": _us(cpu.get("callbacks", 0.0), own), "total": _us(sum(cpu.values()), own),
+        }  # fmt: skip
+    return out
 
 
 def _ticks(batch: int, reference_ticks_per_s: float, seconds: float) -> int:
@@ -159,7 +207,7 @@ def bench(
         ref = before = _reference(schema, batch, seconds / 4)
         ticks = _ticks(batch, ref["ticks_per_s"], seconds)
         for p in placements:
-            ours = _runtime(schema, workers, batch, window, ticks, placement=p)
+            ours = _runtime(schema, workers, batch, window, ticks, placement=p, profile=costs)
             after = _reference(schema, batch, seconds / 4)
             reference = (before["ticks_per_s"] + after["ticks_per_s"]) / 2
             before = after
@@ -171,6 +219,7 @@ def bench(
                     "ratio_vs_reference": ours["ticks_per_s"] / reference,
                     "zendyn_msgs_per_s": ours["msgs_per_s"],
                     "max_abs_diff_reference": ours["max_abs_diff_reference"],
+                    "cpu_us_per_batch": ours["cpu_us_per_batch"],
                     "predicted_ticks_per_s": prediction(
                         schema, RunConfig(p, workers, batch, window), costs
                     )["ticks_per_s"],
@@ -182,7 +231,9 @@ def bench(
                 {"engine": "pinocchio", "batch": batch, **_pinocchio(schema, batch, seconds / 2)},
             ]  # fmt: skip
     compared = []
-    single = {p: _runtime(schema, workers, 1, 1, 300, placement=p) for p in placements}
+    single = {
+        p: _runtime(schema, workers, 1, 1, 300, placement=p, profile=costs) for p in placements
+    }
     for p in placements:
         top = max(per[p], key=lambda r: r["ratio_vs_reference"])
         compared.append(
@@ -203,7 +254,7 @@ def bench(
     b, first = best["batch"], lead["placement"]
     ticks = _ticks(b, best["reference_ticks_per_s"], seconds)
     telemetry_runs = [
-        _runtime(schema, workers, b, window, ticks, on, first) for on in (True, False)
+        _runtime(schema, workers, b, window, ticks, on, first, costs) for on in (True, False)
     ]
     with_telemetry, without = (r["ticks_per_s"] for r in telemetry_runs)
     every_run = [*(r for p in per.values() for r in p), *single.values(), *telemetry_runs]
@@ -244,7 +295,7 @@ def bench(
             one = (
                 single[p]
                 if batch == 1
-                else _runtime(schema, workers, batch, 1, batch * 30, placement=p)
+                else _runtime(schema, workers, batch, 1, batch * 30, placement=p, profile=costs)
             )
             entries.append(
                 {"engine": "zendyn", "placement": p, "batch": batch, "window": window,

@@ -103,6 +103,8 @@ class Stats(_Message, forbid_unknown_fields=False):
     cpu_s: Seconds
     levels: list[Any]
     malformed_control: dict[Name, Count] = msgspec.field(default_factory=dict)
+    cpu_threads: dict[Name, float] = msgspec.field(default_factory=dict)  # zendyn.actors.cpu
+    batches: Count = 0  # released
 
 
 M = TypeVar("M", bound=_Message)

@@ -48,7 +48,7 @@ from .events import (
 from .hosting import SINK, SOURCE, link_nodes
 from .placement import Placement
 from .recovery import Recovery, ticks_spans
-from .state import Channel, Duplicate, Release, Wiring, WorkerState
+from .state import Channel, Duplicate, Wiring, WorkerState
 from .wire import decode
 
 __all__ = ["DriverCore", "Lane", "Placer"]
@@ -107,6 +107,7 @@ class DriverCore:
         self.recoveries: list[Recovery] = []
         self._sent_to: dict[int, list[int]] = {}  # first tick -> the lanes it went to (link)
         self._sent_at: dict[int, float] = {}  # first tick -> last (re)publish
+        self._redrive_due = 0.0  # no batch in flight is due to be driven again before this
         self._done: dict[int, np.ndarray] = {}
         self._lost: list[tuple[str, float]] = []  # placed workers lost while streaming
         self._joined: list[tuple[str, float]] = []
@@ -234,16 +235,16 @@ class DriverCore:
         except MalformedPayloadError as exc:
             self.malformed += 1
             return [Rejected("payload", e.key, exc)]
-        todo = sink.state.arrived(frame.first, channel, e.now)
-        if todo and isinstance(todo[0], Duplicate):
+        step = sink.state.arrived(frame.first, channel, e.now)
+        if isinstance(step, Duplicate):
             self.duplicates += 1
             return []
         if self.serving:  # inputs come from an outside client: count, keep nothing
-            self.served += any(isinstance(t, Release) for t in todo)
+            self.served += step.release
             return []
         tau = sink.pending.setdefault(frame.first, np.zeros((frame.count, self.schema.n)))
         tau[:, sink.columns[channel]] = frame.values
-        if any(isinstance(t, Release) for t in todo):
+        if step.release:
             sent_at = self.publish_times.pop(frame.first)[0]
             self.latencies.append((frame.first, frame.count, e.now - sent_at))
             self._sent_at.pop(frame.first, None)
@@ -314,11 +315,15 @@ class DriverCore:
             while self._has_room():
                 out.append(self._publish(self._sent * self.batch, now))
                 self._sent += 1
-        if self.placed and self._recovery is None:
-            for first in self._inflight():
+        if self.placed and self._recovery is None and now >= self._redrive_due:
+            inflight = self._inflight()
+            for first in inflight:
                 if now - self._sent_at.get(first, now) > self.expire_after:
                     self.redriven += 1
                     out += [Redriven(first, self.expire_after), self._publish(first, now, True)]
+            # the next batch due: every later (re)publish is due later still
+            oldest = min((self._sent_at.get(f, now) for f in inflight), default=now)
+            self._redrive_due = oldest + self.expire_after
         if not self.complete and now - self._last_progress > self.stall_timeout:
             spans = ticks_spans(self._inflight(), self.batch, self.ticks)
             why = f"no progress for {self.stall_timeout:.0f} s"

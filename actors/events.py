@@ -252,7 +252,7 @@ class DriverSeen:
 WorkerEvent = FrameIn | StaleIn | MalformedIn | PlacementIn | StopIn | DriverSeen | Timer
 
 
-# --- a worker's instructions, beyond WorkerState's (Fire, Send, Release, Expire) ----
+# --- a worker's instructions, beyond WorkerState's (Advance, Expire) ----------------
 @dataclass(frozen=True)
 class Store:
     """The frame just handled is admitted: write its values into its batch (first of the

@@ -39,14 +39,13 @@ __all__ = [
     "Field",
     "Hosting",
     "Segment",
+    "buffer_rows",
     "cycle_links",
     "host",
     "link_nodes",
-    "pack",
     "pack_sources",
     "segments",
     "source_frames",
-    "unpack",
     "without_loads",
 ]
 
@@ -190,15 +189,11 @@ def segments(fields: tuple[Field, ...]) -> tuple[Segment, ...]:
     return tuple(out)
 
 
-def pack(values: Mapping[str, np.ndarray], segs: tuple[Segment, ...], ticks: int) -> np.ndarray:
-    """A link message's values, ticks last (L, ticks): each node flattened, in order."""
-    out = np.empty((sum(s.width for s in segs), ticks))
-    at = 0
-    for s in segs:
-        block = out[at : at + s.width].reshape(len(s.slots), *s.shape, ticks)
-        np.take(values[s.kind], s.slots, axis=0, out=block)
-        at += s.width
-    return out
+def buffer_rows(plan: Plan, segs: tuple[Segment, ...]) -> np.ndarray:
+    """The rows of `plan`'s buffer that a message of layout `segs` holds, in its order: a
+    link is then one gather from the buffer, an arrival one scatter into it."""
+    parts = [plan.rows_at(s.kind, s.slots) for s in segs]
+    return np.concatenate(parts) if parts else np.empty(0, dtype=np.intp)
 
 
 def pack_sources(arrays: Mapping[str, np.ndarray], ids: list[NodeId]) -> np.ndarray:
@@ -228,12 +223,3 @@ def source_frames(
 def without_loads(segs: tuple[Segment, ...]) -> tuple[Segment, ...]:
     """A source link's layout when the driver leaves the loads off (`source_frames`)."""
     return tuple(s for s in segs if s.kind != LOADS)
-
-
-def unpack(values: dict[str, np.ndarray], segs: tuple[Segment, ...], frame: np.ndarray) -> None:
-    """Write a message's values (ticks, L) (usually a transposed view) into the plan."""
-    block = frame.reshape(len(frame), -1).T
-    at = 0
-    for s in segs:
-        values[s.kind][s.slots] = block[at : at + s.width].reshape(len(s.slots), *s.shape, -1)
-        at += s.width

@@ -30,8 +30,17 @@ class DepthWindows:
 
     def __call__(self, available: np.ndarray, published: np.ndarray) -> dict[int, list[float]]:
         """Per depth, [available, published]: the maxima over its groups (times >= 0)."""
+        return self.many(available[None], published[None])[0]
+
+    def many(self, available: np.ndarray, published: np.ndarray) -> list[dict[int, list[float]]]:
+        """The windows of several batches at once: (batches, groups) times in, one dict per
+        batch out."""
         if not self.depths:
-            return {}
-        a = np.maximum.reduceat(available[self._order], self._starts).tolist()
-        p = np.maximum.reduceat(published[self._order], self._starts).tolist()
-        return {d: [x, y] for d, x, y in zip(self.depths, a, p, strict=True)}
+            return [{} for _ in available]
+        a = np.maximum.reduceat(available[:, self._order], self._starts, axis=1).tolist()
+        p = np.maximum.reduceat(published[:, self._order], self._starts, axis=1).tolist()
+        depths = self.depths
+        return [
+            {d: [x, y] for d, x, y in zip(depths, xs, ys, strict=True)}
+            for xs, ys in zip(a, p, strict=True)
+        ]

@@ -51,7 +51,7 @@ from .events import (
 from .hosting import SINK, SOURCE, SOURCE_KINDS, source_frames
 from .keys import RunKeys
 from .placement import Placement, place, tag_of
-from .state import Channel, Expire, Fires, Release, Send, merge_fires
+from .state import Advance, Channel, Dest, Expire
 from .trajectory import Trajectory
 from .wire import encode
 from .worker_core import WorkerCore
@@ -199,28 +199,27 @@ class LocalRun:
         frame = event if isinstance(event, tuple) else None
         todo = w.core.handle(event[0] if isinstance(event, tuple) else event)
         self.log += [(wid, _name(ins)) for ins in todo]
-        for ins in merge_fires(todo):
+        for ins in todo:
             self._carry_out(wid, w, ins, frame)
 
     def _carry_out(
-        self, wid: str, w: _Worker, ins: WorkerInstruction | Fires,
+        self, wid: str, w: _Worker, ins: WorkerInstruction,
         frame: tuple[FrameIn, np.ndarray] | None,
     ) -> None:  # fmt: skip
         b = w.batches
         if isinstance(ins, Store):
             assert b is not None and frame is not None
             b.arrive(ins.batch, frame[0].count, ins.channel, frame[1], frame[0].now)
-        elif isinstance(ins, Fires):
-            assert b is not None
-            b.fire(ins.batch, ins.groups)
-        elif isinstance(ins, Send):
+        elif isinstance(ins, Advance):
             assert b is not None and w.core.hosting is not None
-            payload = encode(self.keys.run, ins.batch, b.link(ins.batch, ins.dst), ticks_last=True)
-            b.sent(ins.batch, ins.dst)
-            self.bus.put(self.keys.link(wid, ins.dst), payload, tag_of(w.core.hosting.version))
-        elif isinstance(ins, Release):
-            assert b is not None
-            b.release(ins.batch, 0.0)
+            if ins.fires:
+                b.fire(ins.batch, ins.fires)
+            for dst in ins.sends:
+                payload = encode(self.keys.run, ins.batch, b.link(ins.batch, dst), ticks_last=True)
+                b.sent(ins.batch, dst)
+                self.bus.put(self.keys.link(wid, dst), payload, tag_of(w.core.hosting.version))
+            if ins.release:
+                b.release(ins.batch)
         elif isinstance(ins, Expire):
             assert b is not None
             b.drop(ins.batch)
@@ -357,10 +356,11 @@ class LocalRun:
 
 def _name(ins: object) -> str:
     """An instruction as the log keeps it: its type and its plain fields (no arrays; a
-    placement by its version)."""
+    placement by its version; an advance's groups and links)."""
     plain = [
         f"v{v.version}" if isinstance(v, Placement) else str(v)
         for v in vars(ins).values()
-        if isinstance(v, int | str | Channel | Placement) and not isinstance(v, bool)
+        if (isinstance(v, int | str | Channel | Placement) and not isinstance(v, bool))
+        or (isinstance(v, tuple) and v and all(isinstance(x, int | Dest) for x in v))
     ]
     return f"{type(ins).__name__}({', '.join(plain)})"

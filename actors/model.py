@@ -23,7 +23,7 @@ from zendyn.schema import InputError, Plan, Schema
 
 from .hosting import SINK, SOURCE, Hosting, Segment, host, without_loads
 from .placement import Placement, place
-from .state import Channel, Fires, Send, WorkerState, merge_fires
+from .state import Advance, Channel, WorkerState
 
 __all__ = [
     "Costs",
@@ -248,21 +248,22 @@ def batch_costs(
         now = max(free[w], at) + p.recv_path_s + p.recv_path_byte_s * size
         cpu[w] += p.recv_s + p.byte_s * size
         trail = [*why_of.get(why, []), why]
-        for ins in merge_fires(states[w].arrived(0, channel, 0.0)):
-            if isinstance(ins, Fires):  # the ready groups, in one call (as a worker fires)
-                groups = [h.plan.groups[g] for g in ins.groups]
-                kernel = sum(_kernel(p, g.kind.name).seconds(len(g.ids), batch) for g in groups)
-                now += p.fire_s + kernel
-                cpu[w] += p.fire_s
-                kernels[w] += kernel
-                calls[w] = calls.get(w, 0) + 1
-            elif isinstance(ins, Send):
-                size_out = frame_bytes(h.outputs[ins.dst], batch)
-                now += p.send_path_s + p.send_path_byte_s * size_out
-                cpu[w] += p.send_s + p.byte_s * size_out
-                label = f"{w}->{ins.dst.receiver}"
-                why_of[label] = trail
-                post(now, w, ins.dst.receiver, Channel(w, ins.dst.depth), size_out, label)
+        step = states[w].arrived(0, channel, 0.0)
+        assert isinstance(step, Advance)  # each channel arrives once in a prediction
+        if step.fires:  # the ready groups, in one call (as a worker fires)
+            groups = [h.plan.groups[g] for g in step.fires]
+            kernel = sum(_kernel(p, g.kind.name).seconds(len(g.ids), batch) for g in groups)
+            now += p.fire_s + kernel
+            cpu[w] += p.fire_s
+            kernels[w] += kernel
+            calls[w] = calls.get(w, 0) + 1
+        for dst in step.sends:
+            size_out = frame_bytes(h.outputs[dst], batch)
+            now += p.send_path_s + p.send_path_byte_s * size_out
+            cpu[w] += p.send_s + p.byte_s * size_out
+            label = f"{w}->{dst.receiver}"
+            why_of[label] = trail
+            post(now, w, dst.receiver, Channel(w, dst.depth), size_out, label)
         free[w] = now
     return Costs(cpu, kernels, done, path, calls)
 

@@ -25,6 +25,7 @@ run itself; every other node is an actor placed on a worker. Policies:
 from __future__ import annotations
 
 import fnmatch
+import functools
 import json
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -59,7 +60,7 @@ class Placement:
     assign: Mapping[NodeId, str]
     lanes: tuple[Placement, ...] = ()
 
-    @property
+    @functools.cached_property
     def tag(self) -> bytes:
         """What every data frame sent under this placement carries (its version), so a
         receiver can tell another placement's frames without decoding them."""

@@ -10,6 +10,7 @@ worker keeps its most recent 2048 batches for it.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -58,6 +59,26 @@ def _levels(run: Run) -> list[dict[str, Any]]:
     return out
 
 
+def joined(
+    results: list[tuple[int, np.ndarray]], most: int = 4096
+) -> Iterator[tuple[int, np.ndarray]]:
+    """Consecutive batches of `results` (first tick, Q_D) as runs of up to `most` ticks
+    (where a batch ends and the next begins): checked at a large batch's speed, not one
+    call per delivered batch."""
+    start, size = 0, 0
+    parts: list[np.ndarray] = []
+    for first, tau in results:
+        if parts and (first != start + size or size + len(tau) > most):
+            yield start, np.concatenate(parts)
+            parts, size = [], 0
+        if not parts:
+            start = first
+        parts.append(tau)
+        size += len(tau)
+    if parts:
+        yield start, np.concatenate(parts)
+
+
 def accuracy(
     run: Run, trajectory: Trajectory, pinocchio_ticks: int | None = None
 ) -> dict[str, float]:
@@ -69,7 +90,7 @@ def accuracy(
     ev = Evaluator(run.schema)
     ref_diff = pin_diff = 0.0
     budget = trajectory.ticks if pinocchio_ticks is None else pinocchio_ticks
-    for first, tau in run.results:
+    for first, tau in joined(run.results):
         q, dq, ddq, fext = trajectory.slice(first, first + len(tau))
         ref = ev(q, dq, ddq, fext)
         ref_diff = max(ref_diff, float(np.max(np.abs(ref.tau - tau))))

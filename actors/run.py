@@ -54,7 +54,7 @@ from .placement import Placement, place
 from .processes import LocalWorkers
 from .recovery import Chaos
 from .serving import serve_run
-from .trajectory import Trajectory
+from .trajectory import Cursor, Trajectory
 from .transport import (
     concrete_listen,
     config_value,
@@ -263,7 +263,9 @@ class Run:
         if self.core.ticks_sent:  # ticks are the run's ids: a second trajectory would reuse them
             msg = f"run {self.id} has streamed a trajectory already; start another Run"
             raise RunError(msg)
-        self.driver.trajectory = trajectory
+        self.driver.trajectory = Cursor(
+            trajectory, max(4096, self.options.batch * self.options.window)
+        )
         chaos = Chaos(self.options.chaos, -(-trajectory.ticks // self.options.batch),
                       self.options.chaos_seed)  # fmt: skip
         t0 = time.perf_counter()

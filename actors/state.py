@@ -3,12 +3,14 @@
 A worker's inputs arrive on *channels* (`Channel`): one per source key it reads (q, dq,
 ddq, fext) and one per worker that sends it a coalesced link message (or, in a cycle of
 workers, one per part of that link); it sends links to destinations (`Dest`). For every
-batch of ticks the state
-remembers which channels have arrived and answers with instructions:
-- `Fire(batch, group)`: every input of the group is there (its channels, and the groups
-  before it that feed it, have delivered); run its kernel;
-- `Send(batch, dst)`: everything the link to `dst` carries has been computed;
-- `Release(batch)`: all channels arrived, all groups fired, all links sent: free it;
+batch of ticks the state remembers which channels have arrived (a bit mask: what has fired
+and what was sent follow from it) and answers each arrival with one instruction:
+- `Advance(batch, fires, sends, release)`: the groups whose every input is now there (their
+  channels, and the groups before them that feed them), to run in plan order in one call;
+  then the links whose nodes are all computed; `release` when all channels arrived, so all
+  groups fired and all links went: free the batch. An arrival that makes nothing ready
+  still advances (its values are stored); what an arrival makes ready depends only on the
+  masks before and after it, so each transition is worked out once per wiring;
 - `Duplicate(batch, channel)`: a channel already seen for that batch (or a batch released
   less than the expiry ago): ignored, which keeps actors idempotent by tick. A frame of a
   batch released longer ago is its batch driven again (the driver redrives a batch that did
@@ -17,8 +19,8 @@ remembers which channels have arrived and answers with instructions:
   every input once more;
 - `Expire(batch, missing)`: a batch whose inputs did not all arrive within the expiry.
 
-State (all per batch): `pending` batch -> `_Batch` (arrived channel mask, fired groups,
-sent links, first arrival time); `released`, the recent released batch ids and when.
+State (all per batch): `pending` batch -> `_Batch` (arrived channel mask, first arrival
+time); `released`, the recent released batch ids and when.
 """
 
 from __future__ import annotations
@@ -27,24 +29,20 @@ import functools
 import operator
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import NamedTuple, TypeVar
+from dataclasses import dataclass
+from typing import NamedTuple
 
 from zendyn.schema import NodeId, Plan
 
 __all__ = [
+    "Advance",
     "Channel",
     "Dest",
     "Duplicate",
     "Expire",
-    "Fire",
-    "Fires",
     "Instruction",
-    "Release",
-    "Send",
     "Wiring",
     "WorkerState",
-    "merge_fires",
     "wire",
 ]
 
@@ -75,20 +73,14 @@ class Dest(NamedTuple):
 
 
 @dataclass(frozen=True)
-class Fire:
+class Advance:
+    """What one arrival makes ready in batch `batch`: `fires`, the groups to run (plan
+    order, one compiled call), then `sends`, the links to put; `release`: the batch is done."""
+
     batch: int
-    group: int
-
-
-@dataclass(frozen=True)
-class Send:
-    batch: int
-    dst: Dest
-
-
-@dataclass(frozen=True)
-class Release:
-    batch: int
+    fires: tuple[int, ...] = ()
+    sends: tuple[Dest, ...] = ()
+    release: bool = False
 
 
 @dataclass(frozen=True)
@@ -103,38 +95,7 @@ class Expire:
     missing: tuple[Channel, ...]
 
 
-Instruction = Fire | Send | Release | Duplicate | Expire
-T = TypeVar("T")
-
-
-@dataclass(frozen=True)
-class Fires:
-    """Consecutive `Fire`s of one batch, for a shell to run in one compiled call."""
-
-    batch: int
-    groups: tuple[int, ...]
-
-
-def merge_fires(todo: Sequence[T]) -> list[T | Fires]:
-    """`todo` with every run of consecutive `Fire`s of one batch as one `Fires` (the state
-    answers an arrival with all the groups it makes ready, in plan order)."""
-    out: list[T | Fires] = []
-    run: list[int] = []  # the groups of the run of Fires being gathered, of batch `batch`
-    batch = 0
-    for ins in todo:
-        if isinstance(ins, Fire) and run and ins.batch == batch:
-            run.append(ins.group)
-            continue
-        if run:
-            out.append(Fires(batch, tuple(run)))
-            run = []
-        if isinstance(ins, Fire):
-            batch, run = ins.batch, [ins.group]
-        else:
-            out.append(ins)
-    if run:
-        out.append(Fires(batch, tuple(run)))
-    return out
+Instruction = Advance | Duplicate | Expire
 
 
 @dataclass(frozen=True)
@@ -187,8 +148,6 @@ def wire(
 class _Batch:
     first_seen: float
     arrived: int = 0
-    fired: set[int] = field(default_factory=set)
-    sent: set[Dest] = field(default_factory=set)
 
 
 class WorkerState:
@@ -200,38 +159,44 @@ class WorkerState:
         self.remember = remember
         self.pending: dict[int, _Batch] = {}
         self.released: OrderedDict[int, float] = OrderedDict()  # batch -> released at
+        self._bits = {c: 1 << at for at, c in enumerate(wiring.channels)}
+        # (mask before, mask after) -> what the arrival makes ready (see `_ready`)
+        self._steps: dict[tuple[int, int], tuple[tuple[int, ...], tuple[Dest, ...], bool]] = {}
 
-    def arrived(self, batch: int, channel: Channel, now: float) -> list[Instruction]:
+    def arrived(self, batch: int, channel: Channel, now: float) -> Advance | Duplicate:
         """Channel `channel` delivered its values for `batch`."""
         if batch in self.released:
             if now - self.released[batch] <= self.expire_after:
-                return [Duplicate(batch, channel)]
+                return Duplicate(batch, channel)
             del self.released[batch]  # driven again: see the module docstring
-        state = self.pending.setdefault(batch, _Batch(now))
-        bit = self.wiring.bit(channel)
-        if state.arrived & bit:
-            return [Duplicate(batch, channel)]
-        state.arrived |= bit
-        return self._advance(batch, state, now)
-
-    def _advance(self, batch: int, state: _Batch, now: float) -> list[Instruction]:
-        out: list[Instruction] = []
-        have = state.arrived
-        for group, need in enumerate(self.wiring.group_needs):
-            if group not in state.fired and need & ~have == 0:
-                state.fired.add(group)
-                out.append(Fire(batch, group))
-        for dst, need in self.wiring.link_needs.items():
-            if dst not in state.sent and need & ~have == 0:
-                state.sent.add(dst)
-                out.append(Send(batch, dst))
-        if have == self.wiring.full and len(state.fired) == len(self.wiring.group_needs):
+        state = self.pending.get(batch)
+        if state is None:
+            state = self.pending[batch] = _Batch(now)
+        bit, had = self._bits[channel], state.arrived
+        if had & bit:
+            return Duplicate(batch, channel)
+        have = state.arrived = had | bit
+        step = self._steps.get((had, have))
+        if step is None:
+            step = self._steps[(had, have)] = self._ready(had, have)
+        if step[2]:
             del self.pending[batch]
             self.released[batch] = now
-            while len(self.released) > self.remember:
+            if len(self.released) > self.remember:
                 self.released.popitem(last=False)
-            out.append(Release(batch))
-        return out
+        return Advance(batch, *step)
+
+    def _ready(self, had: int, have: int) -> tuple[tuple[int, ...], tuple[Dest, ...], bool]:
+        """What becomes ready when the arrived channels grow from `had` to `have`: the groups
+        and links whose needs `have` covers and `had` did not, and whether `have` is all."""
+        w = self.wiring
+
+        def newly(need: int) -> bool:  # a batch with nothing arrived yet had fired nothing
+            return need & ~have == 0 and (had == 0 or need & ~had != 0)
+
+        fires = tuple(g for g, need in enumerate(w.group_needs) if newly(need))
+        sends = tuple(d for d, need in w.link_needs.items() if newly(need))
+        return fires, sends, have == w.full
 
     def expire(self, now: float) -> list[Instruction]:
         """Batches whose first input arrived more than `expire_after` seconds ago."""

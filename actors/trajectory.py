@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from zendyn.schema import InputError, Robot
 
-__all__ = ["GENERATORS", "Trajectory", "load_trajectory", "make_trajectory"]
+__all__ = ["GENERATORS", "Cursor", "Trajectory", "load_trajectory", "make_trajectory"]
 
 GENERATORS = ("sinusoid", "random", "min-jerk")
 
@@ -102,6 +102,25 @@ class Trajectory:
         dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration**2
         d = b - a
         return a + s[:, None] * d, ds[:, None] * d, dds[:, None] * d
+
+
+class Cursor:
+    """Slices of a trajectory computed a block of ticks at a time (a generator's sines cost
+    tens of µs a call: per batch of one tick, most of the driver's work). A slice inside
+    the current block is a view of it; any other starts a new block there. The values are
+    those of `Trajectory.slice`: every generator is elementwise in the tick."""
+
+    def __init__(self, trajectory: Trajectory, block: int = 4096) -> None:
+        self.trajectory, self.block = trajectory, block
+        self._at, self._arrays = (0, 0), trajectory.slice(0, 0)
+
+    def slice(self, start: int, stop: int) -> tuple[np.ndarray, ...]:
+        """(q, dq, ddq, fext) for ticks [start, stop), as `Trajectory.slice`."""
+        lo, hi = self._at
+        if not lo <= start <= stop <= hi:
+            lo, hi = start, min(self.trajectory.ticks, max(stop, start + self.block))
+            self._at, self._arrays = (lo, hi), self.trajectory.slice(lo, hi)
+        return tuple(a[start - lo : stop - lo] for a in self._arrays)
 
 
 def _range(robot: Robot) -> tuple[np.ndarray, np.ndarray]:

@@ -24,6 +24,7 @@ reaches a kernel.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from dataclasses import dataclass
@@ -54,6 +55,11 @@ class Frame:
         return int(self.values.shape[0])
 
 
+@functools.cache
+def _dims(ndim: int) -> struct.Struct:
+    return struct.Struct(f"<{ndim}I")
+
+
 def encode(run: str, first: int, values: np.ndarray, ticks_last: bool = False) -> bytes:
     """The message for `values` of ticks starting at `first`: (count, *shape), or
     (*shape, count) with `ticks_last`."""
@@ -64,7 +70,7 @@ def encode(run: str, first: int, values: np.ndarray, ticks_last: bool = False) -
     )
     flags = TICKS_LAST if ticks_last else 0
     head = _HEAD.pack(MAGIC, FORMAT_VERSION, _FLOAT64, len(shape), flags, len(rid), first, count)
-    return b"".join((head, struct.pack(f"<{len(shape)}I", *shape), rid, values.data))
+    return b"".join((head, _dims(len(shape)).pack(*shape), rid, values.data))
 
 
 def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None = None) -> Frame:
@@ -83,31 +89,34 @@ def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None
     if count < 1 or len(payload) < at + rlen:
         msg = f"bad tick count {count} or truncated header"
         raise MalformedPayloadError(msg)
-    dims = struct.unpack_from(f"<{ndim}I", payload, _HEAD.size)
-    try:
-        rid = payload[at : at + rlen].decode()
-    except UnicodeDecodeError:
-        msg = "run id is not UTF-8"
-        raise MalformedPayloadError(msg) from None
-    if run is not None and rid != run:
-        msg = f"message of run {rid!r} on a key of run {run!r}"
+    dims = _dims(ndim).unpack_from(payload, _HEAD.size)
+    body = memoryview(payload)[at:]  # a view: the values are not copied
+    if run is None or body[:rlen] != run.encode():
+        try:
+            rid = bytes(body[:rlen]).decode()
+        except UnicodeDecodeError:
+            msg = "run id is not UTF-8"
+            raise MalformedPayloadError(msg) from None
+        if run is not None:
+            msg = f"message of run {rid!r} on a key of run {run!r}"
+            raise MalformedPayloadError(msg)
+        run = rid
+    if shape is not None and dims != tuple(shape):
+        msg = f"value shape {dims}, expected {tuple(shape)}"
         raise MalformedPayloadError(msg)
-    if shape is not None and tuple(dims) != tuple(shape):
-        msg = f"value shape {tuple(dims)}, expected {tuple(shape)}"
-        raise MalformedPayloadError(msg)
-    body = memoryview(payload)[at + rlen :]  # a view: the values are not copied
     expected = 8 * count * math.prod(dims)
-    if len(body) != expected:
-        msg = f"{len(body)} bytes of values, expected {expected} for {count} ticks of {dims}"
+    if len(body) - rlen != expected:
+        msg = f"{len(body) - rlen} bytes of values, expected {expected} for {count} ticks of {dims}"
         raise MalformedPayloadError(msg)
-    if flags & TICKS_LAST:
-        values = np.moveaxis(np.frombuffer(body, dtype="<f8").reshape(*dims, count), -1, 0)
+    flat = np.frombuffer(body, dtype="<f8", offset=rlen)
+    if flags & TICKS_LAST:  # stored (*dims, count): the ticks' axis moved first, a view
+        values = flat.reshape(*dims, count).transpose(ndim, *range(ndim))
     else:
-        values = np.frombuffer(body, dtype="<f8").reshape(count, *dims)
-    if not np.isfinite(values.sum()) and not np.isfinite(values).all():
+        values = flat.reshape(count, *dims)
+    if not math.isfinite(flat.sum()) and not np.isfinite(flat).all():
         msg = "non-finite value (NaN or inf) in payload"
         raise MalformedPayloadError(msg)
-    return Frame(rid, int(first), values)
+    return Frame(run, int(first), values)
 
 
 def check_batch(frame: Frame, batch: int) -> Frame:

@@ -45,10 +45,10 @@ from .events import (
 from .fetch import fetch_constants, fetch_description, measure_clock
 from .keys import RunKeys, checked_worker_id, default_host, key_chunk
 from .placement import Placement
-from .state import Channel, Dest, Expire, Fires, Release, Send, merge_fires
+from .state import Advance, Channel, Dest, Expire
 from .wire import encode
 from .worker_core import WorkerCore
-from .worker_telemetry import WorkerTelemetry, layout
+from .worker_telemetry import FLUSH_EVERY_S, WorkerTelemetry, layout
 
 __all__ = ["Worker"]
 
@@ -144,6 +144,7 @@ class Worker:
     def _take(self, placement: Placement) -> None:
         """Build the actors this worker hosts under `placement` and declare their I/O."""
         assert self.core is not None
+        self._flush()  # the old placement's batches, while its telemetry key is declared
         for d in self._data:
             d.undeclare()
         self._data.clear()
@@ -169,9 +170,9 @@ class Worker:
         put = self.inbox.put
         for node_id in placement.hosted(self.id):
             pub = self.session.declare_publisher(self.keys.node(node_id), congestion_control=BLOCK)
-            listener = pub.declare_matching_listener(
-                (lambda i: lambda status: put(("observe", (i, status.matching))))(node_id)
-            )
+            watch = (lambda i: lambda status: put(("observe", (i, status.matching))))(node_id)
+            # in Zenoh's thread: one Python thread per listener would be hundreds per worker
+            listener = pub.declare_matching_listener(zenoh.handlers.Callback(watch, indirect=False))
             self.node_pubs[node_id] = pub
             self._data += [listener, pub]
         self._layout = layout(self.id, placement.version, hosting, self.batches.groups)
@@ -208,7 +209,7 @@ class Worker:
     def serve(self) -> None:
         """Process messages until the run's stop signal, or its driver gone for good."""
         assert self.core is not None
-        last_timer = 0.0
+        last_timer = last_flush = 0.0
         while not self.stopping.is_set():
             try:
                 item = self.inbox.get(timeout=0.25)
@@ -216,14 +217,14 @@ class Worker:
                 item = None
             if item is not None:
                 self._handle(item)
-            if self.measured.due():
-                self._flush_spans()
             now = time.time()
+            if now - last_flush > FLUSH_EVERY_S:
+                last_flush = now
+                self._flush()
             if item is None or now - last_timer > TIMER_EVERY_S:  # the core's timers
                 last_timer = now
                 self._execute(self.core.handle(Timer(now)), None)
-        if self.measured.spans:
-            self._flush_spans()
+        self._flush()
 
     def _handle(self, item: WorkerEvent | tuple[str, Any]) -> None:
         assert self.core is not None
@@ -254,20 +255,16 @@ class Worker:
     ) -> None:
         """Carry out the core's instructions; `frame`: the arrival they answer, if any (its
         values go into the batch before anything fires)."""
-        for ins in merge_fires(todo):
-            if isinstance(ins, Store):
+        for ins in todo:
+            if isinstance(ins, Advance):
+                self._advance(ins)
+            elif isinstance(ins, Store):
                 assert self.batches is not None and frame is not None
                 t0, e = time.perf_counter(), frame[0]
                 self.batches.arrive(e.first, e.count, e.channel, frame[1], e.now)
                 self.measured.spent("receive", t0)
                 if self.record_events:
                     self.measured.events.append([e.first, "arrive", str(e.channel), e.now])
-            elif isinstance(ins, Fires):
-                self._fire(ins.batch, ins.groups)
-            elif isinstance(ins, Send):
-                self._send(ins.batch, ins.dst)
-            elif isinstance(ins, Release):
-                self._release(ins.batch)
             elif isinstance(ins, Expire):
                 log.warning("worker %s: batch %d expired, missing %s", self.id, ins.batch,
                             [str(c) for c in ins.missing])  # fmt: skip
@@ -282,47 +279,58 @@ class Worker:
                     log.warning("worker %s: %s; leaving", self.id, ins.reason)
                 self.stopping.set()
 
+    def _advance(self, ins: Advance) -> None:
+        """Fire what an arrival made ready, send the links it completed, release the batch
+        if it is done."""
+        batches = self.batches
+        assert batches is not None
+        first = ins.batch
+        if ins.fires:
+            batches.fire(first, ins.fires)
+            self.measured.fired += len(ins.fires)
+            if self._watched:
+                self._publish_watched(first, ins.fires)
+        for dst in ins.sends:
+            self._send(first, dst)
+        if ins.release:
+            batches.release(first)
+
+    def _publish_watched(self, first: int, groups: tuple[int, ...]) -> None:
+        """The values of the observed nodes among `groups` on their own keys."""
+        assert self.batches is not None
+        for g in groups:
+            for node_id in self._watched.get(g, ()):
+                value = self.batches.node_value(first, node_id)
+                self.node_pubs[node_id].put(encode(self.keys.run, first, value))
+                self.measured.published += 1
+
     def _send(self, first: int, dst: Dest) -> None:
         assert self.batches is not None
         t0 = time.perf_counter()
         payload = encode(self.keys.run, first, self.batches.link(first, dst), ticks_last=True)
-        self.measured.spent("pack", t0)
+        t1 = time.perf_counter()
         now = self.batches.sent(first, dst)  # the moment the data is handed to Zenoh
         if self.record_events:
             self.measured.events.append([first, "send", str(dst), now])
-        t0 = time.perf_counter()
         self.links[dst].put(payload, self._tag)
-        self.measured.spent("put", t0)
-        self.measured.sent += 1
+        measured = self.measured
+        measured.add("pack", t1 - t0)
+        measured.spent("put", t1)
+        measured.sent += 1
 
-    def _fire(self, first: int, groups: tuple[int, ...]) -> None:
-        assert self.batches is not None
-        measured, phases, watched = self.measured, self._phases, self._watched
-        measured.fired += len(groups)
-        for g, (avail, start, end) in zip(groups, self.batches.fire(first, groups), strict=True):
-            measured.add(phases[g], end - start)
-            if self.record_events:
-                measured.events.append([first, "fire", g, avail, start, end])
-            for node_id in watched.get(g, ()):
-                value = self.batches.node_value(first, node_id)
-                self.node_pubs[node_id].put(encode(self.keys.run, first, value))
-                measured.published += 1
-
-    def _release(self, first: int) -> None:
-        assert self.batches is not None
-        count = self.batches.open[first].count
-        spans, depths = self.batches.release(first, self.clock_offset)
-        if self.telemetry:
-            self.measured.spans.append(spans)
-        self.measured.levels.append([first, count, depths])
-
-    def _flush_spans(self) -> None:
-        assert self.core is not None
-        self.measured.flush(self.session, self.keys, self.id, self.core.counts)
+    def _flush(self) -> None:
+        """The times of the batches released since the last flush as spans and level
+        windows (zendyn.actors.timing), and the counters, out on the telemetry keys."""
+        if self.core is None or self.batches is None:
+            return
+        taken = self.batches.timings.take(self.clock_offset)
+        self.measured.taken(taken, self._phases, self.record_events)
+        self.measured.flush(self.session, self.keys, self.id, self.core.counts, self.telemetry)
 
     def stats(self) -> dict[str, Any]:
         """This worker's counters and timings (the answer on @stats/<worker>)."""
         assert self.core is not None
+        self._flush()  # the batches released since the last flush count too
         groups = None if self.batches is None else self.batches.groups
         return self.measured.stats(
             self.id, self.host, self.core, self.rejections, self.clock_offset,

@@ -39,7 +39,7 @@ from .events import (
 from .hosting import SOURCE, Hosting, host, without_loads
 from .keys import RunKeys
 from .placement import Placement, tag_of
-from .state import Channel, Duplicate, Expire, Release, WorkerState
+from .state import Channel, Duplicate, Expire, WorkerState
 from .wire import check_batch, decode
 
 __all__ = ["Admission", "Counts", "WorkerCore"]
@@ -203,16 +203,15 @@ class WorkerCore:
             msg = f"batch {e.first} beyond the {self.open_limit} this worker keeps open"
             return self._malformed(str(e.channel), MalformedPayloadError(msg))
         self.counts.frames += 1
-        todo: list[WorkerInstruction] = list(self.state.arrived(e.first, e.channel, e.now))
-        if todo and isinstance(todo[0], Duplicate):
+        step = self.state.arrived(e.first, e.channel, e.now)
+        if isinstance(step, Duplicate):
             self.counts.duplicates += 1
             return []
-        self.open[e.first] = e.count
-        todo.insert(0, Store(e.first, e.channel))
-        for ins in todo:
-            if isinstance(ins, Release):
-                del self.open[ins.batch]
-        return todo
+        if step.release:
+            self.open.pop(e.first, None)
+        else:
+            self.open[e.first] = e.count
+        return [Store(e.first, e.channel), step]
 
     def _timer(self, now: float) -> list[WorkerInstruction]:
         lost = self._driver_lost

@@ -16,8 +16,10 @@ import zenoh
 
 from .batches import GroupInfo
 from .control import Counters, Layout, Rejections
+from .cpu import thread_times
 from .hosting import Hosting
 from .keys import RunKeys
+from .timing import Taken
 from .wire import encode
 from .worker_core import Counts, WorkerCore
 
@@ -43,6 +45,7 @@ class WorkerTelemetry:
     """What the shell measures (the core counts its verdicts in `WorkerCore.counts`)."""
 
     fired: int = 0
+    batches: int = 0  # released
     sent: int = 0
     published: int = 0
     busy: dict[str, float] = field(default_factory=dict)  # seconds per phase (wall)
@@ -50,9 +53,8 @@ class WorkerTelemetry:
     # most recent batches only, so a long run's memory stays flat
     levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=2048))
     events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
-    spans: list[np.ndarray] = field(default_factory=list)  # per batch since the last flush
+    spans: list[np.ndarray] = field(default_factory=list)  # taken since the last flush
     publisher: zenoh.Publisher | None = None  # @telemetry/<worker>
-    last_flush: float = field(default_factory=time.monotonic)
 
     def spent(self, phase: str, since: float) -> None:
         """`phase` took from `since` (perf_counter) until now."""
@@ -62,15 +64,36 @@ class WorkerTelemetry:
         """`phase` took `seconds` more."""
         self.busy[phase] = self.busy.get(phase, 0.0) + seconds
 
-    def due(self) -> bool:
-        return bool(self.spans) and time.monotonic() - self.last_flush > FLUSH_EVERY_S
+    def taken(self, taken: Taken, phases: list[str], record_events: bool) -> None:
+        """Keep what `Timings.take` made of the batches released since the last take: its
+        spans (to flush), level windows, each group's kernel time under its phase (`phases`,
+        per group), and with `record_events` a fire event per group and batch."""
+        if not taken.levels:
+            return
+        self.batches += len(taken.levels)
+        self.spans.append(taken.spans)
+        self.levels.extend(taken.levels)
+        for phase, seconds in zip(phases, taken.busy.tolist(), strict=True):
+            self.add(phase, seconds)
+        if record_events:
+            self.events.extend(
+                [int(first), "fire", int(g), avail, start, end]
+                for first, _, g, avail, start, end, _ in taken.spans.tolist()
+            )
 
-    def flush(self, session: zenoh.Session, keys: RunKeys, worker: str, counts: Counts) -> None:
-        """Publish the spans gathered since the last flush: one message, best effort (a
-        congested link drops telemetry before it slows the data), and the counters."""
-        self.last_flush = time.monotonic()
+    def flush(
+        self, session: zenoh.Session, keys: RunKeys, worker: str, counts: Counts, spans: bool
+    ) -> None:
+        """Publish the spans taken since the last flush in one message, best effort (a
+        congested link drops telemetry before it slows the data) and only while something
+        subscribes to them (a dashboard, a recording), and the counters; nothing if no
+        batch was released since, or without `spans` (telemetry off)."""
+        if not self.spans:
+            return
         rows, self.spans = np.concatenate(self.spans), []
-        if self.publisher is not None:
+        if not spans:  # telemetry off: nothing goes out
+            return
+        if self.publisher is not None and self.publisher.matching_status:  # someone reads them
             self.publisher.put(encode(keys.run, 0, rows))
         c = counts
         counters = Counters(time.time(), c.frames, self.sent, self.published, c.malformed,
@@ -88,10 +111,11 @@ class WorkerTelemetry:
             "actors": 0 if hosting is None else len(hosting.plan.computed),
             "version": None if hosting is None else hosting.version,
             "frames": c.frames, "malformed": c.malformed, "duplicates": c.duplicates,
-            "expired": c.expired, "fired": self.fired, "sent": self.sent,
+            "expired": c.expired, "fired": self.fired, "batches": self.batches, "sent": self.sent,
             "published": self.published, "stale": c.stale,
             "malformed_control": dict(rejections.by_kind), "busy_s": dict(self.busy),
             "clock_offset_s": clock_offset, "cpu_s": time.process_time(),
+            "cpu_threads": thread_times(),
             "levels": list(self.levels),
         }  # fmt: skip
         if groups is not None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import itertools
 import sys
 import threading
 import time
@@ -294,18 +293,14 @@ def run(V: np.ndarray, ticks: int, first: int, last: int, program: Any) -> None:
          program.par_at, program.pars, TILE)  # fmt: skip
 
 
-def run_groups(V: np.ndarray, ticks: int, bounds: np.ndarray, program: Any) -> list[float]:
+def run_groups(V: np.ndarray, ticks: int, bounds: np.ndarray, program: Any) -> np.ndarray:
     """Evaluate node ranges `bounds` (G, 2) of `program` one after another in one compiled
-    call (as `run` does each); returns the share of the call's time each range took, from
-    the cycle counter (equal shares where the CPU has none). Plain lists: G is small, and
-    numpy's per-call costs would outweigh the arithmetic."""
+    call (as `run` does each); returns the cycle counter before the first range and after
+    each (G + 1 int64: the differences say how the call's time split; all equal where the
+    CPU has no counter). Kept raw: a worker turns them into times in bulk, later."""
     if not _compiled:
         compile_kernels()
     stamps = np.empty(len(bounds) + 1, dtype=np.int64)
     _run_groups(V, ticks, bounds, program.ops, program.outs, program.arg_at, program.args,
                 program.par_at, program.pars, TILE, stamps)  # fmt: skip
-    s = stamps.tolist()
-    total = s[-1] - s[0]
-    if total <= 0:
-        return [1.0 / len(bounds)] * len(bounds)
-    return [(b - a) / total for a, b in itertools.pairwise(s)]
+    return stamps

@@ -137,6 +137,13 @@ class Plan:
         self.sizes[node_id.kind] = self.slots[node_id] + 1
         self.shapes[node_id.kind] = self.schema.node(node_id).shape
 
+    def rows_at(self, kind: str, slots: Sequence[int] | np.ndarray) -> np.ndarray:
+        """The buffer rows of `slots` of `kind`, in their order, each value's rows in C
+        order (a node's value is a run of rows)."""
+        size = int(np.prod(self.shapes[kind], dtype=np.int64))
+        at = self.rows[kind] + size * np.asarray(slots, dtype=np.intp)
+        return (at[:, None] + np.arange(size)).ravel()
+
     def row(self, node_id: NodeId) -> int:
         """The first row of a node's value in the plan's buffer."""
         size = int(np.prod(self.shapes[node_id.kind], dtype=np.int64))
@@ -275,9 +282,9 @@ class Plan:
                 values[kind][...] = arr
         return values
 
-    def run_groups(self, values: Values, groups: Sequence[int]) -> list[float]:
+    def run_groups(self, values: Values, groups: Sequence[int]) -> np.ndarray:
         """Evaluate compiled `groups` (indices of `groups`, inputs first) in one compiled
-        call; returns the share of its time each took (from the cycle counter)."""
+        call; returns the cycle counter at the groups' boundaries (`kernels.run_groups`)."""
         key = tuple(groups)
         bounds = self._bounds.get(key)
         if bounds is None:  # a worker fires the same few runs of groups batch after batch

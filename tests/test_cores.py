@@ -34,7 +34,7 @@ from zendyn.actors.events import (
 from zendyn.actors.hosting import SINK, link_nodes
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.placement import Placement, place
-from zendyn.actors.state import Expire, Fire
+from zendyn.actors.state import Advance, Expire
 from zendyn.actors.wire import encode
 from zendyn.actors.worker_core import WorkerCore
 from zendyn.schema import Schema, build_schema, load_robot
@@ -96,7 +96,7 @@ def test_a_worker_judges_frames(ur5: Schema) -> None:
     assert core.counts.stale == 2
     todo = core.handle(FrameIn(channel, 0, 4, 0.0, 3))
     assert todo[0] == Store(0, channel)
-    assert all(isinstance(i, Fire) for i in todo[1:])
+    assert len(todo) == 2 and isinstance(todo[1], Advance) and not todo[1].release
     assert core.handle(FrameIn(channel, 0, 4, 0.1, 3)) == [] and core.counts.duplicates == 1
     (bad,) = core.handle(FrameIn(core.hosting.wiring.channels[-1], 0, 3, 0.1, 3))
     assert isinstance(bad, Rejected) and "3 ticks for batch 0, which has 4" in str(bad.error)

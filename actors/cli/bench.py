@@ -18,6 +18,19 @@ from zendyn.actors.placement import place
 from zendyn.schema import ZendynError
 
 
+def cpu_line(cpu: dict[str, Any]) -> str:
+    """A row's CPU per batch: the driver's total, and its workers' parts (their mean)."""
+    workers = list(cpu["workers"].values())
+
+    def mean(part: str) -> float:
+        return sum(w[part] for w in workers) / max(1, len(workers))
+
+    return (
+        f"{cpu['driver']['total']:.0f}, {mean('kernels'):.0f} + {mean('rest'):.0f}"
+        f" + {mean('zenoh') + mean('callbacks'):.0f}"
+    )
+
+
 def table(result: dict[str, Any]) -> str:
     """The results as text, one row per batch size."""
     cpus = result["machine"]["cpus"]
@@ -26,13 +39,13 @@ def table(result: dict[str, Any]) -> str:
         f" placement {result['placement']}, the best of"
         f" {', '.join(p['placement'] for p in result['placements'])}",
         f"{'batch':>6} {'reference t/s':>14} {'zendyn t/s':>11} {'ratio':>6} {'zendyn msg/s':>13}"
-        f" {'predicted t/s':>14}",
+        f" {'predicted t/s':>14}  CPU us/batch: driver, worker kernels + rest + Zenoh",
     ]
     for r in result["by_batch"]:
         lines.append(
             f"{r['batch']:>6} {r['reference_ticks_per_s']:>14.0f} {r['zendyn_ticks_per_s']:>11.0f}"
             f" {r['ratio_vs_reference']:>6.2f} {r['zendyn_msgs_per_s']:>13.0f}"
-            f" {r['predicted_ticks_per_s']:>14.0f}"
+            f" {r['predicted_ticks_per_s']:>14.0f}  {cpu_line(r['cpu_us_per_batch'])}"
         )
     lat, tel = result["latency_ms"], result["telemetry"]
     lines += [

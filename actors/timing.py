@@ -1,0 +1,125 @@
+"""The times of a worker's released batches, kept raw while it fires and turned into spans,
+level windows and busy time in bulk. No I/O.
+
+A firing records only its run of groups, the clock before and after the compiled call and
+the cycle counter at each group's boundary; an arrival and a send one time each. Per group
+avail, start, end and published, the level window of each emerged depth and each group's
+kernel time are array operations over every batch released since the last `take`, once a
+telemetry interval, instead of Python work per group and batch on the data path.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .levels import DepthWindows
+
+__all__ = ["Fired", "Released", "Taken", "Timings", "padded_rows"]
+
+
+def padded_rows(rows: Sequence[Sequence[int]], pad: int, width: int = 1) -> np.ndarray:
+    """`rows` of indices as one (len(rows), widest or `width`) array, short rows filled with
+    `pad` (the index of a 0.0: a group with no channel, dependency or link)."""
+    out = np.full((len(rows), max(width, *map(len, rows), 0)), pad, dtype=np.intp)
+    for at, row in enumerate(rows):
+        out[at, : len(row)] = row
+    return out
+
+
+@dataclass(frozen=True)
+class Fired:
+    """One compiled call (or one extension group): its groups, the clock at its start, how
+    long it took, and the cycle counter before the first group and after each."""
+
+    groups: tuple[int, ...]
+    start: float
+    took: float
+    stamps: np.ndarray  # int64, len(groups) + 1
+
+
+@dataclass(frozen=True)
+class Released:
+    """A released batch's raw times: per channel its arrival, per link when it went out
+    (each list ending in the 0.0 that padded rows read), and its firings."""
+
+    first: int
+    count: int
+    arrivals: list[float]
+    sends: list[float]
+    fired: list[Fired]
+
+
+@dataclass(frozen=True)
+class Taken:
+    """What `Timings.take` made of the batches released since the last take."""
+
+    spans: np.ndarray  # (batches * groups, 7): first, ticks, group, avail, start, end, published
+    levels: list[list[Any]]  # per batch: [first, ticks, {depth: [available, published]}]
+    busy: np.ndarray  # per group, the seconds its kernels took in these batches
+
+
+class Timings:
+    """The released batches of one hosting, waiting to be turned into spans (see the module
+    docstring): `channels`, `deps` and `links` are per group the indices of the arrivals,
+    earlier groups and links that bound its times; `depths` its nodes' emerged depths."""
+
+    def __init__(
+        self, channels: Sequence[Sequence[int]], n_channels: int, deps: Sequence[Sequence[int]],
+        links: Sequence[Sequence[int]], n_links: int, depths: Sequence[Sequence[int]],
+        keep: int = 8192,
+    ) -> None:  # fmt: skip
+        self.groups = len(depths)
+        self._channels = padded_rows(channels, n_channels)
+        self._deps = padded_rows(deps, self.groups)
+        self._links = padded_rows(links, n_links)
+        self._windows = DepthWindows(depths)
+        self.released: deque[Released] = deque(
+            maxlen=keep
+        )  # a shell that never takes keeps the newest
+
+    def add(self, batch: Released) -> None:
+        self.released.append(batch)
+
+    def take(self, offset: float = 0.0) -> Taken:
+        """Spans and level windows of the batches released since the last take, on the
+        driver's clock (`offset` added), and each group's kernel time in them."""
+        batches, self.released = list(self.released), deque(maxlen=self.released.maxlen)
+        k, g = len(batches), self.groups
+        if not k:
+            return Taken(np.empty((0, 7)), [], np.zeros(g))
+        starts, ends = np.zeros((k, g + 1)), np.zeros((k, g + 1))  # column g: the pad's 0.0
+        by_run: dict[tuple[int, ...], list[tuple[int, Fired]]] = {}
+        for at, b in enumerate(batches):
+            for f in b.fired:
+                by_run.setdefault(f.groups, []).append((at, f))
+        for groups, fired in by_run.items():
+            rows = np.array([at for at, _ in fired])
+            clock = np.array([(f.start, f.took) for _, f in fired])
+            cycles = np.diff(np.array([f.stamps for _, f in fired]), axis=1).astype(float)
+            total = cycles.sum(axis=1, keepdims=True)
+            shares = np.where(total > 0, cycles / np.where(total > 0, total, 1), 1 / len(groups))
+            end = clock[:, :1] + clock[:, 1:] * np.cumsum(shares, axis=1)
+            cols = np.array(groups)
+            ends[rows[:, None], cols] = end
+            # a group starts where the one before it in the call ended, the first at the call's start
+            starts[rows[:, None], cols] = np.hstack((clock[:, :1], end[:, :-1]))
+        arrivals = np.array([b.arrivals for b in batches])
+        sends = np.array([b.sends for b in batches])
+        avail = np.maximum(arrivals[:, self._channels].max(-1), ends[:, self._deps].max(-1))
+        start, end = starts[:, :g], ends[:, :g]
+        published = np.maximum(end, sends[:, self._links].max(-1))
+        times = np.stack((avail, start, end, published)) + offset  # (4, k, g)
+        firsts = np.array([b.first for b in batches], dtype=float)
+        counts = np.array([b.count for b in batches], dtype=float)
+        head = np.stack(
+            (np.repeat(firsts, g), np.repeat(counts, g), np.tile(np.arange(g, dtype=float), k))
+        )
+        spans = np.vstack((head, times.reshape(4, k * g))).T
+        windows = self._windows.many(times[0], times[3])
+        levels = [[b.first, b.count, w] for b, w in zip(batches, windows, strict=True)]
+        return Taken(spans, levels, (end - start).sum(axis=0))

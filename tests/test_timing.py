@@ -1,0 +1,75 @@
+"""A worker's raw batch times turned into spans in bulk equal the group-by-group account."""
+
+from __future__ import annotations
+
+import numpy as np
+from zendyn.actors.levels import widen
+from zendyn.actors.timing import Fired, Released, Timings
+
+# four groups: 0 and 1 read channel 0, group 2 reads channel 1 and group 0, group 3 reads
+# groups 1 and 2; group 1's outputs go on link 0, group 3's on links 0 and 1
+CHANNELS = [[0], [0], [1], []]
+DEPS: list[list[int]] = [[], [], [0], [1, 2]]
+LINKS = [[], [0], [], [0, 1]]
+DEPTHS = [[1], [1, 2], [2], [3]]
+
+
+def _by_hand(b: Released) -> tuple[list[list[float]], dict[int, list[float]]]:
+    """Per group (avail, start, end, published), one group at a time, and the windows."""
+    start, end = {}, {}
+    for f in b.fired:
+        at = f.start
+        cycles = np.diff(f.stamps)
+        for g, c in zip(f.groups, cycles, strict=True):
+            share = c / cycles.sum() if cycles.sum() > 0 else 1 / len(f.groups)
+            start[g], end[g] = at, at + f.took * share
+            at = end[g]
+    rows, windows = [], {}
+    for g in range(len(DEPTHS)):
+        avail = max([b.arrivals[c] for c in CHANNELS[g]] + [end[d] for d in DEPS[g]] + [0.0])
+        published = max([end[g]] + [b.sends[k] for k in LINKS[g]])
+        rows.append([avail, start[g], end[g], published])
+        for d in DEPTHS[g]:
+            widen(windows, d, avail, published)
+    return rows, windows
+
+
+def test_spans_and_windows_of_many_batches_equal_the_account_group_by_group() -> None:
+    rng = np.random.default_rng(7)
+    timings = Timings(CHANNELS, 2, DEPS, LINKS, 2, DEPTHS)
+    batches = []
+    for k in range(40):
+        t0 = 100.0 + k
+        arrivals = [t0, t0 + rng.uniform(0, 0.01), 0.0]
+        if k % 2:  # all four groups in one call
+            fired = [Fired((0, 1, 2, 3), t0 + 0.02, 0.004, np.cumsum(rng.integers(0, 9, 5)))]
+        else:  # groups 0 and 1 first, 2 and 3 when the second channel came
+            fired = [
+                Fired((0, 1), t0 + 0.001, 0.002, np.array([5, 9, 20])),
+                Fired((2, 3), t0 + 0.015, 0.003, np.array([0, 0, 0])),  # no cycle counter
+            ]
+        sends = [t0 + 0.03, t0 + 0.031, 0.0]
+        batches.append(Released(16 * k, 16, arrivals, sends, fired))
+        timings.add(batches[-1])
+    taken = timings.take(offset=0.5)
+    assert taken.spans.shape == (40 * 4, 7)
+    assert not timings.released and timings.take().levels == []
+    for k, b in enumerate(batches):
+        rows, windows = _by_hand(b)
+        got = taken.spans[4 * k : 4 * k + 4]
+        assert (got[:, 0] == b.first).all() and (got[:, 1] == 16).all()
+        assert got[:, 2].tolist() == [0, 1, 2, 3]
+        np.testing.assert_allclose(got[:, 3:], np.array(rows) + 0.5, rtol=0, atol=1e-12)
+        first, ticks, depths = taken.levels[k]
+        assert (first, ticks) == (b.first, 16)
+        assert depths.keys() == windows.keys()
+        for d, (a, p) in windows.items():
+            assert abs(depths[d][0] - a - 0.5) < 1e-12 and abs(depths[d][1] - p - 0.5) < 1e-12
+    for k, b in enumerate(batches):  # a group starts exactly where the one before it ended
+        for f in b.fired:
+            got = taken.spans[4 * k : 4 * k + 4]
+            assert got[f.groups[0], 4] == f.start + 0.5
+            for g, h in zip(f.groups, f.groups[1:], strict=False):
+                assert got[h, 4] == got[g, 5]
+    busy = sum(f.took for b in batches for f in b.fired)
+    assert abs(taken.busy.sum() - busy) < 1e-9
