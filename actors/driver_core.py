@@ -18,6 +18,7 @@ driver, with no I/O and no clock of its own (times come with the events):
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -67,6 +68,13 @@ class Lane:
     columns: dict[Channel, np.ndarray]  # channel -> QD columns (0-based joints) it carries
     state: WorkerState
     pending: dict[int, np.ndarray] = field(default_factory=dict)
+
+    @functools.cached_property
+    def whole(self) -> bool:
+        """One sink channel carries Q_D of every joint, in order (a batch's result is its
+        frame's values)."""
+        columns = list(self.columns.values())
+        return len(columns) == 1 and np.array_equal(columns[0], np.arange(len(columns[0])))
 
 
 @dataclass
@@ -242,8 +250,11 @@ class DriverCore:
         if self.serving:  # inputs come from an outside client: count, keep nothing
             self.served += step.release
             return []
-        tau = sink.pending.setdefault(frame.first, np.zeros((frame.count, self.schema.n)))
-        tau[:, sink.columns[channel]] = frame.values
+        if step.release and sink.whole:  # its one sink channel carries every joint in order
+            tau = sink.pending[frame.first] = np.array(frame.values)
+        else:
+            tau = sink.pending.setdefault(frame.first, np.zeros((frame.count, self.schema.n)))
+            tau[:, sink.columns[channel]] = frame.values
         if step.release:
             sent_at = self.publish_times.pop(frame.first)[0]
             self.latencies.append((frame.first, frame.count, e.now - sent_at))

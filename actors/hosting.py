@@ -213,7 +213,7 @@ def source_frames(
     sources that worker reads (`pack_sources`). In a batch without loads (every fext zero,
     as in most runs) the fext fields are left off and the worker zeroes them
     (`without_loads`): 3n values a tick instead of 9n for n joints."""
-    loads = bool(arrays[LOADS].any())
+    loads = bool(np.count_nonzero(arrays[LOADS]))
     return [
         (w, encode(run, first, pack_sources(arrays, [i for i in ids if loads or i.kind != LOADS])))
         for w, ids in feeds

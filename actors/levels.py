@@ -30,17 +30,17 @@ class DepthWindows:
 
     def __call__(self, available: np.ndarray, published: np.ndarray) -> dict[int, list[float]]:
         """Per depth, [available, published]: the maxima over its groups (times >= 0)."""
-        return self.many(available[None], published[None])[0]
+        a, p = self.many(available[None], published[None])
+        return {
+            d: [x, y] for d, x, y in zip(self.depths, a[0].tolist(), p[0].tolist(), strict=True)
+        }
 
-    def many(self, available: np.ndarray, published: np.ndarray) -> list[dict[int, list[float]]]:
-        """The windows of several batches at once: (batches, groups) times in, one dict per
-        batch out."""
+    def many(self, available: np.ndarray, published: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The windows of several batches at once: (batches, groups) times in, (batches,
+        depths) arrays of the windows' ends out, in the order of `depths`."""
         if not self.depths:
-            return [{} for _ in available]
-        a = np.maximum.reduceat(available[:, self._order], self._starts, axis=1).tolist()
-        p = np.maximum.reduceat(published[:, self._order], self._starts, axis=1).tolist()
-        depths = self.depths
-        return [
-            {d: [x, y] for d, x, y in zip(depths, xs, ys, strict=True)}
-            for xs, ys in zip(a, p, strict=True)
-        ]
+            empty = np.zeros((len(available), 0))
+            return empty, empty
+        a = np.maximum.reduceat(available[:, self._order], self._starts, axis=1)
+        p = np.maximum.reduceat(published[:, self._order], self._starts, axis=1)
+        return a, p

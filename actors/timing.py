@@ -19,7 +19,7 @@ import numpy as np
 
 from .levels import DepthWindows
 
-__all__ = ["Fired", "Released", "Taken", "Timings", "padded_rows"]
+__all__ = ["Fired", "Released", "Taken", "Timings", "Windows", "padded_rows"]
 
 
 def padded_rows(rows: Sequence[Sequence[int]], pad: int, width: int = 1) -> np.ndarray:
@@ -55,11 +55,33 @@ class Released:
 
 
 @dataclass(frozen=True)
+class Windows:
+    """The level windows of some released batches: per batch its first tick and ticks, and
+    per emerged depth (`depths`) when its inputs were all there and its outputs went out."""
+
+    firsts: list[int]
+    counts: list[int]
+    depths: list[int]
+    available: np.ndarray  # (batches, depths)
+    published: np.ndarray
+
+    def rows(self) -> list[list[Any]]:
+        """Per batch: [first, ticks, {depth: [available, published]}] (a worker's stats)."""
+        return [
+            [first, count, {d: [x, y] for d, x, y in zip(self.depths, xs, ys, strict=True)}]
+            for first, count, xs, ys in zip(
+                self.firsts, self.counts, self.available.tolist(), self.published.tolist(),
+                strict=True,
+            )
+        ]  # fmt: skip
+
+
+@dataclass(frozen=True)
 class Taken:
     """What `Timings.take` made of the batches released since the last take."""
 
     spans: np.ndarray  # (batches * groups, 7): first, ticks, group, avail, start, end, published
-    levels: list[list[Any]]  # per batch: [first, ticks, {depth: [available, published]}]
+    windows: Windows
     busy: np.ndarray  # per group, the seconds its kernels took in these batches
 
 
@@ -91,7 +113,9 @@ class Timings:
         batches, self.released = list(self.released), deque(maxlen=self.released.maxlen)
         k, g = len(batches), self.groups
         if not k:
-            return Taken(np.empty((0, 7)), [], np.zeros(g))
+            nothing = np.zeros((0, len(self._windows.depths)))
+            windows = Windows([], [], self._windows.depths, nothing, nothing)
+            return Taken(np.empty((0, 7)), windows, np.zeros(g))
         starts, ends = np.zeros((k, g + 1)), np.zeros((k, g + 1))  # column g: the pad's 0.0
         by_run: dict[tuple[int, ...], list[tuple[int, Fired]]] = {}
         for at, b in enumerate(batches):
@@ -106,7 +130,7 @@ class Timings:
             end = clock[:, :1] + clock[:, 1:] * np.cumsum(shares, axis=1)
             cols = np.array(groups)
             ends[rows[:, None], cols] = end
-            # a group starts where the one before it in the call ended, the first at the call's start
+            # a group starts where the one before it ended, the first at the call's start
             starts[rows[:, None], cols] = np.hstack((clock[:, :1], end[:, :-1]))
         arrivals = np.array([b.arrivals for b in batches])
         sends = np.array([b.sends for b in batches])
@@ -120,6 +144,9 @@ class Timings:
             (np.repeat(firsts, g), np.repeat(counts, g), np.tile(np.arange(g, dtype=float), k))
         )
         spans = np.vstack((head, times.reshape(4, k * g))).T
-        windows = self._windows.many(times[0], times[3])
-        levels = [[b.first, b.count, w] for b, w in zip(batches, windows, strict=True)]
-        return Taken(spans, levels, (end - start).sum(axis=0))
+        available, published = self._windows.many(times[0], times[3])
+        windows = Windows(
+            [b.first for b in batches], [b.count for b in batches], self._windows.depths,
+            available, published,
+        )  # fmt: skip
+        return Taken(spans, windows, (end - start).sum(axis=0))

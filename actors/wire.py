@@ -38,6 +38,7 @@ MAGIC = b"ZDYN"
 FORMAT_VERSION = 1
 _FLOAT64 = 1
 _HEAD = struct.Struct("<4sBBBBHQI")
+_FIRST_COUNT = struct.Struct("<QI")  # at offset 10 of the header
 TICKS_LAST = 1
 
 
@@ -73,8 +74,48 @@ def encode(run: str, first: int, values: np.ndarray, ticks_last: bool = False) -
     return b"".join((head, _dims(len(shape)).pack(*shape), rid, values.data))
 
 
+@functools.lru_cache(maxsize=256)
+def _expected(run: str, shape: tuple[int, ...]) -> tuple[bytes, bytes, bytes, int]:
+    """The parts of a valid header of `run` and `shape` that do not change from frame to
+    frame (all but the flags, first tick and count), and the values' size per tick."""
+    rid, ndim = run.encode(), len(shape)
+    head = _HEAD.pack(MAGIC, FORMAT_VERSION, _FLOAT64, ndim, 0, len(rid), 0, 1)
+    return head[:7], head[8:10], _dims(ndim).pack(*shape) + rid, 8 * math.prod(shape)
+
+
+def _finite(flat: np.ndarray) -> bool:
+    """No NaN or inf in `flat` (a sum is finite unless one is, or it overflowed)."""
+    total = sum(flat.tolist()) if flat.size <= 64 else np.add.reduce(flat)  # small: no ufunc
+    return math.isfinite(total) or bool(np.isfinite(flat).all())
+
+
+def _values(body: memoryview, dims: tuple[int, ...], count: int, flags: int) -> np.ndarray:
+    flat = np.frombuffer(body, dtype="<f8")
+    if flags & TICKS_LAST:  # stored (*dims, count): the ticks' axis moved first, a view
+        values = flat.reshape(*dims, count).transpose(len(dims), *range(len(dims)))
+    else:
+        values = flat.reshape(count, *dims)
+    if not _finite(flat):
+        msg = "non-finite value (NaN or inf) in payload"
+        raise MalformedPayloadError(msg)
+    return values
+
+
 def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None = None) -> Frame:
     """Parse and validate a message; `run` and `shape`, when given, must match."""
+    if run is not None and shape is not None:  # the data path: the header checked in a few compares
+        fixed, rlen, tail, per_tick = _expected(run, tuple(shape))
+        at = _HEAD.size + len(tail)
+        if payload[:7] == fixed and payload[8:10] == rlen and payload[_HEAD.size : at] == tail:
+            flags, (first, count) = payload[7], _FIRST_COUNT.unpack_from(payload, 10)
+            if flags <= TICKS_LAST and count >= 1 and len(payload) == at + per_tick * count:
+                body = memoryview(payload)[at:]
+                return Frame(run, first, _values(body, tuple(shape), count, flags))
+    return _decode(payload, run, shape)
+
+
+def _decode(payload: bytes, run: str | None, shape: tuple[int, ...] | None) -> Frame:
+    """`decode` field by field, saying what is wrong with a malformed payload."""
     if len(payload) < _HEAD.size:
         msg = f"payload of {len(payload)} bytes is shorter than the {_HEAD.size}-byte header"
         raise MalformedPayloadError(msg)
@@ -108,15 +149,7 @@ def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None
     if len(body) - rlen != expected:
         msg = f"{len(body) - rlen} bytes of values, expected {expected} for {count} ticks of {dims}"
         raise MalformedPayloadError(msg)
-    flat = np.frombuffer(body, dtype="<f8", offset=rlen)
-    if flags & TICKS_LAST:  # stored (*dims, count): the ticks' axis moved first, a view
-        values = flat.reshape(*dims, count).transpose(ndim, *range(ndim))
-    else:
-        values = flat.reshape(count, *dims)
-    if not math.isfinite(flat.sum()) and not np.isfinite(flat).all():
-        msg = "non-finite value (NaN or inf) in payload"
-        raise MalformedPayloadError(msg)
-    return Frame(run, int(first), values)
+    return Frame(run, int(first), _values(body[rlen:], dims, count, flags))
 
 
 def check_batch(frame: Frame, batch: int) -> Frame:

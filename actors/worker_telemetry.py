@@ -19,13 +19,14 @@ from .control import Counters, Layout, Rejections
 from .cpu import thread_times
 from .hosting import Hosting
 from .keys import RunKeys
-from .timing import Taken
+from .timing import Taken, Windows
 from .wire import encode
 from .worker_core import Counts, WorkerCore
 
 __all__ = ["FLUSH_EVERY_S", "WorkerTelemetry", "layout"]
 
 FLUSH_EVERY_S = 0.1  # how often spans and counters go out
+LEVELS = 2048  # the batches whose level windows a worker's stats report (its newest)
 
 
 def layout(worker: str, version: int, hosting: Hosting, groups: list[GroupInfo]) -> bytes:
@@ -51,7 +52,7 @@ class WorkerTelemetry:
     busy: dict[str, float] = field(default_factory=dict)  # seconds per phase (wall)
     # per batch and emerged depth, (avail, end): the summary's level latencies, from the
     # most recent batches only, so a long run's memory stays flat
-    levels: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=2048))
+    levels: deque[Windows] = field(default_factory=deque)  # of the newest LEVELS batches
     events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
     spans: list[np.ndarray] = field(default_factory=list)  # taken since the last flush
     publisher: zenoh.Publisher | None = None  # @telemetry/<worker>
@@ -68,11 +69,13 @@ class WorkerTelemetry:
         """Keep what `Timings.take` made of the batches released since the last take: its
         spans (to flush), level windows, each group's kernel time under its phase (`phases`,
         per group), and with `record_events` a fire event per group and batch."""
-        if not taken.levels:
+        if not taken.windows.firsts:
             return
-        self.batches += len(taken.levels)
+        self.batches += len(taken.windows.firsts)
         self.spans.append(taken.spans)
-        self.levels.extend(taken.levels)
+        self.levels.append(taken.windows)
+        while sum(len(w.firsts) for w in self.levels) - len(self.levels[0].firsts) >= LEVELS:
+            self.levels.popleft()
         for phase, seconds in zip(phases, taken.busy.tolist(), strict=True):
             self.add(phase, seconds)
         if record_events:
@@ -116,7 +119,7 @@ class WorkerTelemetry:
             "malformed_control": dict(rejections.by_kind), "busy_s": dict(self.busy),
             "clock_offset_s": clock_offset, "cpu_s": time.process_time(),
             "cpu_threads": thread_times(),
-            "levels": list(self.levels),
+            "levels": [row for w in self.levels for row in w.rows()][-LEVELS:],
         }  # fmt: skip
         if groups is not None:
             out["events"] = list(self.events)

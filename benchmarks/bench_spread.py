@@ -98,12 +98,13 @@ def _print(result: dict[str, Any]) -> None:
           f" {'x thr':>6} {'model':>6} {'16c ms':>7}")  # fmt: skip
     for r in result["robots"]:
         for row in r["two_workers"]:
+            ref, one = r["reference"], r["one_worker"]
             print(
                 f"{r['robot']:<9}{r['n']:>3} {row['placement']:<9}"
-                f" {r['reference']['latency_ms']:>7.3f} {r['one_worker']['latency_ms']['p50']:>7.3f}"
+                f" {ref['latency_ms']:>7.3f} {one['latency_ms']['p50']:>7.3f}"
                 f" {row['latency_ms']['p50']:>7.3f} {row['latency_speedup']:>6.2f}"
                 f" {row['model_latency_speedup']:>6.2f} {row['paper_speedup']:>6.2f}"
-                f" {r['reference']['ticks_per_s']:>8.0f} {r['one_worker']['ticks_per_s']:>8.0f}"
+                f" {ref['ticks_per_s']:>8.0f} {one['ticks_per_s']:>8.0f}"
                 f" {row['ticks_per_s']:>8.0f} {row['throughput_speedup']:>6.2f}"
                 f" {row['model_throughput_speedup']:>6.2f} {row['model_16_cores_latency_ms']:>7.3f}"
             )

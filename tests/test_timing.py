@@ -53,14 +53,14 @@ def test_spans_and_windows_of_many_batches_equal_the_account_group_by_group() ->
         timings.add(batches[-1])
     taken = timings.take(offset=0.5)
     assert taken.spans.shape == (40 * 4, 7)
-    assert not timings.released and timings.take().levels == []
+    assert not timings.released and timings.take().windows.rows() == []
     for k, b in enumerate(batches):
         rows, windows = _by_hand(b)
         got = taken.spans[4 * k : 4 * k + 4]
         assert (got[:, 0] == b.first).all() and (got[:, 1] == 16).all()
         assert got[:, 2].tolist() == [0, 1, 2, 3]
         np.testing.assert_allclose(got[:, 3:], np.array(rows) + 0.5, rtol=0, atol=1e-12)
-        first, ticks, depths = taken.levels[k]
+        first, ticks, depths = taken.windows.rows()[k]
         assert (first, ticks) == (b.first, 16)
         assert depths.keys() == windows.keys()
         for d, (a, p) in windows.items():
