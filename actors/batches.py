@@ -9,6 +9,7 @@ when it is released, which makes them spans and level windows in bulk (zendyn.ac
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -97,6 +98,8 @@ class Batches:
             [g.depths for g in self.groups],
         )  # fmt: skip
         self._runs: dict[tuple[int, ...], list[tuple[tuple[int, ...], bool]]] = {}  # `_split`
+        self.kernel_cpu = 0.0  # CPU seconds of this thread in the kernels (their wall time
+        # is in the spans: a worker sharing a core with others waits inside them too)
         plan = hosting.plan
         self._inputs = {  # per channel: its buffer rows, width, whether it has loads, without them
             c: (buffer_rows(plan, segs), sum(s.width for s in segs),
@@ -140,6 +143,7 @@ class Batches:
         runs = self._runs.get(groups)
         if runs is None:
             runs = self._runs[groups] = self._split(groups)
+        cpu = time.thread_time()
         for run, compiled in runs:
             start = clock()
             if compiled:
@@ -148,6 +152,7 @@ class Batches:
                 self.hosting.plan.groups[run[0]].run(b.values)
                 stamps = _ONE_GROUP
             b.fired.append(Fired(run, start, clock() - start, stamps))
+        self.kernel_cpu += time.thread_time() - cpu
 
     def _split(self, groups: tuple[int, ...]) -> list[tuple[tuple[int, ...], bool]]:
         """`groups` in runs of compiled ones (one call each) and single extension groups."""

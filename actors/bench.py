@@ -116,8 +116,8 @@ def cpu_per_batch(
 ) -> dict[str, Any]:  # fmt: skip
     """Each process's CPU per batch over a stream of `batches`, by thread
     (zendyn.actors.cpu): the driver's main thread (`rest`), Zenoh's threads and its
-    callbacks' threads; a worker's main thread split into its kernels (its `fire:` busy
-    time) and the `rest`, per batch it computed (a lane computes only its share)."""
+    callbacks' threads; a worker's main thread split into its kernels (their CPU) and the
+    `rest`, per batch it computed (a lane computes only its share)."""
     driver = {k: _us(driver_after[k] - driver_before.get(k, 0.0), batches) for k in driver_after}
     out: dict[str, Any] = {
         "driver": {"rest": driver.pop("main", 0.0), **driver,
@@ -126,14 +126,10 @@ def cpu_per_batch(
     }  # fmt: skip
     before = {w["id"]: w for w in workers_before}
     for w in workers_after:
-        was = before.get(w["id"], {"cpu_threads": {}, "busy_s": {}, "batches": 0})
+        was = before.get(w["id"], {"cpu_threads": {}, "kernel_cpu_s": 0.0, "batches": 0})
         cpu = {k: v - was["cpu_threads"].get(k, 0.0) for k, v in w["cpu_threads"].items()}
         own = max(1, w["batches"] - was["batches"])
-
-        def fire(stats: dict[str, Any]) -> float:
-            return sum(v for k, v in stats["busy_s"].items() if k.startswith("fire:"))
-
-        kernels = fire(w) - fire(was)
+        kernels = w["kernel_cpu_s"] - was["kernel_cpu_s"]
         out["workers"][w["id"]] = {
             "batches": own, "kernels": _us(kernels, own),
             "rest": _us(cpu.get("main", 0.0) - kernels, own),

@@ -1,9 +1,9 @@
 """`zendyn calibrate`: measure this machine's costs for the model (zendyn.actors.model).
 
 1. Kernels, in this process: every group of the robot's whole schema fired alone at
-   batches 1, 16 and 256; per kind, a least-squares fit of seconds per call and per node
-   and tick.
-2. The runtime: six short runs (1 and N local workers, batches 1, 16 and 256). At window 1,
+   batches 1, 16, 256 and 4096; per kind, a least-squares fit of seconds per call and per
+   node and tick.
+2. The runtime: eight short runs (1 and N local workers, batches 1 to 4096). At window 1,
    each worker's main-thread time per message (its `busy_s`: receive, pack, put) is
    fitted per message and byte, its firings beyond their kernels give `fire_s`, and the
    rest of its CPU (`cpu_s` before and after: Zenoh's threads, the loop) is fitted per
@@ -50,10 +50,14 @@ from .trajectory import make_trajectory
 
 __all__ = ["HOST_BATCHES", "End", "Remote", "calibrate", "host_hops", "remote_ends"]
 
-BATCHES = (1, 16, 256)
+BATCHES = (1, 16, 256, 4096)  # the kernels', as `zendyn bench` measures them
 HOST_BATCHES = (1, 256)  # of the one-worker runs that measure the hop between hosts
-# (workers, batch, window): one worker and N, batches 1 and 256, alone; N with batches in flight
-RUNS = ((1, 1, 1), (1, 256, 1), (3, 1, 1), (3, 256, 1), (3, 16, 4), (3, 256, 4))
+# (workers, batch, window): one worker and N, batches 1, 256 and 4096, alone; N with batches
+# in flight
+RUNS = (
+    (1, 1, 1), (1, 256, 1), (1, 4096, 1), (3, 1, 1), (3, 256, 1), (3, 16, 4), (3, 256, 4),
+    (3, 4096, 4),
+)  # fmt: skip
 
 
 def _kernels(schema: Schema, repeat: int = 20) -> dict[str, KernelCost]:

@@ -105,6 +105,7 @@ class Stats(_Message, forbid_unknown_fields=False):
     malformed_control: dict[Name, Count] = msgspec.field(default_factory=dict)
     cpu_threads: dict[Name, float] = msgspec.field(default_factory=dict)  # zendyn.actors.cpu
     batches: Count = 0  # released
+    kernel_cpu_s: Seconds = 0.0  # CPU in the kernels (their wall time is in busy_s)
 
 
 M = TypeVar("M", bound=_Message)

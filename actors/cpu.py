@@ -14,26 +14,32 @@ ZENOH_THREADS = ("rx-", "tx-", "net-", "app-", "acc-")
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01
 
 
+def _seconds(stat: str) -> tuple[str, float]:
+    """A /proc stat line's name and its user + system CPU seconds."""
+    fields = stat[stat.rindex(")") + 2 :].split()
+    return stat[stat.index("(") + 1 : stat.rindex(")")], (
+        int(fields[11]) + int(fields[12])
+    ) * _TICK_S
+
+
 def thread_times() -> dict[str, float]:
     """Seconds of CPU (user + system) so far of this process's threads, by kind: `main`,
-    `zenoh` and `callbacks` (every other thread: Python's, Zenoh's callbacks run there).
-    Empty where /proc is not there (not Linux)."""
-    tasks = Path(f"/proc/{os.getpid()}/task")
-    out = {"main": 0.0, "zenoh": 0.0, "callbacks": 0.0}
+    `zenoh` and `callbacks` (every other thread, Python's, where Zenoh's callbacks run,
+    and the threads that ended: the process's total less the other two). Empty where
+    /proc is not there (not Linux)."""
+    pid = os.getpid()
+    tasks = Path(f"/proc/{pid}/task")
     if not tasks.is_dir():
         return {}
+    total = _seconds(Path(f"/proc/{pid}/stat").read_text())[1]
+    main = zenoh = 0.0
     for task in tasks.iterdir():
         try:
-            stat = (task / "stat").read_text()
+            name, seconds = _seconds((task / "stat").read_text())
         except OSError:  # the thread ended meanwhile
             continue
-        name = stat[stat.index("(") + 1 : stat.rindex(")")]
-        fields = stat[stat.rindex(")") + 2 :].split()
-        seconds = (int(fields[11]) + int(fields[12])) * _TICK_S  # utime, stime
-        if task.name == str(os.getpid()):
-            out["main"] += seconds
+        if task.name == str(pid):
+            main = seconds
         elif name.startswith(ZENOH_THREADS):
-            out["zenoh"] += seconds
-        else:
-            out["callbacks"] += seconds
-    return out
+            zenoh += seconds
+    return {"main": main, "zenoh": zenoh, "callbacks": max(0.0, total - main - zenoh)}

@@ -91,6 +91,7 @@ class Worker:
         self._data: list[Any] = []  # declarations of the current placement
         self.links: dict[Dest, Link] = {}
         self._watched: dict[int, list[NodeId]] = {}  # group -> its observed nodes
+        self._kernels = threading.Thread()  # loads the compiled kernels (`start`)
 
     # --- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -99,7 +100,8 @@ class Worker:
         numba's cache meanwhile, in a thread (their first use waits for it)."""
         from zendyn.schema.kernels import compile_kernels
 
-        threading.Thread(target=compile_kernels, daemon=True).start()
+        self._kernels = threading.Thread(target=compile_kernels, daemon=True)
+        self._kernels.start()
         tokens = self.session.liveliness()
         self._declared.append(tokens.declare_token(self.keys.host(self.host, self.id)))
         self._declared.append(tokens.declare_token(self.keys.worker(self.id)))
@@ -149,6 +151,7 @@ class Worker:
             d.undeclare()
         self._data.clear()
         if self.batches is not None:  # buffers laid out for the old placement
+            self.measured.kernel_cpu_s += self.batches.kernel_cpu
             self.batches.close()
         self.observed.clear()
         self._watched = {}
@@ -181,6 +184,7 @@ class Worker:
         self.session.put(layout_key, self._layout)
         self.measured.publisher = self.session.declare_publisher(self.keys.telemetry(self.id))
         self._data.append(self.measured.publisher)
+        self._kernels.join()  # ready means ready to compute: the first batch waits for nothing
         ready = Ready(placement.version, os.getpid(), len(placement.hosted(self.id)))
         self.session.put(
             self.keys.ready(self.id), msgspec.json.encode(ready), congestion_control=BLOCK
@@ -331,10 +335,11 @@ class Worker:
         """This worker's counters and timings (the answer on @stats/<worker>)."""
         assert self.core is not None
         self._flush()  # the batches released since the last flush count too
-        groups = None if self.batches is None else self.batches.groups
+        b = self.batches
         return self.measured.stats(
             self.id, self.host, self.core, self.rejections, self.clock_offset,
-            groups if self.record_events else None,
+            None if b is None or not self.record_events else b.groups,
+            0.0 if b is None else b.kernel_cpu,
         )  # fmt: skip
 
     def close(self) -> None:

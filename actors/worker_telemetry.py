@@ -47,6 +47,7 @@ class WorkerTelemetry:
 
     fired: int = 0
     batches: int = 0  # released
+    kernel_cpu_s: float = 0.0  # of the hostings before the current one
     sent: int = 0
     published: int = 0
     busy: dict[str, float] = field(default_factory=dict)  # seconds per phase (wall)
@@ -105,7 +106,7 @@ class WorkerTelemetry:
 
     def stats(
         self, worker: str, host: str, core: WorkerCore, rejections: Rejections,
-        clock_offset: float, groups: list[GroupInfo] | None,
+        clock_offset: float, groups: list[GroupInfo] | None, kernel_cpu_s: float = 0.0,
     ) -> dict[str, Any]:  # fmt: skip
         """The worker's stats (@stats/<worker>); with `groups`, its recorded events too."""
         c, hosting = core.counts, core.hosting
@@ -118,7 +119,7 @@ class WorkerTelemetry:
             "published": self.published, "stale": c.stale,
             "malformed_control": dict(rejections.by_kind), "busy_s": dict(self.busy),
             "clock_offset_s": clock_offset, "cpu_s": time.process_time(),
-            "cpu_threads": thread_times(),
+            "cpu_threads": thread_times(), "kernel_cpu_s": self.kernel_cpu_s + kernel_cpu_s,
             "levels": [row for w in self.levels for row in w.rows()][-LEVELS:],
         }  # fmt: skip
         if groups is not None:

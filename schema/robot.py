@@ -8,9 +8,13 @@ parent body exactly as Pinocchio merges them, because the inertias come from Pin
 
 from __future__ import annotations
 
+import contextlib
 import os
 import site
+import sys
+import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -122,13 +126,39 @@ def _mimic_joints(text: str, where: str) -> set[str]:
     return {j.get("name", "?") for j in root.iter("joint") if j.find("mimic") is not None}
 
 
+@contextlib.contextmanager
+def _captured_stderr() -> Iterator[list[str]]:
+    """What C++ code writes to this process's stderr (file descriptor 2) meanwhile, as lines
+    (Pinocchio's URDF parser prints its reasons there before it raises)."""
+    lines: list[str] = []
+    sys.stderr.flush()
+    with tempfile.TemporaryFile(mode="w+") as sink:
+        saved = os.dup(2)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines += [line.strip() for line in sink.read().splitlines() if line.strip()]
+
+
 def _build_model(text: str, where: str, locked: tuple[str, ...]) -> pin.Model:
+    """Pinocchio's model of the URDF `text`; a refusal is one line naming the parser's
+    reason (what it printed, such as urdfdom's "No name given for the robot.")."""
     try:
-        model = pin.buildModelFromXML(text)
+        with _captured_stderr() as printed:
+            model = pin.buildModelFromXML(text)
     except (RuntimeError, ValueError) as exc:
+        said = [
+            line.removeprefix("Error:").strip() for line in printed if not line.startswith("at ")
+        ]
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        msg = f"malformed URDF {where}: {first}"
+        msg = f"malformed URDF {where}: {'; '.join([*said, first])}"
         raise RobotError(msg) from None
+    if printed:  # warnings of a model that was built: passed on as they came
+        print("\n".join(printed), file=sys.stderr)
     if locked:
         ids = [model.getJointId(name) for name in locked]
         model = pin.buildReducedModel(model, ids, pin.neutral(model))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -60,6 +62,19 @@ def random_robot(urdf_dir: Path):
 
 
 CLI = [sys.executable, "-m", "zendyn.actors.cli"]
+# .ci/run sets this: there a test whose system program is missing fails instead of skipping
+SYSTEM_REQUIRED = os.environ.get("ZENDYN_SYSTEM_PROGRAMS") == "required"
+
+
+def need(program: str | None, package: str) -> None:
+    """Skip the test when a system `program` is not installed, in one line that names the
+    Debian package to install; where they are required (CI), fail instead."""
+    if program is not None and (os.path.exists(program) or shutil.which(program)):
+        return
+    line = f"needs {program or package}: apt-get install {package} (.ci/run installs it)"
+    if SYSTEM_REQUIRED:
+        pytest.fail(line)
+    pytest.skip(line)
 
 
 def zendyn_json(*args: str, timeout: float = 300) -> dict:

@@ -89,6 +89,14 @@ def test_error_malformed_urdf(tmp_path: Path) -> None:
     _one_line_error(zendyn("schema", "--robot", str(bad)), "malformed URDF")
 
 
+def test_a_urdf_the_parser_refuses_is_one_line_with_its_reason(tmp_path: Path) -> None:
+    """Pinocchio's URDF parser prints its reason on stderr before it raises (ur3.urdf of
+    example-robot-data has no robot name): the refusal is zendyn's one line, naming it."""
+    nameless = tmp_path / "nameless.urdf"
+    nameless.write_text("<robot><link name='base'/></robot>")
+    _one_line_error(zendyn("schema", "--robot", str(nameless)), "No name given for the robot")
+
+
 def test_error_unsupported_joint(tmp_path: Path) -> None:
     link = (
         '<link name="{}"><inertial><mass value="1"/>'

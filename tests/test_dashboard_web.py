@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CLI, children, listening, running, zendyn_json
+from conftest import CLI, SYSTEM_REQUIRED, children, listening, need, running, zendyn_json
 from PIL import Image
 from playwright.sync_api import sync_playwright
 from zendyn.actors.transport import free_port, loopback_endpoint
@@ -28,6 +28,7 @@ def screenshot(url: str, path: Path, drawn: Callable[[Image.Image], bool]) -> Im
     `drawn` says it has drawn, or for at most DRAW_S; returns the last screenshot."""
     args = ["--no-sandbox", "--disable-quic", "--no-first-run", "--disable-background-networking",
             "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader"]  # fmt: skip
+    need(CHROMIUM, "chromium")
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=args)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
@@ -54,7 +55,8 @@ def viewer_drew(image: Image.Image) -> bool:
 
 
 needs_chromium = pytest.mark.skipif(
-    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+    CHROMIUM is None and not SYSTEM_REQUIRED,
+    reason="needs chromium: apt-get install chromium (.ci/run installs it)",
 )
 
 

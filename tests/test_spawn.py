@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import CLI, zendyn_json
+from conftest import CLI, need, zendyn_json
 from zendyn.actors.transport import free_port
 from zendyn.deploy.secure import secured_folder
 from zendyn.schema import build_schema, load_robot
@@ -27,8 +27,8 @@ pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="the test sshd runs as
 @pytest.fixture(scope="module")
 def sshd(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, int]]:
     """(folder with the client key, port) of an sshd on 127.0.0.1 that takes that key."""
-    if not os.path.exists(SSHD) or shutil.which("ssh") is None:
-        pytest.fail("openssh-server and openssh-client are needed (.ci/run installs them)")
+    need(SSHD, "openssh-server")
+    need("ssh", "openssh-client")
     root = tmp_path_factory.mktemp("sshd")
     for name in ("host_key", "client_key"):
         subprocess.run(["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-f", str(root / name)],
