@@ -1,8 +1,9 @@
 """`zendyn calibrate`: measure this machine's costs for the model (zendyn.actors.model).
 
 1. Kernels, in this process: every group of the robot's whole schema fired alone at
-   batches 1, 16, 256 and 4096; per kind, a least-squares fit of seconds per call and per
-   node and tick.
+   batches 1, 16, 256 and 4096 (a batch longer than the plan's chunk on one chunk, times
+   the chunks, as workers fire it); per kind, a least-squares fit of seconds per call and
+   per node and tick.
 2. The runtime: eight short runs (1 and N local workers, batches 1 to 4096). At window 1,
    each worker's main-thread time per message (its `busy_s`: receive, pack, put) is
    fitted per message and byte, its firings beyond their kernels give `fire_s`, and the
@@ -32,6 +33,7 @@ from typing import Any
 import msgspec
 import numpy as np
 from zendyn.schema import Plan, Schema
+from zendyn.schema.reference import chunk_ticks
 
 from .hosting import SINK, SOURCE, host
 from .model import (
@@ -65,9 +67,13 @@ def _kernels(schema: Schema, repeat: int = 20) -> dict[str, KernelCost]:
     plan = Plan(schema)
     constants = plan.constants()
     rng = np.random.default_rng(0)
+    chunk = chunk_ticks(plan)
     points: dict[str, list[tuple[int, float]]] = {}  # kind -> (node-ticks, seconds)
     for batch in BATCHES:
-        values = plan.fill(plan.allocate(batch), constants)
+        # a batch longer than the plan's chunk fires chunk by chunk in a buffer that stays
+        # in cache (as workers and the reference do): timed on one chunk, times the chunks
+        ticks = batch if chunk is None else min(batch, chunk)
+        values = plan.fill(plan.allocate(ticks), constants)
         for kind in ("q", "dq", "ddq", "fext"):
             if kind in values:
                 values[kind][...] = rng.uniform(-1, 1, values[kind].shape)
@@ -81,7 +87,7 @@ def _kernels(schema: Schema, repeat: int = 20) -> dict[str, KernelCost]:
                 group.run(values)
                 times.append(time.perf_counter() - t0)
             points.setdefault(group.kind.name, []).append(
-                (len(group.ids) * batch, float(np.median(times)))
+                (len(group.ids) * batch, float(np.median(times)) * batch / ticks)
             )
     out = {}
     for kind, pts in points.items():

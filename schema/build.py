@@ -11,6 +11,7 @@ operations per tick are counted from its compiled kernel (zendyn.schema.counting
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -94,13 +95,18 @@ class Schema:
     def depth(self) -> int:
         return max(node.depth for node in self.nodes)
 
-    def consumers(self) -> dict[NodeId, list[NodeId]]:
-        """Node id -> ids of the nodes that read it."""
+    def consumers(self) -> Mapping[NodeId, tuple[NodeId, ...]]:
+        """Node id -> ids of the nodes that read it (worked out once: placements and the
+        model ask for it per worker)."""
+        return self._consumers
+
+    @functools.cached_property
+    def _consumers(self) -> Mapping[NodeId, tuple[NodeId, ...]]:
         out: dict[NodeId, list[NodeId]] = {node.id: [] for node in self.nodes}
         for node in self.nodes:
             for src in node.input_ids():
                 out[src].append(node.id)
-        return out
+        return MappingProxyType({i: tuple(readers) for i, readers in out.items()})
 
 
 class SchemaBuilder:

@@ -38,3 +38,13 @@ def test_bench_json_contract() -> None:
     assert all(
         row["zendyn_ticks_per_s"] > 0 and row["reference_ticks_per_s"] > 0 for row in r["by_batch"]
     )
+    # each process's CPU per batch, by thread: the driver's, and each worker's kernels apart
+    for p in r["placements"]:
+        for row in p["by_batch"]:
+            cpu = row["cpu_us_per_batch"]
+            assert {"rest", "zenoh", "callbacks", "total"} <= set(cpu["driver"]), cpu
+            assert cpu["driver"]["total"] > 0 and len(cpu["workers"]) == 2, cpu
+            for w in cpu["workers"].values():
+                assert {"batches", "kernels", "rest", "zenoh", "callbacks", "total"} <= set(w), w
+                assert w["kernels"] >= 0 and w["total"] >= 0, w
+            assert any(w["kernels"] > 0 for w in cpu["workers"].values()), cpu
