@@ -97,7 +97,7 @@ class Worker:
     def start(self) -> None:
         """Announce (host first, so a driver that sees the worker knows its host), fetch the
         run, and listen for placements and the stop signal. The compiled kernels load from
-        numba's cache meanwhile, in a thread (their first use waits for it)."""
+        numba's cache meanwhile, in a thread (a placement is taken up once they are)."""
         from zendyn.schema.kernels import compile_kernels
 
         self._kernels = threading.Thread(target=compile_kernels, daemon=True)
