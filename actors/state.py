@@ -98,6 +98,10 @@ class Expire:
 Instruction = Advance | Duplicate | Expire
 
 
+def _bits(channels: Sequence[Channel]) -> dict[Channel, int]:
+    return {c: 1 << at for at, c in enumerate(channels)}
+
+
 @dataclass(frozen=True)
 class Wiring:
     """What each group and each outgoing link needs, as bit masks over the channels."""
@@ -110,8 +114,13 @@ class Wiring:
     def full(self) -> int:
         return (1 << len(self.channels)) - 1
 
+    @functools.cached_property
+    def bits(self) -> Mapping[Channel, int]:
+        """Each channel's bit in the masks."""
+        return _bits(self.channels)
+
     def bit(self, channel: Channel) -> int:
-        return 1 << self.channels.index(channel)
+        return self.bits[channel]
 
 
 def wire(
@@ -123,7 +132,7 @@ def wire(
     delivers it (None for a constant, always there); `links` maps each destination to the
     hosted nodes it is sent."""
     channels = tuple(sorted({c for c in channel_of.values() if c is not None}, key=str))
-    bits = {c: 1 << at for at, c in enumerate(channels)}
+    bits = _bits(channels)
     producer: dict[NodeId, int] = {}
     needs: list[int] = []
     for at, group in enumerate(plan.groups):
@@ -159,7 +168,6 @@ class WorkerState:
         self.remember = remember
         self.pending: dict[int, _Batch] = {}
         self.released: OrderedDict[int, float] = OrderedDict()  # batch -> released at
-        self._bits = {c: 1 << at for at, c in enumerate(wiring.channels)}
         # (mask before, mask after) -> what the arrival makes ready (see `_ready`)
         self._steps: dict[tuple[int, int], tuple[tuple[int, ...], tuple[Dest, ...], bool]] = {}
 
@@ -172,7 +180,7 @@ class WorkerState:
         state = self.pending.get(batch)
         if state is None:
             state = self.pending[batch] = _Batch(now)
-        bit, had = self._bits[channel], state.arrived
+        bit, had = self.wiring.bits[channel], state.arrived
         if had & bit:
             return Duplicate(batch, channel)
         have = state.arrived = had | bit

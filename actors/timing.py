@@ -100,9 +100,8 @@ class Timings:
         self._deps = padded_rows(deps, self.groups)
         self._links = padded_rows(links, n_links)
         self._windows = DepthWindows(depths)
-        self.released: deque[Released] = deque(
-            maxlen=keep
-        )  # a shell that never takes keeps the newest
+        # released, not yet taken; a shell that never takes keeps the newest `keep`
+        self.released: deque[Released] = deque(maxlen=keep)
 
     def add(self, batch: Released) -> None:
         self.released.append(batch)

@@ -24,6 +24,7 @@ from typing import Any
 import msgspec
 from zendyn.actors.bench import _runtime
 from zendyn.actors.model import RunConfig, load_profile, prediction
+from zendyn.actors.trajectory import make_trajectory
 from zendyn.schema import Evaluator, Schema, build_schema, load_robot
 from zendyn.schema.analysis import list_schedule, schema_dag
 from zendyn.schema.chains import random_urdf, write_urdf
@@ -34,8 +35,6 @@ BATCH = 256
 
 def _reference(schema: Schema, batch: int, repeat: int) -> float:
     """Seconds per call of the reference evaluator on `batch` ticks (median)."""
-    from zendyn.actors.trajectory import make_trajectory
-
     ev = Evaluator(schema)
     state = make_trajectory(schema.robot, "random", batch).slice(0, batch)
     ev(*state)

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import zendyn_json
-from zendyn.actors.trajectory import GENERATORS, load_trajectory, make_trajectory
+from zendyn.actors.report import joined
+from zendyn.actors.trajectory import GENERATORS, Cursor, load_trajectory, make_trajectory
 from zendyn.schema import InputError, load_robot
 
 ROBOT = load_robot("ur5")
@@ -88,3 +89,22 @@ def test_bad_files_are_named(tmp_path: Path) -> None:
     np.savez(tmp_path / "c.npz", q=np.zeros((5, 5)), dq=np.zeros((5, 6)), ddq=np.zeros((5, 6)))
     with pytest.raises(InputError, match=r"q has shape \(5, 5\)"):
         load_trajectory(tmp_path / "c.npz", ROBOT)
+
+
+@pytest.mark.parametrize("kind", GENERATORS)
+def test_a_cursor_slices_as_the_trajectory_does(kind: str) -> None:
+    """The driver reads a trajectory a block at a time: inside a block, across its end, and
+    back before it (a batch driven again), the values are Trajectory.slice's."""
+    traj = make_trajectory(load_robot("ur5"), kind, 1000)
+    cursor = Cursor(traj, block=64)
+    for start, stop in [(0, 8), (8, 16), (60, 70), (70, 71), (3, 5), (990, 1000)]:
+        for got, want in zip(cursor.slice(start, stop), traj.slice(start, stop), strict=True):
+            np.testing.assert_array_equal(got, want)
+
+
+def test_results_are_joined_into_runs_of_consecutive_ticks() -> None:
+    tau = [np.full((4, 2), float(i)) for i in range(5)]
+    results = [(0, tau[0]), (4, tau[1]), (8, tau[2]), (16, tau[3]), (20, tau[4])]
+    runs = list(joined(results, most=8))
+    assert [(first, len(t)) for first, t in runs] == [(0, 8), (8, 4), (16, 8)]
+    np.testing.assert_array_equal(runs[0][1], np.vstack(tau[:2]))
