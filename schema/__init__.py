@@ -8,15 +8,48 @@ Build a schema from a robot, evaluate it in process, and check it against Pinocc
 
 The bottom layer (docs/architecture.md): it imports no other zendyn package, and every
 other one may import it. Its errors (`errors`) are the project's only exceptions module.
+
+
+Names load on first use (PEP 562), so a command that needs only the errors (`zendyn
+router`) starts without importing Pinocchio and numba.
 """
 
-from .build import DEFAULT_GRAVITY, Extension, Schema, SchemaBuilder, build_schema
-from .crosscheck import max_rel_diff, pinocchio_dynamics, pinocchio_tau
-from .errors import InputError, MalformedPayloadError, RobotError, RunError, ZendynError
-from .nodes import PAPER_LEVELS, Kind, Node, NodeId, Ops, Role
-from .plan import Plan, constant_values
-from .reference import Dynamics, Evaluator, forward_dynamics, inverse_dynamics
-from .robot import BUILTIN_ROBOTS, Robot, load_robot
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .build import DEFAULT_GRAVITY, Extension, Schema, SchemaBuilder, build_schema
+    from .crosscheck import max_rel_diff, pinocchio_dynamics, pinocchio_tau
+    from .errors import InputError, MalformedPayloadError, RobotError, RunError, ZendynError
+    from .nodes import PAPER_LEVELS, Kind, Node, NodeId, Ops, Role
+    from .plan import Plan, constant_values
+    from .reference import Dynamics, Evaluator, forward_dynamics, inverse_dynamics
+    from .robot import BUILTIN_ROBOTS, Robot, load_robot
+
+_WHERE = {
+    "build": ("DEFAULT_GRAVITY", "Extension", "Schema", "SchemaBuilder", "build_schema"),
+    "crosscheck": ("max_rel_diff", "pinocchio_dynamics", "pinocchio_tau"),
+    "errors": ("InputError", "MalformedPayloadError", "RobotError", "RunError", "ZendynError"),
+    "nodes": ("PAPER_LEVELS", "Kind", "Node", "NodeId", "Ops", "Role"),
+    "plan": ("Plan", "constant_values"),
+    "reference": ("Dynamics", "Evaluator", "forward_dynamics", "inverse_dynamics"),
+    "robot": ("BUILTIN_ROBOTS", "Robot", "load_robot"),
+}
+_MODULE = {name: module for module, names in _WHERE.items() for name in names}
+
+
+def __getattr__(name: str) -> Any:
+    """Import the submodule that defines `name` the first time it is asked for."""
+    module = _MODULE.get(name)
+    if module is None:
+        msg = f"module {__name__!r} has no attribute {name!r}"
+        raise AttributeError(msg)
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "BUILTIN_ROBOTS",

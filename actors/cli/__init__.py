@@ -9,6 +9,7 @@ what it started (workers, viewers, routers) on the way out; exit code 143 (130 f
 from __future__ import annotations
 
 import argparse
+import importlib
 import signal
 import sys
 from collections.abc import Sequence
@@ -16,7 +17,7 @@ from collections.abc import Sequence
 from zendyn.schema import ZendynError
 from zendyn.schema.allocator import keep_temporaries_in_heap
 
-from . import analyze, bench, calibrate, dashboard, router, runtime, scenarios, schema, spawn
+from .words import join_values
 
 __all__ = ["Terminated", "main"]
 
@@ -30,42 +31,29 @@ def _terminate(signum: int, frame: object) -> None:
     raise Terminated
 
 
-def _join_values(argv: list[str]) -> list[str]:
-    """Let `--q -0.5,0.1` mean `--q=-0.5,0.1` (argparse would read -0.5,... as an option)."""
-    out: list[str] = []
-    it = iter(argv)
-    for arg in it:
-        if arg in schema.VECTOR_OPTIONS:
-            value = next(it, None)
-            out.append(arg if value is None else f"{arg}={value}")
-        else:
-            out.append(arg)
-    return out
+# the modules of this package that add commands, in the order `--help` lists them
+COMMANDS = (
+    "schema", "runtime", "bench", "router", "acl", "analyze", "calibrate", "spawn", "scenarios",
+    "dashboard",
+)  # fmt: skip
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The whole command line, or only the commands of the modules named in `only`."""
     parser = argparse.ArgumentParser(
         prog="zendyn",
         description="The Lagrange-Euler model of a manipulator as an object schema of actors.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for command in (
-        schema,
-        runtime,
-        bench,
-        router,
-        analyze,
-        calibrate,
-        spawn,
-        scenarios,
-        dashboard,
-    ):
-        command.register(sub)
+    for name in only or COMMANDS:
+        importlib.import_module(f".{name}", __name__).register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(_join_values(list(sys.argv[1:] if argv is None else argv)))
+    words = join_values(list(sys.argv[1:] if argv is None else argv))
+    only = [words[0]] if words[:1] == ["router"] else []  # no schema to load: start at once
+    args = build_parser(only).parse_args(words)
     keep_temporaries_in_heap()
     signal.signal(signal.SIGTERM, _terminate)
     try:

@@ -9,7 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from zendyn.actors.analyze import PROCESSORS, analyze
-from zendyn.actors.cli.schema import add_robot_options, examples, schema_from_args
+from zendyn.actors.cli.schema import add_robot_options, schema_from_args
+from zendyn.actors.cli.words import examples
 from zendyn.actors.model import (
     RunConfig,
     load_profile,

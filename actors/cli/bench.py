@@ -9,7 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from zendyn.actors.bench import ACCURACY, BATCHES, PEER_BATCHES, PLACEMENTS, bench
-from zendyn.actors.cli.schema import add_robot_options, examples, schema_from_args
+from zendyn.actors.cli.schema import add_robot_options, schema_from_args
+from zendyn.actors.cli.words import examples
 from zendyn.actors.model import load_profile
 from zendyn.actors.output import emit
 from zendyn.actors.peers import PEERS, check_engines

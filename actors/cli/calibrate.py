@@ -10,7 +10,8 @@ from pathlib import Path
 
 import msgspec
 from zendyn.actors.calibrate import Remote, calibrate, host_hops, remote_ends
-from zendyn.actors.cli.schema import add_robot_options, examples, schema_from_args
+from zendyn.actors.cli.schema import add_robot_options, schema_from_args
+from zendyn.actors.cli.words import examples
 from zendyn.actors.model import (
     default_profile_path,
 )

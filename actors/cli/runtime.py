@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from zendyn.actors.cli.schema import add_robot_options, examples, schema_from_args
+from zendyn.actors.cli.schema import add_robot_options, schema_from_args
+from zendyn.actors.cli.words import examples
 from zendyn.actors.credentials import open_run_session
 from zendyn.actors.description import add_allow_extension
 from zendyn.actors.hosting import SOURCES

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from zendyn.actors.cli.schema import examples
+from zendyn.actors.cli.words import examples
 from zendyn.actors.keys import key_chunk
 from zendyn.actors.output import emit
 from zendyn.deploy.lab.scenario import Scenario, ScenarioError, load_scenario

@@ -20,16 +20,15 @@ from zendyn.schema.reference import Evaluator
 from zendyn.schema.robot import BUILTIN_ROBOTS, load_robot
 from zendyn.schema.summary import schema_summary, summary_table
 
+from .words import examples
+
 __all__ = [
-    "VECTOR_OPTIONS",
     "add_robot_options",
-    "examples",
     "parse_vector",
     "register",
     "schema_from_args",
 ]
 
-VECTOR_OPTIONS = ("--q", "--dq", "--ddq", "--tau", "--fext", "--gravity", "--friction")
 FRICTION_REF = "zendyn.schema.friction:joint_friction"
 
 
@@ -157,15 +156,6 @@ def _dynamics(args: argparse.Namespace) -> int:
     print(f"{'M':>9} =\n{d.M[0]}")
     print(f"max |zendyn - pinocchio| = {result['pinocchio_max_abs_diff']:.3e}")
     return 0
-
-
-def examples(*lines: str) -> dict[str, Any]:
-    """`add_parser` keywords that end a subcommand's `--help` with these example command
-    lines (the docs tests check that each still parses)."""
-    return {
-        "epilog": "examples:\n" + "\n".join(f"  {line}" for line in lines),
-        "formatter_class": argparse.RawDescriptionHelpFormatter,
-    }
 
 
 def register(commands: argparse._SubParsersAction) -> None:

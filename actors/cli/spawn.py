@@ -7,7 +7,7 @@ import signal
 import threading
 from pathlib import Path
 
-from zendyn.actors.cli.schema import examples
+from zendyn.actors.cli.words import examples
 from zendyn.actors.keys import RunKeys
 from zendyn.actors.transport import add_transport_options, open_session, zenoh_config
 from zendyn.deploy.inventory import load_inventory
