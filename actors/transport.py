@@ -24,6 +24,7 @@ from zendyn.schema import ZendynError
 
 __all__ = [
     "PEER_AUTOCONNECT",
+    "RECONNECT",
     "add_transport_options",
     "concrete_listen",
     "config_value",
@@ -73,6 +74,11 @@ def is_loopback(endpoint: str) -> bool:
 PEER_AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
 LEASE_MS = 1500  # a hung peer is declared lost within about this long (Zenoh's own: 10 s)
+
+# How often a session whose router (or peer) went away dials again: Zenoh's own back-off
+# (1 s, doubling up to 4 s) met a router restarted 1 s later only on its third try, 3.4 s
+# after the fault. From 100 ms, at most 250 ms apart: back within 250 ms of its return.
+RECONNECT = {"period_init_ms": 100, "period_max_ms": 250, "period_increase_factor": 1.5}
 
 # Zenoh 1.10 reads every link of a process on a pool of 2 "rx" threads, and closing the
 # transport of a peer whose link was cut holds one of them for about 10 s: a host with two
@@ -137,13 +143,17 @@ def zenoh_config(
         default = [] if mode == "client" else ["tcp/127.0.0.1:0"]
         conf.insert_json5("listen/endpoints", json.dumps(list(listen) or default))
         # A peer retries a failed connect forever by default, so a refused peer (wrong
-        # certificate or password) would wait silently. Fail after 10 s instead.
-        conf.insert_json5("connect/timeout_ms", "10000")
-        conf.insert_json5("connect/exit_on_failure", "true")
+        # certificate or password) would wait silently. Fail after 10 s instead; a router
+        # keeps dialling the routers it meshes with, which may start after it.
+        if mode != "router":
+            conf.insert_json5("connect/timeout_ms", "10000")
+            conf.insert_json5("connect/exit_on_failure", "true")
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(PEER_AUTOCONNECT))
     if mode and config is not None:
         conf.insert_json5("mode", json.dumps(mode))
+    if config_value(conf, "connect/retry") is None:  # a file's own back-off is kept
+        conf.insert_json5("connect/retry", json.dumps(RECONNECT))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen:

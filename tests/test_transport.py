@@ -3,17 +3,21 @@ connect there, and waiting processes that say what they see."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
+import time
 
 import pytest
 from conftest import CLI
 from zendyn.actors.transport import (
+    RECONNECT,
     config_value,
     describe_transport,
     is_loopback,
     loopback_endpoint,
+    open_session,
     zenoh_config,
 )
 
@@ -109,3 +113,33 @@ def test_links_are_read_on_eight_threads_unless_the_process_says(
                           text=True, timeout=60)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert int(done.stdout) == threads
+
+
+def test_sessions_dial_a_lost_router_again_soon_unless_the_file_says(tmp_path) -> None:
+    """Zenoh's own back-off (1 s doubling to 4 s) would leave a restarted router unseen
+    for seconds; a config file's own `connect/retry` is kept."""
+    assert config_value(zenoh_config(connect=["tcp/10.77.0.1:7447"]), "connect/retry") == RECONNECT
+    own = {"period_init_ms": 2000, "period_max_ms": 8000, "period_increase_factor": 2}
+    path = tmp_path / "zenoh.json5"
+    path.write_text(json.dumps({"mode": "client", "connect": {"retry": own}}))
+    assert config_value(zenoh_config(config=path), "connect/retry") == own
+
+
+def test_a_client_comes_back_to_its_restarted_router() -> None:
+    """The router goes and a new one listens on its port: the client's token is seen again."""
+    endpoint = loopback_endpoint()
+    router = open_session(zenoh_config(mode="router", listen=[endpoint]))
+    client = open_session(zenoh_config(mode="client", connect=[endpoint]))
+    token = client.liveliness().declare_token("zendyn/test/back")
+    try:
+        router.close()
+        time.sleep(0.3)
+        router = open_session(zenoh_config(mode="router", listen=[endpoint]))
+        deadline = time.monotonic() + 15
+        while not list(router.liveliness().get("zendyn/test/back", timeout=1.0)):
+            assert time.monotonic() < deadline, "the client never came back"
+            time.sleep(0.05)
+    finally:
+        token.undeclare()
+        client.close()
+        router.close()
