@@ -43,6 +43,7 @@ from .events import (
     WorkerInstruction,
 )
 from .fetch import fetch_constants, fetch_description, measure_clock
+from .hosting import Hosting
 from .keys import RunKeys, checked_worker_id, default_host, key_chunk
 from .placement import Placement
 from .state import Advance, Channel, Dest, Expire
@@ -89,6 +90,7 @@ class Worker:
         self.clock_offset = 0.0  # seconds to add to local times to get the driver's clock
         self._declared: list[Any] = []
         self._data: list[Any] = []  # declarations of the current placement
+        self._io: tuple[Any, ...] = ()  # what they were declared for (`_take`)
         self.links: dict[Dest, Link] = {}
         self._watched: dict[int, list[NodeId]] = {}  # group -> its observed nodes
         self._kernels = threading.Thread()  # loads the compiled kernels (`start`)
@@ -144,17 +146,14 @@ class Worker:
                 put(PlacementIn(reply.ok.payload.to_bytes()))
 
     def _take(self, placement: Placement) -> None:
-        """Build the actors this worker hosts under `placement` and declare their I/O."""
+        """Build the actors this worker hosts under `placement`. Their I/O is declared anew
+        only if it changed: a placement that moves nothing (the sessions' router failed
+        over) keeps every subscriber and publisher and is taken in a few milliseconds."""
         assert self.core is not None
         self._flush()  # the old placement's batches, while its telemetry key is declared
-        for d in self._data:
-            d.undeclare()
-        self._data.clear()
         if self.batches is not None:  # buffers laid out for the old placement
             self.measured.kernel_cpu_s += self.batches.kernel_cpu
             self.batches.close()
-        self.observed.clear()
-        self._watched = {}
         hosting = self.core.took(placement)
         constants = fetch_constants(
             self.session, self.keys, self.core.schema, self._constants, hosting.constants
@@ -162,6 +161,29 @@ class Worker:
         self.batches = Batches(hosting, constants, self.core.window, time.time)
         self._tag = placement.tag
         self._phases = [f"fire:{g.kind.name}" for g in hosting.plan.groups]
+        io = (hosting.wiring.channels, tuple(hosting.outputs), placement.hosted(self.id))
+        if io != self._io:
+            self._declare(placement, hosting)
+            self._io = io
+        self._observed(self.observed)
+        self._layout = layout(self.id, placement.version, hosting, self.batches.groups)
+        self.session.put(self.keys.telemetry(self.id, "layout"), self._layout)
+        self._kernels.join()  # ready means ready to compute: the first batch waits for nothing
+        ready = Ready(placement.version, os.getpid(), len(placement.hosted(self.id)))
+        self.session.put(
+            self.keys.ready(self.id), msgspec.json.encode(ready), congestion_control=BLOCK
+        )
+        log.info(
+            "worker %s hosts %d actors (placement %d)", self.id, ready.actors, placement.version
+        )
+
+    def _declare(self, placement: Placement, hosting: Hosting) -> None:
+        """Subscribers of the hosting's channels, publishers of its links and of its nodes'
+        public keys (each watching whether anything reads it), its telemetry keys."""
+        for d in self._data:
+            d.undeclare()
+        self._data.clear()
+        self.observed = set()
         for channel in hosting.wiring.channels:
             key = self.keys.channel(channel, self.id)
             self._data.append(self.bus.subscribe(key, self._frame_callback(channel)))
@@ -178,29 +200,33 @@ class Worker:
             listener = pub.declare_matching_listener(zenoh.handlers.Callback(watch, indirect=False))
             self.node_pubs[node_id] = pub
             self._data += [listener, pub]
-        self._layout = layout(self.id, placement.version, hosting, self.batches.groups)
         layout_key = self.keys.telemetry(self.id, "layout")
         self._data.append(self.session.declare_queryable(layout_key, lambda q: put(("layout", q))))
-        self.session.put(layout_key, self._layout)
         self.measured.publisher = self.session.declare_publisher(self.keys.telemetry(self.id))
         self._data.append(self.measured.publisher)
-        self._kernels.join()  # ready means ready to compute: the first batch waits for nothing
-        ready = Ready(placement.version, os.getpid(), len(placement.hosted(self.id)))
-        self.session.put(
-            self.keys.ready(self.id), msgspec.json.encode(ready), congestion_control=BLOCK
-        )
-        log.info(
-            "worker %s hosts %d actors (placement %d)", self.id, ready.actors, placement.version
-        )
+
+    def _observed(self, observed: set[NodeId]) -> None:
+        """The hosted nodes something subscribes to: kept by the batches, published per group."""
+        assert self.batches is not None
+        self.observed = observed
+        self.batches.kept = frozenset(observed)
+        self._watched = {
+            g: [i for i in info.ids if i in observed]
+            for g, info in enumerate(self.batches.groups)
+            if observed.intersection(info.ids)
+        }
 
     def _frame_callback(self, channel: Channel) -> Callable[[Message], None]:
         """Where a frame arrives (Zenoh's thread): the core's admission judges it, and the
         event it makes is queued with the placement it arrived under (a malformed frame is
-        only noted: a flood of them waits in no queue)."""
+        only noted: a flood of them waits in no queue). The admission is the current
+        placement's, read per frame: a placement that moves nothing keeps the subscriber."""
         assert self.core is not None and self.core.admission is not None
-        admission, put = self.core.admission, self.inbox.put
+        core, put = self.core, self.inbox.put
 
         def on_message(message: Message) -> None:
+            admission = core.admission
+            assert admission is not None
             judged = admission.judge(channel, message.payload, message.tag, time.time())
             if isinstance(judged, tuple):
                 put(("frame", judged))
@@ -239,14 +265,7 @@ class Worker:
         if what == "frame":
             self._execute(self.core.handle(data[0]), data)
         elif what == "observe":
-            (self.observed.add if data[1] else self.observed.discard)(data[0])
-            assert self.batches is not None
-            self.batches.kept = frozenset(self.observed)
-            self._watched = {
-                g: [i for i in info.ids if i in self.observed]
-                for g, info in enumerate(self.batches.groups)
-                if self.observed.intersection(info.ids)
-            }
+            self._observed(self.observed | {data[0]} if data[1] else self.observed - {data[0]})
         elif what == "layout":
             data.reply(self.keys.telemetry(self.id, "layout"), self._layout)
             data.drop()
