@@ -13,7 +13,11 @@ driver, with no I/O and no clock of its own (times come with the events):
   them (stale, malformed and duplicate ones counted and dropped); batches not completed
   within `expire_after` driven again; after a re-placement, every batch in flight driven
   again; no progress for `stall_timeout`, or no worker for `rejoin_timeout`: a failure;
-  stopped by the user, no new batch, and the run ends once those in flight are delivered.
+  stopped by the user, no new batch, and the run ends once those in flight are delivered;
+- reconnection: a client's liveliness token goes with its router and comes back through
+  another (Zenoh gives a client one router at a time), so a recovery waits up to
+  `reconnect_grace` for the lost workers to come back before placing without them; one
+  that is back by then keeps its actors and counts as `reconnected`, not `lost`.
 """
 
 from __future__ import annotations
@@ -82,6 +86,11 @@ class _Recovery:
     events: list[Recovery]
     old: Placement
     deadline: float
+    settle: float  # until then, wait for the old placement's workers to come back
+
+    @property
+    def lost(self) -> set[str]:
+        return {e.worker for e in self.events if e.event == "lost"}
 
 
 class DriverCore:
@@ -91,12 +100,12 @@ class DriverCore:
     def __init__(
         self, schema: Schema, run: str, place: Placer,
         batch: int = 1, window: int = 8, sources: str = "link", expire_after: float = 10.0,
-        stall_timeout: float = 60.0, rejoin_timeout: float = 10.0,
+        stall_timeout: float = 60.0, rejoin_timeout: float = 10.0, reconnect_grace: float = 0.0,
     ) -> None:  # fmt: skip
         self.schema, self.run, self._make = schema, run, place
         self.batch, self.window, self.sources = batch, window, sources
         self.expire_after, self.stall_timeout = expire_after, stall_timeout
-        self.rejoin_timeout = rejoin_timeout
+        self.rejoin_timeout, self.reconnect_grace = rejoin_timeout, reconnect_grace
         self.live: dict[str, float] = {}
         self.hosts: dict[str, str] = {}  # worker -> the host it announced
         self.ready: dict[str, Ready] = {}
@@ -171,8 +180,8 @@ class DriverCore:
         took = [(w, at) for w, at in self._joined if w in placement.workers]
         self._joined = [(w, at) for w, at in self._joined if w not in placement.workers]
         out: list[DriverInstruction] = [Placed(placement)]
-        if self._recovery is not None:  # a worker that joined while re-placing is one of its events
-            self._recovery.events += [Recovery(w, "joined", at, None) for w, at in took]
+        if (r := self._recovery) is not None:  # one that joined while re-placing is its event
+            r.events += [Recovery(w, "joined", at, None) for w, at in took if w not in r.lost]
             out += self._recovered(placement, now)
         return out
 
@@ -201,7 +210,7 @@ class DriverCore:
         placing = self.placing is not None and e.worker in self.placing.workers
         if e.alive:
             self.live[e.worker] = e.now
-            if self.streaming and not placed:
+            if self.streaming and (not placed or self._missing(e.worker)):
                 self._joined.append((e.worker, e.now))
         else:
             self.live.pop(e.worker, None)
@@ -347,17 +356,27 @@ class DriverCore:
         telemetry."""
         return Recovery(worker, "lost", detected_at, self.faults.get(worker, self.seen.get(worker)))
 
+    def _missing(self, worker: str) -> bool:
+        """Whether `worker` is placed but was lost, and no placement without it is taken
+        yet: back, it must be placed on again (it dropped its state)."""
+        r = self._recovery
+        return any(w == worker for w, _ in self._lost) or (r is not None and worker in r.lost)
+
     def _start_recovery(self, now: float) -> None:
         assert self.placement is not None
         events = [self._lost_event(w, at) for w, at in self._lost]
-        events += [Recovery(w, "joined", at, None) for w, at in self._joined]
+        lost = {w for w, _ in self._lost}  # a worker lost and back: a lost event, no joined
+        events += [Recovery(w, "joined", at, None) for w, at in self._joined if w not in lost]
         self._lost, self._joined = [], []
-        self._recovery = _Recovery(events, self.placement, now + self.rejoin_timeout)
+        self._recovery = _Recovery(
+            events, self.placement, now + self.rejoin_timeout, now + self.reconnect_grace
+        )
         self.placing = None
 
     def _recover(self, now: float) -> list[DriverInstruction]:
-        """Place again over the live workers (once their hosts are known); again if a
-        placed worker is lost meanwhile; fail if none is left for `rejoin_timeout`."""
+        """Place again over the live workers (once their hosts are known, and the lost ones
+        are back or their grace is over); again if a placed worker is lost meanwhile; fail
+        if none is left for `rejoin_timeout`."""
         r = self._recovery
         assert r is not None
         if self._lost:
@@ -366,7 +385,8 @@ class DriverCore:
             self.placing = None
         if self.placing is not None:
             return []
-        if self.live and self.hosts.keys() >= self.live.keys():
+        back = self.live.keys() >= set(r.old.workers)
+        if self.live and self.hosts.keys() >= self.live.keys() and (back or now >= r.settle):
             return self.place()
         if not self.live and now > r.deadline:
             lost = ", ".join(e.worker for e in r.events if e.event == "lost")
@@ -384,6 +404,8 @@ class DriverCore:
         replayed = sum(p.count for p in replays)
         for e in r.events:
             e.actors_moved, e.ticks_replayed = moved, replayed
+            if e.event == "lost" and e.worker in placement.workers:
+                e.event = "reconnected"  # back before its actors moved
         self.recoveries += r.events
         self._mending += r.events
         return [*replays, Recovered(tuple(r.events), placement.version)]

@@ -23,7 +23,7 @@ class Recovery:
     """One re-placement: a worker lost (or joined), how fast it was seen and mended."""
 
     worker: str
-    event: str  # "lost" or "joined"
+    event: str  # "lost", "reconnected" (lost and back before its actors moved), "joined"
     detected_at: float  # driver's clock, s
     fault_at: float | None  # when the fault happened, if known (chaos, last telemetry)
     actors_moved: int = 0

@@ -49,7 +49,7 @@ from .events import (
 from .hosting import SOURCES
 from .keys import RunKeys
 from .model import Profile, choose, load_profile
-from .options import RunOptions, new_run_id
+from .options import RECONNECT_GRACE, RunOptions, new_run_id
 from .placement import Placement, place
 from .processes import LocalWorkers
 from .recovery import Chaos
@@ -145,7 +145,13 @@ class Run:
         conf = zenoh_config(opt.config, opt.mode, opt.connect, opt.listen, opt.cfg)
         self.client = config_value(conf, "mode") == "client"
         connect = config_value(conf, "connect/endpoints") or []
-        self.endpoint = connect[0] if self.client else concrete_listen(conf)[0]
+        grace = opt.reconnect_grace
+        self.core.reconnect_grace = (
+            (RECONNECT_GRACE if len(connect) > 1 else 0.0) if grace is None else grace
+        )
+        # where the run's own processes connect: its routers, or the run itself
+        self.endpoints = tuple(connect) if self.client else (concrete_listen(conf)[0],)
+        self.endpoint = self.endpoints[0]
         self.transport = describe_transport(conf)
         self.credentials = self._credentials(conf)
         self.session = s = open_session(conf)
@@ -162,7 +168,7 @@ class Run:
         ]
         stderr = None if opt.worker_log is None else open(opt.worker_log, "ab")  # noqa: SIM115
         self.workers = LocalWorkers(
-            self.id, self.endpoint, self.client, extension_modules(self.schema),
+            self.id, self.endpoints, self.client, extension_modules(self.schema),
             opt.worker_config or opt.config, stderr,
         )  # fmt: skip
         self.workers.spawn(opt.workers)

@@ -123,12 +123,14 @@ def test_a_worker_expires_a_half_filled_batch_and_recomputes_a_batch_driven_agai
 
 
 # --- the driver -------------------------------------------------------------------------
-def _driver(schema: Schema, policy: str = "replicas", window: int = 4) -> DriverCore:
+def _driver(
+    schema: Schema, policy: str = "replicas", window: int = 4, grace: float = 0.0
+) -> DriverCore:
     def placer(workers: list[str], version: int, hosts: dict[str, str]) -> Placement:
         return place(schema, workers, policy, version, hosts)
 
     core = DriverCore(schema, "r1", placer, batch=4, window=window, expire_after=1.0,
-                      stall_timeout=5.0)  # fmt: skip
+                      stall_timeout=5.0, reconnect_grace=grace)  # fmt: skip
     for w in ("w0", "w1"):
         core.handle(HostToken(w, "h", True, 0.0))
         core.handle(WorkerToken(w, True, 0.0))
@@ -219,6 +221,53 @@ def test_the_driver_places_again_when_a_worker_is_lost_while_placing(ur5: Schema
     late = msgspec.json.encode(Ready(1, 1, 1))  # an older ready, arriving late: ignored
     core.handle(ReadyIn("w0", KEYS.ready("w0"), late, 0.41))
     assert core.ready["w0"].version == 2
+
+
+@pytest.mark.parametrize("back_at", [0.35, None])
+def test_a_lost_worker_back_within_the_grace_keeps_its_actors(
+    ur5: Schema, back_at: float | None
+) -> None:
+    """A client whose router failed is back through another: the recovery waits up to the
+    grace for it, places the same actors and calls it reconnected; past the grace, lost."""
+    core = _driver(ur5, "balanced", grace=0.3)
+    core.begin(40, 0.2)
+    core.handle(Timer(0.2))
+    core.handle(WorkerToken("w1", False, 0.3))
+    core.handle(HostToken("w1", "h", False, 0.3))
+    assert core.handle(Timer(0.31)) == []  # within the grace: w1 may come back
+    if back_at is not None:
+        core.handle(WorkerToken("w1", True, back_at))
+        core.handle(HostToken("w1", "h", True, back_at))
+    (again,) = core.handle(Timer(0.36 if back_at else 0.61))
+    assert isinstance(again, PublishPlacement)
+    assert again.placement.workers == (("w0", "w1") if back_at else ("w0",))
+    for w in again.placement.workers:
+        ready = msgspec.json.encode(Ready(again.placement.version, 1, 1))
+        core.handle(ReadyIn(w, KEYS.ready(w), ready, 0.7))
+    (event,) = core.recoveries
+    assert event.event == ("reconnected" if back_at else "lost")
+    assert (event.actors_moved == 0) is bool(back_at)
+    assert event.ticks_replayed == 16  # in flight when it went: driven again either way
+
+
+def test_a_worker_back_after_its_re_placement_was_made_is_placed_on_next(ur5: Schema) -> None:
+    """The router restarts: both workers go, w0 is back first and placed alone; w1, back
+    while w0 takes that placement, is placed on by the next one (it was once left idle)."""
+    core = _driver(ur5, "balanced")
+    core.begin(40, 0.2)
+    core.handle(Timer(0.2))
+    for w in ("w0", "w1"):
+        core.handle(WorkerToken(w, False, 0.3))
+    core.handle(WorkerToken("w0", True, 0.4))
+    core.handle(HostToken("w0", "h", True, 0.4))
+    (alone,) = core.handle(Timer(0.4))
+    assert isinstance(alone, PublishPlacement) and alone.placement.workers == ("w0",)
+    core.handle(WorkerToken("w1", True, 0.45))
+    ready = msgspec.json.encode(Ready(alone.placement.version, 1, 1))
+    core.handle(ReadyIn("w0", KEYS.ready("w0"), ready, 0.5))
+    (both,) = [i for i in core.handle(Timer(0.5)) if isinstance(i, PublishPlacement)]
+    assert both.placement.workers == ("w0", "w1")
+    assert [(r.worker, r.event) for r in core.recoveries] == [("w0", "reconnected"), ("w1", "lost")]
 
 
 def test_every_worker_a_re_placement_takes_in_is_a_joined_event(ur5: Schema) -> None:

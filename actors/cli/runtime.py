@@ -165,7 +165,8 @@ def _options(args: argparse.Namespace) -> RunOptions:
         worker_config=args.worker_config,
         cfg=tuple(args.cfg), mode=args.mode, expect_workers=args.expect_workers,
         startup_timeout=args.startup_timeout, expire_after=args.expire_after,
-        rejoin_timeout=args.rejoin_timeout, chaos=args.chaos, chaos_seed=args.seed,
+        rejoin_timeout=args.rejoin_timeout, reconnect_grace=args.reconnect_grace,
+        chaos=args.chaos, chaos_seed=args.seed,
         sources=args.sources or ("keys" if args.serve or args.serve_seconds else "link"),
         insecure=args.insecure, profile=args.profile,
     )  # fmt: skip
@@ -294,6 +295,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--rejoin-timeout", type=float, default=10.0, metavar="S",
         help="with no live worker left, wait this long for one before giving up",
+    )  # fmt: skip
+    p.add_argument(
+        "--reconnect-grace", type=float, default=None, metavar="S",
+        help="when a worker is lost, wait this long for it to come back through another "
+        "router before moving its actors (default: 0.3 with several --connect routers, else 0)",
     )  # fmt: skip
     p.add_argument(
         "--chaos", type=int, default=0, metavar="N",
