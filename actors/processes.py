@@ -8,25 +8,26 @@ import random
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 from .acl import identity_config
-from .transport import loopback_endpoint
+from .transport import connect_args, loopback_endpoint
 
 __all__ = ["LocalWorkers", "end_process", "spawn_worker"]
 
 
 def spawn_worker(
-    run: str, worker: str, endpoint: str, client: bool, extensions: list[str],
+    run: str, worker: str, endpoints: Sequence[str], client: bool, extensions: list[str],
     config: Path | None, stderr: IO[bytes] | None,
 ) -> subprocess.Popen[bytes]:  # fmt: skip
-    """Start worker `worker` of `run` connected to `endpoint`: the run's listening endpoint,
-    or for a client of a router, that router (then the worker is its client too). A
+    """Start worker `worker` of `run` connected to `endpoints`: the run's listening endpoint,
+    or for a client of routers, those routers (then the worker is their client too). A
     `{worker}` in the config's path: each worker's own identity."""
     cmd = [sys.executable, "-m", "zendyn.actors.cli", "worker", "--run", run, "--id", worker,
-           "--connect", endpoint]  # fmt: skip
+           *connect_args(endpoints)]  # fmt: skip
     cmd += [] if client else ["--listen", loopback_endpoint()]
     cmd += [a for m in extensions for a in ("--allow-extension", m)]
     if config is not None:
@@ -53,7 +54,7 @@ class LocalWorkers:
     """A run's own worker processes, `w0`, `w1`, ... (see `spawn_worker`)."""
 
     run: str
-    endpoint: str
+    endpoints: tuple[str, ...]
     client: bool
     extensions: list[str]
     config: Path | None
@@ -65,7 +66,7 @@ class LocalWorkers:
         for _ in range(count):
             wid = f"w{len(self.processes)}"
             self.processes[wid] = spawn_worker(
-                self.run, wid, self.endpoint, self.client, self.extensions, self.config,
+                self.run, wid, self.endpoints, self.client, self.extensions, self.config,
                 self.stderr,
             )  # fmt: skip
 

@@ -28,6 +28,7 @@ __all__ = [
     "add_transport_options",
     "concrete_listen",
     "config_value",
+    "connect_args",
     "describe_transport",
     "free_port",
     "is_loopback",
@@ -113,6 +114,11 @@ def add_transport_options(parser: argparse.ArgumentParser) -> None:
         "--lease-ms", action=_Lease, type=int, metavar="MS",
         help=f"declare a silent peer lost after MS ms (default {LEASE_MS}; Zenoh's: 10000)",
     )  # fmt: skip
+
+
+def connect_args(endpoints: Sequence[str]) -> list[str]:
+    """`--connect E` for each of `endpoints`: the command line of a process to start."""
+    return [a for e in endpoints for a in ("--connect", e)]
 
 
 def zenoh_config(

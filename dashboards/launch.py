@@ -9,6 +9,7 @@ from pathlib import Path
 from zendyn.actors.description import extension_modules
 from zendyn.actors.processes import end_process
 from zendyn.actors.run import Run
+from zendyn.actors.transport import connect_args
 from zendyn.schema import RunError
 
 __all__ = ["finish_dashboard", "start_dashboard"]
@@ -20,7 +21,7 @@ def start_dashboard(
 ) -> subprocess.Popen[str]:  # fmt: skip
     """`zendyn dashboard` for this run, in its own process; returns once it is subscribed."""
     cmd = [sys.executable, "-m", "zendyn.actors.cli", "dashboard", "--run", run.id,
-           "--connect", run.endpoint]  # fmt: skip
+           *connect_args(run.endpoints)]  # fmt: skip
     cmd += [a for m in extension_modules(run.schema) for a in ("--allow-extension", m)]
     if save:
         cmd += ["--save", str(save)]
