@@ -1,8 +1,9 @@
 """Zenoh access control generated from a run's roles, for a secured router.
 
 A router enforces it on every session that connects to it (all sessions of a secured
-deployment are its clients). Default deny. Each role may *inject* only what its job needs;
-what a session may *receive* is not restricted (every role may be sent anything of the run):
+deployment are its clients, and its meshed routers). Default deny. Each role may *inject*
+only what its job needs; what a session may *receive* is not restricted (every role may be
+sent anything of the run):
 
 - driver: the inputs, its source links (@link/src/*) and the control keys (@placement,
   @stop), the queryables of the run's description, clock and constants, the @driver token;
@@ -10,7 +11,11 @@ what a session may *receive* is not restricted (every role may be sent anything 
   liveliness keys; never an input, a constant or a control key;
 - source: only the input keys (q, dq, ddq, fext), as an outside client that drives a run
   (one started with `--sources keys` or `--serve`, whose workers read those keys);
-- dashboard: nothing; it subscribes and queries.
+- dashboard: nothing; it subscribes and queries;
+- router: everything of the run, as a redundant router meshed with this one, which
+  forwards what its own sessions may send (it checked them against this same block).
+  Matched by its certificate's common name whatever `match` says: on the link a router
+  dialled, the other router presented a certificate but no user name.
 
 Roles are matched by user name (user/password authentication) or by the common name of
 the client certificate (mTLS), one of them, as `match` says. Given worker ids, each worker
@@ -30,7 +35,7 @@ from .keys import RunKeys
 
 __all__ = ["ROLES", "access_control", "identity_config", "worker_ids"]
 
-ROLES = ("driver", "worker", "source", "dashboard")
+ROLES = ("driver", "worker", "source", "dashboard", "router")
 ALL_MESSAGES = (
     "put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
     "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
@@ -96,6 +101,7 @@ def _role_rules(schema: Schema, k: RunKeys) -> dict[str, Grants]:
         "worker": _worker_rules(schema, k, "*"),
         "source": [listen, (("put",), inputs)],
         "dashboard": [listen],
+        "router": [(ALL_MESSAGES, [k.under("**"), *k.control()])],
     }
 
 
@@ -149,6 +155,10 @@ def access_control(
         "enabled": True,
         "default_permission": "deny",
         "rules": rules,
-        "subjects": [{"id": subject, match: [names[subject]]} for subject in grants],
+        "subjects": [
+            # a router is its certificate: a router that dialled another knows no user name
+            {"id": subject, "cert_common_names" if subject == "router" else match: [names[subject]]}
+            for subject in grants
+        ],
         "policies": policies,
     }

@@ -4,6 +4,7 @@ All on loopback; real router, real workers, real refused sessions."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import threading
@@ -22,23 +23,31 @@ from zendyn.deploy.secure import secured_folder
 from zendyn.schema import build_schema, load_robot
 
 
-@pytest.fixture(scope="module")
-def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, str]]:
-    """(folder with the configs, router endpoint): deploy/zenoh/* pointed at test files."""
-    root = secured_folder(tmp_path_factory.mktemp("secured"), build_schema(load_robot("ur5")))
-    endpoint = f"tls/127.0.0.1:{free_port()}"
+@contextlib.contextmanager
+def _router(root: Path, endpoint: str, connect: tuple[str, ...] = ()) -> Iterator[None]:
+    """The secured router on `endpoint`, meshed with the routers at `connect`."""
+    mesh = [a for ep in connect for a in ("--connect", ep)]
     router = subprocess.Popen(
         [*CLI, "router", "--config", str(root / "router.json5"), "--listen", endpoint,
-         "--acl", str(root / "acl.json")],
+         "--acl", str(root / "acl.json"), *mesh],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         assert router.stdout is not None
         assert router.stdout.readline().startswith("zendyn router")
-        yield root, endpoint
+        yield
     finally:
         router.terminate()
         router.wait(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, str]]:
+    """(folder with the configs, router endpoint): deploy/zenoh/* pointed at test files."""
+    root = secured_folder(tmp_path_factory.mktemp("secured"), build_schema(load_robot("ur5")))
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    with _router(root, endpoint):
+        yield root, endpoint
 
 
 def _session(root: Path, role: str, endpoint: str) -> zenoh.Session:
@@ -47,10 +56,14 @@ def _session(root: Path, role: str, endpoint: str) -> zenoh.Session:
     return zenoh.open(conf)
 
 
-def test_roles_may_put_only_on_their_keys(secured: tuple[Path, str]) -> None:
+@pytest.mark.parametrize("routers", [1, 2])
+def test_roles_may_put_only_on_their_keys(secured: tuple[Path, str], routers: int) -> None:
     """What reaches a listener (the driver's role may listen to everything): the source's
-    and a worker's own puts do; a dashboard's put, or a worker's on an input, do not."""
+    and a worker's own puts do; a dashboard's put, or a worker's on an input, do not. With
+    two meshed routers (the same files), the listener on one and the others on the second:
+    the mesh carries what is allowed, and the second router refuses the rest."""
     root, endpoint = secured
+    second = f"tls/127.0.0.1:{free_port()}" if routers == 2 else endpoint
     got: list[tuple[str, bytes]] = []
     roles = {
         "driver": "driver",
@@ -58,8 +71,14 @@ def test_roles_may_put_only_on_their_keys(secured: tuple[Path, str]) -> None:
         "source": "source",
         "dashboard": "dashboard",
     }
-    sessions = {r: _session(root, config, endpoint) for r, config in roles.items()}
-    try:
+    with contextlib.ExitStack() as stack:
+        if routers == 2:
+            stack.enter_context(_router(root, second, connect=(endpoint,)))
+        sessions = {
+            r: _session(root, config, endpoint if r == "driver" else second)
+            for r, config in roles.items()
+        }
+        stack.callback(lambda: [s.close() for s in sessions.values()])
         for key in ("zendyn/probe/q", "zendyn/probe/@link/w0/sink", "zendyn/probe/A/1"):
             sessions["driver"].declare_subscriber(
                 key, lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
@@ -77,9 +96,6 @@ def test_roles_may_put_only_on_their_keys(secured: tuple[Path, str]) -> None:
         for role, key in puts:
             sessions[role].put(key, role.encode())
         time.sleep(1.0)
-    finally:
-        for s in sessions.values():
-            s.close()
     assert sorted(got) == sorted(
         [
             ("zendyn/probe/q", b"source"),

@@ -8,8 +8,10 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
+import zenoh
 from conftest import CLI
 from zendyn.actors.transport import (
     RECONNECT,
@@ -143,3 +145,14 @@ def test_a_client_comes_back_to_its_restarted_router() -> None:
         token.undeclare()
         client.close()
         router.close()
+
+
+@pytest.mark.parametrize(
+    "path",
+    sorted((Path(__file__).parents[1] / "deploy" / "zenoh").glob("*.json5")),
+    ids=lambda p: p.name,
+)
+def test_the_shipped_configs_dial_again_as_zendyn_does(path: Path) -> None:
+    """deploy/zenoh/*.json5 set the back-off themselves (for zenohd and other tools too)."""
+    conf = zenoh.Config.from_file(str(path))
+    assert config_value(conf, "connect/retry") == RECONNECT
