@@ -4,11 +4,13 @@
 host = "lab1"                  # one of the hosts below
 listen = ["tcp/0.0.0.0:7447"]
 config = "/etc/zendyn/router.json5"   # optional; also `acl = FILE`
+# Redundant routers: `[[router]]` once per router, each with `connect` = the routers it
+# meshes with (e.g. ["tcp/10.0.0.1:7447"]); `zendyn spawn` starts them in this order.
 
 [defaults]                     # any host key, for every host that does not set it
 user = "zendyn"
 python = "/opt/zendyn/.venv/bin/python"
-connect = ["tcp/10.0.0.1:7447"]       # where the workers reach the router(s)
+connect = ["tcp/10.0.0.1:7447"]       # where the workers reach the router(s): list them all
 
 [[hosts]]
 name = "lab1"                  # the --host name workers announce
@@ -55,14 +57,15 @@ class RouterSpec:
     listen: tuple[str, ...]
     config: str | None = None
     acl: str | None = None
+    connect: tuple[str, ...] = ()  # the routers it meshes with
 
 
 @dataclass(frozen=True)
 class Inventory:
     path: Path
     hosts: tuple[Host, ...]
-    router: RouterSpec | None = None
-    connect: tuple[str, ...] = field(default=())  # where the spawner itself reaches the router
+    routers: tuple[RouterSpec, ...] = ()
+    connect: tuple[str, ...] = field(default=())  # where the spawner itself reaches the routers
 
     def host(self, name: str) -> Host:
         return next(h for h in self.hosts if h.name == name)
@@ -73,10 +76,10 @@ _HOST_KEYS = {
     "port": int, "identity": str, "config": str, "ssh_options": list, "log_dir": str,
     "allow_extension": list,
 }  # fmt: skip
-_ROUTER_KEYS = {"host": str, "listen": list, "config": str, "acl": str}
+_ROUTER_KEYS = {"host": str, "listen": list, "config": str, "acl": str, "connect": list}
 
 
-def _checked(table: Any, keys: Mapping[str, type], where: str) -> dict[str, Any]:
+def _checked(table: Any, keys: Mapping[str, type | tuple[type, ...]], where: str) -> dict[str, Any]:
     if not isinstance(table, dict):
         msg = f"{where}: expected a table"
         raise InputError(msg)
@@ -84,8 +87,10 @@ def _checked(table: Any, keys: Mapping[str, type], where: str) -> dict[str, Any]
         if key not in keys:
             msg = f"{where}.{key}: unknown key (expected one of {', '.join(keys)})"
             raise InputError(msg)
-        if not isinstance(value, keys[key]) or isinstance(value, bool):
-            msg = f"{where}.{key}: expected {keys[key].__name__}, got {value!r}"
+        expected = keys[key]
+        if not isinstance(value, expected) or isinstance(value, bool):
+            kinds = expected if isinstance(expected, tuple) else (expected,)
+            msg = f"{where}.{key}: expected {' or '.join(k.__name__ for k in kinds)}, got {value!r}"
             raise InputError(msg)
     return table
 
@@ -97,7 +102,7 @@ def load_inventory(path: Path) -> Inventory:
     except (OSError, tomllib.TOMLDecodeError) as exc:
         msg = f"inventory {path}: {exc}"
         raise InputError(msg) from None
-    _checked(data, {"router": dict, "defaults": dict, "hosts": list}, str(path))
+    _checked(data, {"router": (dict, list), "defaults": dict, "hosts": list}, str(path))
     defaults = _checked(data.get("defaults", {}), _HOST_KEYS, f"{path}: defaults")
     hosts = []
     for at, raw in enumerate(data.get("hosts", [])):
@@ -122,14 +127,21 @@ def load_inventory(path: Path) -> Inventory:
     if len(set(names)) != len(names):
         msg = f"inventory {path}: host names must be distinct, got {names}"
         raise InputError(msg)
-    router = None
-    if "router" in data:
-        raw = _checked(data["router"], _ROUTER_KEYS, f"{path}: router")
-        if raw.get("host") not in names:
-            msg = f"{path}: router.host: expected one of {names}, got {raw.get('host')!r}"
-            raise InputError(msg)
-        router = RouterSpec(
-            raw["host"], tuple(raw.get("listen", ["tcp/0.0.0.0:7447"])),
-            raw.get("config"), raw.get("acl"),
-        )  # fmt: skip
-    return Inventory(path, tuple(hosts), router, tuple(defaults.get("connect", hosts[0].connect)))
+    tables = data.get("router", [])
+    routers = tuple(
+        _router(raw, f"{path}: router" + (f"[{at}]" if isinstance(tables, list) else ""), names)
+        for at, raw in enumerate(tables if isinstance(tables, list) else [tables])
+    )
+    connect = tuple(defaults.get("connect", hosts[0].connect))
+    return Inventory(path, tuple(hosts), routers, connect)
+
+
+def _router(table: Any, where: str, hosts: list[str]) -> RouterSpec:
+    raw = _checked(table, _ROUTER_KEYS, where)
+    if raw.get("host") not in hosts:
+        msg = f"{where}.host: expected one of {hosts}, got {raw.get('host')!r}"
+        raise InputError(msg)
+    return RouterSpec(
+        raw["host"], tuple(raw.get("listen", ["tcp/0.0.0.0:7447"])), raw.get("config"),
+        raw.get("acl"), tuple(raw.get("connect", ())),
+    )  # fmt: skip

@@ -22,7 +22,7 @@ from typing import Any
 import zenoh
 from zendyn.actors.acl import identity_config
 from zendyn.actors.keys import RunKeys
-from zendyn.actors.transport import open_session
+from zendyn.actors.transport import connect_args, open_session
 from zendyn.schema import RunError
 
 from .inventory import Host, Inventory
@@ -91,7 +91,7 @@ def spawn(
     inventory: Inventory, run: str, conf: zenoh.Config, timeout: float = 60.0,
     state: Path | None = None,
 ) -> set[str]:  # fmt: skip
-    """Start the router (if the inventory has one) and every host's workers for `run`
+    """Start the routers (if the inventory has any) and every host's workers for `run`
     (recorded in the state file as they start); wait until each worker announced itself.
     Returns the worker ids."""
     keys = RunKeys(run)
@@ -102,21 +102,26 @@ def spawn(
         started.append({"host": host.name, "what": what, "pid": pid})
         path.write_text(json.dumps(started))
 
-    if inventory.router is not None:
-        r = inventory.router
+    for at, r in enumerate(inventory.routers):
         host = inventory.host(r.host)
-        args = ["router", *(a for ep in r.listen for a in ("--listen", ep))]
+        args = [
+            "router",
+            *(a for ep in r.listen for a in ("--listen", ep)),
+            *connect_args(r.connect),
+        ]
         args += ["--config", r.config] if r.config else []
         args += ["--acl", r.acl] if r.acl else []
-        record(host, "router", _start(host, args, f"{host.log_dir}/zendyn-router-{run}.log"))
-        time.sleep(1.0)  # the router listens before workers try to connect
+        name = "router" if at == 0 else f"router{at + 1}"
+        record(host, name, _start(host, args, f"{host.log_dir}/zendyn-{name}-{run}.log"))
+    if inventory.routers:
+        time.sleep(1.0)  # the routers listen before workers try to connect
     expected = set()
     for host in inventory.hosts:
         for i in range(host.workers):
             wid = f"{host.name}-w{i}"
             args = ["worker", "--run", run, "--id", wid, "--host", host.name,
                     "--startup-timeout", "86400"]  # fmt: skip
-            args += [a for ep in host.connect for a in ("--connect", ep)]
+            args += connect_args(host.connect)
             args += ["--config", identity_config(host.config, wid)] if host.config else []
             args += [a for m in host.allow_extension for a in ("--allow-extension", m)]
             log = f"{host.log_dir}/zendyn-{run}-{wid}.log"

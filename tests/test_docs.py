@@ -5,7 +5,8 @@ The commands come from README.md, deploy/README.md and docs/*.md: each line of a
 name a subcommand and options that exist; a bare `zendyn COMMAND` mention, a command that
 exists; every other command runs, with fewer ticks (`--ticks` at most 200, one short bench
 measurement), and must exit 0. A block with a `zendyn router` line is a lab: its commands
-run on network-namespace hosts (the router, each worker's `--host`, a driver), as printed.
+run on network-namespace hosts (the router, each worker's `--host`, a driver), as printed
+(unless the block is marked not run).
 A command is skipped only where the doc marks it, next to it, with
 `<!-- not run by the docs tests: REASON -->`. The `--help` examples of every subcommand
 must parse too. `pip install` in front of a command is the environment's (it is what runs
@@ -135,7 +136,11 @@ RUNNABLE = [
     s for s in SHOWN if (not _synopsis(s.text) and len(s.text.split()) > 2) or "&&" in s.text
 ]
 LAB_BLOCKS = sorted(
-    {(s.doc, s.block) for s in RUNNABLE if s.block is not None and " router " in f"{s.text} "}
+    {
+        (s.doc, s.block)
+        for s in RUNNABLE
+        if s.block is not None and " router " in f"{s.text} " and s.skip is None
+    }
 )
 ALONE = [s for s in RUNNABLE if (s.doc, s.block) not in LAB_BLOCKS]
 by_text: dict[str, Shown] = {}

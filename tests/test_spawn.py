@@ -63,26 +63,32 @@ def _inventory(
     router_port: int,
     ssh_port: int | None = None,
     secured: Path | None = None,
+    second_router: int | None = None,
 ) -> Path:
     """Two hosts (lab1: the router and a worker; lab2: two workers) on this sshd; with
-    `secured` (a `secured_folder`), TLS, access control and a config per worker."""
-    ep = f"{'tls' if secured else 'tcp'}/127.0.0.1:{router_port}"
+    `secured` (a `secured_folder`), TLS, access control and a config per worker; with
+    `second_router` (a port), a second router on lab2 meshed with the first, which the
+    workers dial first."""
+    scheme = "tls" if secured else "tcp"
+    ep = f"{scheme}/127.0.0.1:{router_port}"
     router = f'config = "{secured}/router.json5"\nacl = "{secured}/acl.json"' if secured else ""
     worker = f'config = "{secured}/workers/{{worker}}.json5"' if secured else ""
     worker += '\nallow_extension = ["lab_kinds"]' if secured else ""
+    tables = f'[[router]]\nhost = "lab1"\nlisten = ["{ep}"]\n{router}\n'
+    connect = f'["{ep}"]'
+    if second_router is not None:
+        ep2 = f"{scheme}/127.0.0.1:{second_router}"
+        tables += f'\n[[router]]\nhost = "lab2"\nlisten = ["{ep2}"]\nconnect = ["{ep}"]\n{router}\n'
+        connect = f'["{ep2}", "{ep}"]'
     text = f"""
-[router]
-host = "lab1"
-listen = ["{ep}"]
-{router}
-
+{tables if second_router is not None else tables.replace("[[router]]", "[router]")}
 [defaults]
 user = "root"
 address = "127.0.0.1"
 port = {ssh_port or port}
 identity = "{root}/client_key"
 python = "{sys.executable}"
-connect = ["{ep}"]
+connect = {connect}
 log_dir = "{root}"
 ssh_options = ["StrictHostKeyChecking=no", "UserKnownHostsFile={root}/known_hosts"]
 {worker}
@@ -149,12 +155,14 @@ def test_spawn_hands_each_worker_its_identity(sshd: tuple[Path, int]) -> None:
     """A secured lab: each spawned worker connects with its own certificate and user (the
     inventory's config `.../workers/{worker}.json5`), and the router's per-worker access
     control lets each put only its own links: the run completes only if every worker got
-    its own identity. The inventory's allowed extension modules reach each worker too."""
+    its own identity. The inventory's allowed extension modules reach each worker too.
+    Two routers with the same files: the workers dial the second, the driver the first,
+    so every message crosses the mesh, each router checking it against the same ACL."""
     root, port = sshd
     ids = ("lab1-w0", "lab2-w0", "lab2-w1")
     folder = secured_folder(root / "secured", build_schema(load_robot("ur5")), ids)
     router_port = free_port()
-    inventory = _inventory(root, port, router_port, secured=folder)
+    inventory = _inventory(root, port, router_port, secured=folder, second_router=free_port())
     tls = ["--connect", f"tls/127.0.0.1:{router_port}"]
     spawner = subprocess.Popen(
         [*CLI, "spawn", "--hosts", str(inventory), "--run", "sp3", "--config", str(folder / "dashboard.json5"), *tls],
@@ -165,8 +173,9 @@ def test_spawn_hands_each_worker_its_identity(sshd: tuple[Path, int]) -> None:
         line = spawner.stdout.readline()
         assert line.startswith("spawned run sp3: 3 workers announced"), line
         started = json.loads((root / ".spawn-sp3.json").read_text())
+        assert sorted(e["what"] for e in started) == [*ids, "router", "router2"]
         for entry in started:
-            if entry["what"] != "router":
+            if not entry["what"].startswith("router"):
                 cmdline = Path(f"/proc/{entry['pid']}/cmdline").read_text().split("\0")
                 assert str(folder / "workers" / f"{entry['what']}.json5") in cmdline
                 assert "--allow-extension\0lab_kinds" in "\0".join(cmdline)
@@ -208,6 +217,12 @@ def test_spawn_refusals_are_one_line_and_leave_nothing(
     )
     assert out.returncode == 2 and out.stderr.count("\n") == 1
     assert "hosts[0].workers: expected int, got 'two'" in out.stderr
+    hosts = '[[hosts]]\nname = "a"\naddress = "127.0.0.1"\nuser = "root"\nworkers = 1\npython = "p"\nconnect = []\n'
+    bad.write_text('[[router]]\nhost = "a"\n[[router]]\nhost = "b"\n' + hosts)
+    out = subprocess.run([*CLI, "spawn", "--hosts", str(bad), "--run", "x"],
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert "router[1].host: expected one of ['a'], got 'b'" in out.stderr
     unreachable = _inventory(root, port, free_port(), ssh_port=free_port())
     out = subprocess.run([*CLI, "spawn", "--hosts", str(unreachable), "--run", "sp3"],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
