@@ -8,9 +8,12 @@ window 8. The fault comes 3 s into the stream:
 - sigkill: SIGKILL of worker h2-w0;
 - sigstop: SIGSTOP of h2-w0, SIGCONT 4 s later;
 - router-restart: SIGKILL of the router, a new one 1 s later;
+- router-failover: two meshed routers (router, router2), every session connecting to
+  both; SIGKILL of `router`, which the clients dialled first, for good;
 - link-cut: h2's link down for 3 s.
-Detected and recovered after: the summary's first `lost` recovery. Dip: the share of the
-pre-fault throughput (median of the timeline's bins) not delivered in the 5 s after it.
+Detected and recovered after: the summary's first recovery of a worker gone (`lost`, or
+`reconnected`: back through another router before its actors moved). Dip: the share of
+the pre-fault throughput (median of the timeline's bins) not delivered in the 5 s after.
 """
 
 from __future__ import annotations
@@ -28,8 +31,10 @@ from pathlib import Path
 from zendyn.deploy.lab.labrun import (
     driver_command,
     lab_hosts,
+    mesh_commands,
     router_endpoint,
     start_router,
+    start_routers,
     start_workers,
 )
 from zendyn.deploy.lab.netns import Lab
@@ -39,7 +44,7 @@ STARTUP_S = 3.0  # workers start and the driver places them (about 2 s here)
 FAULT_AT_S = 3.0
 
 
-def _fault(name: str, lab: Lab, router: list[subprocess.Popen[str]], workers: dict) -> None:
+def _fault(name: str, lab: Lab, routers: dict[str, subprocess.Popen[str]], workers: dict) -> None:
     victim = workers["h2-w0"].pid
     if name == "sigkill":
         os.kill(victim, signal.SIGKILL)
@@ -47,11 +52,12 @@ def _fault(name: str, lab: Lab, router: list[subprocess.Popen[str]], workers: di
         os.kill(victim, signal.SIGSTOP)
         time.sleep(4.0)
         os.kill(victim, signal.SIGCONT)
-    elif name == "router-restart":
-        router[0].kill()
-        router[0].wait()
-        time.sleep(1.0)
-        router.append(start_router(lab))
+    elif name in ("router-restart", "router-failover"):
+        routers["router"].kill()
+        routers["router"].wait()
+        if name == "router-restart":
+            time.sleep(1.0)
+            routers["router"] = start_router(lab, "router", mesh_commands(lab)["router"])
     elif name == "link-cut":
         lab.set_link("h2", up=False)
         time.sleep(3.0)
@@ -60,19 +66,21 @@ def _fault(name: str, lab: Lab, router: list[subprocess.Popen[str]], workers: di
 
 def measure(name: str, ticks: int, folder: Path) -> dict:
     out = folder / f"{name}.json"
-    with Lab(lab_hosts(LAYOUT)) as lab:
-        router = [start_router(lab)]
-        workers = start_workers(lab, name, LAYOUT, router_endpoint(lab), mode="client")
-        cmd = driver_command(lab, name, 3, router_endpoint(lab), [
+    count = 2 if name == "router-failover" else 1
+    with Lab(lab_hosts(LAYOUT, count)) as lab:
+        routers = start_routers(lab, count)
+        endpoints = [router_endpoint(lab, r) for r in routers]
+        workers = start_workers(lab, name, LAYOUT, endpoints, mode="client")
+        cmd = driver_command(lab, name, 3, endpoints, [
             "--ticks", str(ticks), "--batch", "16", "--json", str(out), "--quiet",
         ], mode="client")  # fmt: skip
         driver = subprocess.Popen(cmd, stderr=subprocess.DEVNULL)
         time.sleep(STARTUP_S + FAULT_AT_S)
-        _fault(name, lab, router, workers)
+        _fault(name, lab, routers, workers)
         if driver.wait(timeout=600) != 0:
             raise SystemExit(f"{name}: the run failed")
     s = json.loads(out.read_text())
-    lost = [r for r in s["recoveries"] if r["event"] == "lost"]
+    lost = [r for r in s["recoveries"] if r["event"] in ("lost", "reconnected")]
     if not lost:
         raise SystemExit(f"{name}: no worker was lost; did the run end before the fault? (--ticks)")
     bins, width = s["timeline"]["ticks_per_s"], s["timeline"]["bin_s"]
@@ -89,7 +97,9 @@ def measure(name: str, ticks: int, folder: Path) -> dict:
         "max_abs_diff_pinocchio": s["max_abs_diff_pinocchio"],
         "detected_after_ms": lost[0]["detected_after_ms"],
         "recovered_after_ms": max((r["recovered_after_ms"] or 0) for r in lost),
-        "workers_lost": len(lost),
+        "workers_lost": sum(r["event"] == "lost" for r in lost),
+        "workers_reconnected": sum(r["event"] == "reconnected" for r in lost),
+        "actors_moved": max(r["actors_moved"] for r in lost),
         "ticks_replayed": s["ticks_replayed"],
         "baseline_ticks_per_s": baseline,
         "dip_pct": 100 * (1 - delivered / (baseline * 5.0)) if window else None,
@@ -104,15 +114,18 @@ def _ms(value: float | None) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=300000)  # a run outlasts its dip window
-    parser.add_argument("--faults", default="sigkill,sigstop,router-restart,link-cut")
+    faults = "sigkill,sigstop,router-restart,router-failover,link-cut"
+    parser.add_argument("--faults", default=faults)
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         rows = [measure(f, args.ticks, Path(folder)) for f in args.faults.split(",")]
-    print("fault           lost  detected ms  recovered ms  dip % (5 s)  replayed  exact")
+    print("fault            lost  back  moved  detected ms  recovered ms  dip % (5 s)  replayed"
+          "  exact")  # fmt: skip
     for r in rows:
         exact = r["completed"] and r["max_abs_diff_pinocchio"] <= 1e-9
-        print(f"{r['fault']:<15} {r['workers_lost']:>4}  {_ms(r['detected_after_ms']):>11}"
+        print(f"{r['fault']:<16} {r['workers_lost']:>4}  {r['workers_reconnected']:>4}"
+              f"  {r['actors_moved']:>5}  {_ms(r['detected_after_ms']):>11}"
               f"  {_ms(r['recovered_after_ms']):>12}  {_ms(r['dip_pct']):>11}"
               f"  {r['ticks_replayed']:>8}  {exact}")  # fmt: skip
     if args.json:

@@ -28,7 +28,7 @@ def test_the_library_covers_every_fault_and_several_robots() -> None:
     assert len(LIBRARY) >= 12
     actions = {f["action"] for d in data for f in d.get("faults", [])}
     assert actions == {"kill-worker", "stop-worker", "resume-worker", "restart-router",
-                       "cut-link", "heal-link", "malformed-payload", "rogue-publisher", "fuzz"}  # fmt: skip
+                       "kill-router", "cut-link", "heal-link", "malformed-payload", "rogue-publisher", "fuzz"}  # fmt: skip
     assert len({d["robot"]["name"] for d in data}) >= 5
     assert any(d.get("expect", {}).get("level_p99_ms") for d in data)
 
@@ -74,6 +74,14 @@ def _write(tmp_path: Path, text: str) -> Path:
         (
             'name = "a"\n[robot]\nname = "ur5"\n[[faults]]\nat_tick = 5\naction = "cut-link"\ntarget = "h9"\n',
             "faults[0].target: cut-link needs one of topology.hosts [], got 'h9'",
+        ),
+        (
+            'name = "a"\n[robot]\nname = "ur5"\n[topology]\nrouters = 2\n',
+            "topology.routers: expected 1 to 1, got 2",
+        ),
+        (
+            'name = "a"\n[robot]\nname = "ur5"\n[topology]\nhosts = ["h1"]\nrouters = 2\n[[faults]]\nat_tick = 5\naction = "kill-router"\ntarget = "router3"\n',
+            "faults[0].target: kill-router needs one of ['router', 'router2'] or random, got 'router3'",
         ),
         ('[robot]\nname = "ur5"\n', "(top level): Object missing required field `name`"),
         ('name = "a"\nrobot = [\n', "not valid TOML"),

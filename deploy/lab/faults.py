@@ -2,11 +2,14 @@
 
 Workers are processes known by id (local ones the run started, or a lab's, by PID);
 `target` is a worker id, a host name (every worker on it) or `random` (one live worker,
-drawn from the scenario's seeded generator). Network faults act on a namespace lab.
+drawn from the scenario's seeded generator). Network faults act on a namespace lab;
+router faults on the scenario's routers, by name (`random`: the first, which every
+client dials first).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -31,7 +34,7 @@ from .labrun import wait_for_router
 from .netns import Lab
 from .scenario import Fault
 
-__all__ = ["ROGUE_TICK", "Injector", "Worker", "local_workers", "popen_router"]
+__all__ = ["ROGUE_TICK", "Injector", "Routers", "Worker", "local_workers", "popen_router"]
 
 ROGUE_TICK = 1 << 40  # the first tick of a rogue's frames: well formed, never a real tick
 
@@ -44,6 +47,27 @@ class Worker:
 
 
 @dataclass
+class Routers:
+    """The scenario's routers by name (PIDs), killed with SIGKILL or started again."""
+
+    pids: dict[str, int]
+    start: Callable[[str], int]  # starts router `name` again; its PID once it listens
+
+    def kill(self, target: str) -> str:
+        name = next(iter(self.pids)) if target == "random" else target
+        pid = self.pids.pop(name)
+        os.kill(pid, signal.SIGKILL)
+        with contextlib.suppress(ChildProcessError):  # reaped if it is our child
+            os.waitpid(pid, 0)
+        return name
+
+    def restart(self, target: str) -> str:
+        name = self.kill(target)
+        self.pids[name] = self.start(name)
+        return name
+
+
+@dataclass
 class Injector:
     """Fires each fault once, from the run's progress callback (`__call__`)."""
 
@@ -51,7 +75,7 @@ class Injector:
     faults: list[Fault]
     workers: Callable[[], list[Worker]]  # the current worker processes
     lab: Lab | None = None
-    restart_router: Callable[[], None] | None = None
+    routers: Routers | None = None
     sessions: Mapping[str, Path] = field(default_factory=dict)  # rogue role -> Zenoh config
     router: str = ""  # where a rogue connects
     seed: int = 0
@@ -97,10 +121,11 @@ class Injector:
                 os.kill(pid, signal.SIGCONT)
                 self.stopped.remove(pid)
             return f"resumed {len(pids)}"
-        if action == "restart-router":
-            assert self.restart_router is not None
-            self.restart_router()
-            return "restarted"
+        if action in ("restart-router", "kill-router"):
+            assert self.routers is not None
+            if action == "kill-router":
+                return f"killed {self.routers.kill(fault.target)}"
+            return f"restarted {self.routers.restart(fault.target)}"
         if action in ("cut-link", "heal-link"):
             assert self.lab is not None
             self.lab.set_link(fault.target, up=action == "heal-link")

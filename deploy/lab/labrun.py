@@ -1,9 +1,10 @@
-"""One run spread over the hosts of a namespace lab: a router, workers per host, a driver.
+"""One run spread over the hosts of a namespace lab: routers, workers per host, a driver.
 
-The layout the tests and `benchmarks/bench_hosts.py` use: the router on host `router`,
-the driver (`zendyn run --workers 0`) on host `driver`, and `workers[h]` workers on each
-worker host h, every session a peer that connects to the router and listens on its host's
-address (so peers of one host, or of two hosts, may also talk directly).
+The layout the tests and `benchmarks/bench_hosts.py` use: the router on host `router`
+(redundant ones on `router2`, `router3`, each meshed with those before it), the driver
+(`zendyn run --workers 0`) on host `driver`, and `workers[h]` workers on each worker host
+h, every session a peer that connects to the routers and listens on its host's address
+(so peers of one host, or of two hosts, may also talk directly), or a client of them.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from zendyn.actors.transport import connect_args
 from zendyn.schema import RunError
 
 from .netns import Lab
@@ -23,10 +25,13 @@ __all__ = [
     "ROUTER_PORT",
     "driver_command",
     "lab_hosts",
+    "mesh_commands",
     "router_command",
     "router_endpoint",
+    "router_names",
     "run_across",
     "start_router",
+    "start_routers",
     "start_workers",
     "wait_for_router",
     "worker_hosts",
@@ -36,9 +41,14 @@ ROUTER_PORT = 7447
 CLI = [sys.executable, "-m", "zendyn.actors.cli"]
 
 
-def lab_hosts(workers: Mapping[str, int]) -> list[str]:
-    """The lab's hosts for a layout: the router, the driver, then the worker hosts."""
-    return ["router", "driver", *workers]
+def router_names(routers: int = 1) -> list[str]:
+    """The routers' hosts: `router`, then `router2`, `router3`, ..."""
+    return ["router", *(f"router{i}" for i in range(2, routers + 1))]
+
+
+def lab_hosts(workers: Mapping[str, int], routers: int = 1) -> list[str]:
+    """The lab's hosts for a layout: the routers, the driver, then the worker hosts."""
+    return [*router_names(routers), "driver", *workers]
 
 
 def wait_for_router(proc: subprocess.Popen[str], timeout: float = 30) -> None:
@@ -63,31 +73,44 @@ def router_endpoint(lab: Lab, host: str = "router") -> str:
 
 
 def router_command(lab: Lab, host: str = "router", connect: Sequence[str] = ()) -> list[str]:
-    """`zendyn router` listening on `host`'s address (run it on that host)."""
-    cmd = [*CLI, "router", "--listen", router_endpoint(lab, host)]
-    return cmd + [a for ep in connect for a in ("--connect", ep)]
+    """`zendyn router` listening on `host`'s address (run it on that host), meshed with
+    the routers at `connect`."""
+    return [*CLI, "router", "--listen", router_endpoint(lab, host), *connect_args(connect)]
 
 
-def start_router(
-    lab: Lab, host: str = "router", connect: Sequence[str] = ()
-) -> subprocess.Popen[str]:
-    """`zendyn router` on `host`, listening on its address; returns once it listens."""
-    proc = lab.popen(host, router_command(lab, host, connect), stdout=subprocess.PIPE, text=True)
+def start_router(lab: Lab, host: str, command: Sequence[str]) -> subprocess.Popen[str]:
+    """A router's `command` on `host`; returns once it listens."""
+    proc = lab.popen(host, list(command), stdout=subprocess.PIPE, text=True)
     wait_for_router(proc)
     return proc
 
 
+def start_routers(lab: Lab, routers: int = 1) -> dict[str, subprocess.Popen[str]]:
+    """The lab's routers, meshed (`mesh_commands`), each started once it listens."""
+    return {r: start_router(lab, r, cmd) for r, cmd in mesh_commands(lab, routers).items()}
+
+
+def mesh_commands(lab: Lab, routers: int = 1) -> dict[str, list[str]]:
+    """The lab's routers (`router_names`) as commands, each meshed with those before it."""
+    names = router_names(routers)
+    return {
+        r: router_command(lab, r, [router_endpoint(lab, o) for o in names[:i]])
+        for i, r in enumerate(names)
+    }
+
+
 def start_workers(
-    lab: Lab, run: str, workers: Mapping[str, int], router: str, mode: str = "peer"
+    lab: Lab, run: str, workers: Mapping[str, int], routers: Sequence[str], mode: str = "peer"
 ) -> dict[str, subprocess.Popen[bytes]]:
-    """`workers[h]` workers on each host h (ids `<h>-w<i>`), connected to `router`; in peer
-    mode they also listen on their host's address, so peers can reach each other."""
+    """`workers[h]` workers on each host h (ids `<h>-w<i>`), connected to `routers` (a
+    client to the first that answers); in peer mode they also listen on their host's
+    address, so peers can reach each other."""
     procs = {}
     for wid, host in worker_hosts(workers).items():
         listen = ["--listen", f"tcp/{lab.address(host)}:0"] if mode == "peer" else []
         procs[wid] = lab.popen(host, [
             *CLI, "worker", "--run", run, "--id", wid, "--host", host,
-            "--mode", mode, "--connect", router, *listen,
+            "--mode", mode, *connect_args(routers), *listen,
         ], stdin=subprocess.DEVNULL)  # fmt: skip
     return procs
 
@@ -99,14 +122,15 @@ def worker_hosts(workers: Mapping[str, int]) -> dict[str, str]:
 
 
 def driver_command(
-    lab: Lab, run: str, workers: int, router: str, args: Sequence[str], mode: str = "peer"
-) -> list[str]:
+    lab: Lab, run: str, workers: int, routers: Sequence[str], args: Sequence[str],
+    mode: str = "peer",
+) -> list[str]:  # fmt: skip
     """`zendyn run ARGS` on the host `driver`, for `workers` remote workers, as a command."""
     listen = ["--listen", f"tcp/{lab.address('driver')}:0"] if mode == "peer" else []
     return [
         "ip", "netns", "exec", lab.namespace("driver"), *CLI, "run", "--run", run,
         "--workers", "0", "--expect-workers", str(workers), "--mode", mode,
-        "--connect", router, *listen, *args,
+        *connect_args(routers), *listen, *args,
     ]  # fmt: skip
 
 
@@ -115,10 +139,10 @@ def run_across(
 ) -> dict[str, Any]:
     """Start the router and the workers of `workers` (host -> count) in `lab`, drive run
     `run` with `zendyn run ARGS` on the driver host, and return its JSON summary."""
-    start_router(lab)
-    router = router_endpoint(lab)
-    start_workers(lab, run, workers, router)
-    cmd = driver_command(lab, run, sum(workers.values()), router, ["--json", "-", *args])
+    start_routers(lab)
+    routers = [router_endpoint(lab)]
+    start_workers(lab, run, workers, routers)
+    cmd = driver_command(lab, run, sum(workers.values()), routers, ["--json", "-", *args])
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
     if done.returncode != 0:
         msg = f"the driver exited {done.returncode}: {done.stderr.strip()[-2000:]}"

@@ -16,6 +16,8 @@ import msgspec
 from zendyn.schema.errors import ScenarioError
 from zendyn.schema.robot import BUILTIN_ROBOTS
 
+from .labrun import router_names
+
 __all__ = [
     "ACTIONS",
     "Expect",
@@ -29,12 +31,13 @@ __all__ = [
 ]
 
 Action = Literal[
-    "kill-worker", "stop-worker", "resume-worker", "restart-router", "cut-link", "heal-link",
-    "malformed-payload", "rogue-publisher", "fuzz",
+    "kill-worker", "stop-worker", "resume-worker", "restart-router", "kill-router", "cut-link",
+    "heal-link", "malformed-payload", "rogue-publisher", "fuzz",
 ]  # fmt: skip
 ACTIONS: tuple[str, ...] = get_args(Action)
 _NEEDS_HOSTS = ("cut-link", "heal-link")
-_NEEDS_ROUTER = ("restart-router",)
+_NEEDS_ROUTER = ("restart-router", "kill-router")
+MAX_ROUTERS = 4
 
 
 class _Table(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -72,6 +75,7 @@ class Topology(_Table):
     window: int = 8
     mode: Literal["peer", "client"] = "peer"  # with hosts: peers, or clients of the router
     security: bool = False  # local: a TLS router with passwords and access control
+    routers: int = 1  # with hosts: router, router2, ... each meshed with those before it
     lease_ms: int = 1500
     expire_after_s: float = 10.0
     rejoin_timeout_s: float = 10.0
@@ -93,8 +97,10 @@ class Expect(_Table):
     max_abs_diff_pinocchio: float | None = 1e-9
     max_recovery_ms: float | None = None
     max_detection_ms: float | None = None
-    min_recoveries: int | None = None
+    min_recoveries: int | None = None  # re-placements for a worker lost or reconnected
+    max_workers_lost: int | None = None  # workers whose actors had to move elsewhere
     min_rejoins: int | None = None  # workers that joined the run again (or anew) mid-stream
+    min_workers_placed: int | None = None  # workers hosting actors at the end of the run
     min_throughput_ticks_per_s: float | None = None
     max_latency_p50_ms: float | None = None
     max_latency_p99_ms: float | None = None
@@ -148,9 +154,14 @@ def _semantics(s: Scenario) -> list[tuple[str, str]]:
     out += [(k, f"expected an integer >= {lo}, got {v}") for k, (v, lo) in lows.items() if v < lo]
     if not (t.rate_hz > 0 and math.isfinite(t.rate_hz)):
         out.append(("trajectory.rate_hz", f"expected a positive rate, got {t.rate_hz}"))
+    if not 1 <= top.routers <= (MAX_ROUTERS if top.hosts or top.security else 1):
+        most = f"{MAX_ROUTERS} with hosts or security" if top.hosts or top.security else "1"
+        out.append(("topology.routers", f"expected 1 to {most}, got {top.routers}"))
     names = [h.name for h in top.hosts if isinstance(h, Host)]
-    if len(set(names)) != len(names) or {"router", "driver"} & set(names):
-        out.append(("topology.hosts", "expected distinct host names other than router and driver"))
+    if len(set(names)) != len(names) or {"driver", *router_names(MAX_ROUTERS)} & set(names):
+        out.append(
+            ("topology.hosts", "expected distinct host names other than driver and router[N]")
+        )
     for at, f in enumerate(s.faults):
         out += [(f"faults[{at}]{key}", problem) for key, problem in _fault_problems(f, s, names)]
     return out
@@ -169,6 +180,9 @@ def _fault_problems(f: Fault, s: Scenario, hosts: list[str]) -> list[tuple[str, 
         out.append((".target", f"{f.action} needs one of topology.hosts {hosts}, got {f.target!r}"))
     if f.action in _NEEDS_ROUTER and not (hosts or s.topology.security):
         out.append((".action", f"{f.action} needs a router: topology.hosts or security"))
+    routers = router_names(s.topology.routers)
+    if f.action in _NEEDS_ROUTER and f.target not in ("random", *routers):
+        out.append((".target", f"{f.action} needs one of {routers} or random, got {f.target!r}"))
     if f.action == "rogue-publisher" and not s.topology.security:
         out.append((".action", "rogue-publisher needs topology.security = true"))
     if f.action == "fuzz" and (hosts or s.topology.security):

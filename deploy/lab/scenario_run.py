@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -24,16 +25,17 @@ from zendyn.actors.keys import key_chunk
 from zendyn.actors.report import accuracy, summarize
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import Trajectory, load_trajectory, make_trajectory
-from zendyn.actors.transport import free_port
+from zendyn.actors.transport import connect_args, free_port
 from zendyn.dashboards.launch import finish_dashboard, start_dashboard
 from zendyn.deploy.secure import secured_folder
 from zendyn.schema import RunError, Schema, build_schema, load_robot
 
-from .faults import Injector, Worker, local_workers, popen_router
+from .faults import Injector, Routers, Worker, local_workers, popen_router
 from .labrun import (
     lab_hosts,
-    router_command,
+    mesh_commands,
     router_endpoint,
+    router_names,
     start_router,
     start_workers,
     wait_for_router,
@@ -78,41 +80,42 @@ def _options(s: Scenario, **changes: Any) -> RunOptions:
 
 @contextlib.contextmanager
 def _secured(s: Scenario, schema: Schema) -> Iterator[dict[str, Any]]:
-    """With `security`: a TLS router on loopback with the run's access control, and the
-    configs of every role (and `none`: no certificate); without: nothing."""
+    """With `security`: TLS routers on loopback (`topology.routers`, meshed) with the run's
+    access control, and the configs of every role (and `none`: no certificate); without:
+    nothing."""
     if not s.topology.security:
         yield {}
         return
     with tempfile.TemporaryDirectory() as tmp:
         folder = secured_folder(Path(tmp), schema)
-        endpoint = f"tls/127.0.0.1:{free_port()}"
-        cmd = [*CLI, "router", "--config", str(folder / "router.json5"), "--listen", endpoint,
-               "--acl", str(folder / "acl.json")]  # fmt: skip
-        router = [popen_router(cmd)]
-
-        def restart() -> None:
-            router[-1].kill()
-            router[-1].wait()
-            router.append(popen_router(cmd))
-
+        names = router_names(s.topology.routers)
+        endpoints = [f"tls/127.0.0.1:{free_port()}" for _ in names]
+        commands = {
+            r: [*CLI, "router", "--config", str(folder / "router.json5"), "--listen", endpoints[i],
+                "--acl", str(folder / "acl.json"),
+                *connect_args(endpoints[:i])]
+            for i, r in enumerate(names)
+        }  # fmt: skip
+        routers = Routers({r: popen_router(cmd).pid for r, cmd in commands.items()},
+                          lambda r: popen_router(commands[r]).pid)  # fmt: skip
         try:
             yield {
                 "options": {
                     "config": folder / "driver.json5",
-                    "connect": (endpoint,),
+                    "connect": tuple(endpoints),
                     "worker_config": folder / "workers" / "{worker}.json5",  # one each
                 },
                 "sessions": {  # a rogue with worker rights is worker w0
                     r: folder / f"{r}.json5" for r in ("dashboard", "source", "none")
                 }
                 | {"worker": folder / "workers" / "w0.json5"},
-                "router": endpoint,
-                "restart": restart,
+                "router": endpoints[0],
+                "routers": routers,
             }
         finally:
-            for proc in router:
-                proc.terminate()
-                proc.wait(timeout=10)
+            for pid in routers.pids.values():
+                os.kill(pid, signal.SIGTERM)
+                os.waitpid(pid, 0)
 
 
 def _exactly_once(run: Run, ticks: int) -> bool:
@@ -134,7 +137,7 @@ def _drive(
         known = (lambda: workers) if workers is not None else (lambda: local_workers(run))
         injector = Injector(
             run, list(s.faults), known,
-            lab=lab, restart_router=env.get("restart"), sessions=env.get("sessions", {}),
+            lab=lab, routers=env.get("routers"), sessions=env.get("sessions", {}),
             router=env.get("router", ""), seed=s.trajectory.seed,
         )  # fmt: skip
         dashboard = start_dashboard(run, save, web, quiet=True) if save or web else None
@@ -166,13 +169,19 @@ def _on_lab(s: Scenario, save: Path | None) -> dict[str, Any]:
     lab's driver host (this command, `--inside`), remove the lab."""
     layout = {h.name: h.workers for h in s.topology.hosts if isinstance(h, Host)}
     run_id = f"{key_chunk(s.name)}-{os.getpid()}"
-    with Lab(lab_hosts(layout)) as lab, tempfile.TemporaryDirectory() as tmp:
-        router = start_router(lab)
-        procs = start_workers(lab, run_id, layout, router_endpoint(lab), s.topology.mode)
+    top = s.topology
+    with Lab(lab_hosts(layout, top.routers)) as lab, tempfile.TemporaryDirectory() as tmp:
+        commands = mesh_commands(lab, top.routers)
+        started = {r: start_router(lab, r, cmd) for r, cmd in commands.items()}
+        endpoints = [router_endpoint(lab, r) for r in commands]
+        procs = start_workers(lab, run_id, layout, endpoints, top.mode)
         topology = {
-            "tag": lab.tag, "hosts": lab.hosts, "run": run_id, "mode": s.topology.mode,
-            "router": router_endpoint(lab), "router_pid": router.pid,
-            "router_command": router_command(lab), "driver": lab.address("driver"),
+            "tag": lab.tag, "hosts": lab.hosts, "run": run_id, "mode": top.mode,
+            "routers": [
+                {"name": r, "endpoint": router_endpoint(lab, r), "pid": started[r].pid,
+                 "command": commands[r]} for r in commands
+            ],
+            "driver": lab.address("driver"),
             "workers": [
                 {"id": w, "host": w.rsplit("-w", 1)[0], "pid": p.pid} for w, p in procs.items()
             ],
@@ -196,23 +205,24 @@ def run_inside(s: Scenario, topology_file: Path, save: Path | None) -> dict[str,
     """The driver side of a lab scenario, on the lab's driver host."""
     topo = json.loads(topology_file.read_text())
     lab = Lab.attach(topo["tag"], topo["hosts"])
-    router = {"pid": topo["router_pid"]}
+    commands = {r["name"]: r["command"] for r in topo["routers"]}
 
-    def restart() -> None:
-        os.kill(router["pid"], 9)
+    def start(name: str) -> int:
         # its own output only: an inherited pipe of ours would keep our caller waiting
-        proc = lab.popen("router", topo["router_command"], stdout=subprocess.PIPE,
+        proc = lab.popen(name, commands[name], stdout=subprocess.PIPE,
                          stderr=subprocess.DEVNULL, text=True)  # fmt: skip
         wait_for_router(proc)
-        router["pid"] = proc.pid
+        return proc.pid
 
+    routers = Routers({r["name"]: r["pid"] for r in topo["routers"]}, start)
+    endpoints = tuple(r["endpoint"] for r in topo["routers"])
     peer = topo["mode"] == "peer"
     options = _options(
         s, workers=0, expect_workers=len(topo["workers"]), run_id=topo["run"], mode=topo["mode"],
-        connect=(topo["router"],), listen=(f"tcp/{topo['driver']}:0",) if peer else (),
+        connect=endpoints, listen=(f"tcp/{topo['driver']}:0",) if peer else (),
     )  # fmt: skip
     workers = [Worker(**w) for w in topo["workers"]]
-    return _drive(s, options, {"restart": restart, "router": topo["router"]}, save, False,
+    return _drive(s, options, {"routers": routers, "router": endpoints[0]}, save, False,
                   lab=lab, workers=workers)  # fmt: skip
 
 

@@ -42,18 +42,23 @@ def check(
     if expect.all_ticks:
         measured = f"{summary['completed']}/{summary['ticks']}"
         rows.append(_row("all_ticks", True, measured, exactly_once))
-    lost = [r for r in summary["recoveries"] if r["event"] == "lost"]
-    recovered = [r["recovered_after_ms"] for r in summary["recoveries"]]
-    detected = [r["detected_after_ms"] for r in lost if r["detected_after_ms"] is not None]
+    events = summary["recoveries"]
+    lost = [r for r in events if r["event"] == "lost"]
+    gone = [r for r in events if r["event"] in ("lost", "reconnected")]  # both were missed
+    recovered = [r["recovered_after_ms"] for r in events]
+    detected = [r["detected_after_ms"] for r in gone if r["detected_after_ms"] is not None]
     latency = summary["latency_ms"]
     rows += _at_most("max_abs_diff_pinocchio", expect.max_abs_diff_pinocchio,
                      summary["max_abs_diff_pinocchio"])  # fmt: skip
     rows += _at_most("max_recovery_ms", expect.max_recovery_ms,
                      max(recovered) if recovered and None not in recovered else None)  # fmt: skip
     rows += _at_most("max_detection_ms", expect.max_detection_ms, max(detected, default=None))
-    rows += _at_least("min_recoveries", expect.min_recoveries, len(lost))
-    joined = [r for r in summary["recoveries"] if r["event"] == "joined"]
+    rows += _at_least("min_recoveries", expect.min_recoveries, len(gone))
+    rows += _at_most("max_workers_lost", expect.max_workers_lost, len(lost))
+    joined = [r for r in events if r["event"] == "joined"]
     rows += _at_least("min_rejoins", expect.min_rejoins, len(joined))
+    placed = sum(w["actors"] > 0 for w in summary["workers"])
+    rows += _at_least("min_workers_placed", expect.min_workers_placed, placed)
     rows += _at_least("min_throughput_ticks_per_s", expect.min_throughput_ticks_per_s,
                       summary["throughput_ticks_per_s"])  # fmt: skip
     rows += _at_most("max_latency_p50_ms", expect.max_latency_p50_ms, latency["p50"])
