@@ -78,8 +78,8 @@ LEASE_MS = 1500  # a hung peer is declared lost within about this long (Zenoh's 
 
 # How often a session whose router (or peer) went away dials again: Zenoh's own back-off
 # (1 s, doubling up to 4 s) met a router restarted 1 s later only on its third try, 3.4 s
-# after the fault. From 100 ms, at most 250 ms apart: back within 250 ms of its return.
-RECONNECT = {"period_init_ms": 100, "period_max_ms": 250, "period_increase_factor": 1.5}
+# after the fault. Every 100 ms (a refused dial costs next to nothing): back within 100 ms.
+RECONNECT = {"period_init_ms": 100, "period_max_ms": 100, "period_increase_factor": 1.0}
 
 # Zenoh 1.10 reads every link of a process on a pool of 2 "rx" threads, and closing the
 # transport of a peer whose link was cut holds one of them for about 10 s: a host with two
@@ -160,6 +160,10 @@ def zenoh_config(
         conf.insert_json5("mode", json.dumps(mode))
     if config_value(conf, "connect/retry") is None:  # a file's own back-off is kept
         conf.insert_json5("connect/retry", json.dumps(RECONNECT))
+    # A router spends Zenoh's scouting delay (500 ms) in zenoh.open before it listens; with
+    # multicast scouting off that buys nothing, and a restarted router is back that sooner.
+    if config_value(conf, "mode") == "router" and config_value(conf, "scouting/delay") is None:
+        conf.insert_json5("scouting/delay", "0")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen:

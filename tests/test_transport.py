@@ -127,6 +127,13 @@ def test_sessions_dial_a_lost_router_again_soon_unless_the_file_says(tmp_path) -
     assert config_value(zenoh_config(config=path), "connect/retry") == own
 
 
+def test_a_router_listens_without_waiting_for_scouting() -> None:
+    """Zenoh's 500 ms scouting delay held every router start (and restart) that long."""
+    router = zenoh_config(mode="router", listen=["tcp/127.0.0.1:0"])
+    assert config_value(router, "scouting/delay") == 0
+    assert config_value(zenoh_config(), "scouting/delay") is None  # peers: Zenoh's own
+
+
 def test_a_client_comes_back_to_its_restarted_router() -> None:
     """The router goes and a new one listens on its port: the client's token is seen again."""
     endpoint = loopback_endpoint()

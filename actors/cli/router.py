@@ -3,8 +3,10 @@
 The router is a zenoh-python session in router mode: it ships with zendyn, so it always
 speaks the clients' protocol version, and it reads the same json5 configs as `zenohd`
 (which the deploy configs also suit, for sites that run zenohd with plugins). It imports
-only Zenoh, so a router restarted by a service manager listens again within a tenth of a
-second (sessions reconnect as soon as it does: docs/deploy.md).
+only Zenoh and skips Zenoh's scouting delay, so a router restarted by a service manager
+listens again within a tenth of a second, and its sessions are back within 100 ms of that
+(zendyn's reconnection period). `--connect` meshes it with other routers, for no single
+point of failure (deploy/README.md, Redundant routers).
 """
 
 from __future__ import annotations
