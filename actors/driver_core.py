@@ -15,9 +15,11 @@ driver, with no I/O and no clock of its own (times come with the events):
   again; no progress for `stall_timeout`, or no worker for `rejoin_timeout`: a failure;
   stopped by the user, no new batch, and the run ends once those in flight are delivered;
 - reconnection: a client's liveliness token goes with its router and comes back through
-  another (Zenoh gives a client one router at a time), so a recovery waits up to
-  `reconnect_grace` for the lost workers to come back before placing without them; one
-  that is back by then keeps its actors and counts as `reconnected`, not `lost`.
+  another (Zenoh gives a client one router at a time) or through the same one restarted.
+  With several routers (`redundant`), or when every placed worker went at once (the
+  router the driver shares with them went), a recovery that could place waits up to
+  `reconnect_grace` more for the other lost workers; one back by then keeps its actors
+  and counts as `reconnected`, not `lost`.
 """
 
 from __future__ import annotations
@@ -56,10 +58,14 @@ from .recovery import Recovery, ticks_spans
 from .state import Channel, Duplicate, Wiring, WorkerState
 from .wire import decode
 
-__all__ = ["DriverCore", "Lane", "Placer"]
+__all__ = ["RECONNECT_GRACE", "DriverCore", "Lane", "Placer"]
 
 
 Placer = Callable[[list[str], int, dict[str, str]], Placement]  # workers, version, hosts
+
+# A client whose router went is back through another within about 20 ms on loopback, and
+# clients of a restarted router within 100 ms of one another: 300 ms leaves room for load.
+RECONNECT_GRACE = 0.3
 
 
 @dataclass
@@ -86,7 +92,7 @@ class _Recovery:
     events: list[Recovery]
     old: Placement
     deadline: float
-    settle: float  # until then, wait for the old placement's workers to come back
+    settle: float | None = None  # until then, wait for the old placement's workers
 
     @property
     def lost(self) -> set[str]:
@@ -100,15 +106,19 @@ class DriverCore:
     def __init__(
         self, schema: Schema, run: str, place: Placer,
         batch: int = 1, window: int = 8, sources: str = "link", expire_after: float = 10.0,
-        stall_timeout: float = 60.0, rejoin_timeout: float = 10.0, reconnect_grace: float = 0.0,
+        stall_timeout: float = 60.0, rejoin_timeout: float = 10.0,
+        reconnect_grace: float = RECONNECT_GRACE, redundant: bool = False,
     ) -> None:  # fmt: skip
         self.schema, self.run, self._make = schema, run, place
         self.batch, self.window, self.sources = batch, window, sources
         self.expire_after, self.stall_timeout = expire_after, stall_timeout
         self.rejoin_timeout, self.reconnect_grace = rejoin_timeout, reconnect_grace
+        self.redundant = redundant  # the driver reaches its workers through several routers
         self.live: dict[str, float] = {}
         self.hosts: dict[str, str] = {}  # worker -> the host it announced
         self.ready: dict[str, Ready] = {}
+        self._placing_on: dict[str, str] = {}  # the hosts of the placement being placed
+        self._placed_on: dict[str, str] = {}  # and of the one placed
         self.seen: dict[str, float] = {}  # worker -> its last telemetry
         self.faults: dict[str, float] = {}  # worker -> when a fault was injected
         self.placement: Placement | None = None  # the one results come under
@@ -144,10 +154,18 @@ class DriverCore:
 
     def place(self) -> list[DriverInstruction]:
         """Place over the live workers (their hosts known), as the next version (a worker
-        takes only a newer version than the one it holds)."""
+        takes only a newer version than the one it holds). A recovery that got back every
+        worker of the old placement, on the same hosts, keeps its assignment: nothing to
+        move, and no policy to run again (`auto` weighs candidates for ~0.3 s)."""
         workers = sorted(self.live)
+        hosts = {w: self.hosts[w] for w in workers}
         self._version += 1
-        self.placing = self._make(workers, self._version, {w: self.hosts[w] for w in workers})
+        r = self._recovery
+        if r is not None and set(workers) == set(r.old.workers) and hosts == self._placed_on:
+            self.placing = r.old.renumbered(self._version)
+        else:
+            self.placing = self._make(workers, self._version, hosts)
+        self._placing_on = hosts
         return [PublishPlacement(self.placing)]
 
     @property
@@ -164,6 +182,7 @@ class DriverCore:
         placement, self.placing = self.placing, None
         assert placement is not None
         self.placement, self.lanes, self.sinks = placement, [], {}
+        self._placed_on = self._placing_on
         self._sent_to = {}  # lanes of the old placement; batches in flight go out again
         for lane in placement.lanes or (placement,):
             columns = {}
@@ -368,9 +387,7 @@ class DriverCore:
         lost = {w for w, _ in self._lost}  # a worker lost and back: a lost event, no joined
         events += [Recovery(w, "joined", at, None) for w, at in self._joined if w not in lost]
         self._lost, self._joined = [], []
-        self._recovery = _Recovery(
-            events, self.placement, now + self.rejoin_timeout, now + self.reconnect_grace
-        )
+        self._recovery = _Recovery(events, self.placement, now + self.rejoin_timeout)
         self.placing = None
 
     def _recover(self, now: float) -> list[DriverInstruction]:
@@ -379,14 +396,17 @@ class DriverCore:
         if none is left for `rejoin_timeout`."""
         r = self._recovery
         assert r is not None
-        if self._lost:
+        if self._lost:  # more went: place anew, waiting as the losses now call for
             r.events += [self._lost_event(w, at) for w, at in self._lost if w in r.old.workers]
             self._lost = []
-            self.placing = None
+            self.placing, r.settle = None, None
         if self.placing is not None:
             return []
-        back = self.live.keys() >= set(r.old.workers)
-        if self.live and self.hosts.keys() >= self.live.keys() and (back or now >= r.settle):
+        can = bool(self.live) and self.hosts.keys() >= self.live.keys()
+        if can and r.settle is None:
+            wait = self.redundant or r.lost >= set(r.old.workers)  # a router's fault
+            r.settle = now + (self.reconnect_grace if wait else 0.0)
+        if can and (self.live.keys() >= set(r.old.workers) or now >= (r.settle or now)):
             return self.place()
         if not self.live and now > r.deadline:
             lost = ", ".join(e.worker for e in r.events if e.event == "lost")

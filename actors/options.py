@@ -6,11 +6,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["RECONNECT_GRACE", "RunOptions", "new_run_id"]
+from .driver_core import RECONNECT_GRACE
 
-# A client whose router fails is back through another within about 20 ms on loopback
-# (its liveliness token gone and declared again); 300 ms leaves room for a loaded host.
-RECONNECT_GRACE = 0.3
+__all__ = ["RunOptions", "new_run_id"]
 
 
 def new_run_id() -> str:
@@ -39,9 +37,8 @@ class RunOptions:
     stall_timeout: float = 60.0
     expire_after: float = 10.0  # a batch not completed this long after it was sent is re-driven
     rejoin_timeout: float = 10.0  # how long a run with no live worker waits for one
-    # how long a recovery waits for lost workers to come back through another router
-    # (None: RECONNECT_GRACE when the driver connects to several routers, else 0)
-    reconnect_grace: float | None = None
+    # how long a recovery waits for lost workers to come back through a router (DriverCore)
+    reconnect_grace: float = RECONNECT_GRACE
     chaos: int = 0  # faults to inject: SIGKILL of a random local worker, then a replacement
     chaos_seed: int = 0
     record_events: bool = False

@@ -66,6 +66,11 @@ class Placement:
         receiver can tell another placement's frames without decoding them."""
         return tag_of(self.version)
 
+    def renumbered(self, version: int) -> Placement:
+        """The same assignment (and lanes) as placement `version`."""
+        lanes = tuple(lane.renumbered(version) for lane in self.lanes)
+        return Placement(version, self.workers, self.assign, lanes)
+
     def lane(self, worker: str) -> tuple[int, Placement]:
         """The lane `worker` belongs to, and its placement (the whole one without lanes; an
         empty one for a worker in no lane, such as one that joined after it was made)."""

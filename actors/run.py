@@ -49,7 +49,7 @@ from .events import (
 from .hosting import SOURCES
 from .keys import RunKeys
 from .model import Profile, choose, load_profile
-from .options import RECONNECT_GRACE, RunOptions, new_run_id
+from .options import RunOptions, new_run_id
 from .placement import Placement, place
 from .processes import LocalWorkers
 from .recovery import Chaos
@@ -87,7 +87,7 @@ class Run:
         self.keys = RunKeys(self.id)
         self.core = DriverCore(
             schema, self.id, self._policy, opt.batch, opt.window, opt.sources, opt.expire_after,
-            opt.stall_timeout, opt.rejoin_timeout,
+            opt.stall_timeout, opt.rejoin_timeout, opt.reconnect_grace,
         )  # fmt: skip
         self.driver = Driver(self.keys, self.core)
         self.workers: LocalWorkers | None = None  # the run's own worker processes
@@ -145,10 +145,7 @@ class Run:
         conf = zenoh_config(opt.config, opt.mode, opt.connect, opt.listen, opt.cfg)
         self.client = config_value(conf, "mode") == "client"
         connect = config_value(conf, "connect/endpoints") or []
-        grace = opt.reconnect_grace
-        self.core.reconnect_grace = (
-            (RECONNECT_GRACE if len(connect) > 1 else 0.0) if grace is None else grace
-        )
+        self.core.redundant = len(connect) > 1
         # where the run's own processes connect: its routers, or the run itself
         self.endpoints = tuple(connect) if self.client else (concrete_listen(conf)[0],)
         self.endpoint = self.endpoints[0]

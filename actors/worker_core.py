@@ -16,11 +16,12 @@ between, with no I/O and no clock of its own (times come with the events):
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from zendyn.schema import MalformedPayloadError, Schema
+from zendyn.schema import MalformedPayloadError, NodeId, Schema
 
 from .events import (
     Adopt,
@@ -127,6 +128,8 @@ class WorkerCore:
     open: dict[int, int] = field(default_factory=dict)  # open batch -> its tick count
     _driver_lost: float | None = None
     _last_expiry: float | None = None
+    _lane: tuple[int, tuple[str, ...]] = (0, ())  # the lane the hosting was built for
+    _assign: Mapping[NodeId, str] = field(default_factory=dict)  # and its assignment
 
     @property
     def open_limit(self) -> int:
@@ -135,10 +138,18 @@ class WorkerCore:
         return 4 * self.window + 8
 
     def took(self, placement: Placement) -> Hosting:
-        """The shell built `placement`'s actors: its hosting, a fresh state, an admission."""
-        self.hosting = host(self.schema, placement.lane(self.worker)[1], self.worker, self.sources)
+        """The shell built `placement`'s actors: its hosting, a fresh state, an admission.
+        A placement that gives this worker the same lane as the one it hosts (a recovery
+        that moved nothing) keeps the hosting, renumbered: its plan is the costly part."""
+        at, lane_placement = placement.lane(self.worker)
+        same = (at, lane_placement.workers) == self._lane and lane_placement.assign == self._assign
+        if self.hosting is not None and same:
+            self.hosting = dataclasses.replace(self.hosting, version=placement.version)
+        else:
+            self.hosting = host(self.schema, lane_placement, self.worker, self.sources)
+        self._lane, self._assign = (at, lane_placement.workers), lane_placement.assign
         self.state = WorkerState(self.hosting.wiring, self.expire_after)
-        lane, inputs = placement.lane(self.worker)[0], self.hosting.inputs
+        lane, inputs = at, self.hosting.inputs
         shapes = {
             c: fields[0].shape if c.key else (sum(f.width for f in fields),)
             for c, fields in inputs.items()

@@ -66,6 +66,21 @@ def test_a_worker_takes_only_newer_valid_placements(ur5: Schema) -> None:
     assert isinstance(refused, Rejected) and refused.control and refused.what == "placement"
 
 
+def test_a_worker_keeps_its_hosting_when_a_placement_moves_nothing(ur5: Schema) -> None:
+    """A recovery that placed every actor where it was: the plan is kept, renumbered (it
+    is most of taking a placement); a placement that moves actors builds it anew."""
+    core, placement = _worker(ur5)
+    assert core.hosting is not None
+    plan = core.hosting.plan
+    again = placement.renumbered(4)
+    assert core.handle(PlacementIn(again.to_json().encode())) == [Adopt(again)]
+    kept = core.took(again)
+    assert kept.plan is plan and kept.version == 4 and core.admission is not None
+    other = place(ur5, ["w0", "w1", "w2"], "balanced", 5)
+    core.handle(PlacementIn(other.to_json().encode()))
+    assert core.took(other).plan is not plan
+
+
 def test_a_worker_leaves_on_its_run_s_stop_only(ur5: Schema) -> None:
     core, _ = _worker(ur5)
     (refused,) = core.handle(StopIn(b"r2"))
@@ -124,13 +139,14 @@ def test_a_worker_expires_a_half_filled_batch_and_recomputes_a_batch_driven_agai
 
 # --- the driver -------------------------------------------------------------------------
 def _driver(
-    schema: Schema, policy: str = "replicas", window: int = 4, grace: float = 0.0
-) -> DriverCore:
+    schema: Schema, policy: str = "replicas", window: int = 4, grace: float = 0.0,
+    redundant: bool = False,
+) -> DriverCore:  # fmt: skip
     def placer(workers: list[str], version: int, hosts: dict[str, str]) -> Placement:
         return place(schema, workers, policy, version, hosts)
 
     core = DriverCore(schema, "r1", placer, batch=4, window=window, expire_after=1.0,
-                      stall_timeout=5.0, reconnect_grace=grace)  # fmt: skip
+                      stall_timeout=5.0, reconnect_grace=grace, redundant=redundant)  # fmt: skip
     for w in ("w0", "w1"):
         core.handle(HostToken(w, "h", True, 0.0))
         core.handle(WorkerToken(w, True, 0.0))
@@ -229,7 +245,7 @@ def test_a_lost_worker_back_within_the_grace_keeps_its_actors(
 ) -> None:
     """A client whose router failed is back through another: the recovery waits up to the
     grace for it, places the same actors and calls it reconnected; past the grace, lost."""
-    core = _driver(ur5, "balanced", grace=0.3)
+    core = _driver(ur5, "balanced", grace=0.3, redundant=True)
     core.begin(40, 0.2)
     core.handle(Timer(0.2))
     core.handle(WorkerToken("w1", False, 0.3))
@@ -268,6 +284,36 @@ def test_a_worker_back_after_its_re_placement_was_made_is_placed_on_next(ur5: Sc
     (both,) = [i for i in core.handle(Timer(0.5)) if isinstance(i, PublishPlacement)]
     assert both.placement.workers == ("w0", "w1")
     assert [(r.worker, r.event) for r in core.recoveries] == [("w0", "reconnected"), ("w1", "lost")]
+
+
+def test_a_router_restart_waits_for_every_worker_then_moves_nothing(ur5: Schema) -> None:
+    """One router, restarted: every worker went at once, so once one is back the recovery
+    waits up to the grace for the others, and places them all where they were (the old
+    assignment itself, renumbered: no policy is run again)."""
+    core = _driver(ur5, "balanced", grace=0.3)
+    old = core.placement
+    assert old is not None
+    core.begin(40, 0.2)
+    core.handle(Timer(0.2))
+    core.handle(WorkerToken("w1", False, 0.3))  # the driver sees the losses apart:
+    core.handle(HostToken("w1", "h", False, 0.3))
+    (alone,) = core.handle(Timer(0.3))  # w0 is still there, so it is placed alone
+    assert isinstance(alone, PublishPlacement) and alone.placement.workers == ("w0",)
+    core.handle(WorkerToken("w0", False, 0.5))  # ... until it goes too: all went at once
+    core.handle(HostToken("w0", "h", False, 0.5))
+    assert core.handle(Timer(0.6)) == []
+    core.handle(WorkerToken("w0", True, 1.3))
+    core.handle(HostToken("w0", "h", True, 1.3))
+    assert core.handle(Timer(1.4)) == []  # w1 may be back any moment
+    core.handle(WorkerToken("w1", True, 1.5))
+    core.handle(HostToken("w1", "h", True, 1.5))
+    (again,) = core.handle(Timer(1.5))
+    assert isinstance(again, PublishPlacement) and again.placement.workers == ("w0", "w1")
+    assert again.placement.assign is old.assign and again.placement.version > old.version
+    for w in again.placement.workers:
+        ready = msgspec.json.encode(Ready(again.placement.version, 1, 1))
+        core.handle(ReadyIn(w, KEYS.ready(w), ready, 1.6))
+    assert [(r.event, r.actors_moved) for r in core.recoveries] == [("reconnected", 0)] * 2
 
 
 def test_every_worker_a_re_placement_takes_in_is_a_joined_event(ur5: Schema) -> None:

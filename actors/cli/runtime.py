@@ -16,6 +16,7 @@ from zendyn.actors.cli.schema import add_robot_options, schema_from_args
 from zendyn.actors.cli.words import examples
 from zendyn.actors.credentials import open_run_session
 from zendyn.actors.description import add_allow_extension
+from zendyn.actors.driver_core import RECONNECT_GRACE
 from zendyn.actors.hosting import SOURCES
 from zendyn.actors.keys import checked_worker_id
 from zendyn.actors.output import emit
@@ -297,9 +298,10 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="with no live worker left, wait this long for one before giving up",
     )  # fmt: skip
     p.add_argument(
-        "--reconnect-grace", type=float, default=None, metavar="S",
-        help="when a worker is lost, wait this long for it to come back through another "
-        "router before moving its actors (default: 0.3 with several --connect routers, else 0)",
+        "--reconnect-grace", type=float, default=RECONNECT_GRACE, metavar="S",
+        help="with several --connect routers, or every worker lost at once, wait up to S "
+        "for lost workers to come back through a router before moving their actors "
+        f"(default {RECONNECT_GRACE}; 0: never)",
     )  # fmt: skip
     p.add_argument(
         "--chaos", type=int, default=0, metavar="N",
