@@ -90,15 +90,19 @@ def test_sigterm_to_a_lab_scenario_ends_its_router_workers_and_namespaces(tmp_pa
     if os.geteuid() != 0:
         pytest.skip("namespace hosts need root")
     before = set(_namespaces())
-    scenario = ROOT / "tests" / "scenarios" / "hosts-three.toml"
+    # the library's three-host scenario, long enough to be under way when the signal comes
+    library = (ROOT / "tests" / "scenarios" / "hosts-three.toml").read_text()
+    scenario = tmp_path / "hosts-three-long.toml"
+    scenario.write_text(library.replace("ticks = 3000", "ticks = 3000000"))
     proc = subprocess.Popen([*CLI, "scenario", "run", str(scenario)], stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
     try:
         deadline = time.monotonic() + 60
-        while not any("-driver" in ns for ns in set(_namespaces()) - before):
+        # the scenario, the router, 3 workers and the driver on its host (ip netns exec)
+        while len(children(proc.pid)) < 6 or not set(_namespaces()) - before:
             assert time.monotonic() < deadline and proc.poll() is None, "no lab came up"
             time.sleep(0.2)
-        time.sleep(3.0)  # the router and workers start on their hosts
+        time.sleep(1.0)  # the driver places the workers and streams
         tree, _ = _ends_everything(proc, signal.SIGTERM)
     finally:
         if proc.poll() is None:
