@@ -83,6 +83,9 @@ class Run:
         if opt.sources not in SOURCES:
             msg = f"sources must be one of {', '.join(SOURCES)}, got {opt.sources!r}"
             raise RunError(msg)
+        if not 0 <= opt.reconnect_grace < float("inf"):
+            msg = f"--reconnect-grace must be a number of seconds >= 0, got {opt.reconnect_grace}"
+            raise RunError(msg)
         self.id = opt.run_id or new_run_id()
         self.keys = RunKeys(self.id)
         self.core = DriverCore(

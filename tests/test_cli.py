@@ -124,6 +124,12 @@ def test_error_bad_vectors(args: list[str], pattern: str) -> None:
     _one_line_error(zendyn("dynamics", "--robot", "ur5", *args), pattern)
 
 
+@pytest.mark.parametrize("grace", ["-1", "nan"])
+def test_error_bad_reconnect_grace(grace: str) -> None:
+    out = zendyn("run", "--ticks", "10", "--reconnect-grace", grace)
+    _one_line_error(out, f"--reconnect-grace must be a number of seconds >= 0, got {grace}")
+
+
 @pytest.mark.parametrize("worker_id", ["src", "sink"])
 def test_error_reserved_worker_id(worker_id: str) -> None:
     """`src` and `sink` name the driver's ends of the links: a worker cannot take them."""
