@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from zendyn.actors.cli import COMMANDS, build_parser
 from zendyn.schema import Evaluator, build_schema, load_robot, pinocchio_dynamics
 
 
@@ -122,6 +123,15 @@ def test_error_unsupported_joint(tmp_path: Path) -> None:
 )
 def test_error_bad_vectors(args: list[str], pattern: str) -> None:
     _one_line_error(zendyn("dynamics", "--robot", "ur5", *args), pattern)
+
+
+def test_each_command_is_added_by_the_module_the_cli_loads_for_it() -> None:
+    """The CLI loads only the module of the command asked for: the map must name them all."""
+    full = build_parser()._subparsers._group_actions[0].choices
+    assert list(full) == list(COMMANDS)
+    for command in COMMANDS:
+        alone = build_parser(command)._subparsers._group_actions[0].choices
+        assert command in alone
 
 
 @pytest.mark.parametrize("grace", ["-1", "nan"])

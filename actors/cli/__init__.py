@@ -19,7 +19,7 @@ from zendyn.schema.allocator import keep_temporaries_in_heap
 
 from .words import join_values
 
-__all__ = ["Terminated", "main"]
+__all__ = ["COMMANDS", "Terminated", "build_parser", "main"]
 
 
 class Terminated(KeyboardInterrupt):
@@ -31,29 +31,31 @@ def _terminate(signum: int, frame: object) -> None:
     raise Terminated
 
 
-# the modules of this package that add commands, in the order `--help` lists them
-COMMANDS = (
-    "schema", "runtime", "bench", "router", "acl", "analyze", "calibrate", "spawn", "scenarios",
-    "dashboard",
-)  # fmt: skip
+# each command, and the module of this package that adds it, in the order `--help` lists them
+COMMANDS = {
+    "schema": "schema", "dynamics": "schema", "run": "runtime", "worker": "runtime",
+    "bench": "bench", "router": "router", "acl": "acl", "analyze": "analyze",
+    "calibrate": "calibrate", "spawn": "spawn", "scenario": "scenarios", "dashboard": "dashboard",
+}  # fmt: skip
 
 
-def build_parser(only: Sequence[str] = ()) -> argparse.ArgumentParser:
-    """The whole command line, or only the commands of the modules named in `only`."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line, or only what the module of `command` adds (a command loads
+    only the modules it needs: `zendyn router` starts without the schema's kernels)."""
     parser = argparse.ArgumentParser(
         prog="zendyn",
         description="The Lagrange-Euler model of a manipulator as an object schema of actors.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in only or COMMANDS:
+    modules = [COMMANDS[command]] if command in COMMANDS else dict.fromkeys(COMMANDS.values())
+    for name in modules:
         importlib.import_module(f".{name}", __name__).register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     words = join_values(list(sys.argv[1:] if argv is None else argv))
-    only = [words[0]] if words[:1] == ["router"] else []  # no schema to load: start at once
-    args = build_parser(only).parse_args(words)
+    args = build_parser(words[0] if words else None).parse_args(words)
     keep_temporaries_in_heap()
     signal.signal(signal.SIGTERM, _terminate)
     try:
