@@ -117,8 +117,7 @@ class DriverCore:
         self.live: dict[str, float] = {}
         self.hosts: dict[str, str] = {}  # worker -> the host it announced
         self.ready: dict[str, Ready] = {}
-        self._placing_on: dict[str, str] = {}  # the hosts of the placement being placed
-        self._placed_on: dict[str, str] = {}  # and of the one placed
+        self._placed_on: dict[str, str] = {}  # worker -> host, of the placement taken
         self.seen: dict[str, float] = {}  # worker -> its last telemetry
         self.faults: dict[str, float] = {}  # worker -> when a fault was injected
         self.placement: Placement | None = None  # the one results come under
@@ -165,7 +164,6 @@ class DriverCore:
             self.placing = r.old.renumbered(self._version)
         else:
             self.placing = self._make(workers, self._version, hosts)
-        self._placing_on = hosts
         return [PublishPlacement(self.placing)]
 
     @property
@@ -182,7 +180,7 @@ class DriverCore:
         placement, self.placing = self.placing, None
         assert placement is not None
         self.placement, self.lanes, self.sinks = placement, [], {}
-        self._placed_on = self._placing_on
+        self._placed_on = {w: self.hosts.get(w, "") for w in placement.workers}
         self._sent_to = {}  # lanes of the old placement; batches in flight go out again
         for lane in placement.lanes or (placement,):
             columns = {}
@@ -402,12 +400,12 @@ class DriverCore:
             self.placing, r.settle = None, None
         if self.placing is not None:
             return []
-        can = bool(self.live) and self.hosts.keys() >= self.live.keys()
-        if can and r.settle is None:
-            wait = self.redundant or r.lost >= set(r.old.workers)  # a router's fault
-            r.settle = now + (self.reconnect_grace if wait else 0.0)
-        if can and (self.live.keys() >= set(r.old.workers) or now >= (r.settle or now)):
-            return self.place()
+        if self.live and self.hosts.keys() >= self.live.keys():  # it could place
+            if r.settle is None:
+                wait = self.redundant or r.lost >= set(r.old.workers)  # a router's fault
+                r.settle = now + (self.reconnect_grace if wait else 0.0)
+            if self.live.keys() >= set(r.old.workers) or now >= r.settle:
+                return self.place()
         if not self.live and now > r.deadline:
             lost = ", ".join(e.worker for e in r.events if e.event == "lost")
             why = f"no worker left (lost: {lost}) for {self.rejoin_timeout:.0f} s"

@@ -161,7 +161,8 @@ class Worker:
         self.batches = Batches(hosting, constants, self.core.window, time.time)
         self._tag = placement.tag
         self._phases = [f"fire:{g.kind.name}" for g in hosting.plan.groups]
-        io = (hosting.wiring.channels, tuple(hosting.outputs), placement.hosted(self.id))
+        hosted = placement.hosted(self.id)
+        io = (hosting.wiring.channels, tuple(hosting.outputs), hosted)
         if io != self._io:
             self._declare(placement, hosting)
             self._io = io
@@ -169,7 +170,7 @@ class Worker:
         self._layout = layout(self.id, placement.version, hosting, self.batches.groups)
         self.session.put(self.keys.telemetry(self.id, "layout"), self._layout)
         self._kernels.join()  # ready means ready to compute: the first batch waits for nothing
-        ready = Ready(placement.version, os.getpid(), len(placement.hosted(self.id)))
+        ready = Ready(placement.version, os.getpid(), len(hosted))
         self.session.put(
             self.keys.ready(self.id), msgspec.json.encode(ready), congestion_control=BLOCK
         )
