@@ -32,7 +32,13 @@ from typing import Any
 
 from zendyn.schema import InputError
 
-__all__ = ["Host", "Inventory", "RouterSpec", "load_inventory"]
+__all__ = ["Host", "Inventory", "RouterSpec", "load_inventory", "router_names"]
+
+
+def router_names(routers: int = 1) -> list[str]:
+    """What a deployment's routers are called (spawn's state file, a lab's hosts, a
+    scenario's fault targets): `router`, then `router2`, `router3`, ..."""
+    return ["router", *(f"router{i}" for i in range(2, routers + 1))]
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from zendyn.actors.keys import RunKeys
 from zendyn.actors.transport import connect_args, open_session
 from zendyn.schema import RunError
 
-from .inventory import Host, Inventory
+from .inventory import Host, Inventory, router_names
 
 __all__ = ["announced", "spawn", "spawned", "state_path", "stop"]
 
@@ -102,7 +102,7 @@ def spawn(
         started.append({"host": host.name, "what": what, "pid": pid})
         path.write_text(json.dumps(started))
 
-    for at, r in enumerate(inventory.routers):
+    for name, r in zip(router_names(len(inventory.routers)), inventory.routers, strict=True):
         host = inventory.host(r.host)
         args = [
             "router",
@@ -111,7 +111,6 @@ def spawn(
         ]
         args += ["--config", r.config] if r.config else []
         args += ["--acl", r.acl] if r.acl else []
-        name = "router" if at == 0 else f"router{at + 1}"
         record(host, name, _start(host, args, f"{host.log_dir}/zendyn-{name}-{run}.log"))
     if inventory.routers:
         time.sleep(1.0)  # the routers listen before workers try to connect

@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from zendyn.actors.transport import connect_args
+from zendyn.deploy.inventory import router_names
 from zendyn.schema import RunError
 
 from .netns import Lab
@@ -28,7 +29,6 @@ __all__ = [
     "mesh_commands",
     "router_command",
     "router_endpoint",
-    "router_names",
     "run_across",
     "start_router",
     "start_routers",
@@ -39,11 +39,6 @@ __all__ = [
 
 ROUTER_PORT = 7447
 CLI = [sys.executable, "-m", "zendyn.actors.cli"]
-
-
-def router_names(routers: int = 1) -> list[str]:
-    """The routers' hosts: `router`, then `router2`, `router3`, ..."""
-    return ["router", *(f"router{i}" for i in range(2, routers + 1))]
 
 
 def lab_hosts(workers: Mapping[str, int], routers: int = 1) -> list[str]:

@@ -13,10 +13,9 @@ from pathlib import Path
 from typing import Literal, get_args, get_type_hints
 
 import msgspec
+from zendyn.deploy.inventory import router_names
 from zendyn.schema.errors import ScenarioError
 from zendyn.schema.robot import BUILTIN_ROBOTS
-
-from .labrun import router_names
 
 __all__ = [
     "ACTIONS",

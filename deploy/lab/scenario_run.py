@@ -27,6 +27,7 @@ from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import Trajectory, load_trajectory, make_trajectory
 from zendyn.actors.transport import connect_args, free_port
 from zendyn.dashboards.launch import finish_dashboard, start_dashboard
+from zendyn.deploy.inventory import router_names
 from zendyn.deploy.secure import secured_folder
 from zendyn.schema import RunError, Schema, build_schema, load_robot
 
@@ -35,7 +36,6 @@ from .labrun import (
     lab_hosts,
     mesh_commands,
     router_endpoint,
-    router_names,
     start_router,
     start_workers,
     wait_for_router,
