@@ -80,11 +80,11 @@ def measure(name: str, ticks: int, folder: Path) -> dict:
         if driver.wait(timeout=600) != 0:
             raise SystemExit(f"{name}: the run failed")
     s = json.loads(out.read_text())
-    lost = [r for r in s["recoveries"] if r["event"] in ("lost", "reconnected")]
-    if not lost:
+    gone = [r for r in s["recoveries"] if r["event"] in ("lost", "reconnected")]
+    if not gone:
         raise SystemExit(f"{name}: no worker was lost; did the run end before the fault? (--ticks)")
     bins, width = s["timeline"]["ticks_per_s"], s["timeline"]["bin_s"]
-    at = lost[0]["at_s"] - (lost[0]["detected_after_ms"] or 0) / 1e3
+    at = gone[0]["at_s"] - (gone[0]["detected_after_ms"] or 0) / 1e3
     before = bins[1 : int(at / width)]
     baseline = statistics.median(before) if before else float("nan")
     # the 5 s after the fault, if the run lasted that long (a run that ended delivered nothing)
@@ -95,11 +95,11 @@ def measure(name: str, ticks: int, folder: Path) -> dict:
         "fault": name,
         "completed": s["completed"] == ticks,
         "max_abs_diff_pinocchio": s["max_abs_diff_pinocchio"],
-        "detected_after_ms": lost[0]["detected_after_ms"],
-        "recovered_after_ms": max((r["recovered_after_ms"] or 0) for r in lost),
-        "workers_lost": sum(r["event"] == "lost" for r in lost),
-        "workers_reconnected": sum(r["event"] == "reconnected" for r in lost),
-        "actors_moved": max(r["actors_moved"] for r in lost),
+        "detected_after_ms": gone[0]["detected_after_ms"],
+        "recovered_after_ms": max((r["recovered_after_ms"] or 0) for r in gone),
+        "workers_lost": sum(r["event"] == "lost" for r in gone),
+        "workers_reconnected": sum(r["event"] == "reconnected" for r in gone),
+        "actors_moved": max(r["actors_moved"] for r in gone),
         "ticks_replayed": s["ticks_replayed"],
         "baseline_ticks_per_s": baseline,
         "dip_pct": 100 * (1 - delivered / (baseline * 5.0)) if window else None,

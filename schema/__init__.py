@@ -9,7 +9,6 @@ Build a schema from a robot, evaluate it in process, and check it against Pinocc
 The bottom layer (docs/architecture.md): it imports no other zendyn package, and every
 other one may import it. Its errors (`errors`) are the project's only exceptions module.
 
-
 Names load on first use (PEP 562), so a command that needs only the errors (`zendyn
 router`) starts without importing Pinocchio and numba.
 """

@@ -17,7 +17,7 @@ import pytest
 import zenoh
 from conftest import CLI
 from zendyn.actors.keys import RunKeys
-from zendyn.actors.transport import free_port
+from zendyn.actors.transport import connect_args, free_port
 from zendyn.actors.wire import encode
 from zendyn.deploy.secure import secured_folder
 from zendyn.schema import build_schema, load_robot
@@ -26,10 +26,9 @@ from zendyn.schema import build_schema, load_robot
 @contextlib.contextmanager
 def _router(root: Path, endpoint: str, connect: tuple[str, ...] = ()) -> Iterator[None]:
     """The secured router on `endpoint`, meshed with the routers at `connect`."""
-    mesh = [a for ep in connect for a in ("--connect", ep)]
     router = subprocess.Popen(
         [*CLI, "router", "--config", str(root / "router.json5"), "--listen", endpoint,
-         "--acl", str(root / "acl.json"), *mesh],
+         "--acl", str(root / "acl.json"), *connect_args(connect)],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
