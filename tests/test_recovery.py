@@ -184,7 +184,7 @@ def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None
             rss = _rss_kib(pid)
             if rss is not None:
                 samples.setdefault(pid, []).append((time.monotonic(), rss))
-        time.sleep(0.1)  # often enough for a process that lives a few seconds (a quiet hour)
+        time.sleep(0.05)  # often enough for a process that lives a few seconds (a quiet hour)
     assert proc.wait(timeout=300) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
     s = json.loads(out.read_text())
     _check(s, tau, 100000)
