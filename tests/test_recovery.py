@@ -166,9 +166,11 @@ def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None
     Warm-up: a process's first third, and 2 s after every placement it lives through (the
     first, and each re-placement): a worker that takes a lost worker's actors allocates for
     them, and keeps that high-water mark (about +10-15% here); what must not grow is the
-    memory between faults, tick after tick."""
+    memory between faults, tick after tick. Seed 32 puts the three faults at 20-38% of the
+    batches, so every process that lives on has the run's last half, fault-free, to measure
+    (seed 7's last fault at 62% left some runs too little of it once ticks got faster)."""
     proc, out, tau = _run(tmp_path, "--ticks", "100000", "--batch", "8", "--chaos", "3",
-                          "--seed", "7", "--placement", "balanced")  # fmt: skip
+                          "--seed", "32", "--placement", "balanced")  # fmt: skip
     samples: dict[int, list[tuple[float, int]]] = {}
     replaced: list[float] = []  # when the driver published a new placement
     deadline = time.monotonic() + 600
