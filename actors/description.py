@@ -33,6 +33,7 @@ def describe(schema: Schema, **settings: Any) -> dict[str, Any]:
         "robot": robot.name,
         "dof": robot.n,
         "joints": list(robot.joint_names),
+        "coordinates": list(robot.coordinates),
         "urdf_text": robot.urdf_text,
         "urdf_path": str(robot.urdf),  # for viewers on the same host (mesh files)
         "locked": list(robot.locked),
@@ -87,8 +88,7 @@ def schema_from_description(info: dict[str, Any]) -> Schema:
     armature = np.asarray(info.get("armature", []), dtype=float)
     if armature.size and np.any(armature != robot.armature):
         model = robot.model.copy()
-        for k in range(1, model.njoints):
-            model.armature[model.joints[k].idx_v] = armature[k - 1]
-        robot = robot_from_model(model, robot.name, robot.urdf, None, robot.urdf_text, robot.locked)
+        model.armature = armature
+        robot = robot_from_model(model, robot.name, robot.urdf, robot.urdf_text, robot.locked)
     extensions = [Extension(e["ref"], e["params"]) for e in info.get("extensions", [])]
     return build_schema(robot, info["gravity"], extensions, info.get("granularity", "node"))

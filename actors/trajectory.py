@@ -5,9 +5,10 @@ length holds only the ticks in flight. Generators:
 - `sinusoid`: q_j = c_j + a_j sin(2 pi f_j t + phi_j) about the middle of each joint's range;
 - `random`: independent random states within the joint limits (seeded per tick);
 - `min-jerk`: quintic minimum-jerk segments through random waypoints within the limits;
-- a file: `.npz` with arrays q, dq, ddq (ticks, n) and optional fext (ticks, n, 6), or
-  `.csv` with 3n columns (q1..qn, dq1..dqn, ddq1..ddqn) or 9n (then fext, 6 per link),
-  an optional header row.
+- a file: `.npz` with arrays q, dq, ddq (ticks, n) and optional fext (ticks, links, 6), or
+  `.csv` with 3n columns (q1..qn, dq1..dqn, ddq1..ddqn) or 3n + 6 links (then fext, 6 per
+  link), an optional header row. A robot has as many links as coordinates, n, but for its
+  mimic joints, which have links of their own.
 """
 
 from __future__ import annotations
@@ -25,13 +26,15 @@ GENERATORS = ("sinusoid", "random", "min-jerk")
 
 @dataclass(frozen=True)
 class Trajectory:
-    """`ticks` states of an n-joint robot at `rate_hz`; `slice` computes any range."""
+    """`ticks` states of an n-coordinate robot at `rate_hz`; `slice` computes any range.
+    `links` is the rows of its loads (n unless the robot has mimic joints)."""
 
     kind: str
     n: int
     ticks: int
     rate_hz: float
     seed: int = 0
+    links: int = 0  # 0: n
     data: tuple[np.ndarray, ...] | None = None  # file trajectories: q, dq, ddq[, fext]
     waypoints: np.ndarray | None = None  # min-jerk: (segments + 1, n)
     centre: np.ndarray | None = None  # sinusoid: per-joint centre, amplitude, frequency
@@ -42,6 +45,8 @@ class Trajectory:
         if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
             msg = f"--rate must be a positive number of ticks per second, got {self.rate_hz}"
             raise InputError(msg)
+        if not self.links:
+            object.__setattr__(self, "links", self.n)
 
     @property
     def has_loads(self) -> bool:
@@ -59,7 +64,7 @@ class Trajectory:
         t = np.arange(start, stop) / self.rate_hz
         if self.data is not None:
             q, dq, ddq = (a[start:stop] for a in self.data[:3])
-            fext = self.data[3][start:stop] if self.has_loads else np.zeros((len(t), self.n, 6))
+            fext = self.data[3][start:stop] if self.has_loads else self._no_loads(len(t))
             return q, dq, ddq, fext
         if self.kind == "sinusoid":
             assert self.centre is not None and self.amplitude is not None
@@ -75,7 +80,10 @@ class Trajectory:
             q, dq, ddq = self.centre + self.amplitude * r[:, 0], 2.0 * r[:, 1], 5.0 * r[:, 2]
         else:
             q, dq, ddq = self._min_jerk(t)
-        return q, dq, ddq, np.zeros((len(t), self.n, 6))
+        return q, dq, ddq, self._no_loads(len(t))
+
+    def _no_loads(self, ticks: int) -> np.ndarray:
+        return np.zeros((ticks, self.links, 6))
 
     def _uniform(self, start: int, stop: int) -> np.ndarray:
         """Uniform(-1, 1) rows for ticks [start, stop), the same whatever the slicing."""
@@ -125,7 +133,7 @@ class Cursor:
 
 def _range(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     """Centre and half-width of each joint's range (+-pi for unbounded, 0.5 m prismatic)."""
-    default = np.where(robot.prismatic, 0.5, np.pi)
+    default = np.where(robot.coordinate_prismatic(), 0.5, np.pi)
     lo = np.where(np.isfinite(robot.lower), robot.lower, -default)
     hi = np.where(np.isfinite(robot.upper), robot.upper, default)
     return (lo + hi) / 2, (hi - lo) / 2
@@ -146,14 +154,16 @@ def make_trajectory(
     if kind == "sinusoid":
         freq = rng.uniform(*frequency_hz, robot.n)
         return Trajectory(
-            kind, robot.n, ticks, rate_hz, seed, centre=centre, amplitude=amplitude * half,
-            frequency=freq,
+            kind, robot.n, ticks, rate_hz, seed, robot.links, centre=centre,
+            amplitude=amplitude * half, frequency=freq,
         )  # fmt: skip
     if kind == "random":
-        return Trajectory(kind, robot.n, ticks, rate_hz, seed, centre=centre, amplitude=0.9 * half)
+        return Trajectory(
+            kind, robot.n, ticks, rate_hz, seed, robot.links, centre=centre, amplitude=0.9 * half
+        )
     if kind == "min-jerk":
         points = centre + 0.8 * half * rng.uniform(-1, 1, (max(2, waypoints), robot.n))
-        return Trajectory(kind, robot.n, ticks, rate_hz, seed, waypoints=points)
+        return Trajectory(kind, robot.n, ticks, rate_hz, seed, robot.links, waypoints=points)
     msg = (
         f"unknown trajectory {kind!r}: expected one of {', '.join(GENERATORS)} or a .npz/.csv file"
     )
@@ -174,7 +184,7 @@ def _checked(name: str, arr: np.ndarray, shape: tuple[int, ...], path: Path) -> 
 
 def load_trajectory(path: Path, robot: Robot, rate_hz: float = 1000.0) -> Trajectory:
     """A trajectory file (.npz or .csv); raises `InputError` with one line on any problem."""
-    n = robot.n
+    n, links = robot.n, robot.links
     if not path.is_file():
         msg = f"trajectory file not found: {path}"
         raise InputError(msg)
@@ -193,12 +203,13 @@ def load_trajectory(path: Path, robot: Robot, rate_hz: float = 1000.0) -> Trajec
             text = path.read_text().splitlines()
             skip = 1 if text and any(c.isalpha() and c not in "eE" for c in text[0]) else 0
             table = np.loadtxt(path, delimiter=",", skiprows=skip, ndmin=2)
-            if table.shape[1] not in (3 * n, 9 * n):
-                want = f"{3 * n} (q, dq, ddq) or {9 * n} (with fext) for {n} joints"
+            full = 3 * n + 6 * links
+            if table.shape[1] not in (3 * n, full):
+                want = f"{3 * n} (q, dq, ddq) or {full} (with fext) for {n} joints"
                 msg = f"{path}: {table.shape[1]} columns, expected {want}"
                 raise InputError(msg)
             arrays = [table[:, a * n : (a + 1) * n] for a in range(3)]
-            loads = table[:, 3 * n :].reshape(-1, n, 6) if table.shape[1] == 9 * n else None
+            loads = table[:, 3 * n :].reshape(-1, links, 6) if table.shape[1] == full else None
         else:
             msg = f"{path}: unknown trajectory format {path.suffix!r}, expected .npz or .csv"
             raise InputError(msg)
@@ -207,9 +218,9 @@ def load_trajectory(path: Path, robot: Robot, rate_hz: float = 1000.0) -> Trajec
         raise InputError(msg) from None
     data = [_checked(k, a, (n,), path) for k, a in zip(("q", "dq", "ddq"), arrays, strict=True)]
     if loads is not None:
-        data.append(_checked("fext", loads, (n, 6), path))
+        data.append(_checked("fext", loads, (links, 6), path))
     ticks = {len(a) for a in data}
     if len(ticks) != 1 or 0 in ticks:
         msg = f"{path}: arrays have different or zero tick counts {sorted(ticks)}"
         raise InputError(msg)
-    return Trajectory("file", n, ticks.pop(), rate_hz, data=tuple(data))
+    return Trajectory("file", n, ticks.pop(), rate_hz, links=links, data=tuple(data))

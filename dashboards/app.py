@@ -211,7 +211,7 @@ def serve_dashboard(args: argparse.Namespace) -> int:
         print(f"dashboard ready for run {args.run}", flush=True)
         on_grid = _grid(int(info.get("batch", 1)), info.get("sources", "link") == "link")
         n = schema.n
-        shapes = {"q": (n,), "dq": (n,), "ddq": (n,), "fext": (n, 6)}
+        shapes = {"q": (n,), "dq": (n,), "ddq": (n,), "fext": (schema.robot.links, 6)}
         workers: set[str] = set()
         rejections = Rejections(log, f"dashboard of run {args.run}")
         driver_gone = False
@@ -241,7 +241,7 @@ def serve_dashboard(args: argparse.Namespace) -> int:
                         frame = on_grid(decode(item[1].payload, args.run, ()))
                         recorder.result(s, frame.first, frame.values, item[2])
                     elif what == "A":
-                        k = _joint(keys, item[1].key, schema.n)
+                        k = _joint(keys, item[1].key, schema.robot.links)
                         frame = on_grid(decode(item[1].payload, args.run, (4, 4)))
                         recorder.frame(k, frame.first, frame.values)
                     elif what == "worker":

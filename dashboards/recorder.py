@@ -312,7 +312,7 @@ class Recorder:
 
     # --- output -------------------------------------------------------------------------------
     def _log_robot(self) -> None:
-        complete = [f for f, links in self.frames.items() if len(links) == self.schema.n]
+        complete = [f for f, links in self.frames.items() if len(links) == self.schema.robot.links]
         for first in sorted(complete)[-10:]:
             links = self.frames[first]
             self.rec.set_time(TIMELINE, sequence=first)
@@ -372,9 +372,10 @@ class Recorder:
             self.joint_values.clear()
             return
         ticks = np.concatenate([first + np.arange(len(q)) for first, q in self.joint_values])
-        q = np.concatenate([q for _, q in self.joint_values])
+        robot = self.schema.robot
+        q = robot.joint_values(np.concatenate([q for _, q in self.joint_values]))  # mimics too
         self.joint_values.clear()
-        for at, name in enumerate(self.schema.robot.joint_names):
+        for at, name in enumerate(robot.joint_names):
             joint = self.urdf.get_joint_by_name(name)
             if joint is not None:
                 self.rec.send_columns(

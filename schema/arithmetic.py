@@ -61,11 +61,13 @@ def transform(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-d
     constants (Rodrigues: R_P + sin q R_P K + (1 - cos q) R_P K^2, translation t_P; or, for
     a prismatic joint, R_P and t_P + q R_P a), then the parent's frame times it.
     args: parent (16 rows), q_k; pars: R_P, R_P K, R_P K^2 (9 each), t_P, R_P a (3 each),
-    prismatic."""
+    prismatic, multiplier, offset (a mimic joint's value is multiplier * q + offset)."""
     pa, qk = args[a], args[a + 1]
     prismatic = pars[p + 33] != 0.0
+    g, o = pars[p + 34], pars[p + 35]
+    mimic = g != 1.0 or o != 0.0
     for t in range(t0, t1):
-        q = V[qk, t]
+        q = V[qk, t] * g + o if mimic else V[qk, t]
         r00 = r01 = r02 = r10 = r11 = r12 = r20 = r21 = r22 = 0.0
         l0, l1, l2 = pars[p + 27], pars[p + 28], pars[p + 29]
         if prismatic:
@@ -328,28 +330,38 @@ def quadratic(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-d
 
 def loads(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
     """Q_Fs = sum over k >= s of f_k . dp_k/dq_s + (sum of mu_k) . R_0s a_s (the moment term
-    for a revolute s only), eq. (6). args: fext (n x 6 rows), A_s, K, then per link k its
-    index and dA_0k/dq_s; pars: a_s (3), prismatic."""
-    fx, As, K = args[a], args[a + 1], args[a + 2]
-    prismatic = pars[p + 3] != 0.0
+    for a revolute s only), eq. (6), summed over the joints the coordinate drives (its own
+    and its mimics'). args: fext (links x 6 rows), J joints, then per joint A_s, K, and per
+    link k its index and dA_0k/dq_s; pars: per joint a_s (3, times its multiplier), prismatic."""
+    fx, joints = args[a], args[a + 1]
     for t in range(t0, t1):
-        force = 0.0
-        m0 = m1 = m2 = 0.0
-        for k in range(K):
-            f, d = fx + 6 * args[a + 3 + 2 * k], args[a + 4 + 2 * k]
-            term = V[f, t] * V[d + 3, t] + V[f + 1, t] * V[d + 7, t] + V[f + 2, t] * V[d + 11, t]
-            force = term if k == 0 else force + term
-            if prismatic:
-                continue
-            if k == 0:
-                m0, m1, m2 = V[f + 3, t], V[f + 4, t], V[f + 5, t]
-            else:
-                m0, m1, m2 = m0 + V[f + 3, t], m1 + V[f + 4, t], m2 + V[f + 5, t]
-        if prismatic:
-            V[out, t] = force
-        else:
-            ax, ay, az = pars[p], pars[p + 1], pars[p + 2]
-            w0 = V[As, t] * ax + V[As + 1, t] * ay + V[As + 2, t] * az
-            w1 = V[As + 4, t] * ax + V[As + 5, t] * ay + V[As + 6, t] * az
-            w2 = V[As + 8, t] * ax + V[As + 9, t] * ay + V[As + 10, t] * az
-            V[out, t] = force + (m0 * w0 + m1 * w1 + m2 * w2)
+        total = 0.0
+        at, pt = a + 2, p
+        for j in range(joints):
+            As, K = args[at], args[at + 1]
+            prismatic = pars[pt + 3] != 0.0
+            force = 0.0
+            m0 = m1 = m2 = 0.0
+            for k in range(K):
+                f, d = fx + 6 * args[at + 2 + 2 * k], args[at + 3 + 2 * k]
+                term = (
+                    V[f, t] * V[d + 3, t] + V[f + 1, t] * V[d + 7, t] + V[f + 2, t] * V[d + 11, t]
+                )
+                force = term if k == 0 else force + term
+                if prismatic:
+                    continue
+                if k == 0:
+                    m0, m1, m2 = V[f + 3, t], V[f + 4, t], V[f + 5, t]
+                else:
+                    m0, m1, m2 = m0 + V[f + 3, t], m1 + V[f + 4, t], m2 + V[f + 5, t]
+            value = force
+            if not prismatic:
+                ax, ay, az = pars[pt], pars[pt + 1], pars[pt + 2]
+                w0 = V[As, t] * ax + V[As + 1, t] * ay + V[As + 2, t] * az
+                w1 = V[As + 4, t] * ax + V[As + 5, t] * ay + V[As + 6, t] * az
+                w2 = V[As + 8, t] * ax + V[As + 9, t] * ay + V[As + 10, t] * az
+                value = force + (m0 * w0 + m1 * w1 + m2 * w2)
+            total = value if j == 0 else total + value
+            at += 2 + 2 * K
+            pt += 4
+        V[out, t] = total

@@ -31,27 +31,32 @@ def _linear(entries: Sequence[tuple[list, list]]) -> Lowered:
 
 
 def _lower_M(node: Node, row: RowOf) -> Lowered:
-    """[M_s]_j = sum over k of m_j^sk (+ the armature on the diagonal), eq. (2)."""
+    """[M_s]_j = sum over k of m_j^sk (+ the armature on the diagonal), eq. (2); an element
+    counts twice where both its joints follow one coordinate (a mimic joint)."""
     (m,) = node.inputs
     columns = [int(c) for c in np.asarray(node.params["column"])]
+    weights = [int(w) for w in np.asarray(node.params["weight"])]
     n, s = int(node.params["dof"]), int(node.params["row"])
     arm = float(node.params["armature"])
-    return _linear([
-        signed_sum([(row(i), 1.0) for i, c in zip(m, columns, strict=True) if c == e],
-                   arm if e == s else 0.0)
-        for e in range(n)
-    ])  # fmt: skip
+    terms: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+    for i, c, w in zip(m, columns, weights, strict=True):
+        terms[c] += [(row(i), 1.0)] * w  # the `linear` kernel adds +-1 terms
+    return _linear([signed_sum(terms[e], arm if e == s else 0.0) for e in range(n)])
 
 
 def _lower_C(node: Node, row: RowOf) -> Lowered:
-    """[C_s]_ij = sum over k of c_ij^sk for i <= j; the lower triangle copies the upper."""
+    """[C_s]_ij = sum over k of c_ij^sk for i <= j; the lower triangle copies the upper (an
+    element of two joints that follow one coordinate counts twice on its diagonal)."""
     (c,) = node.inputs
     n = int(node.params["dof"])
     entries = [tuple(int(x) for x in e) for e in np.asarray(node.params["entry"]).reshape(-1, 2)]
+    weights = [int(w) for w in np.asarray(node.params["weight"])]
     own = row(node.id)
+    upper: dict[tuple[int, ...], list[tuple[int, float]]] = {}
+    for x, e, w in zip(c, entries, weights, strict=True):
+        upper.setdefault(e, []).extend([(row(x), 1.0)] * w)
     return _linear([
-        signed_sum([(row(x), 1.0) for x, e in zip(c, entries, strict=True) if e == (i, j)])
-        if i <= j else signed_sum([(own + j * n + i, 1.0)])
+        signed_sum(upper.get((i, j), [])) if i <= j else signed_sum([(own + j * n + i, 1.0)])
         for i in range(n) for j in range(n)
     ])  # fmt: skip
 

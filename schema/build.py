@@ -147,22 +147,27 @@ class SchemaBuilder:
 
 
 def _geometry(b: SchemaBuilder, robot: Robot) -> None:
-    """Level II: A_0k along the tree, dA for each support joint, ddA for each pair i <= j."""
+    """Level II: A_0k along the tree, dA for each support joint, ddA for each pair i <= j.
+
+    A mimic joint s (value g_s q + o) enters A_0s through its own coordinate's value, and
+    its derivatives as g_s W_s: dA and ddA take its axis times g_s (the chain rule), so every
+    element built on them is already in the independent coordinates."""
     q = NodeId("q")
-    for k in range(1, robot.n + 1):
+    for k in range(1, robot.links + 1):
         parent = robot.parents[k - 1]
         pri = bool(robot.prismatic[k - 1])
         b.add(
             geometry.A, (k,), [[NodeId("A", (parent,)) if parent else NodeId("base")], [q]],
-            (4, 4), placement=robot.placements[k - 1],
-            axis=robot.axes[k - 1], prismatic=pri, joint=k - 1,
+            (4, 4), placement=robot.placements[k - 1], axis=robot.axes[k - 1], prismatic=pri,
+            joint=int(robot.coordinate[k - 1]), multiplier=float(robot.multiplier[k - 1]),
+            offset=float(robot.offset[k - 1]),
         )  # fmt: skip
-    for k in range(1, robot.n + 1):
+    for k in range(1, robot.links + 1):
         for s in robot.supports(k):
             pri = bool(robot.prismatic[s - 1])
             b.add(
                 geometry.DA, (k, s), [[NodeId("A", (s,))], [NodeId("A", (k,))]], (3, 4),
-                axis=robot.axes[s - 1], prismatic=pri,
+                axis=_chain_axis(robot, s), prismatic=pri,
             )  # fmt: skip
         path = robot.supports(k)
         for a, i in enumerate(path):
@@ -171,13 +176,23 @@ def _geometry(b: SchemaBuilder, robot: Robot) -> None:
             for j in path[a:]:
                 b.add(
                     geometry.DDA, (k, i, j), [[NodeId("A", (i,))], [NodeId("dA", (k, j))]],
-                    (3, 4), axis=robot.axes[i - 1],
+                    (3, 4), axis=_chain_axis(robot, i),
                 )  # fmt: skip
+
+
+def _chain_axis(robot: Robot, s: int) -> np.ndarray:
+    """Joint s's axis times its multiplier: W_s of d/dq for the coordinate driving s."""
+    return robot.axes[s - 1] * robot.multiplier[s - 1]
+
+
+def _driven(robot: Robot, coordinate: int) -> list[int]:
+    """The links whose joints the coordinate (1-based) drives: its joint and its mimics."""
+    return [k for k in range(1, robot.links + 1) if robot.coordinate[k - 1] == coordinate - 1]
 
 
 def _elements(b: SchemaBuilder, robot: Robot) -> None:
     """Level III: dA·H, the m and c elements, Q_G and Q_F."""
-    for k in range(1, robot.n + 1):
+    for k in range(1, robot.links + 1):
         path = robot.supports(k)
         for s in path:
             b.add(elements.DAH, (k, s), [[NodeId("dA", (k, s))], [NodeId("H", (k,))]], (3, 4))
@@ -196,14 +211,17 @@ def _elements(b: SchemaBuilder, robot: Robot) -> None:
                             [[NodeId("dAH", (k, s))], [NodeId("ddA", (k, i, j))]], (),
                         )  # fmt: skip
     for s in range(1, robot.n + 1):
-        links = [k for k in range(1, robot.n + 1) if s in robot.supports(k)]
-        dA = [NodeId("dA", (k, s)) for k in links]
-        b.add(elements.QG, (s,), [dA, [NodeId("FG", (k,)) for k in links]], ())
-        pri = bool(robot.prismatic[s - 1])
+        joints = _driven(robot, s)  # one joint, or one and the joints mimicking it
+        beyond = [[k for k in range(1, robot.links + 1) if a in robot.supports(k)] for a in joints]
+        dA = [NodeId("dA", (k, a)) for a, links in zip(joints, beyond, strict=True) for k in links]
+        FG = [NodeId("FG", (k,)) for links in beyond for k in links]
+        b.add(elements.QG, (s,), [dA, FG], ())
         b.add(
-            elements.QF, (s,), [[NodeId("fext")], [NodeId("A", (s,))], dA], (),
-            link=np.array(links) - 1, axis=robot.axes[s - 1],
-            prismatic=pri,
+            elements.QF, (s,), [[NodeId("fext")], [NodeId("A", (a,)) for a in joints], dA], (),
+            link=np.array([k for links in beyond for k in links]) - 1,
+            count=np.array([len(links) for links in beyond]),
+            axis=np.array([_chain_axis(robot, a) for a in joints]),
+            prismatic=np.array([bool(robot.prismatic[a - 1]) for a in joints]),
         )  # fmt: skip
 
 
@@ -228,22 +246,33 @@ def _assembly(
 ) -> None:
     """Level IV: [M_s], [C_s], the two products, Q_s and Q_Ds (+ extensions' drive terms)."""
     n = robot.n
-    m_ids = [i for i in b.nodes if i.kind == "m"]
-    c_ids = [i for i in b.nodes if i.kind == "c"]
+    of = [int(c) for c in robot.coordinate]  # link -> its coordinate (0-based)
+    m_row: dict[int, list[tuple[NodeId, int, int]]] = {s: [] for s in range(n)}
+    c_matrix: dict[int, list[tuple[NodeId, tuple[int, int], int]]] = {s: [] for s in range(n)}
+    for i in b.nodes:  # m_j^sk for s <= j lands on (s, j) and (j, s); twice on one entry
+        if i.kind == "m":  # where both joints follow one coordinate (a mimic on the path)
+            a, c = of[i.index[0] - 1], of[i.index[1] - 1]
+            if a == c:
+                m_row[a].append((i, a, 1 if i.index[0] == i.index[1] else 2))
+            else:
+                m_row[a].append((i, c, 1))
+                m_row[c].append((i, a, 1))
+        elif i.kind == "c":  # c_ij^sk for i <= j: the upper triangle, as [C_s] fills it
+            a, c = of[i.index[1] - 1], of[i.index[2] - 1]
+            twice = 2 if a == c and i.index[1] != i.index[2] else 1
+            c_matrix[of[i.index[0] - 1]].append((i, (min(a, c), max(a, c)), twice))
     for s in range(1, n + 1):
-        row = [(i, i.index[1]) for i in m_ids if i.index[0] == s]
-        row += [(i, i.index[0]) for i in m_ids if i.index[1] == s and i.index[0] != s]
-        columns = [col - 1 for _, col in row]
-        arm = float(robot.armature[s - 1])
+        row = m_row[s - 1]
         b.add(
-            assembly.M_ROW, (s,), [[i for i, _ in row]], (n,), column=np.array(columns),
-            row=s - 1, armature=arm, dof=n,
+            assembly.M_ROW, (s,), [[i for i, _, _ in row]], (n,),
+            column=np.array([col for _, col, _ in row]), weight=np.array([w for *_, w in row]),
+            row=s - 1, armature=float(robot.armature[s - 1]), dof=n,
         )  # fmt: skip
-        cs = [i for i in c_ids if i.index[0] == s]
-        entries = [(i.index[1] - 1, i.index[2] - 1) for i in cs]
+        cs = c_matrix[s - 1]
         b.add(
-            assembly.C_MATRIX, (s,), [cs], (n, n),
-            entry=np.array(entries, dtype=int).reshape(-1, 2), dof=n,
+            assembly.C_MATRIX, (s,), [[i for i, _, _ in cs]], (n, n),
+            entry=np.array([e for _, e, _ in cs], dtype=int).reshape(-1, 2),
+            weight=np.array([w for *_, w in cs]), dof=n,
         )  # fmt: skip
         if element:
             _element_products(b, s, n)
@@ -281,9 +310,9 @@ def build_schema(
     b = SchemaBuilder()
     n = robot.n
     for kind in inputs.SOURCES:
-        b.add(kind, (), [], (n, 6) if kind is inputs.FEXT else (n,))
+        b.add(kind, (), [], (robot.links, 6) if kind is inputs.FEXT else (n,))
     b.add(inputs.BASE, (), [], (4, 4), placement=np.eye(4))
-    for k in range(1, n + 1):
+    for k in range(1, robot.links + 1):
         b.add(
             inertia.H, (k,), [], (4, 4), mass=robot.mass[k - 1], com=robot.com[k - 1],
             inertia=robot.inertia[k - 1],

@@ -1,8 +1,9 @@
 """Random robots for tests and benchmarks: URDF text for serial chains and kinematic trees.
 
 Joints are revolute, continuous or prismatic about random unit axes, with random joint
-placements (arbitrary rotations), random inertias, and fixed joints whose child links
-Pinocchio must merge into their parents.
+placements (arbitrary rotations), random inertias, fixed joints whose child links
+Pinocchio must merge into their parents and, on request, mimic joints (each following an
+ancestor's or an earlier sibling's joint, which Pinocchio places before it).
 """
 
 from __future__ import annotations
@@ -41,12 +42,18 @@ def random_urdf(
     kinds: tuple[str, ...] = KINDS,
     tree: bool = False,
     fixed: bool = True,
+    mimic: float = 0.0,
 ) -> str:
-    """URDF text of n movable joints; `tree` attaches each link to a random earlier one."""
+    """URDF text of n movable joints; `tree` attaches each link to a random earlier one;
+    `mimic` is the chance that a joint (not the first) mimics one placed before it."""
     rng = np.random.default_rng(seed)
     links = ['<link name="base"/>']
     joints = []
     parents = ["base"]
+    path: dict[str, list[int]] = {"base": []}  # link -> the movable joints from the base to it
+    children: dict[str, list[int]] = {}  # link -> its movable joints so far
+    mimics: set[int] = set()  # Pinocchio follows independent joints only
+    kinds_of: dict[int, str] = {}
     for k in range(1, n + 1):
         kind = kinds[rng.integers(len(kinds))]
         axis = rng.normal(size=3)
@@ -55,13 +62,26 @@ def random_urdf(
             axis = np.eye(3)[rng.integers(3)] * rng.choice([-1.0, 1.0])
         parent = parents[rng.integers(len(parents))] if tree else parents[-1]
         limit = '<limit lower="-2" upper="2" effort="100" velocity="3"/>'
+        before = [  # a continuous joint's (cos, sin) follows only another's
+            j for j in path[parent] + children.get(parent, [])
+            if j not in mimics and (kinds_of[j] == "continuous") == (kind == "continuous")
+        ]  # fmt: skip
+        follows = ""
+        if before and rng.random() < mimic:
+            mimics.add(k)
+            g, o = rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 2.0), rng.uniform(-0.5, 0.5)
+            j = before[rng.integers(len(before))]
+            follows = f'<mimic joint="j{j}" multiplier="{g}" offset="{o}"/>'
         joints.append(
             f'<joint name="j{k}" type="{kind}"><parent link="{parent}"/><child link="l{k}"/>'
             f'{_origin(rng)}<axis xyz="{axis[0]} {axis[1]} {axis[2]}"/>'
-            f"{'' if kind == 'continuous' else limit}</joint>"
+            f"{'' if kind == 'continuous' else limit}{follows}</joint>"
         )
         links.append(f'<link name="l{k}">{_inertia(rng)}</link>')
         parents.append(f"l{k}")
+        kinds_of[k] = kind
+        path[f"l{k}"] = [*path[parent], k]
+        children.setdefault(parent, []).append(k)
         if fixed and rng.random() < 0.3:  # a rigidly attached body, merged by Pinocchio
             links.append(f'<link name="f{k}">{_inertia(rng)}</link>')
             joints.append(
@@ -70,6 +90,7 @@ def random_urdf(
             )
             if rng.random() < 0.5:
                 parents[-1] = f"f{k}"
+                path[f"f{k}"] = path[f"l{k}"]
     return f'<robot name="random{n}_{seed}">{"".join(links)}{"".join(joints)}</robot>'
 
 

@@ -14,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from .build import Schema
+from .robot import Robot
 
 __all__ = [
     "PinocchioDynamics", "max_rel_diff", "pinocchio_dynamics", "pinocchio_tau", "pinocchio_ticks",
@@ -22,7 +23,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class PinocchioDynamics:
-    """Per tick (B, n[, n]): rnea, crba, computeGeneralizedGravity, nle - gravity, aba."""
+    """Per tick (B, n[, n]): rnea, crba, computeGeneralizedGravity, nle - gravity, aba (for a
+    robot with mimic joints: of its free joints, projected; M^-1 (tau - rnea(q, dq, 0)))."""
 
     tau: np.ndarray
     M: np.ndarray
@@ -39,19 +41,64 @@ def _local_forces(model: pin.Model, data: pin.Data, fext: np.ndarray) -> list[pi
     return forces
 
 
-def _model(schema: Schema) -> tuple[pin.Model, pin.Data]:
-    """The robot's Pinocchio model with the schema's gravity, and a workspace for it."""
-    model = pin.Model(schema.robot.model)
-    model.gravity = pin.Motion(np.asarray(schema.gravity), np.zeros(3))
-    return model, model.createData()
+@dataclass
+class _Oracle:
+    """Pinocchio's model of a schema's robot (its gravity set) and a workspace; for a robot
+    with mimic joints, the model of its URDF with every joint free, whose results project
+    onto the coordinates through G (joint k's value is G[k] q + offset): Pinocchio 4.1's
+    algorithms on its mimic models are not all right (crba misses entries on some trees,
+    aba refuses them), its plain ones are."""
+
+    robot: Robot
+    model: pin.Model
+    data: pin.Data
+    G: np.ndarray | None  # (links, n), None: the coordinates are the joints
+
+    @classmethod
+    def of(cls, schema: Schema) -> _Oracle:
+        robot = schema.robot
+        mimic = bool(robot.mimic and robot.urdf_text)
+        model = pin.buildModelFromXML(robot.urdf_text) if mimic else pin.Model(robot.model)
+        model.gravity = pin.Motion(np.asarray(schema.gravity), np.zeros(3))
+        G = None
+        if mimic:
+            G = np.zeros((robot.links, robot.n))
+            G[np.arange(robot.links), robot.coordinate] = robot.multiplier
+        return cls(robot, model, model.createData(), G)
+
+    def configuration(self, q: np.ndarray) -> np.ndarray:
+        if self.G is None:
+            return self.robot.pin_configuration(q)
+        return pin.integrate(self.model, pin.neutral(self.model), self.robot.joint_values(q))
+
+    def lift(self, v: np.ndarray) -> np.ndarray:
+        """Joint speeds (or accelerations) from the coordinates'."""
+        return v if self.G is None else self.G @ v
+
+    def project(self, x: np.ndarray) -> np.ndarray:
+        """Generalised forces on the joints as forces on the coordinates (G^T x)."""
+        return x if self.G is None else self.G.T @ x
+
+    def drive(self, tau: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        """The coordinates' drive forces from the joints' rnea (the free model has no
+        armature: the coordinates' is added here)."""
+        return tau if self.G is None else self.G.T @ tau + self.robot.armature * ddq
+
+    def inertia(self, qp: np.ndarray) -> np.ndarray:
+        M = pin.crba(self.model, self.data, qp).copy()
+        M = np.triu(M) + np.triu(M, 1).T
+        if self.G is None:
+            return M
+        return self.G.T @ M @ self.G + np.diag(self.robot.armature)
 
 
 def _states(
-    q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, fext: np.ndarray | None
+    q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, fext: np.ndarray | None, links: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     q, dq, ddq = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, dq, ddq))
-    batch, n = q.shape
-    loads = np.zeros((batch, n, 6)) if fext is None else np.asarray(fext).reshape(batch, n, 6)
+    batch = len(q)
+    shape = (batch, links, 6)
+    loads = np.zeros(shape) if fext is None else np.asarray(fext).reshape(shape)
     return q, dq, ddq, loads
 
 
@@ -71,18 +118,21 @@ def pinocchio_dynamics(
     schema: Schema, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, fext: np.ndarray | None = None
 ) -> PinocchioDynamics:
     """Pinocchio's answers for a batch of states (a Python loop: this is the oracle)."""
-    robot = schema.robot
-    model, data = _model(schema)
-    q, dq, ddq, loads = _states(q, dq, ddq, fext)
+    o = _Oracle.of(schema)
+    model, data = o.model, o.data
+    q, dq, ddq, loads = _states(q, dq, ddq, fext, schema.robot.links)
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("tau", "M", "gravity", "coriolis", "ddq")}
     for b in range(len(q)):
-        qp = robot.pin_configuration(q[b])
-        tau, forces = _rnea(model, data, qp, dq[b], ddq[b], loads[b])
-        M = pin.crba(model, data, qp).copy()
-        M = np.triu(M) + np.triu(M, 1).T
-        g = pin.computeGeneralizedGravity(model, data, qp).copy()
-        nle = pin.nonLinearEffects(model, data, qp, dq[b]).copy()
-        if forces is None:
+        qp, v = o.configuration(q[b]), o.lift(dq[b])
+        tau_joints, forces = _rnea(model, data, qp, v, o.lift(ddq[b]), loads[b])
+        tau = o.drive(tau_joints, ddq[b])
+        M = o.inertia(qp)
+        g = o.project(pin.computeGeneralizedGravity(model, data, qp).copy())
+        nle = o.project(pin.nonLinearEffects(model, data, qp, v).copy())
+        if o.G is not None:  # aba has no coordinates to solve in: M^-1 (tau - rnea(q, dq, 0))
+            bias, _ = _rnea(model, data, qp, v, np.zeros(model.nv), loads[b])
+            ddq_aba = np.linalg.solve(M, tau - o.project(bias))
+        elif forces is None:
             ddq_aba = pin.aba(model, data, qp, dq[b], tau).copy()
         else:
             ddq_aba = pin.aba(model, data, qp, dq[b], tau, forces).copy()
@@ -96,12 +146,12 @@ def pinocchio_tau(
 ) -> np.ndarray:
     """Pinocchio's tau (rnea) alone for a batch of states (B, n): the oracle of every tick of
     a run, at a tenth of `pinocchio_dynamics`'s cost (which runs five algorithms a tick)."""
-    model, data = _model(schema)
-    q, dq, ddq, loads = _states(q, dq, ddq, fext)
+    o = _Oracle.of(schema)
+    q, dq, ddq, loads = _states(q, dq, ddq, fext, schema.robot.links)
     tau = np.empty(q.shape)
     for b in range(len(q)):
-        qp = schema.robot.pin_configuration(q[b])
-        tau[b] = _rnea(model, data, qp, dq[b], ddq[b], loads[b])[0]
+        qp, v, a = o.configuration(q[b]), o.lift(dq[b]), o.lift(ddq[b])
+        tau[b] = o.drive(_rnea(o.model, o.data, qp, v, a, loads[b])[0], ddq[b])
     return tau
 
 

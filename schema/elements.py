@@ -48,13 +48,17 @@ def _lower_QF(node: Node, row: RowOf) -> Lowered:
 
     With F_Rk = (f_k, 0)(0, 0, 0, 1)^T the first trace is f_k . dp_k/dq_s; with
     F_Mk,s = (mu_k, 0)(a_s, 0)^T the second is mu_k . R_0s a_s (zero for prismatic s).
+    A coordinate that drives mimic joints sums this over each of them (`count` links each).
     """
-    (fext,), (A_s,), dA = node.inputs
-    links = [int(k) for k in np.asarray(node.params["link"])]
-    per_link = [r for k, d in zip(links, dA, strict=True) for r in (k, row(d))]
+    (fext,), A_s, dA = node.inputs
     p = node.params
-    pars = [*np.asarray(p["axis"]), float(p["prismatic"])]
-    return "loads", [row(fext), row(A_s), len(links), *per_link], pars
+    links = iter(zip([int(k) for k in np.asarray(p["link"])], dA, strict=True))
+    args, pars = [row(fext), len(A_s)], []
+    for A, count, axis, prismatic in zip(A_s, p["count"], p["axis"], p["prismatic"], strict=True):
+        args += [row(A), int(count)]
+        args += [r for _ in range(int(count)) for k, d in [next(links)] for r in (k, row(d))]
+        pars += [*np.asarray(axis), float(prismatic)]
+    return "loads", args, pars
 
 
 DAH = Kind(
@@ -89,6 +93,10 @@ QF = Kind(
     "QF",
     "III",
     "Q_Fs, eq. (6): generalised force of the external loads on joint s",
-    roles=(Role("fext", ("fext",)), Role("A_s", ("A",)), Role("dA", ("dA",), many=True)),
+    roles=(
+        Role("fext", ("fext",)),
+        Role("A_s", ("A",), many=True),  # the coordinate's joint, then its mimics
+        Role("dA", ("dA",), many=True),
+    ),
     lower=_lower_QF,
 )

@@ -28,7 +28,8 @@ def _skew(a: np.ndarray) -> np.ndarray:
 
 def _lower_A(node: Node, row: RowOf) -> Lowered:
     """P_k exp(Delta q) = [R_P + sin q R_P K + (1 - cos q) R_P K^2 | t_P + q R_P a], with
-    K = skew(a): the joint's constants premultiplied once (Rodrigues)."""
+    K = skew(a): the joint's constants premultiplied once (Rodrigues); q is the value of its
+    coordinate, times the multiplier plus the offset for a mimic joint."""
     p = node.params
     P, a, prismatic = np.asarray(p["placement"]), np.asarray(p["axis"]), bool(p["prismatic"])
     R, K = P[:3, :3], _skew(a)
@@ -36,6 +37,7 @@ def _lower_A(node: Node, row: RowOf) -> Lowered:
     RK2 = RK @ K
     Ra = R @ a if prismatic else np.zeros(3)
     pars = [*R.ravel(), *RK.ravel(), *RK2.ravel(), *P[:3, 3], *Ra, float(prismatic)]
+    pars += [float(p["multiplier"]), float(p["offset"])]  # the joint's value g q + o
     (parent,), _ = node.inputs
     return "transform", [row(parent), row(NodeId("q")) + int(p["joint"])], pars
 

@@ -118,7 +118,7 @@ class Evaluator:
     def _given(
         self, q: object, dq: object, ddq: object, fext: object | None
     ) -> dict[str, np.ndarray]:
-        """The inputs of a batch, checked: q, dq, ddq (B, n) and fext (B, n, 6)."""
+        """The inputs of a batch, checked: q, dq, ddq (B, n) and fext (B, links, 6)."""
         n = self.schema.n
         given = {
             "q": as_batch("q", q, (n,)),
@@ -133,7 +133,8 @@ class Evaluator:
             if arr.shape[0] != batch:
                 msg = f"{name} has {arr.shape[0]} ticks, q has {batch}"
                 raise InputError(msg)
-        given["fext"] = np.zeros((batch, n, 6)) if fext is None else as_batch("fext", fext, (n, 6))
+        loads = (self.schema.robot.links, 6)  # a row per link, mimic joints' links included
+        given["fext"] = np.zeros((batch, *loads)) if fext is None else as_batch("fext", fext, loads)
         if given["fext"].shape[0] != batch:
             msg = f"fext has {given['fext'].shape[0]} ticks, q has {batch}"
             raise InputError(msg)

@@ -12,8 +12,16 @@ from typing import Any
 
 from .build import Schema
 from .nodes import PAPER_LEVELS, Ops
+from .robot import Robot
 
-__all__ = ["SYMMETRIES", "level_violations", "paper_counts", "schema_summary", "summary_table"]
+__all__ = [
+    "SYMMETRIES",
+    "level_violations",
+    "mimic_joints",
+    "paper_counts",
+    "schema_summary",
+    "summary_table",
+]
 
 SYMMETRIES = (
     "m_j^sk = m_s^jk: only m with s <= j exists; [M_s] reads it for both entries",
@@ -37,6 +45,19 @@ def level_violations(schema: Schema) -> list[str]:
                 up = schema.node(src).paper_level
                 bad.append(f"{src} ({up}) -> {node.id} ({node.paper_level})")
     return bad
+
+
+def mimic_joints(robot: Robot) -> list[dict[str, Any]]:
+    """The robot's mimic joints: each one's name, the joint it follows, multiplier, offset."""
+    return [
+        {
+            "joint": robot.joint_names[k - 1],
+            "follows": robot.coordinates[int(robot.coordinate[k - 1])],
+            "multiplier": float(robot.multiplier[k - 1]),
+            "offset": float(robot.offset[k - 1]),
+        }
+        for k in robot.mimic
+    ]
 
 
 def _ops_dict(ops: Ops) -> dict[str, int]:
@@ -76,14 +97,16 @@ def schema_summary(schema: Schema) -> dict[str, Any]:
         "robot": robot.name,
         "urdf": str(robot.urdf),
         "dof": robot.n,
-        "joints": list(robot.joint_names),
+        "joints": list(robot.coordinates),
+        "links": robot.links,
+        "mimic": mimic_joints(robot),
         "counts": schema.counts(),
         "levels": levels,
         "paper_levels": {kind.name: kind.paper_level for kind in schema.kinds().values()},
         "paper_level_summary": paper,
         "ops": _ops_dict(schema.ops()),
         "depth": schema.depth(),
-        "paper_counts_serial": paper_counts(robot.n),
+        "paper_counts_serial": paper_counts(robot.links),
         "symmetries": list(SYMMETRIES),
         "level_violations": level_violations(schema),
         "gravity": schema.gravity.tolist(),
@@ -121,6 +144,11 @@ def summary_table(summary: dict[str, Any]) -> str:
         f"ddA nodes {counts.get('ddA', 0)} (N2 = sum k(k+1)/2 = {paper['N2']}; none for a "
         "prismatic proximal joint)",
         "symmetries used: " + "; ".join(summary["symmetries"]),
+        *(
+            f"mimic joint {m['joint']} = {m['multiplier']:g} * {m['follows']} + {m['offset']:g}:"
+            " a link of its own; its dA, ddA and Q_F carry the multiplier (chain rule)"
+            for m in summary.get("mimic", [])
+        ),
         "paper level never decreases along an edge: "
         + ("yes" if not summary["level_violations"] else f"NO: {summary['level_violations']}"),
     ]

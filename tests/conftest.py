@@ -29,7 +29,7 @@ def random_state(robot: Robot, seed: int, ticks: int = STATES) -> tuple[np.ndarr
     q = rng.uniform(lo, hi, (ticks, robot.n))
     dq = rng.uniform(-3, 3, (ticks, robot.n))
     ddq = rng.uniform(-5, 5, (ticks, robot.n))
-    fext = rng.normal(scale=5.0, size=(ticks, robot.n, 6))
+    fext = rng.normal(scale=5.0, size=(ticks, robot.links, 6))
     return q, dq, ddq, fext
 
 

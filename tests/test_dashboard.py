@@ -19,6 +19,7 @@ from zendyn.actors.placement import place
 from zendyn.actors.transport import loopback_endpoint
 from zendyn.dashboards.timeline import ROW, WIDTH, Firing, critical_path
 from zendyn.schema import Schema, build_schema, load_robot
+from zendyn.schema.robot import robots_root
 
 
 @pytest.fixture(autouse=True)
@@ -220,3 +221,20 @@ def test_a_dashboard_that_fell_behind_reads_no_corrupt_message(tmp_path: Path) -
                 proc.wait()
     batches, rejected = (int(part.split()[0]) for part in done.split(": ")[1].split(", "))
     assert batches > 0 and rejected <= 0.02 * batches, done
+
+
+def test_a_mimic_joint_is_drawn_where_the_joint_it_follows_puts_it(tmp_path: Path) -> None:
+    """Panda's hand from its URDF: 8 coordinates, 9 links; the second finger (a mimic of the
+    first, multiplier 1, its axis the opposite) moves as the first does, mirrored, and its
+    link's frame A_0,9 is logged from the run like every other."""
+    rrd, ticks = tmp_path / "hand.rrd", 64
+    urdf = robots_root() / "panda_description/urdf/panda.urdf"
+    zendyn_json("run", "--robot", str(urdf), "--ticks", str(ticks), "--batch", "8",
+                "--rerun-save", str(rrd), "--json", "-", "--quiet")  # fmt: skip
+    data = read(rrd)
+    first, second = (data[f"/robot/joints/panda_finger_joint{j}"] for j in (1, 2))
+    assert first["tick"] == second["tick"] == list(range(ticks))
+    a, b = (np.array(j["Transform3D:translation"])[:, 0] for j in (first, second))
+    assert np.ptp(a[:, 1]) > 1e-3  # the finger moves
+    assert np.allclose(b[:, 1], -a[:, 1]) and np.allclose(b[:, [0, 2]], a[:, [0, 2]])
+    assert all(f"/frames/link{k}" in data for k in range(1, 10))

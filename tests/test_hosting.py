@@ -13,6 +13,7 @@ from zendyn.actors.placement import place
 from zendyn.actors.trajectory import Trajectory
 from zendyn.actors.wire import decode
 from zendyn.schema import Evaluator, build_schema, load_robot
+from zendyn.schema.robot import robots_root
 
 
 def simulate(
@@ -25,8 +26,10 @@ def simulate(
     assert bool(cycle_links(schema, place(schema, ids, policy))) == cyclic
     rng = np.random.default_rng(seed)
     q, dq, ddq = (rng.uniform(-2, 2, (ticks, schema.n)) for _ in range(3))
-    fext = rng.normal(size=(ticks, schema.n, 6))
-    traj = Trajectory("file", schema.n, ticks, 1000.0, data=(q, dq, ddq, fext))
+    fext = rng.normal(size=(ticks, schema.robot.links, 6))
+    traj = Trajectory(
+        "file", schema.n, ticks, 1000.0, links=schema.robot.links, data=(q, dq, ddq, fext)
+    )
     run = LocalRun(schema, workers, policy, batch=batch, seed=seed, sources=sources)
     out = run.stream(traj)
     assert [first for first, _ in out] == list(range(0, ticks, batch))
@@ -44,6 +47,7 @@ def simulate(
         ("ur5", 3, "level", 4, "keys"),
         ("panda", 2, "balanced", 7, "keys"),
         ("panda", 5, "balanced", 130, "link"),
+        (str(robots_root() / "pr2_description/urdf/pr2.urdf"), 3, "balanced", 4, "keys"),
     ],
 )
 def test_simulated_run_equals_the_reference(

@@ -21,7 +21,7 @@ from zendyn.schema import (
     pinocchio_dynamics,
     reference,
 )
-from zendyn.schema.robot import robot_from_model
+from zendyn.schema.robot import robot_from_model, robots_root
 
 TOL = 1e-9
 
@@ -66,6 +66,51 @@ def test_kinematic_trees(random_robot, seed: int) -> None:
     robot = random_robot(9, seed=seed, tree=True)
     assert len(set(robot.parents)) < robot.n
     assert_matches_pinocchio(robot, seed=seed)
+
+
+# every URDF of example-robot-data with mimic joints that Pinocchio 4.1 builds in
+# independent coordinates (alex_psyonic_hands, romeo and talos_full_v2 it cannot)
+MIMIC_URDFS = [
+    "panda_description/urdf/panda.urdf", "panda_description/urdf/panda_collision.urdf",
+    "baxter_description/urdf/baxter.urdf", "pr2_description/urdf/pr2.urdf",
+    "tiago_pro_description/robots/tiago_pro.urdf",
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("path", MIMIC_URDFS)
+def test_real_robots_with_mimic_joints(path: str) -> None:
+    robot = load_robot(robots_root() / path)
+    assert robot.mimic and robot.n == robot.model.nv < robot.links
+    assert_matches_pinocchio(robot, seed=len(path))
+
+
+@pytest.mark.parametrize(("seed", "tree"), [(31, False), (32, False), (33, True), (34, True)])
+def test_random_chains_and_trees_with_mimic_joints(random_robot, seed: int, tree: bool) -> None:
+    robot = random_robot(9, seed=seed, tree=tree, mimic=0.4)
+    assert robot.mimic and (robot.multiplier != 1).any() and (robot.offset != 0).any()
+    assert_matches_pinocchio(robot, seed=seed)
+
+
+@pytest.mark.parametrize("path", [*MIMIC_URDFS, "random"])
+def test_pinocchios_mimic_model_agrees(random_robot, path: str) -> None:
+    """The oracle above is the URDF's free joints, projected; Pinocchio's mimic model agrees
+    on rnea and gravity everywhere, and on crba (on a fresh Data each time: a reused one
+    keeps wrong entries) for the real robots (on some random trees it misses entries)."""
+    real = path != "random"
+    robot = (
+        load_robot(robots_root() / path) if real else random_robot(9, seed=34, tree=True, mimic=0.4)
+    )
+    model = robot.model
+    data = model.createData()
+    q, dq, ddq, _ = random_state(robot, seed=36, ticks=40)
+    d = Evaluator(build_schema(robot))(q, dq, ddq)
+    for b in range(len(q)):
+        qp = robot.pin_configuration(q[b])
+        assert max_rel_diff(d.tau[b], pin.rnea(model, data, qp, dq[b], ddq[b])) <= TOL
+        assert max_rel_diff(d.gravity[b], pin.computeGeneralizedGravity(model, data, qp)) <= TOL
+        if real:
+            M = pin.crba(model, model.createData(), qp)
+            assert max_rel_diff(d.M[b], np.triu(M) + np.triu(M, 1).T) <= TOL
 
 
 def test_continuous_joints_urdf(random_robot) -> None:

@@ -69,16 +69,42 @@ def test_unsupported_joint_is_refused_by_name_and_type(
         load_robot(_urdf(tmp_path, _two_links(joint)))
 
 
-def test_mimic_joint_is_refused(tmp_path: Path) -> None:
-    body = (
-        f'<robot name="m">{LINK.format(n="a")}{LINK.format(n="b")}{LINK.format(n="c")}'
-        '<joint name="j1" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/>'
-        '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>'
-        '<joint name="j2" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 0 1"/>'
-        '<limit lower="-1" upper="1" effort="1" velocity="1"/><mimic joint="j1"/></joint></robot>'
-    )
-    with pytest.raises(RobotError, match="unsupported joint 'j2' of type mimic"):
-        load_robot(_urdf(tmp_path, body))
+def _mimic_chain(tmp_path: Path, follows: str, extra: str = "") -> Path:
+    """Three links, j2 mimicking `follows` (2 j1 + 0.3), and `extra` joints to link d."""
+    limit = '<limit lower="-1" upper="1" effort="1" velocity="1"/>'
+    links = "".join(LINK.format(n=n) for n in ("abcd" if extra else "abc"))
+    return _urdf(tmp_path, (
+        f'<robot name="m">{links}'
+        f'<joint name="j1" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/>{limit}</joint>'
+        f'<joint name="j2" type="prismatic"><parent link="b"/><child link="c"/><axis xyz="1 0 0"/>{limit}'
+        f'<mimic joint="{follows}" multiplier="2" offset="0.3"/></joint>{extra}</robot>'
+    ))  # fmt: skip
+
+
+def test_a_mimic_joint_is_a_link_driven_by_the_joint_it_follows(tmp_path: Path) -> None:
+    robot = load_robot(_mimic_chain(tmp_path, "j1"))
+    assert (robot.n, robot.links, robot.coordinates, robot.mimic) == (1, 2, ("j1",), (2,))
+    assert robot.joint_names == ("j1", "j2") and robot.prismatic.tolist() == [False, True]
+    assert robot.joint_values(np.array([0.5])).tolist() == [0.5, 1.3]  # 2 * 0.5 + 0.3
+    assert np.allclose(robot.axes[1], [1, 0, 0])  # the unit axis: the multiplier apart
+
+
+@pytest.mark.parametrize(
+    ("follows", "extra", "why"),
+    [
+        ("j9", "", "mimic joint 'j2' follows 'j9', which is not a movable joint of the URDF"),
+        ("j1", '<joint name="j3" type="revolute"><parent link="c"/><child link="d"/>'
+         '<axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/>'
+         '<mimic joint="j2"/></joint>',
+         "mimic joint 'j3' follows 'j2', itself a mimic joint"),
+    ],
+)  # fmt: skip
+def test_a_mimic_joint_pinocchio_cannot_build_is_refused_in_one_line(
+    tmp_path: Path, follows: str, extra: str, why: str, capfd: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(RobotError, match=f"unsupported URDF .*: {why}") as refused:
+        load_robot(_mimic_chain(tmp_path, follows, extra))
+    assert "\n" not in str(refused.value) and capfd.readouterr().err == ""
 
 
 def test_missing_and_malformed_urdf(tmp_path: Path) -> None:

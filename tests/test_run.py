@@ -27,6 +27,7 @@ from zendyn.schema import (
     load_robot,
     pinocchio_dynamics,
 )
+from zendyn.schema.robot import robots_root
 
 
 def processes_of(run_id: str) -> list[int]:
@@ -53,10 +54,13 @@ def run_schema(robot: str, batch: int, ticks: int, **kw):
     return schema, traj, run, delivered
 
 
+PANDA_HAND = str(robots_root() / "panda_description/urdf/panda.urdf")  # a mimic finger
+
+
 @pytest.mark.parametrize(
     ("robot", "batch", "placement"),
     [("ur5", 1, "balanced"), ("ur5", 16, "balanced"), ("panda", 1, "balanced"),
-     ("panda", 16, "balanced"),
+     ("panda", 16, "balanced"), (PANDA_HAND, 16, "balanced"),
      ("ur5", 600, "balanced"), ("panda", 600, "replicas")],
 )  # fmt: skip
 def test_multi_process_run_equals_reference_and_pinocchio(

@@ -119,7 +119,8 @@ def _dynamics(args: argparse.Namespace) -> int:
     n = schema.n
     q = parse_vector("--q", args.q, n)
     dq = parse_vector("--dq", args.dq, n) if args.dq else np.zeros(n)
-    fext = parse_vector("--fext", args.fext, 6 * n).reshape(n, 6) if args.fext else None
+    links = schema.robot.links
+    fext = parse_vector("--fext", args.fext, 6 * links).reshape(links, 6) if args.fext else None
     ev = Evaluator(schema)
     if args.tau is not None:
         tau = parse_vector("--tau", args.tau, n)
@@ -180,6 +181,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--dq", help="joint velocities (default zeros)")
     p.add_argument("--ddq", help="joint accelerations (default zeros): inverse dynamics")
     p.add_argument("--tau", help="drive forces: forward dynamics instead (ddq from tau)")
-    p.add_argument("--fext", help="external loads, 6n values fx,fy,fz,mx,my,mz per link")
+    p.add_argument(
+        "--fext",
+        help="external loads, 6 values fx,fy,fz,mx,my,mz per link (a mimic joint's included)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_dynamics)
