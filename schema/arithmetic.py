@@ -11,7 +11,7 @@ from numba.extending import register_jitable
 
 __all__ = [
     "constant", "derivative", "dot", "gravity", "inertia", "linear", "loads", "quadratic",
-    "second_derivative", "times_inertia", "traces", "transform",
+    "second_derivative", "symmetric", "times_inertia", "traces", "transform",
 ]  # fmt: skip
 
 
@@ -310,22 +310,53 @@ def linear(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
 
 
 def quadratic(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
-    """{dq}^T [C_s] {dq} as dq . (C dq). args: C (n x n rows), dq (n rows), n."""
-    C, dq, n = args[a], args[a + 1], args[a + 2]
-    for i in range(n):
+    """{dq}^T [C_s] {dq} as dq . (C dq) over the entries that can be non-zero (all n x n of
+    a serial chain's, few of a tree's). args: C (n x n rows), dq, n, R rows, then per row
+    its index i, its entry count K and their columns j."""
+    C, dq, n, rows = args[a], args[a + 1], args[a + 2], args[a + 3]
+    at = a + 4
+    for t in range(t0, t1):
+        S[0, t - t0] = 0.0
+    for r in range(rows):
+        i, K = args[at], args[at + 1]
+        j = args[at + 2]
         for t in range(t0, t1):
-            S[1, t - t0] = V[C + n * i, t] * V[dq, t]
-        for j in range(1, n):
+            S[1, t - t0] = V[C + n * i + j, t] * V[dq + j, t]
+        for k in range(1, K):
+            j = args[at + 2 + k]
             for t in range(t0, t1):
                 S[1, t - t0] += V[C + n * i + j, t] * V[dq + j, t]
-        if i == 0:
+        if r == 0:
             for t in range(t0, t1):
-                S[0, t - t0] = V[dq, t] * S[1, t - t0]
+                S[0, t - t0] = V[dq + i, t] * S[1, t - t0]
         else:
             for t in range(t0, t1):
                 S[0, t - t0] += V[dq + i, t] * S[1, t - t0]
+        at += 2 + K
     for t in range(t0, t1):
         V[out, t] = S[0, t - t0]
+
+
+def symmetric(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]
+    """[C_s]: each upper entry (i, j) the sum of its elements, copied to (j, i). An entry no
+    element reaches is never written: it stays as the buffer was allocated, zero. args: n,
+    E entries, then per entry i, j, its term count K (at least 1) and their rows."""
+    n, entries = args[a], args[a + 1]
+    at = a + 2
+    for _ in range(entries):
+        i, j, K = args[at], args[at + 1], args[at + 2]
+        up, low = out + n * i + j, out + n * j + i
+        r = args[at + 3]
+        for t in range(t0, t1):
+            V[up, t] = V[r, t]
+        for k in range(1, K):
+            r = args[at + 3 + k]
+            for t in range(t0, t1):
+                V[up, t] += V[r, t]
+        if i != j:
+            for t in range(t0, t1):
+                V[low, t] = V[up, t]
+        at += 3 + K
 
 
 def loads(V, t0, t1, out, args, a, pars, p, S):  # type: ignore[no-untyped-def]

@@ -14,7 +14,7 @@ import numpy as np
 
 from .nodes import Kind, Lowered, Node, Role, RowOf
 
-__all__ = ["C_MATRIX", "DQCDQ", "MDDQ", "M_ROW", "QD", "Q", "signed_sum"]
+__all__ = ["C_MATRIX", "DQCDQ", "MDDQ", "M_ROW", "QD", "Q", "c_pattern", "signed_sum"]
 
 
 def signed_sum(terms: Sequence[tuple[int, float]], const: float = 0.0) -> tuple[list, list]:
@@ -46,19 +46,27 @@ def _lower_M(node: Node, row: RowOf) -> Lowered:
 
 def _lower_C(node: Node, row: RowOf) -> Lowered:
     """[C_s]_ij = sum over k of c_ij^sk for i <= j; the lower triangle copies the upper (an
-    element of two joints that follow one coordinate counts twice on its diagonal)."""
+    element of two joints that follow one coordinate counts twice on its diagonal). Only the
+    entries some element reaches are computed: a tree's [C_s] is mostly zeros."""
     (c,) = node.inputs
     n = int(node.params["dof"])
     entries = [tuple(int(x) for x in e) for e in np.asarray(node.params["entry"]).reshape(-1, 2)]
     weights = [int(w) for w in np.asarray(node.params["weight"])]
-    own = row(node.id)
-    upper: dict[tuple[int, ...], list[tuple[int, float]]] = {}
+    upper: dict[tuple[int, ...], list[int]] = {}
     for x, e, w in zip(c, entries, weights, strict=True):
-        upper.setdefault(e, []).extend([(row(x), 1.0)] * w)
-    return _linear([
-        signed_sum(upper.get((i, j), [])) if i <= j else signed_sum([(own + j * n + i, 1.0)])
-        for i in range(n) for j in range(n)
-    ])  # fmt: skip
+        upper.setdefault(e, []).extend([row(x)] * w)
+    args = [n, len(upper)]
+    for (i, j), rows in sorted(upper.items()):
+        args += [i, j, len(rows), *rows]
+    return "symmetric", args, []
+
+
+def c_pattern(entries: np.ndarray) -> np.ndarray:
+    """The entries (i, j) of [C_s] that can be non-zero, both triangles, sorted: from the
+    upper entries its elements land on."""
+    upper = {tuple(int(x) for x in e) for e in np.asarray(entries).reshape(-1, 2)}
+    both = upper | {(j, i) for i, j in upper}
+    return np.array(sorted(both), dtype=int).reshape(-1, 2)
 
 
 def _lower_Mddq(node: Node, row: RowOf) -> Lowered:
@@ -69,9 +77,14 @@ def _lower_Mddq(node: Node, row: RowOf) -> Lowered:
 
 
 def _lower_dqCdq(node: Node, row: RowOf) -> Lowered:
-    """{dq}^T [C_s] {dq}, as dq . (C dq)."""
+    """{dq}^T [C_s] {dq}, as dq . (C dq) over the entries of [C_s] that can be non-zero."""
     (C,), (dq,) = node.inputs
-    return "quadratic", [row(C), row(dq), int(node.params["dof"])], []
+    pattern = np.asarray(node.params["pattern"]).reshape(-1, 2)
+    args = [row(C), row(dq), int(node.params["dof"]), len(set(pattern[:, 0].tolist()))]
+    for i in sorted(set(pattern[:, 0].tolist())):
+        columns = pattern[pattern[:, 0] == i, 1].tolist()
+        args += [i, len(columns), *columns]
+    return "quadratic", args, []
 
 
 def lower_Q(node: Node, row: RowOf) -> Lowered:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import importlib
+import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -25,11 +26,13 @@ from . import assembly, elements, geometry, inertia, inputs, products
 from .counting import count_ops
 from .errors import InputError
 from .nodes import Kind, Node, NodeId, Ops, frozen_params
+from .notice import stderr, told_if_slow
 from .robot import Robot
 
 __all__ = ["DEFAULT_GRAVITY", "Extension", "Schema", "SchemaBuilder", "build_schema"]
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
+BUILD_NOTICE_S = 2.0  # say that the schema is being built if it takes longer than this
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,7 @@ class Schema:
     by_id: MappingProxyType[NodeId, Node]
     extensions: tuple[Extension, ...] = ()
     granularity: str = "node"  # or "element": level IV's products as information graphs
+    build_seconds: float = 0.0  # how long `build_schema` took
 
     @property
     def n(self) -> int:
@@ -278,7 +282,11 @@ def _assembly(
             _element_products(b, s, n)
         else:
             b.add(assembly.MDDQ, (s,), [[NodeId("M", (s,))], [NodeId("ddq")]], (), dof=n)
-            b.add(assembly.DQCDQ, (s,), [[NodeId("C", (s,))], [NodeId("dq")]], (), dof=n)
+            pattern = assembly.c_pattern(np.array([e for _, e, _ in cs], dtype=int))
+            b.add(
+                assembly.DQCDQ, (s,), [[NodeId("C", (s,))], [NodeId("dq")]], (), dof=n,
+                pattern=pattern,
+            )  # fmt: skip
             b.add(assembly.Q, (s,), [[NodeId("Mddq", (s,))], [NodeId("dqCdq", (s,))]], ())
         extra = list(drive.get(s, ()))
         b.add(
@@ -307,6 +315,21 @@ def build_schema(
         msg = f"granularity must be one of {', '.join(products.GRANULARITIES)}, got {granularity!r}"
         raise InputError(msg)
     g = _gravity_vector(gravity)
+    started = time.monotonic()
+    slow = f"building the schema of {robot.name} ({robot.links} links): a large tree takes seconds"
+    with told_if_slow(BUILD_NOTICE_S, slow) as told:
+        nodes = _nodes(robot, g, extensions, granularity == "element")
+    took = time.monotonic() - started
+    if told.is_set():
+        stderr(f"schema of {robot.name} built: {len(nodes):,} nodes in {took:.1f} s")
+    by_id = MappingProxyType({n.id: n for n in nodes})
+    return Schema(robot, g, nodes, by_id, tuple(extensions), granularity, took)
+
+
+def _nodes(
+    robot: Robot, g: np.ndarray, extensions: Sequence[Extension], element: bool
+) -> tuple[Node, ...]:
+    """Every node of the schema, inputs first, each with its counted operations."""
     b = SchemaBuilder()
     n = robot.n
     for kind in inputs.SOURCES:
@@ -324,11 +347,9 @@ def build_schema(
     for ext in extensions:
         for s, ids in ext.resolve()(b, robot, **ext.params).items():
             drive.setdefault(int(s), []).extend(ids)
-    _assembly(b, robot, drive, granularity == "element")
+    _assembly(b, robot, drive, element)
     counted = count_ops(list(b.nodes.values()))
-    nodes = tuple(
+    return tuple(
         dataclasses.replace(n, ops=counted[n.id]) if n.id in counted else n
         for n in b.nodes.values()
     )
-    by_id = MappingProxyType({n.id: n for n in nodes})
-    return Schema(robot, g, nodes, by_id, tuple(extensions), granularity)

@@ -16,7 +16,7 @@ import numpy as np
 from .kernels import PYTHON_KERNELS, SCRATCH_ROWS
 from .nodes import Node, NodeId, Ops
 
-__all__ = ["Counted", "count_ops", "lowered_program"]
+__all__ = ["Counted", "count_ops"]
 
 
 class _Tally:
@@ -71,11 +71,13 @@ Lowered = tuple[str, list[int], list[float]]
 RowOf = Callable[[NodeId], int]
 
 
-def lowered_program(
-    nodes: Sequence[Node], row: RowOf
-) -> list[tuple[Node, Lowered]]:  # fmt: skip
-    """Each compiled node with its lowering (operation, rows read, constants)."""
-    return [(n, n.kind.lower(n, row)) for n in nodes if n.kind.lower is not None]
+def _signature(node: Node) -> tuple:
+    """What a node's kernel does depends on its kind, its inputs' count per role and its
+    params, never on where its values lie (no kernel branches on a row or a value): nodes
+    alike count alike, so each signature is counted once (a hundred-joint tree has 60,000
+    m and c elements and a few signatures of them)."""
+    params = tuple((k, v.shape, v.tobytes()) for k, v in sorted(node.params.items()))
+    return node.kind.name, tuple(len(ids) for ids in node.inputs), params
 
 
 def count_ops(nodes: Sequence[Node]) -> dict[NodeId, Ops]:
@@ -86,18 +88,22 @@ def count_ops(nodes: Sequence[Node]) -> dict[NodeId, Ops]:
     for node in nodes:
         rows[node.id] = total
         total += int(np.prod(node.shape, dtype=np.int64))
-    V = np.empty((total, 1), dtype=object)
-    V[:, 0] = [Counted(0.1 + 0.001 * r) for r in range(total)]
-    S = np.empty((SCRATCH_ROWS, 1), dtype=object)
+    V = np.full((total, 1), Counted(0.1), dtype=object)  # immutable: one object will do
+    S = np.full((SCRATCH_ROWS, 1), Counted(0.1), dtype=object)
     kernels = {name: fn for name, fn, _ in PYTHON_KERNELS}
     out: dict[NodeId, Ops] = {}
+    counted: dict[tuple, Ops] = {}
     tally = Counted.tally
-    for node, (op, args, pars) in lowered_program(nodes, rows.__getitem__):
-        if node.kind.constant:
+    for node in nodes:
+        if node.kind.lower is None or node.kind.constant:
             continue
-        a = np.asarray(args, dtype=np.int64)
-        p = np.asarray(pars, dtype=float)
-        before = (tally.mul, tally.add)
-        kernels[op](V, 0, 1, rows[node.id], a, 0, p, 0, S)
-        out[node.id] = Ops(tally.mul - before[0], tally.add - before[1])
+        key = _signature(node)
+        if key not in counted:
+            op, args, pars = node.kind.lower(node, rows.__getitem__)
+            a = np.asarray(args, dtype=np.int64)
+            p = np.asarray(pars, dtype=float)
+            before = (tally.mul, tally.add)
+            kernels[op](V, 0, 1, rows[node.id], a, 0, p, 0, S)
+            counted[key] = Ops(tally.mul - before[0], tally.add - before[1])
+        out[node.id] = counted[key]
     return out

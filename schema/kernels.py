@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -42,11 +41,13 @@ from .arithmetic import (
     loads,
     quadratic,
     second_derivative,
+    symmetric,
     times_inertia,
     traces,
     transform,
 )  # fmt: skip
 from .errors import InputError
+from .notice import stderr, told_if_slow
 
 __all__ = [
     "OPS", "SCRATCH_ROWS", "TILE", "Entry", "compile_kernels", "fuse", "padded", "run",
@@ -82,12 +83,13 @@ PYTHON_KERNELS: tuple[tuple[str, Callable[..., None], bool], ...] = (
     ("quadratic", quadratic, True),
     ("loads", loads, True),
     ("traces", traces, True),
+    ("symmetric", symmetric, True),
 )
 OPS = {name: code for code, (name, _, _) in enumerate(PYTHON_KERNELS)}
 _COMPILED = tuple(_jit(fn) for _, fn, _ in PYTHON_KERNELS)
 (
     _constant, _inertia, _gravity, _transform, _derivative, _second, _times_inertia, _dot,
-    _linear, _quadratic, _loads, _traces,
+    _linear, _quadratic, _loads, _traces, _symmetric,
 ) = _COMPILED  # fmt: skip
 
 
@@ -165,8 +167,10 @@ def _run(V, ticks, first, last, ops, outs, arg_at, args, par_at, pars, tile):  #
                 _quadratic(V, u0, u1, out, args, a, pars, p, S)
             elif op == 10:
                 _loads(V, u0, u1, out, args, a, pars, p, S)
-            else:
+            elif op == 11:
                 _traces(V, u0, u1, out, args, a, pars, p, S)
+            else:
+                _symmetric(V, u0, u1, out, args, a, pars, p, S)
 
 
 @intrinsic
@@ -253,22 +257,15 @@ def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
     with _ready:
         if _compiled:
             return 0.0
-        say = progress or (lambda text: print(f"zendyn: {text}", file=sys.stderr, flush=True))
+        say = progress or stderr
         started = time.monotonic()
-        done = threading.Event()
-
-        def notice() -> None:
-            if not done.wait(COMPILE_NOTICE_S):
-                say("preparing the kernels (compiled on a machine's first run, loaded after)")
-
-        threading.Thread(target=notice, daemon=True).start()
-        try:
-            _compile_dispatchers()
-        except Exception:  # numba's errors are many classes: find the kernel, say it in a line
-            _name_the_failure()
-            raise
-        finally:
-            done.set()
+        slow = "preparing the kernels (compiled on a machine's first run, loaded after)"
+        with told_if_slow(COMPILE_NOTICE_S, slow, say):
+            try:
+                _compile_dispatchers()
+            except Exception:  # numba's errors are many classes: find the kernel, say it
+                _name_the_failure()
+                raise
         took = time.monotonic() - started
         if took > COMPILE_NOTICE_S:  # a busy machine can take that long to load the cache
             compiled = any(d.stats.cache_misses for d in (_run, _run_groups))

@@ -120,10 +120,13 @@ class Plan:
         for node_id in self.external:
             self._slot(node_id)
         self.rows: dict[str, int] = {}  # kind -> its first row in the buffer
+        self._value_rows = {
+            k: int(np.prod(shape, dtype=np.int64)) for k, shape in self.shapes.items()
+        }
         self.height = 0
         for kind, size in self.sizes.items():
             self.rows[kind] = self.height
-            self.height += (size + 1) * int(np.prod(self.shapes[kind], dtype=np.int64))
+            self.height += (size + 1) * self._value_rows[kind]
         self.program, entries = self._lower(batches)
         self.groups = self._groups(batches, entries)
         self.constant_kinds = {g.kind.name for g in self.groups if g.kind.constant} | {
@@ -146,8 +149,7 @@ class Plan:
 
     def row(self, node_id: NodeId) -> int:
         """The first row of a node's value in the plan's buffer."""
-        size = int(np.prod(self.shapes[node_id.kind], dtype=np.int64))
-        return self.rows[node_id.kind] + self.slots[node_id] * size
+        return self.rows[node_id.kind] + self.slots[node_id] * self._value_rows[node_id.kind]
 
     def _batches(self) -> list[list[Node]]:
         """Computed nodes by (kind, emerged depth): constants first, then by depth, which

@@ -100,6 +100,8 @@ def schema_summary(schema: Schema) -> dict[str, Any]:
         "joints": list(robot.coordinates),
         "links": robot.links,
         "mimic": mimic_joints(robot),
+        "nodes": len(schema.nodes),
+        "build_seconds": round(schema.build_seconds, 3),
         "counts": schema.counts(),
         "levels": levels,
         "paper_levels": {kind.name: kind.paper_level for kind in schema.kinds().values()},

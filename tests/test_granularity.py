@@ -32,8 +32,10 @@ def test_element_schema_equals_the_node_schema_and_pinocchio(robot: str) -> None
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 7, 8])
 def test_cascades_deepen_the_levels_by_log2_n(n: int, random_robot) -> None:
     """One actor per scalar product, pairwise adders: the quadratic form's path gains two
-    cascades of L = ceil(log2 n) levels and two product levels in place of one object."""
-    r = random_robot(n, seed=n)
+    cascades of L = ceil(log2 n) levels and two product levels in place of one object.
+    Revolute joints: every entry of [C_s] can be non-zero, so the products do the node
+    form's work (with a prismatic joint the node form skips [C_s]'s zeros, products not)."""
+    r = random_robot(n, seed=n, kinds=("revolute", "continuous"))
     node, element = build_schema(r), build_schema(r, granularity="element")
     levels = cascade_levels(n)
     assert levels == max(1, int(np.ceil(np.log2(n))))
