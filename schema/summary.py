@@ -147,7 +147,8 @@ def summary_table(summary: dict[str, Any]) -> str:
         "prismatic proximal joint)",
         "symmetries used: " + "; ".join(summary["symmetries"]),
         *(
-            f"mimic joint {m['joint']} = {m['multiplier']:g} * {m['follows']} + {m['offset']:g}:"
+            f"mimic joint {m['joint']} = {m['multiplier']:g} * {m['follows']}"
+            f" {'-' if m['offset'] < 0 else '+'} {abs(m['offset']):g}:"
             " a link of its own; its dA, ddA and Q_F carry the multiplier (chain rule)"
             for m in summary.get("mimic", [])
         ),

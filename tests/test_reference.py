@@ -113,6 +113,13 @@ def test_pinocchios_mimic_model_agrees(random_robot, path: str) -> None:
             assert max_rel_diff(d.M[b], np.triu(M) + np.triu(M, 1).T) <= TOL
 
 
+def test_a_humanoid_tree_of_43_joints() -> None:
+    """Unitree G1 with its hands: a tree of 43 joints, 20,529 nodes."""
+    robot = load_robot(robots_root() / "g1_description/urdf/g1_29dof_with_hand_rev_1_0.urdf")
+    assert robot.n == 43 and len(set(robot.parents)) < robot.n
+    assert_matches_pinocchio(robot, seed=43)
+
+
 def test_continuous_joints_urdf(random_robot) -> None:
     robot = random_robot(6, seed=21, kinds=("continuous",))
     assert robot.model.nq == 12

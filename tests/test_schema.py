@@ -6,7 +6,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-from zendyn.schema import NodeId, build_schema, load_robot
+from zendyn.schema import NodeId, build, build_schema, load_robot
+from zendyn.schema.robot import robots_root
 from zendyn.schema.summary import level_violations, paper_counts, schema_summary
 
 
@@ -128,3 +129,31 @@ def test_gravity_must_be_three_finite_numbers() -> None:
         build_schema(load_robot("ur5"), gravity=(0, 0))
     with pytest.raises(InputError, match="gravity"):
         build_schema(load_robot("ur5"), gravity=(0, 0, np.nan))
+
+
+def test_a_slow_build_says_so_while_it_runs_and_the_summary_says_how_long(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(build, "BUILD_NOTICE_S", 0.0)  # every build is "slow"
+    schema = build_schema(load_robot("ur5"))
+    err = capsys.readouterr().err.splitlines()
+    assert err == [
+        "zendyn: building the schema of ur5 (6 links): a large tree takes seconds",
+        f"zendyn: schema of ur5 built: 491 nodes in {schema.build_seconds:.1f} s",
+    ]
+    summary = schema_summary(schema)
+    assert summary["nodes"] == len(schema.nodes) == 491
+    assert summary["build_seconds"] == round(schema.build_seconds, 3) > 0
+    monkeypatch.undo()
+    build_schema(load_robot("ur5"))
+    assert capsys.readouterr().err == ""  # a quick build says nothing
+
+
+def test_a_mimic_joint_is_listed_and_adds_no_node_kind() -> None:
+    robot = load_robot(robots_root() / "panda_description/urdf/panda.urdf")
+    summary = schema_summary(build_schema(robot))
+    assert (summary["dof"], summary["links"], len(summary["joints"])) == (8, 9, 8)
+    assert summary["mimic"] == [{"joint": "panda_finger_joint2", "follows": "panda_finger_joint1",
+                                 "multiplier": 1.0, "offset": 0.0}]  # fmt: skip
+    assert set(summary["counts"]) == set(schema_summary(build_schema(load_robot("ur5")))["counts"])
+    assert not summary["level_violations"]
