@@ -14,7 +14,9 @@ from pathlib import Path
 from typing import IO, Any
 
 from .acl import identity_config
-from .transport import connect_args, loopback_endpoint
+from .transport import connect_args
+
+EPHEMERAL = "tcp/127.0.0.1:0"  # a port the system picks as the worker binds: none to race for
 
 __all__ = ["LocalWorkers", "end_process", "spawn_worker"]
 
@@ -28,7 +30,7 @@ def spawn_worker(
     `{worker}` in the config's path: each worker's own identity."""
     cmd = [sys.executable, "-m", "zendyn.actors.cli", "worker", "--run", run, "--id", worker,
            *connect_args(endpoints)]  # fmt: skip
-    cmd += [] if client else ["--listen", loopback_endpoint()]
+    cmd += [] if client else ["--listen", EPHEMERAL]  # its port told to peers by gossip
     cmd += [a for m in extensions for a in ("--allow-extension", m)]
     if config is not None:
         cmd += ["--config", identity_config(str(config), worker)]
