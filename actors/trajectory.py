@@ -40,6 +40,7 @@ class Trajectory:
     centre: np.ndarray | None = None  # sinusoid: per-joint centre, amplitude, frequency
     amplitude: np.ndarray | None = None
     frequency: np.ndarray | None = None
+    stamps: np.ndarray | None = None  # a bag's: each tick's header stamp, int64 ns
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):

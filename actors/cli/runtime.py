@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from zendyn.actors import rosbag
 from zendyn.actors.cli.schema import add_robot_options, schema_from_args
 from zendyn.actors.cli.words import examples
 from zendyn.actors.credentials import open_run_session
@@ -27,6 +28,7 @@ from zendyn.actors.transport import add_transport_options, describe_transport, z
 from zendyn.actors.worker import Worker
 from zendyn.dashboards.launch import finish_dashboard, start_dashboard
 from zendyn.schema import InputError, RunError
+from zendyn.schema.notice import stderr
 
 __all__ = ["WORKER_SWITCH_INTERVAL_S", "finish_dashboard", "register", "start_dashboard"]
 
@@ -37,10 +39,17 @@ def _trajectory(args: argparse.Namespace, robot: Any) -> Trajectory:
     path = Path(args.trajectory)
     if path.suffix in (".npz", ".csv"):
         return load_trajectory(path, robot, args.rate)
+    if rosbag.is_bag(path):
+        s = rosbag.read_joint_states(path, robot, args.topic, None if args.quiet else stderr)
+        return Trajectory("bag", robot.n, len(s.stamps), s.rate_hz, links=robot.links,
+                          data=(s.q, s.dq, s.ddq), stamps=s.stamps)  # fmt: skip
     return make_trajectory(robot, args.trajectory, args.ticks, args.rate, args.seed)
 
 
-def _write_results(path: Path, run: Run, trajectory: Trajectory) -> None:
+def _write_results(path: Path, run: Run, trajectory: Trajectory, quiet: bool) -> None:
+    """Q_D per delivered tick: .npz (tick, tau), .csv, or a rosbag2 .mcap of JointStates
+    (`zendyn.actors.rosbag`), each with its input's stamp (a bag's, else tick / rate)."""
+    robot = run.schema.robot
     ticks = (
         np.concatenate([np.arange(f, f + len(t)) for f, t in run.results])
         if run.results
@@ -49,7 +58,16 @@ def _write_results(path: Path, run: Run, trajectory: Trajectory) -> None:
     tau = (
         np.concatenate([t for _, t in run.results]) if run.results else np.zeros((0, trajectory.n))
     )
-    if path.suffix == ".npz":
+    if path.suffix == ".mcap":
+        t = ticks.astype(np.int64)
+        stamps = (
+            trajectory.stamps[t]
+            if trajectory.stamps is not None
+            else t * round(1e9 / trajectory.rate_hz)
+        )
+        q, dq, _, _ = trajectory.slice(0, trajectory.ticks)
+        rosbag.write_efforts(path, robot, stamps, q[t], dq[t], tau, None if quiet else stderr)
+    elif path.suffix == ".npz":
         np.savez(path, tick=ticks, tau=tau)
     elif path.suffix == ".csv":
         header = "tick," + ",".join(f"tau{s}" for s in range(1, trajectory.n + 1))
@@ -62,7 +80,7 @@ def _write_results(path: Path, run: Run, trajectory: Trajectory) -> None:
             fmt="%.17g",
         )
     else:
-        msg = f"--out {path}: expected a .npz or .csv file"
+        msg = f"--out {path}: expected a .npz, .csv or .mcap file"
         raise InputError(msg)
 
 
@@ -210,7 +228,7 @@ def _run(args: argparse.Namespace) -> int:
             except (RunError, KeyboardInterrupt):
                 progress.close()
                 if args.out:  # keep what was computed before the run failed or was stopped
-                    _write_results(Path(args.out), run, trajectory)
+                    _write_results(Path(args.out), run, trajectory, args.quiet)
                 raise
             run.collect_stats()
     except BaseException:
@@ -218,7 +236,7 @@ def _run(args: argparse.Namespace) -> int:
         raise
     finish_dashboard(dashboard, timeout=0 if stopped() else 60)  # stopped: it ends now
     if args.out:
-        _write_results(Path(args.out), run, trajectory)
+        _write_results(Path(args.out), run, trajectory, args.quiet)
     summary = summarize(run, trajectory, accuracy(run, trajectory))
     emit(summary, args.json, None if args.quiet else _table(summary))
     return stopped.exit_code
@@ -269,7 +287,9 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--ticks", type=int, default=3000, help="ticks of a built-in trajectory (default 3000)"
     )
     p.add_argument(
-        "--trajectory", default="sinusoid", help=f"{', '.join(GENERATORS)} or a .npz/.csv file"
+        "--trajectory",
+        default="sinusoid",
+        help=f"{', '.join(GENERATORS)}, a .npz/.csv file or a ROS 2 bag (folder or .mcap)",
     )
     p.add_argument("--rate", type=float, default=1000.0, help="tick rate in Hz (default 1000)")
     p.add_argument("--seed", type=int, default=0)
@@ -286,7 +306,14 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="the calibration `auto` uses (default: `zendyn calibrate`'s, else the shipped one)",
     )  # fmt: skip
     p.add_argument("--run", help="run id (default: a fresh one)")
-    p.add_argument("--out", help="write Q_D per tick to a .npz or .csv file")
+    p.add_argument(
+        "--out", help="write Q_D per tick to a .npz or .csv file, or a ROS 2 bag (.mcap) of"
+        f" JointState on {rosbag.EFFORT_TOPIC} (effort = Q_D)",
+    )  # fmt: skip
+    p.add_argument(
+        "--topic", default="/joint_states",
+        help="the bag's sensor_msgs/msg/JointState topic (default /joint_states)",
+    )  # fmt: skip
     p.add_argument("--json", help="write the summary as JSON to FILE, or - for stdout")
     p.add_argument("--startup-timeout", type=float, default=60.0)
     p.add_argument(

@@ -1,0 +1,135 @@
+"""ROS 2 bags in and out, through rosbags as the independent writer and reader: a bag's
+JointStates (joints by name, in any order, with extra ones) to efforts equal to
+Pinocchio's rnea, every time difference from the stamps' integer nanoseconds."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CLI
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from zendyn.actors.rosbag import EFFORT_TOPIC, read_joint_states
+from zendyn.schema import InputError, build_schema, load_robot, pinocchio_tau
+
+STORE = get_typestore(Stores.ROS2_JAZZY)
+STATE, HEADER, TIME = (STORE.types[t] for t in (
+    "sensor_msgs/msg/JointState", "std_msgs/msg/Header", "builtin_interfaces/msg/Time"))  # fmt: skip
+EPOCH_NS = 1_766_400_000_123_456_789  # 2025-12-22: float seconds keep only 1e-7 s here
+UR5 = load_robot("ur5")
+
+
+def write_bag(
+    path: Path, count: int, velocity: bool = True, storage: StoragePlugin = StoragePlugin.MCAP,
+    names: list[str] | None = None, topic: str = "/joint_states", bad_at: int | None = None,
+) -> np.ndarray:  # fmt: skip
+    """A bag of UR5 JointStates at about 500 Hz (jittered stamps), its joints reversed and
+    a gripper's added; returns the stamps (int64 ns)."""
+    names = names or [*UR5.coordinates[::-1], "gripper"]
+    rng = np.random.default_rng(count)
+    stamps = EPOCH_NS + np.cumsum(rng.integers(1_900_000, 2_100_000, count))
+    with Writer(path, version=9, storage_plugin=storage) as writer:
+        connection = writer.add_connection(topic, STATE.__msgtype__, typestore=STORE)
+        for i, ns in enumerate(int(s) for s in stamps):
+            t = (ns - EPOCH_NS) * 1e-9
+            q, dq = np.sin(t + np.arange(len(names))), np.cos(t + np.arange(len(names)))
+            if i == bad_at:
+                q[0] = np.nan
+            message = STATE(header=HEADER(stamp=TIME(sec=ns // 10**9, nanosec=ns % 10**9),
+                                          frame_id="base"), name=names, position=q,
+                            velocity=dq if velocity else np.zeros(0), effort=np.zeros(0))  # fmt: skip
+            writer.write(connection, ns, STORE.serialize_cdr(message, STATE.__msgtype__))
+    return stamps
+
+
+def expected(stamps: np.ndarray, velocity: bool) -> tuple[np.ndarray, ...]:
+    """q, dq, ddq in UR5's order: the sines and cosines written, differenced here over the
+    integer-nanosecond steps (central inside, one-sided at the ends)."""
+    t = (stamps - EPOCH_NS) * 1e-9
+    order = np.arange(6)[::-1]  # the bag's joints are reversed
+    q = np.sin(t[:, None] + order)
+    dq = np.cos(t[:, None] + order)
+
+    def slope(x: np.ndarray) -> np.ndarray:
+        i = np.arange(len(x))
+        a, b = np.minimum(i + 1, len(x) - 1), np.maximum(i - 1, 0)
+        return (x[a] - x[b]) / ((stamps[a] - stamps[b]) * 1e-9)[:, None]
+
+    dq = dq if velocity else slope(q)
+    return q, dq, slope(dq)
+
+
+def efforts(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The stamps, efforts and joint names of an output bag, read back with rosbags."""
+    stamps, tau = [], []
+    with AnyReader([path], default_typestore=STORE) as reader:
+        (connection,) = reader.connections
+        assert (connection.topic, connection.msgtype) == (EFFORT_TOPIC, STATE.__msgtype__)
+        for _, _, raw in reader.messages():
+            m = reader.deserialize(raw, connection.msgtype)
+            stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
+            tau.append(m.effort)
+            names = list(m.name)
+    return np.array(stamps), np.array(tau), names
+
+
+@pytest.mark.parametrize(
+    ("storage", "velocity"), [(StoragePlugin.MCAP, True), (StoragePlugin.SQLITE3, False)]
+)
+def test_a_bag_in_efforts_out_equal_to_pinocchio(
+    tmp_path: Path, storage: StoragePlugin, velocity: bool
+) -> None:
+    bag, out = tmp_path / "in", tmp_path / "effort.mcap"
+    stamps = write_bag(bag, 1500, velocity, storage)
+    run = subprocess.run([*CLI, "run", "--robot", "ur5", "--trajectory", str(bag), "--out",
+                          str(out), "--json", "-", "--quiet"], capture_output=True, text=True,
+                         check=True, timeout=300)  # fmt: skip
+    summary = json.loads(run.stdout)
+    assert summary["completed"] == 1500 and summary["max_abs_diff_pinocchio"] <= 1e-9
+    got_stamps, tau, names = efforts(out)
+    assert (got_stamps == stamps).all() and names == list(UR5.coordinates)
+    q, dq, ddq = expected(stamps, velocity)
+    ref = pinocchio_tau(build_schema(UR5), q, dq, ddq)
+    assert np.max(np.abs(tau - ref) / np.maximum(1, np.abs(ref))) <= 1e-9
+
+
+def test_a_single_mcap_file_reads_as_its_folder(tmp_path: Path) -> None:
+    stamps = write_bag(tmp_path / "bag", 50)
+    (single,) = (tmp_path / "bag").glob("*.mcap")
+    states = read_joint_states(single, UR5)
+    q, dq, ddq = expected(stamps, True)
+    assert (states.stamps == stamps).all()
+    np.testing.assert_allclose(states.q, q, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(states.dq, dq, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(states.ddq, ddq, rtol=1e-12, atol=1e-9)
+    assert states.rate_hz == pytest.approx(500, rel=0.05)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "read", "why"),
+    [
+        ({"names": ["a", "b"]}, {}, "message 0 on /joint_states has no joint 'shoulder_pan_joint' of ur5"),
+        ({}, {"topic": "/states"}, "no topic /states (topics: /joint_states)"),
+        ({"bad_at": 7}, {}, "message 7 on /joint_states has a non-finite position or velocity"),
+    ],
+)  # fmt: skip
+def test_a_bad_bag_is_refused_in_one_line(
+    tmp_path: Path, kwargs: dict, read: dict, why: str
+) -> None:
+    write_bag(tmp_path / "bag", 20, **kwargs)
+    with pytest.raises(InputError, match="^" + re.escape(f"{tmp_path / 'bag'}: {why}") + "$"):
+        read_joint_states(tmp_path / "bag", UR5, **read)
+
+
+def test_a_bag_missing_a_joint_exits_2_in_one_line(tmp_path: Path) -> None:
+    write_bag(tmp_path / "bag", 20, names=list(UR5.coordinates[:5]))
+    run = subprocess.run([*CLI, "run", "--robot", "ur5", "--trajectory", str(tmp_path / "bag")],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert run.returncode == 2
+    assert run.stderr.strip().splitlines()[-1].endswith("has no joint 'wrist_3_joint' of ur5")
