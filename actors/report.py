@@ -81,8 +81,9 @@ def joined(
 
 def accuracy(
     run: Run, trajectory: Trajectory, pinocchio_ticks: int | None = None
-) -> dict[str, float]:
-    """Max |Q_D - reference| and max |Q_D - Pinocchio's rnea| over the delivered ticks.
+) -> dict[str, Any]:
+    """Max |Q_D - reference| over the delivered ticks and max |Q_D - Pinocchio's rnea| over
+    the first `pinocchio_ticks` of them (default: all), and how many those were.
 
     With extensions (friction, ...), their terms (from the reference) are taken off Q_D
     before the comparison with Pinocchio, which knows only the rigid-body model.
@@ -90,6 +91,7 @@ def accuracy(
     ev = Evaluator(run.schema)
     ref_diff = pin_diff = 0.0
     budget = trajectory.ticks if pinocchio_ticks is None else pinocchio_ticks
+    checked = 0
     for first, tau in joined(run.results):
         q, dq, ddq, fext = trajectory.slice(first, first + len(tau))
         ref = ev(q, dq, ddq, fext)
@@ -100,7 +102,12 @@ def accuracy(
             model = tau[:k] - (ref.tau - ref.tau_model)[:k]
             pin_diff = max(pin_diff, float(np.max(np.abs(pin_tau - model))))
             budget -= k
-    return {"max_abs_diff_reference": ref_diff, "max_abs_diff_pinocchio": pin_diff}
+            checked += k
+    return {
+        "max_abs_diff_reference": ref_diff,
+        "max_abs_diff_pinocchio": pin_diff,
+        "pinocchio_checked_ticks": checked,
+    }
 
 
 def _timeline(run: Run, bin_s: float = 0.5) -> dict[str, Any]:
@@ -124,7 +131,7 @@ def stale_results(run: Run, stats: list[dict[str, Any]]) -> int:
     return run.stale + sum(s.get("stale", 0) for s in stats)
 
 
-def summarize(run: Run, trajectory: Trajectory, check: dict[str, float]) -> dict[str, Any]:
+def summarize(run: Run, trajectory: Trajectory, check: dict[str, Any]) -> dict[str, Any]:
     """The run's summary object (a contract: keys are only ever added)."""
     completed = sum(len(tau) for _, tau in run.results)
     per_tick = [lat for _, count, lat in run.latencies for _ in range(count)]

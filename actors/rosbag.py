@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from zendyn.actors import jointstate_cdr
 from zendyn.schema import InputError, Robot
 from zendyn.schema.notice import Say
 
@@ -68,8 +68,8 @@ def _slope(values: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     return (values[ahead] - values[behind]) / (dt_ns.astype(float) * 1e-9)[:, None]
 
 
-def _messages(path: Path, topic: str) -> Iterator[tuple[int, Any]]:
-    """(header stamp in ns, message) of every JointState on `topic`, in bag order."""
+def _raw_messages(path: Path, topic: str) -> tuple[list[bytes], Any]:
+    """The CDR bytes of every JointState on `topic`, in bag order, and a deserializer."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.rosbag2.errors import ReaderError
 
@@ -84,12 +84,43 @@ def _messages(path: Path, topic: str) -> Iterator[tuple[int, Any]]:
             if wrong:
                 msg = f"{path}: topic {topic} carries {wrong[0]}, expected {JOINT_STATE}"
                 raise InputError(msg)
-            for connection, _, raw in reader.messages(connections=connections):
-                m: Any = reader.deserialize(raw, connection.msgtype)
-                yield m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, m
+            raws = [bytes(raw) for _, _, raw in reader.messages(connections=connections)]
     except (AnyReaderError, ReaderError, OSError, KeyError, ValueError) as exc:
         msg = f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
         raise InputError(msg) from None
+    store = _typestore()  # JointState is one type in every distribution (one RIHS01 hash)
+    return raws, lambda raw: store.deserialize_cdr(raw, JOINT_STATE)
+
+
+@dataclass
+class _Batch:
+    """Consecutive messages that name the same joints: their stamps, positions, velocities."""
+
+    names: list[str]
+    stamps: list[int]
+    position: list[np.ndarray]
+    velocity: list[np.ndarray]
+
+
+def _batches(raws: list[bytes], deserialize: Any) -> list[_Batch]:
+    """The messages by runs of one joint list: one run, decoded as a whole, when they share
+    one CDR layout (`jointstate_cdr`), else message by message (rosbags)."""
+    shared = jointstate_cdr.decode(raws)
+    if shared is not None:
+        layout, stamps, rows = shared
+        names = [n.decode() for n in layout.names]
+        return [_Batch(names, stamps.tolist(), [layout.values(rows, 0)], [layout.values(rows, 1)])]
+    batches: list[_Batch] = []
+    for raw in raws:
+        m = deserialize(raw)
+        stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        if not batches or batches[-1].names != list(m.name):
+            batches.append(_Batch(list(m.name), [], [], []))
+        b = batches[-1]
+        b.stamps.append(stamp)
+        b.position.append(np.asarray(m.position, dtype=float)[None])
+        b.velocity.append(np.asarray(m.velocity, dtype=float)[None])
+    return batches
 
 
 def read_joint_states(
@@ -97,49 +128,47 @@ def read_joint_states(
 ) -> JointStates:
     """The joint states of `topic` in `path`, in the robot's coordinates; `InputError` in
     one line for a missing bag, topic or joint, a NaN, a length that disagrees, or two
-    messages with one stamp. `say` hears how far the reading is, every PROGRESS messages."""
-    stamps, q_rows, dq_rows, has_dq = [], [], [], []
-    where: dict[str, int] | None = None
-    names: list[str] = []
-    for at, (stamp, m) in enumerate(_messages(path, topic)):
-        if say is not None and at and at % PROGRESS == 0:
-            say(f"read {at:,} messages of {path}")
-        if list(m.name) != names:  # the usual bag names its joints alike in every message
-            names = list(m.name)
-            index = {name: i for i, name in enumerate(names)}
-            missing = [c for c in robot.coordinates if c not in index]
-            if missing:
-                msg = f"{path}: message {at} on {topic} has no joint {missing[0]!r} of {robot.name}"
-                raise InputError(msg)
-            where = {c: index[c] for c in robot.coordinates}
-        assert where is not None
-        pos, vel = np.asarray(m.position, dtype=float), np.asarray(m.velocity, dtype=float)
-        if len(pos) != len(names) or len(vel) not in (0, len(names)):
-            msg = (
-                f"{path}: message {at} on {topic} has {len(names)} names, {len(pos)} positions"
-                f" and {len(vel)} velocities"
-            )
-            raise InputError(msg)
-        take = list(where.values())
-        stamps.append(stamp)
-        q_rows.append(pos[take])
-        dq_rows.append(vel[take] if len(vel) else np.zeros(robot.n))
-        has_dq.append(bool(len(vel)))
-    if not stamps:
+    messages out of time order. `say` hears of a bag of more than PROGRESS messages."""
+    raws, deserialize = _raw_messages(path, topic)
+    if not raws:
         msg = f"{path}: topic {topic} has no messages"
         raise InputError(msg)
+    if say is not None and len(raws) > PROGRESS:
+        say(f"read {len(raws):,} messages of {path}")
+    stamps, q_rows, dq_rows, has_dq = [], [], [], []
+    first = 0
+    for b in _batches(raws, deserialize):
+        index = {name: i for i, name in enumerate(b.names)}
+        missing = [c for c in robot.coordinates if c not in index]
+        if missing:
+            msg = f"{path}: message {first} on {topic} has no joint {missing[0]!r} of {robot.name}"
+            raise InputError(msg)
+        take = [index[c] for c in robot.coordinates]
+        for at, (pos, vel) in enumerate(zip(b.position, b.velocity, strict=True)):
+            if pos.shape[1] != len(b.names) or vel.shape[1] not in (0, len(b.names)):
+                msg = (
+                    f"{path}: message {first + at} on {topic} has {len(b.names)} names,"
+                    f" {pos.shape[1]} positions and {vel.shape[1]} velocities"
+                )
+                raise InputError(msg)
+            q_rows.append(pos[:, take])
+            dq_rows.append(vel[:, take] if vel.shape[1] else np.zeros((len(pos), robot.n)))
+            has_dq.append(np.full(len(pos), bool(vel.shape[1])))
+        stamps += b.stamps
+        first += len(b.stamps)
     t = np.asarray(stamps, dtype=np.int64)
     repeated = np.flatnonzero(np.diff(t) <= 0)
     if len(repeated):
         i = int(repeated[0])
         msg = f"{path}: messages {i} and {i + 1} on {topic} are not after one another in time"
         raise InputError(msg)
-    q, dq = np.array(q_rows), np.array(dq_rows)
-    if not (np.isfinite(q).all() and np.isfinite(dq).all()):
-        bad = int(np.flatnonzero(~(np.isfinite(q).all(1) & np.isfinite(dq).all(1)))[0])
+    q, dq = np.concatenate(q_rows), np.concatenate(dq_rows)
+    finite = np.isfinite(q).all(1) & np.isfinite(dq).all(1)
+    if not finite.all():
+        bad = int(np.flatnonzero(~finite)[0])
         msg = f"{path}: message {bad} on {topic} has a non-finite position or velocity"
         raise InputError(msg)
-    none = ~np.asarray(has_dq)
+    none = ~np.concatenate(has_dq)
     if none.any():
         dq[none] = _slope(q, t)[none]
     return JointStates(t, q, dq, _slope(dq, t), _rate(t))
@@ -156,23 +185,16 @@ def write_efforts(
     if path.suffix != ".mcap":
         msg = f"--out {path}: a bag is written as one .mcap file"
         raise InputError(msg)
-    store = _typestore()
-    types = store.types
-    state, header, time = (types[t] for t in (JOINT_STATE, "std_msgs/msg/Header",
-                                               "builtin_interfaces/msg/Time"))  # fmt: skip
-    names = list(robot.coordinates)
-    empty = np.zeros(0)
-    q, dq, tau = (np.ascontiguousarray(a, dtype=float) for a in (q, dq, tau))  # CDR: rows
+    names = tuple(c.encode() for c in robot.coordinates)
+    layout = jointstate_cdr.Layout.of(b"", names, (robot.n, robot.n, robot.n))
+    stamps = np.asarray(stamps, dtype=np.int64)
+    rows = jointstate_cdr.encode(layout, stamps, (q, dq, tau))
+    if say is not None and len(rows) > PROGRESS:
+        say(f"writing {len(rows):,} messages to {path}")
     with tempfile.TemporaryDirectory(dir=path.parent) as folder:
         bag = Path(folder) / "bag"
         with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-            connection = writer.add_connection(EFFORT_TOPIC, JOINT_STATE, typestore=store)
-            for at, ns in enumerate(int(s) for s in stamps):
-                if say is not None and at and at % PROGRESS == 0:
-                    say(f"wrote {at:,} messages of {path}")
-                stamp = time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-                message = state(header=header(stamp=stamp, frame_id=""), name=names,
-                                position=q[at], velocity=dq[at] if dq.size else empty,
-                                effort=tau[at])  # fmt: skip
-                writer.write(connection, ns, store.serialize_cdr(message, JOINT_STATE))
+            connection = writer.add_connection(EFFORT_TOPIC, JOINT_STATE, typestore=_typestore())
+            for ns, row in zip(stamps.tolist(), rows, strict=True):
+                writer.write(connection, ns, row.data)
         shutil.move(str(next(bag.glob("*.mcap"))), path)

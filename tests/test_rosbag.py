@@ -15,6 +15,7 @@ from conftest import CLI
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
+from zendyn.actors import jointstate_cdr
 from zendyn.actors.rosbag import EFFORT_TOPIC, read_joint_states
 from zendyn.schema import InputError, build_schema, load_robot, pinocchio_tau
 
@@ -23,6 +24,7 @@ STATE, HEADER, TIME = (STORE.types[t] for t in (
     "sensor_msgs/msg/JointState", "std_msgs/msg/Header", "builtin_interfaces/msg/Time"))  # fmt: skip
 EPOCH_NS = 1_766_400_000_123_456_789  # 2025-12-22: float seconds keep only 1e-7 s here
 UR5 = load_robot("ur5")
+FIELDS = ("position", "velocity", "effort")
 
 
 def write_bag(
@@ -133,3 +135,50 @@ def test_a_bag_missing_a_joint_exits_2_in_one_line(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert run.returncode == 2
     assert run.stderr.strip().splitlines()[-1].endswith("has no joint 'wrist_3_joint' of ur5")
+
+
+@pytest.mark.parametrize("frame", ["", "base_link"])
+@pytest.mark.parametrize("counts", [(3, 3, 0), (3, 0, 0), (3, 3, 3), (0, 0, 0)])
+def test_the_cdr_codec_is_rosbags_byte_for_byte(frame: str, counts: tuple[int, int, int]) -> None:
+    rng = np.random.default_rng(len(frame) + sum(counts))
+    names = ["j1", "joint_two", "x"] if counts[0] else []
+    messages = [STATE(header=HEADER(stamp=TIME(sec=1_766_400_000 + i, nanosec=999_999_999 - i),
+                                    frame_id=frame), name=names,
+                      **{f: rng.normal(size=c) for f, c in zip(FIELDS, counts, strict=True)})
+                for i in range(4)]  # fmt: skip
+    raws = [bytes(STORE.serialize_cdr(m, STATE.__msgtype__)) for m in messages]
+    layout, stamps, rows = jointstate_cdr.decode(raws)
+    assert layout.names == tuple(n.encode() for n in names) and layout.counts == counts
+    assert stamps.tolist() == [(1_766_400_000 + i) * 10**9 + 999_999_999 - i for i in range(4)]
+    arrays = tuple(layout.values(rows, f) for f in range(3))
+    for f, name in enumerate(FIELDS):
+        assert (arrays[f] == np.array([getattr(m, name) for m in messages]).reshape(4, -1)).all()
+    assert [row.tobytes() for row in jointstate_cdr.encode(layout, stamps, arrays)] == raws
+    other = STATE(header=HEADER(stamp=TIME(sec=0, nanosec=0), frame_id=frame + "x"), name=names,
+                  position=np.zeros(counts[0]), velocity=np.zeros(counts[1]),
+                  effort=np.zeros(counts[2]))  # fmt: skip
+    assert (
+        jointstate_cdr.decode([*raws, bytes(STORE.serialize_cdr(other, STATE.__msgtype__))]) is None
+    )
+
+
+def test_messages_that_change_their_joints_are_read_one_by_one(tmp_path: Path) -> None:
+    """Half the bag names its joints in one order, half in another (and with no gripper):
+    no shared layout, so rosbags decodes each; the states are the same."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    stamps = write_bag(a, 40)
+    with Writer(b, version=9, storage_plugin=StoragePlugin.MCAP) as writer, AnyReader(
+        [a], default_typestore=STORE
+    ) as reader:  # fmt: skip
+        connection = writer.add_connection("/joint_states", STATE.__msgtype__, typestore=STORE)
+        for i, (_, ns, raw) in enumerate(reader.messages()):
+            m = reader.deserialize(raw, STATE.__msgtype__)
+            if i >= 20:
+                keep = slice(0, 6)  # drop the gripper, names still reversed
+                m = STATE(header=m.header, name=m.name[keep], position=m.position[keep],
+                          velocity=m.velocity[keep], effort=m.effort)  # fmt: skip
+            writer.write(connection, ns, STORE.serialize_cdr(m, STATE.__msgtype__))
+    fast, slow = read_joint_states(a, UR5), read_joint_states(b, UR5)
+    assert (slow.stamps == stamps).all()
+    for x, y in ((fast.q, slow.q), (fast.dq, slow.dq), (fast.ddq, slow.ddq)):
+        assert (x == y).all()

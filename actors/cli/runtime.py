@@ -209,6 +209,9 @@ def _run(args: argparse.Namespace) -> int:
         with Run(schema, _options(args)) as run:
             _serve(run, args.serve_seconds)
         return 0
+    if args.pinocchio_ticks is not None and args.pinocchio_ticks < 0:
+        msg = f"--pinocchio-ticks must be 0 or more, got {args.pinocchio_ticks}"
+        raise InputError(msg)
     trajectory = _trajectory(args, schema.robot)
     options = _options(args)
     progress = _Progress(args.progress or (sys.stderr.isatty() and not args.quiet))
@@ -237,7 +240,7 @@ def _run(args: argparse.Namespace) -> int:
     finish_dashboard(dashboard, timeout=0 if stopped() else 60)  # stopped: it ends now
     if args.out:
         _write_results(Path(args.out), run, trajectory, args.quiet)
-    summary = summarize(run, trajectory, accuracy(run, trajectory))
+    summary = summarize(run, trajectory, accuracy(run, trajectory, args.pinocchio_ticks))
     emit(summary, args.json, None if args.quiet else _table(summary))
     return stopped.exit_code
 
@@ -309,6 +312,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", help="write Q_D per tick to a .npz or .csv file, or a ROS 2 bag (.mcap) of"
         f" JointState on {rosbag.EFFORT_TOPIC} (effort = Q_D)",
+    )  # fmt: skip
+    p.add_argument(
+        "--pinocchio-ticks", type=int, default=None, metavar="N",
+        help="check only the first N ticks against Pinocchio's rnea (default: every tick; the"
+        " reference evaluator checks every tick whatever N): for bags of millions",
     )  # fmt: skip
     p.add_argument(
         "--topic", default="/joint_states",
