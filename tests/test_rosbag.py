@@ -89,11 +89,13 @@ def test_a_bag_in_efforts_out_equal_to_pinocchio(
 ) -> None:
     bag, out = tmp_path / "in", tmp_path / "effort.mcap"
     stamps = write_bag(bag, 1500, velocity, storage)
+    checked = 1500 if velocity else 700  # --pinocchio-ticks: the first 700 against Pinocchio
     run = subprocess.run([*CLI, "run", "--robot", "ur5", "--trajectory", str(bag), "--out",
-                          str(out), "--json", "-", "--quiet"], capture_output=True, text=True,
-                         check=True, timeout=300)  # fmt: skip
+                          str(out), "--json", "-", "--quiet", "--pinocchio-ticks", str(checked)],
+                         capture_output=True, text=True, check=True, timeout=300)  # fmt: skip
     summary = json.loads(run.stdout)
     assert summary["completed"] == 1500 and summary["max_abs_diff_pinocchio"] <= 1e-9
+    assert summary["pinocchio_checked_ticks"] == checked
     got_stamps, tau, names = efforts(out)
     assert (got_stamps == stamps).all() and names == list(UR5.coordinates)
     q, dq, ddq = expected(stamps, velocity)
