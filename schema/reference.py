@@ -194,7 +194,18 @@ class Evaluator:
         n = self.schema.n
         tau_b = as_batch("tau", tau, (n,))
         d = self(q, dq, np.zeros_like(tau_b), fext)
-        return np.linalg.solve(d.M, (tau_b - d.tau)[..., None])[..., 0]
+        try:
+            return np.linalg.solve(d.M, (tau_b - d.tau)[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            tick = next((b for b in range(len(d.M)) if np.linalg.matrix_rank(d.M[b]) < n), 0)
+            robot = self.schema.robot
+            idle = [robot.coordinates[j] for j in np.flatnonzero(np.diag(d.M[tick]) <= 0.0)]
+            why = f"{', '.join(idle)} move no mass" if idle else "it has no inverse"
+            msg = (
+                f"forward dynamics: the inertia matrix of {robot.name} is singular at tick"
+                f" {tick} ({why})"
+            )
+            raise InputError(msg) from None
 
 
 def inverse_dynamics(

@@ -185,3 +185,16 @@ def test_inputs_are_checked_with_the_argument_named() -> None:
     none = np.zeros((0, 6))
     with pytest.raises(InputError, match=r"^q has no ticks: a batch needs at least one$"):
         ev(none, none, none)
+
+
+def test_forward_dynamics_of_a_singular_inertia_matrix_is_one_line_naming_the_joints() -> None:
+    """Romeo's small model has two gripper joints whose links carry no mass: M is singular,
+    and forward dynamics says which coordinates move nothing (inverse dynamics is fine)."""
+    robot = load_robot(robots_root() / "romeo_description/urdf/romeo_laas_small.urdf")
+    ev = Evaluator(build_schema(robot))
+    q = np.full(robot.n, 0.1)
+    assert np.isfinite(ev(q, q, q).tau).all()
+    with pytest.raises(
+        InputError, match=r"singular at tick 0 \(l_gripper_joint, r_gripper_joint move no mass\)$"
+    ):
+        ev.forward(q, q, q)
