@@ -29,7 +29,8 @@ def test_the_library_covers_every_fault_and_several_robots() -> None:
     actions = {f["action"] for d in data for f in d.get("faults", [])}
     assert actions == {"kill-worker", "stop-worker", "resume-worker", "restart-router",
                        "kill-router", "cut-link", "heal-link", "malformed-payload", "rogue-publisher", "fuzz"}  # fmt: skip
-    assert len({d["robot"]["name"] for d in data}) >= 5
+    robots = {d["robot"].get("name") or d["robot"]["urdf"] for d in data}
+    assert len(robots) >= 6 and any(r.endswith(".urdf") for r in robots)  # a URDF of one's own
     assert any(d.get("expect", {}).get("level_p99_ms") for d in data)
 
 
