@@ -68,8 +68,9 @@ def _slope(values: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     return (values[ahead] - values[behind]) / (dt_ns.astype(float) * 1e-9)[:, None]
 
 
-def _raw_messages(path: Path, topic: str) -> tuple[list[bytes], Any]:
-    """The CDR bytes of every JointState on `topic`, in bag order, and a deserializer."""
+def _raw_messages(path: Path, topic: str, say: Say | None) -> tuple[list[bytes], Any]:
+    """The CDR bytes of every JointState on `topic`, in bag order, and a deserializer;
+    `say` hears how far the reading is every PROGRESS messages."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.rosbag2.errors import ReaderError
 
@@ -84,12 +85,21 @@ def _raw_messages(path: Path, topic: str) -> tuple[list[bytes], Any]:
             if wrong:
                 msg = f"{path}: topic {topic} carries {wrong[0]}, expected {JOINT_STATE}"
                 raise InputError(msg)
-            raws = [bytes(raw) for _, _, raw in reader.messages(connections=connections)]
+            raws = []
+            for _, _, raw in reader.messages(connections=connections):
+                raws.append(bytes(raw))
+                if say is not None and len(raws) % PROGRESS == 0:
+                    say(f"reading {path}: {len(raws):,} of {_count(connections):,} messages")
     except (AnyReaderError, ReaderError, OSError, KeyError, ValueError) as exc:
         msg = f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
         raise InputError(msg) from None
     store = _typestore()  # JointState is one type in every distribution (one RIHS01 hash)
     return raws, lambda raw: store.deserialize_cdr(raw, JOINT_STATE)
+
+
+def _count(connections: list[Any]) -> int:
+    """Messages on these connections, as the bag's index counts them."""
+    return sum(int(c.msgcount) for c in connections)
 
 
 @dataclass
@@ -128,13 +138,11 @@ def read_joint_states(
 ) -> JointStates:
     """The joint states of `topic` in `path`, in the robot's coordinates; `InputError` in
     one line for a missing bag, topic or joint, a NaN, a length that disagrees, or two
-    messages out of time order. `say` hears of a bag of more than PROGRESS messages."""
-    raws, deserialize = _raw_messages(path, topic)
+    messages out of time order. `say` hears how far the reading is (`_raw_messages`)."""
+    raws, deserialize = _raw_messages(path, topic, say)
     if not raws:
         msg = f"{path}: topic {topic} has no messages"
         raise InputError(msg)
-    if say is not None and len(raws) > PROGRESS:
-        say(f"read {len(raws):,} messages of {path}")
     stamps, q_rows, dq_rows, has_dq = [], [], [], []
     first = 0
     for b in _batches(raws, deserialize):
@@ -179,7 +187,8 @@ def write_efforts(
     tau: np.ndarray, say: Say | None = None,
 ) -> None:  # fmt: skip
     """A single-file MCAP rosbag2 with `EFFORT_TOPIC`: per tick a JointState with the input's
-    stamp, the robot's coordinates, the position and velocity used and effort = tau."""
+    stamp, the robot's coordinates, the position and velocity used and effort = tau; `say`
+    hears how far the writing is every PROGRESS messages."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     if path.suffix != ".mcap":
@@ -189,12 +198,12 @@ def write_efforts(
     layout = jointstate_cdr.Layout.of(b"", names, (robot.n, robot.n, robot.n))
     stamps = np.asarray(stamps, dtype=np.int64)
     rows = jointstate_cdr.encode(layout, stamps, (q, dq, tau))
-    if say is not None and len(rows) > PROGRESS:
-        say(f"writing {len(rows):,} messages to {path}")
     with tempfile.TemporaryDirectory(dir=path.parent) as folder:
         bag = Path(folder) / "bag"
         with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
             connection = writer.add_connection(EFFORT_TOPIC, JOINT_STATE, typestore=_typestore())
-            for ns, row in zip(stamps.tolist(), rows, strict=True):
+            for at, (ns, row) in enumerate(zip(stamps.tolist(), rows, strict=True), start=1):
                 writer.write(connection, ns, row.data)
+                if say is not None and at % PROGRESS == 0:
+                    say(f"writing {path}: {at:,} of {len(rows):,} messages")
         shutil.move(str(next(bag.glob("*.mcap"))), path)

@@ -15,7 +15,7 @@ from conftest import CLI
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
-from zendyn.actors import jointstate_cdr
+from zendyn.actors import jointstate_cdr, rosbag
 from zendyn.actors.rosbag import EFFORT_TOPIC, read_joint_states
 from zendyn.schema import InputError, build_schema, load_robot, pinocchio_tau
 
@@ -184,3 +184,17 @@ def test_messages_that_change_their_joints_are_read_one_by_one(tmp_path: Path) -
     assert (slow.stamps == stamps).all()
     for x, y in ((fast.q, slow.q), (fast.dq, slow.dq), (fast.ddq, slow.ddq)):
         assert (x == y).all()
+
+
+def test_reading_and_writing_a_long_bag_says_how_far_it_is(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(rosbag, "PROGRESS", 10)  # a line every 10 messages, not 100,000
+    write_bag(tmp_path / "bag", 25)
+    said: list[str] = []
+    states = rosbag.read_joint_states(tmp_path / "bag", UR5, say=said.append)
+    out = tmp_path / "effort.mcap"
+    rosbag.write_efforts(out, UR5, states.stamps, states.q, states.dq, states.q, said.append)
+    assert said == [f"reading {tmp_path / 'bag'}: 10 of 25 messages",
+                    f"reading {tmp_path / 'bag'}: 20 of 25 messages",
+                    f"writing {out}: 10 of 25 messages", f"writing {out}: 20 of 25 messages"]  # fmt: skip
