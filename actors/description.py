@@ -33,7 +33,6 @@ def describe(schema: Schema, **settings: Any) -> dict[str, Any]:
         "robot": robot.name,
         "dof": robot.n,
         "joints": list(robot.joint_names),
-        "coordinates": list(robot.coordinates),
         "urdf_text": robot.urdf_text,
         "urdf_path": str(robot.urdf),  # for viewers on the same host (mesh files)
         "locked": list(robot.locked),
