@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -68,9 +69,10 @@ def _slope(values: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     return (values[ahead] - values[behind]) / (dt_ns.astype(float) * 1e-9)[:, None]
 
 
-def _raw_messages(path: Path, topic: str, say: Say | None) -> tuple[list[bytes], Any]:
-    """The CDR bytes of every JointState on `topic`, in bag order, and a deserializer;
-    `say` hears how far the reading is every PROGRESS messages."""
+def _blocks(path: Path, topic: str, say: Say | None) -> Iterator[list[bytes]]:
+    """The CDR bytes of every JointState on `topic`, in bag order, PROGRESS messages at a
+    time (a bag of millions is never held as Python objects all at once); `say` hears how
+    far the reading is after each block."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.rosbag2.errors import ReaderError
 
@@ -85,16 +87,21 @@ def _raw_messages(path: Path, topic: str, say: Say | None) -> tuple[list[bytes],
             if wrong:
                 msg = f"{path}: topic {topic} carries {wrong[0]}, expected {JOINT_STATE}"
                 raise InputError(msg)
-            raws = []
+            block: list[bytes] = []
+            read = 0
             for _, _, raw in reader.messages(connections=connections):
-                raws.append(bytes(raw))
-                if say is not None and len(raws) % PROGRESS == 0:
-                    say(f"reading {path}: {len(raws):,} of {_count(connections):,} messages")
+                block.append(bytes(raw))
+                if len(block) == PROGRESS:
+                    read += len(block)
+                    yield block
+                    block = []
+                    if say is not None:
+                        say(f"reading {path}: {read:,} of {_count(connections):,} messages")
+            if block:
+                yield block
     except (AnyReaderError, ReaderError, OSError, KeyError, ValueError) as exc:
         msg = f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
         raise InputError(msg) from None
-    store = _typestore()  # JointState is one type in every distribution (one RIHS01 hash)
-    return raws, lambda raw: store.deserialize_cdr(raw, JOINT_STATE)
 
 
 def _count(connections: list[Any]) -> int:
@@ -112,9 +119,9 @@ class _Batch:
     velocity: list[np.ndarray]
 
 
-def _batches(raws: list[bytes], deserialize: Any) -> list[_Batch]:
+def _batches(raws: list[bytes], store: Any) -> list[_Batch]:
     """The messages by runs of one joint list: one run, decoded as a whole, when they share
-    one CDR layout (`jointstate_cdr`), else message by message (rosbags)."""
+    one CDR layout (`jointstate_cdr`), else message by message (rosbags' `store`)."""
     shared = jointstate_cdr.decode(raws)
     if shared is not None:
         layout, stamps, rows = shared
@@ -122,7 +129,7 @@ def _batches(raws: list[bytes], deserialize: Any) -> list[_Batch]:
         return [_Batch(names, stamps.tolist(), [layout.values(rows, 0)], [layout.values(rows, 1)])]
     batches: list[_Batch] = []
     for raw in raws:
-        m = deserialize(raw)
+        m = store.deserialize_cdr(raw, JOINT_STATE)
         stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
         if not batches or batches[-1].names != list(m.name):
             batches.append(_Batch(list(m.name), [], [], []))
@@ -138,14 +145,12 @@ def read_joint_states(
 ) -> JointStates:
     """The joint states of `topic` in `path`, in the robot's coordinates; `InputError` in
     one line for a missing bag, topic or joint, a NaN, a length that disagrees, or two
-    messages out of time order. `say` hears how far the reading is (`_raw_messages`)."""
-    raws, deserialize = _raw_messages(path, topic, say)
-    if not raws:
-        msg = f"{path}: topic {topic} has no messages"
-        raise InputError(msg)
+    messages out of time order. `say` hears how far the reading is (`_blocks`)."""
+    store = _typestore()  # JointState is one type in every distribution (one RIHS01 hash)
     stamps, q_rows, dq_rows, has_dq = [], [], [], []
     first = 0
-    for b in _batches(raws, deserialize):
+    batches = (b for raws in _blocks(path, topic, say) for b in _batches(raws, store))
+    for b in batches:
         index = {name: i for i, name in enumerate(b.names)}
         missing = [c for c in robot.coordinates if c not in index]
         if missing:
@@ -164,6 +169,9 @@ def read_joint_states(
             has_dq.append(np.full(len(pos), bool(vel.shape[1])))
         stamps += b.stamps
         first += len(b.stamps)
+    if not stamps:
+        msg = f"{path}: topic {topic} has no messages"
+        raise InputError(msg)
     t = np.asarray(stamps, dtype=np.int64)
     repeated = np.flatnonzero(np.diff(t) <= 0)
     if len(repeated):
