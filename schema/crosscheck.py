@@ -58,7 +58,7 @@ class _Oracle:
     def of(cls, schema: Schema) -> _Oracle:
         robot = schema.robot
         mimic = bool(robot.mimic and robot.urdf_text)
-        model = pin.buildModelFromXML(robot.urdf_text) if mimic else pin.Model(robot.model)
+        model = pin.Model(robot.free_model if mimic else robot.model)  # its own gravity
         model.gravity = pin.Motion(np.asarray(schema.gravity), np.zeros(3))
         G = None
         if mimic:

@@ -12,6 +12,7 @@ order (its mimic model, `buildModelFromUrdf(..., mimic=True)`).
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import site
 import sys
@@ -114,15 +115,26 @@ class Robot:
         """Number of links (movable joints), mimic joints included: n without them."""
         return len(self.joint_names)
 
-    @property
+    @functools.cached_property
+    def coordinate_links(self) -> tuple[int, ...]:
+        """The link (0-based) of each coordinate's own joint, in coordinate order."""
+        return tuple(self.joint_names.index(name) for name in self.coordinates)
+
+    @functools.cached_property
     def mimic(self) -> tuple[int, ...]:
         """The links whose joints are mimic joints (1-based)."""
-        independent = {self.joint_names.index(name) for name in self.coordinates}
+        independent = set(self.coordinate_links)
         return tuple(k for k in range(1, self.links + 1) if k - 1 not in independent)
 
     def coordinate_prismatic(self) -> np.ndarray:
         """(n,) bool: which generalised coordinates are lengths (of a prismatic joint)."""
-        return np.array([self.prismatic[self.joint_names.index(c)] for c in self.coordinates])
+        return self.prismatic[list(self.coordinate_links)]
+
+    @functools.cached_property
+    def free_model(self) -> pin.Model:
+        """Pinocchio's model of the URDF with every joint free (mimic joints as joints of
+        their own): the oracle's for a robot with mimic joints, parsed once per robot."""
+        return pin.buildModelFromXML(self.urdf_text)
 
     def joint_values(self, q: np.ndarray) -> np.ndarray:
         """Every link's joint value (..., links) from the coordinates q (..., n)."""
