@@ -12,6 +12,7 @@ today's epoch keeps only 1e-7 s, 1e-4 of a 2 ms step.
 
 from __future__ import annotations
 
+import functools
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -36,6 +37,7 @@ def is_bag(path: Path) -> bool:
     return path.suffix == ".mcap" or (path.is_dir() and (path / "metadata.yaml").is_file())
 
 
+@functools.cache
 def _typestore() -> Any:
     from rosbags.typesys import Stores, get_typestore
 

@@ -65,7 +65,7 @@ def _write_results(path: Path, run: Run, trajectory: Trajectory, quiet: bool) ->
             if trajectory.stamps is not None
             else t * round(1e9 / trajectory.rate_hz)
         )
-        q, dq, _, _ = trajectory.slice(0, trajectory.ticks)
+        q, dq, _, _ = trajectory.slice(0, int(t.max(initial=-1)) + 1)  # up to the last delivered
         rosbag.write_efforts(path, robot, stamps, q[t], dq[t], tau, None if quiet else stderr)
     elif path.suffix == ".npz":
         np.savez(path, tick=ticks, tau=tau)
