@@ -52,12 +52,13 @@ def _lower_QF(node: Node, row: RowOf) -> Lowered:
     """
     (fext,), A_s, dA = node.inputs
     p = node.params
-    links = iter(zip([int(k) for k in np.asarray(p["link"])], dA, strict=True))
-    args, pars = [row(fext), len(A_s)], []
+    links = [int(k) for k in np.asarray(p["link"])]
+    args, pars, at = [row(fext), len(A_s)], [], 0
     for A, count, axis, prismatic in zip(A_s, p["count"], p["axis"], p["prismatic"], strict=True):
-        args += [row(A), int(count)]
-        args += [r for _ in range(int(count)) for k, d in [next(links)] for r in (k, row(d))]
+        ks, ds = links[at : at + int(count)], dA[at : at + int(count)]  # the joint's links
+        args += [row(A), int(count), *(r for k, d in zip(ks, ds, strict=True) for r in (k, row(d)))]
         pars += [*np.asarray(axis), float(prismatic)]
+        at += int(count)
     return "loads", args, pars
 
 
