@@ -12,7 +12,6 @@ the largest of: a process's CPU, all processes' CPU over the cores, and the late
 from __future__ import annotations
 
 import heapq
-import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 
 import msgspec
 from zendyn.schema import InputError, Plan, Schema
+from zendyn.schema.stored import cache_dir
 
 from .hosting import SINK, SOURCE, Hosting, Segment, host, without_loads
 from .placement import Placement, place
@@ -49,8 +49,7 @@ SHIPPED = Path(__file__).with_name("profile.json")  # measured on this project's
 
 def default_profile_path() -> Path:
     """Where `zendyn calibrate` writes and the model reads: the user cache directory."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "zendyn" / "profile.json"
+    return cache_dir() / "profile.json"
 
 
 _FELL_BACK: set[Path] = set()  # missing calibrations already told of, once per process

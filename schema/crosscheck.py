@@ -9,16 +9,27 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
 
-from .build import Schema
 from .robot import Robot
 
 __all__ = [
     "PinocchioDynamics", "max_rel_diff", "pinocchio_dynamics", "pinocchio_tau", "pinocchio_ticks",
 ]  # fmt: skip
+
+
+class Modelled(Protocol):
+    """What the oracle needs of a schema: its robot and gravity (a `Schema`, or an
+    `Evaluator`, which need not hold the schema's nodes)."""
+
+    @property
+    def robot(self) -> Robot: ...
+
+    @property
+    def gravity(self) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -55,7 +66,7 @@ class _Oracle:
     G: np.ndarray | None  # (links, n), None: the coordinates are the joints
 
     @classmethod
-    def of(cls, schema: Schema) -> _Oracle:
+    def of(cls, schema: Modelled) -> _Oracle:
         robot = schema.robot
         mimic = bool(robot.mimic and robot.urdf_text)
         model = pin.Model(robot.free_model if mimic else robot.model)  # its own gravity
@@ -115,7 +126,7 @@ def _rnea(
 
 
 def pinocchio_dynamics(
-    schema: Schema, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, fext: np.ndarray | None = None
+    schema: Modelled, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, fext: np.ndarray | None = None
 ) -> PinocchioDynamics:
     """Pinocchio's answers for a batch of states (a Python loop: this is the oracle)."""
     o = _Oracle.of(schema)
@@ -142,7 +153,7 @@ def pinocchio_dynamics(
 
 
 def pinocchio_tau(
-    schema: Schema, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, fext: np.ndarray | None = None
+    schema: Modelled, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, fext: np.ndarray | None = None
 ) -> np.ndarray:
     """Pinocchio's tau (rnea) alone for a batch of states (B, n): the oracle of every tick of
     a run, at a tenth of `pinocchio_dynamics`'s cost (which runs five algorithms a tick)."""
@@ -156,7 +167,7 @@ def pinocchio_tau(
 
 
 def pinocchio_ticks(
-    schema: Schema, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, rnea_only: bool = False
+    schema: Modelled, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, rnea_only: bool = False
 ) -> Callable[[], None]:
     """A call that computes, tick by tick, what the schema computes per tick: tau (rnea), M
     (crba), the Coriolis matrix (computeCoriolisMatrix) and gravity

@@ -21,7 +21,7 @@ from . import kernels
 from .build import Schema
 from .nodes import Kind, Node, NodeId, Params
 
-__all__ = ["Group", "Plan", "Program", "Values", "constant_values"]
+__all__ = ["Group", "Layout", "Plan", "Program", "Values", "constant_values"]
 
 
 class Values(dict[str, np.ndarray]):
@@ -98,7 +98,76 @@ def _stack_params(kind: Kind, nodes: list[Node], gathers: list[tuple[str, np.nda
     return params
 
 
-class Plan:
+def _value_rows(shape: tuple[int, ...]) -> int:
+    """Buffer rows of one value of this shape."""
+    return int(np.prod(shape, dtype=np.int64))
+
+
+class Layout:
+    """Where each kind's values sit in one buffer and the runs that evaluate them: what
+    evaluating a plan needs once it is built, without the schema (zendyn.schema.stored
+    keeps it on disk). `runs` are compiled ranges of the program, or extension groups."""
+
+    sizes: dict[str, int]  # kind -> its slots
+    shapes: dict[str, tuple[int, ...]]  # kind -> a value's shape
+    rows: dict[str, int]  # kind -> its first row in the buffer
+    height: int  # the buffer's rows
+    program: Program
+    runs: list[Group | tuple[int, int]]  # per-tick groups, constants left out
+    constant_kinds: set[str]
+
+    def __init__(
+        self,
+        sizes: dict[str, int],
+        shapes: dict[str, tuple[int, ...]],
+        program: Program,
+        runs: list[Group | tuple[int, int]],
+        constant_kinds: set[str],
+    ) -> None:
+        self.sizes, self.shapes, self.program = sizes, shapes, program
+        self.runs, self.constant_kinds = runs, constant_kinds
+        self._place_rows()
+
+    def _place_rows(self) -> None:
+        """Each kind's first row (kinds in the order of `sizes`) and the buffer's height."""
+        self.rows, self.height = {}, 0
+        for kind, size in self.sizes.items():
+            self.rows[kind] = self.height
+            self.height += (size + 1) * _value_rows(self.shapes[kind])
+
+    def allocate(self, batch: int) -> Values:
+        """Zeroed values for `batch` ticks: one buffer, a view per kind."""
+        flat = np.zeros((self.height, kernels.padded(batch)))
+        views = {}
+        for kind, size in self.sizes.items():
+            rows = (size + 1) * _value_rows(self.shapes[kind])
+            block = flat[self.rows[kind] : self.rows[kind] + rows, :batch]
+            views[kind] = block.reshape(size + 1, *self.shapes[kind], batch)
+            assert np.may_share_memory(views[kind], flat)  # a view, never a copy
+        return Values(flat, batch, views)
+
+    def fill(self, values: Values, constants: Mapping[str, np.ndarray]) -> Values:
+        """Copy per-kind constants (slots + 1, *shape, 1), e.g. `constants()`, into every
+        tick of `values` (once per buffer: kernels never write them)."""
+        for kind, arr in constants.items():
+            if kind in self.constant_kinds and kind in values:
+                values[kind][...] = arr
+        return values
+
+    def run(self, values: Values, constants: Mapping[str, np.ndarray] | None = None) -> Values:
+        """Evaluate every per-tick group in order (compiled runs in one call each); with
+        `constants`, copy them in first (see `fill`)."""
+        if constants is not None:
+            self.fill(values, constants)
+        for segment in self.runs:
+            if isinstance(segment, Group):
+                segment.run(values)
+            else:
+                kernels.run(values.flat, values.ticks, segment[0], segment[1], self.program)
+        return values
+
+
+class Plan(Layout):
     """Layout and evaluation order of `hosted` nodes of `schema` (default: all of them)."""
 
     def __init__(self, schema: Schema, hosted: Iterable[NodeId] | None = None) -> None:
@@ -119,20 +188,14 @@ class Plan:
                 self._slot(node.id)
         for node_id in self.external:
             self._slot(node_id)
-        self.rows: dict[str, int] = {}  # kind -> its first row in the buffer
-        self._value_rows = {
-            k: int(np.prod(shape, dtype=np.int64)) for k, shape in self.shapes.items()
-        }
-        self.height = 0
-        for kind, size in self.sizes.items():
-            self.rows[kind] = self.height
-            self.height += (size + 1) * self._value_rows[kind]
+        self._place_rows()
+        self._value_rows = {k: _value_rows(shape) for k, shape in self.shapes.items()}
         self.program, entries = self._lower(batches)
         self.groups = self._groups(batches, entries)
         self.constant_kinds = {g.kind.name for g in self.groups if g.kind.constant} | {
             i.kind for i in self.external if schema.node(i).kind.constant
         }
-        self._segments = self._runs()
+        self.runs = self._runs()
         self._bounds: dict[tuple[int, ...], np.ndarray] = {}  # run_groups' node ranges
 
     def _slot(self, node_id: NodeId) -> None:
@@ -143,7 +206,7 @@ class Plan:
     def rows_at(self, kind: str, slots: Sequence[int] | np.ndarray) -> np.ndarray:
         """The buffer rows of `slots` of `kind`, in their order, each value's rows in C
         order (a node's value is a run of rows)."""
-        size = int(np.prod(self.shapes[kind], dtype=np.int64))
+        size = self._value_rows[kind]
         at = self.rows[kind] + size * np.asarray(slots, dtype=np.intp)
         return (at[:, None] + np.arange(size)).ravel()
 
@@ -246,17 +309,6 @@ class Plan:
                 out.append((g.first, g.last))
         return out
 
-    def allocate(self, batch: int) -> Values:
-        """Zeroed values for `batch` ticks: one buffer, a view per kind."""
-        flat = np.zeros((self.height, kernels.padded(batch)))
-        views = {}
-        for kind, size in self.sizes.items():
-            rows = (size + 1) * int(np.prod(self.shapes[kind], dtype=np.int64))
-            block = flat[self.rows[kind] : self.rows[kind] + rows, :batch]
-            views[kind] = block.reshape(size + 1, *self.shapes[kind], batch)
-            assert np.may_share_memory(views[kind], flat)  # a view, never a copy
-        return Values(flat, batch, views)
-
     def constants(self) -> Values:
         """Values of the plan's constant nodes (H, FG, base), evaluated once with B = 1."""
         values = self.allocate(1)
@@ -276,14 +328,6 @@ class Plan:
             out[kind][self.slots[node_id], ..., 0] = np.reshape(value, self.shapes[kind])
         return out
 
-    def fill(self, values: Values, constants: Mapping[str, np.ndarray]) -> Values:
-        """Copy per-kind constants (slots + 1, *shape, 1), e.g. `constants()`, into every
-        tick of `values` (once per buffer: kernels never write them)."""
-        for kind, arr in constants.items():
-            if kind in self.constant_kinds and kind in values:
-                values[kind][...] = arr
-        return values
-
     def run_groups(self, values: Values, groups: Sequence[int]) -> np.ndarray:
         """Evaluate compiled `groups` (indices of `groups`, inputs first) in one compiled
         call; returns the cycle counter at the groups' boundaries (`kernels.run_groups`)."""
@@ -293,18 +337,6 @@ class Plan:
             pairs = [(self.groups[g].first, self.groups[g].last) for g in groups]
             bounds = self._bounds[key] = np.array(pairs, dtype=np.int64).reshape(-1, 2)
         return kernels.run_groups(values.flat, values.ticks, bounds, self.program)
-
-    def run(self, values: Values, constants: Mapping[str, np.ndarray] | None = None) -> Values:
-        """Evaluate every per-tick group in order (compiled runs in one call each); with
-        `constants`, copy them in first (see `fill`)."""
-        if constants is not None:
-            self.fill(values, constants)
-        for segment in self._segments:
-            if isinstance(segment, Group):
-                segment.run(values)
-            else:
-                kernels.run(values.flat, values.ticks, segment[0], segment[1], self.program)
-        return values
 
 
 def constant_values(schema: Schema) -> dict[NodeId, np.ndarray]:

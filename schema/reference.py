@@ -7,15 +7,17 @@ equivalent to Pinocchio's aba(q, dq, tau, fext).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from .build import Schema
+from .build import Schema, build_schema
 from .errors import InputError
 from .nodes import NodeId
-from .plan import Plan, Values
+from .plan import Layout, Plan, Values
 from .products import quadratic_form
+from .robot import Robot
 
 __all__ = [
     "CHUNK_BYTES",
@@ -34,7 +36,7 @@ CHUNK_BYTES = 16 << 20  # their values fit in this (measured: docs/schema.md; ab
 CHUNK_FLOOR = 16  # L3, as a pass reads a few rows at a time), but no fewer than this
 
 
-def chunk_ticks(plan: Plan) -> int | None:
+def chunk_ticks(plan: Layout) -> int | None:
     """Ticks of a large batch to evaluate at a time, in a buffer of their own: CHUNK_TICKS,
     halved until that many ticks' values fit in CHUNK_BYTES, so a pass's rows stay in cache
     (UR5 and Panda 256, the 12-joint chain 128); None (the whole batch) for a plan too large
@@ -91,13 +93,22 @@ class Dynamics:
         return -self.QG
 
 
+Results = dict[str, tuple[slice, tuple[int, ...]]]  # name -> its columns in a gather, shape
+
+
 class Evaluator:
-    """A workspace for one schema (Pinocchio's `Data`): its plan, constants and buffers."""
+    """A workspace for one schema (Pinocchio's `Data`): its plan, constants and buffers.
+
+    `Evaluator.restored` makes one from a stored plan (zendyn.schema.stored) without the
+    schema's nodes, which it builds only if `schema` is asked for."""
 
     def __init__(self, schema: Schema) -> None:
-        self.schema = schema
-        self.plan = Plan(schema)
-        self.constants = self.plan.constants()
+        self._schema: Schema | None = schema
+        self.robot, self.gravity = schema.robot, schema.gravity
+        self.granularity = schema.granularity
+        plan = Plan(schema)
+        self.plan: Layout = plan
+        self.constants: Mapping[str, np.ndarray] = plan.constants()
         self._workspace: dict[int, Values] = {}  # batch size -> value arrays, reused
         n = schema.n
         rows = {k: [NodeId(k, (s,)) for s in range(1, n + 1)] for k in ("QD", "M", "QG", "QF", "Q")}
@@ -105,21 +116,47 @@ class Evaluator:
         # The results' rows in the plan's buffer, gathered in one step per chunk: name ->
         # its columns in that gather and its shape per tick (joints x the node's shape).
         columns: list[np.ndarray] = []
-        self._results: dict[str, tuple[slice, tuple[int, ...]]] = {}
+        self.results: Results = {}
         at = 0
         for name, ids in rows.items():
-            size = int(np.prod(self.plan.shapes[ids[0].kind], dtype=np.int64))
-            columns += [np.arange(self.plan.row(i), self.plan.row(i) + size) for i in ids]
-            shape = (len(ids), *self.plan.shapes[ids[0].kind])
-            self._results[name] = (slice(at, at + len(ids) * size), shape)
+            size = int(np.prod(plan.shapes[ids[0].kind], dtype=np.int64))
+            columns += [np.arange(plan.row(i), plan.row(i) + size) for i in ids]
+            shape = (len(ids), *plan.shapes[ids[0].kind])
+            self.results[name] = (slice(at, at + len(ids) * size), shape)
             at += len(ids) * size
-        self._gather = np.concatenate(columns)
+        self.gather = np.concatenate(columns)
+
+    @classmethod
+    def restored(
+        cls,
+        robot: Robot,
+        gravity: np.ndarray,
+        granularity: str,
+        plan: Layout,
+        constants: Mapping[str, np.ndarray],
+        gather: np.ndarray,
+        results: Results,
+    ) -> Evaluator:
+        """An evaluator from a stored plan: `constants` per constant kind, and where the
+        results are in the buffer (`gather`, `results`, as `__init__` finds them)."""
+        ev = cls.__new__(cls)
+        ev._schema, ev.robot, ev.gravity, ev.granularity = None, robot, gravity, granularity
+        ev.plan, ev.constants, ev._workspace = plan, constants, {}
+        ev.gather, ev.results = gather, results
+        return ev
+
+    @property
+    def schema(self) -> Schema:
+        """The schema evaluated (a restored evaluator builds it on first use)."""
+        if self._schema is None:
+            self._schema = build_schema(self.robot, self.gravity, (), self.granularity)
+        return self._schema
 
     def _given(
         self, q: object, dq: object, ddq: object, fext: object | None
     ) -> dict[str, np.ndarray]:
         """The inputs of a batch, checked: q, dq, ddq (B, n) and fext (B, links, 6)."""
-        n = self.schema.n
+        n = self.robot.n
         given = {
             "q": as_batch("q", q, (n,)),
             "dq": as_batch("dq", dq, (n,)),
@@ -133,7 +170,7 @@ class Evaluator:
             if arr.shape[0] != batch:
                 msg = f"{name} has {arr.shape[0]} ticks, q has {batch}"
                 raise InputError(msg)
-        loads = (self.schema.robot.links, 6)  # a row per link, mimic joints' links included
+        loads = (self.robot.links, 6)  # a row per link, mimic joints' links included
         given["fext"] = np.zeros((batch, *loads)) if fext is None else as_batch("fext", fext, loads)
         if given["fext"].shape[0] != batch:
             msg = f"fext has {given['fext'].shape[0]} ticks, q has {batch}"
@@ -174,12 +211,12 @@ class Evaluator:
         given = self._given(q, dq, ddq, fext)
         batch = len(given["q"])
         step = self.chunk or batch
-        results = np.empty((batch, len(self._gather)))  # every result of a tick side by side
+        results = np.empty((batch, len(self.gather)))  # every result of a tick side by side
         for at in range(0, batch, step):
             v = self._evaluate({k: a[at : at + step] for k, a in given.items()}, reuse=True)
-            results[at : at + step] = v.flat[self._gather, : v.ticks].T
+            results[at : at + step] = v.flat[self.gather, : v.ticks].T
         out = {name: results[:, cols].reshape(batch, *shape)
-               for name, (cols, shape) in self._results.items()}  # fmt: skip
+               for name, (cols, shape) in self.results.items()}  # fmt: skip
         return Dynamics(
             tau=out["QD"], M=out["M"], coriolis=out["dqCdq"], QG=out["QG"], QF=out["QF"],
             Q=out["Q"],
@@ -191,14 +228,14 @@ class Evaluator:
         Q_D(q, dq, 0) = {dq}^T[C]{dq} - Q_G - Q_F (+ extensions' terms, which must not
         depend on ddq).
         """
-        n = self.schema.n
+        n = self.robot.n
         tau_b = as_batch("tau", tau, (n,))
         d = self(q, dq, np.zeros_like(tau_b), fext)
         try:
             return np.linalg.solve(d.M, (tau_b - d.tau)[..., None])[..., 0]
         except np.linalg.LinAlgError:
             tick = next((b for b in range(len(d.M)) if np.linalg.matrix_rank(d.M[b]) < n), 0)
-            robot = self.schema.robot
+            robot = self.robot
             idle = [robot.coordinates[j] for j in np.flatnonzero(np.diag(d.M[tick]) <= 0.0)]
             why = f"{', '.join(idle)} move no mass" if idle else "it has no inverse"
             msg = (

@@ -12,6 +12,7 @@ import sys
 from typing import Any
 
 import numpy as np
+from zendyn.schema import stored
 from zendyn.schema.build import DEFAULT_GRAVITY, Extension, Schema, build_schema
 from zendyn.schema.crosscheck import pinocchio_dynamics
 from zendyn.schema.errors import InputError
@@ -105,6 +106,15 @@ def _print_json(obj: Any) -> None:
     sys.stdout.write("\n")
 
 
+def _evaluator(args: argparse.Namespace) -> tuple[Evaluator, bool]:
+    """The command's evaluator, and whether its plan came from the store (a schema with
+    extensions is built every time: see zendyn.schema.stored)."""
+    if args.friction or args.extension:
+        return Evaluator(schema_from_args(args)), False
+    gravity = parse_vector("--gravity", args.gravity, 3)
+    return stored.evaluator(load_robot(args.robot), gravity, args.granularity)
+
+
 def _schema(args: argparse.Namespace) -> int:
     summary = schema_summary(schema_from_args(args))
     if args.json:
@@ -115,26 +125,26 @@ def _schema(args: argparse.Namespace) -> int:
 
 
 def _dynamics(args: argparse.Namespace) -> int:
-    schema = schema_from_args(args)
-    n = schema.n
+    ev, from_store = _evaluator(args)
+    robot = ev.robot
+    n = robot.n
     q = parse_vector("--q", args.q, n)
     dq = parse_vector("--dq", args.dq, n) if args.dq else np.zeros(n)
-    links = schema.robot.links
+    links = robot.links
     fext = parse_vector("--fext", args.fext, 6 * links).reshape(links, 6) if args.fext else None
-    ev = Evaluator(schema)
     if args.tau is not None:
         tau = parse_vector("--tau", args.tau, n)
         ddq = ev.forward(q, dq, tau, fext)[0]
     else:
         ddq = parse_vector("--ddq", args.ddq, n) if args.ddq else np.zeros(n)
     d = ev(q, dq, ddq, fext)
-    ref = pinocchio_dynamics(schema, q, dq, ddq, None if fext is None else fext[None])
+    ref = pinocchio_dynamics(ev, q, dq, ddq, None if fext is None else fext[None])
     ours = {"tau": d.tau_model[0], "M": d.M[0], "gravity": d.gravity[0], "coriolis": d.coriolis[0]}
     theirs = {"tau": ref.tau[0], "M": ref.M[0], "gravity": ref.gravity[0]}
     theirs["coriolis"] = ref.coriolis[0]
     diffs = {k: float(np.max(np.abs(ours[k] - theirs[k]))) for k in ours}
     result = {
-        "robot": schema.robot.name,
+        "robot": robot.name,
         "dof": n,
         "q": q.tolist(),
         "dq": dq.tolist(),
@@ -146,12 +156,13 @@ def _dynamics(args: argparse.Namespace) -> int:
         "QF": d.QF[0].tolist(),
         "pinocchio_max_abs_diff": max(diffs.values()),
         "pinocchio_diffs": diffs,
+        "plan_from_store": from_store,
     }
     if args.json:
         _print_json(result)
         return 0
     np.set_printoptions(precision=6, suppress=True, linewidth=120)
-    print(f"zendyn dynamics: {schema.robot.name} ({n} DoF)")
+    print(f"zendyn dynamics: {robot.name} ({n} DoF)")
     for key in ("q", "dq", "ddq", "tau", "gravity", "coriolis"):
         print(f"{key:>9} = {np.array(result[key])}")
     print(f"{'M':>9} =\n{d.M[0]}")
