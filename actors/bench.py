@@ -299,5 +299,7 @@ def bench(
                  "latency_ms": one["latency_ms"]}
             )  # fmt: skip
         measured = measure_peers(schema, list(peers), workers, batches, window, seconds)
-        result |= compare(entries, measured)
+        by_placement = {p: {b: per[p][at]["zendyn_ticks_per_s"] for at, b in enumerate(batches)}
+                        for p in placements}  # fmt: skip
+        result |= compare(entries, measured, by_placement)
     return result

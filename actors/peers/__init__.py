@@ -1,4 +1,4 @@
-"""Peer engines (Dask, Ray) running the same schema, for `zendyn bench --peers`.
+"""Peer engines (Dask, Ray, dora-rs) running the same schema, for `zendyn bench --peers`.
 
 They run in a child process inside a network namespace that has only a loopback
 interface (Ray binds the machine's routable address even when told 127.0.0.1), with their
@@ -28,8 +28,12 @@ from ..description import describe
 
 __all__ = ["PEERS", "check_engines", "installed", "measure_peers"]
 
-PEERS = ("dask", "ray")
-DISTRIBUTIONS = {"dask": "distributed", "ray": "ray"}  # engine -> the package it needs
+PEERS = ("dask", "ray", "dora")
+DISTRIBUTIONS = {
+    "dask": "distributed",
+    "ray": "ray",
+    "dora": "dora-rs",
+}  # engine -> the package it needs
 TIMEOUT_S = 1800.0  # the whole peer measurement, at most
 
 

@@ -84,6 +84,10 @@ def main() -> int:
             for mode in RAY_MODES:
                 start = lambda m=mode: RayEngine(tasks, description, args.workers, m, args.window)  # noqa: E731
                 record(_measure("ray", start, args, schema))
+    if "dora" in engines:
+        from .dora_engine import run_dora
+
+        record(run_dora(schema, args.folder, args.workers, args.batches, args.window, args.seconds))
     interfaces = sorted(name for _, name in socket.if_nameindex())
     versions = {m: v for m in DISTRIBUTIONS.values() if (v := installed(m)) is not None}
     out = {"interfaces": interfaces, "versions": versions, "rows": results}

@@ -18,9 +18,28 @@ def _at(entries: list[dict[str, Any]], engine: str, batch: int) -> dict[str, Any
     return next(e for e in entries if e["engine"] == engine and e["batch"] == batch)
 
 
-def compare(ours: list[dict[str, Any]], child: dict[str, Any]) -> dict[str, Any]:
-    """`peers` (the faster Ray mode per batch; every mode in `peer_modes`), `peer_ratios`
-    (zendyn over each engine) and whether every peer result equals the reference."""
+def same_placement(
+    measured: list[dict[str, Any]], by_placement: dict[str, dict[int, float]]
+) -> list[dict[str, Any]]:
+    """zendyn's ticks/s over a peer mode's that places as a zendyn placement does (dora's
+    `balanced` and `replicas`), batch by batch."""
+    return [
+        {"engine": m["engine"], "mode": m["mode"], "batch": m["batch"],
+         "zendyn_ticks_per_s": by_placement[m["mode"]][m["batch"]],
+         "ticks_per_s": m["ticks_per_s"],
+         "ticks_per_s_ratio": by_placement[m["mode"]][m["batch"]] / m["ticks_per_s"]}
+        for m in measured if m["batch"] in by_placement.get(m["mode"], {})
+    ]  # fmt: skip
+
+
+def compare(
+    ours: list[dict[str, Any]], child: dict[str, Any],
+    by_placement: dict[str, dict[int, float]] | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """`peers` (the faster Ray or dora mode per batch; every mode in `peer_modes`),
+    `peer_ratios` (zendyn over each engine), `peer_same_placement` (zendyn over a peer's
+    mode in the same placement, where `by_placement` has it) and whether every peer result
+    equals the reference."""
     measured: list[dict[str, Any]] = child["rows"]
     peers = list(ours)
     for engine in dict.fromkeys(m["engine"] for m in measured):
@@ -45,6 +64,7 @@ def compare(ours: list[dict[str, Any]], child: dict[str, Any]) -> dict[str, Any]
         "peer_modes": measured,
         "peer_setting": {"interfaces": child["interfaces"], "versions": child["versions"]},
         "peer_ratios": ratios,
+        "peer_same_placement": same_placement(measured, by_placement or {}),
         "peers_max_abs_diff_reference": worst,
         "peers_equal_reference": worst <= TOLERANCE,
     }
@@ -70,6 +90,13 @@ def peers_table(result: dict[str, Any]) -> str:
             f" ({r['best_batch']['zendyn']} / {r['best_batch'][engine]});"
             f" {engine}'s p50 latency {r['latency_p50_ratio']:.3g}x zendyn's"
         )
+    same: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in result.get("peer_same_placement", []):
+        same.setdefault((r["engine"], r["mode"]), []).append(r)
+    for (engine, mode), rows in same.items():
+        ratios = "/".join(f"{r['ticks_per_s_ratio']:.3g}x" for r in rows)
+        batches = "/".join(str(r["batch"]) for r in rows)
+        lines.append(f"zendyn {mode} over {engine} {mode}: ticks/s {ratios} at batch {batches}")
     verdict = "equal" if result["peers_equal_reference"] else "NOT equal"
     lines.append(
         f"peer results {verdict} to the reference (max scaled |diff| "
