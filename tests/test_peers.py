@@ -4,10 +4,10 @@ real, in a loopback-only network namespace, results equal to the reference."""
 from __future__ import annotations
 
 import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import CLI, zendyn_json
 from zendyn.actors.hosting import SINK, SOURCE
 from zendyn.actors.peers.dora_engine import dataflow_yaml
@@ -30,8 +30,10 @@ def test_node_tasks_one_call_per_node_equal_the_reference() -> None:
     assert np.array_equal(tau, Evaluator(schema)(*q).tau)  # the same kernels: bit for bit
 
 
-def test_peer_benchmark_in_a_loopback_namespace(random_robot) -> None:
-    before = set(Path(tempfile.gettempdir()).glob("zendyn-peers-*"))
+def test_peer_benchmark_in_a_loopback_namespace(
+    random_robot, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # its own: tests running beside it use /tmp
     urdf = str(random_robot(3, seed=5).urdf)  # a small chain (64 actors) keeps the test short
     r = zendyn_json(
         "bench", "--robot", urdf, "--workers", "2", "--batches", "1,8", "--seconds", "0.3",
@@ -50,7 +52,7 @@ def test_peer_benchmark_in_a_loopback_namespace(random_robot) -> None:
     assert set(r["peer_ratios"]) == ENGINES - {"zendyn"}
     same = {(e["engine"], e["mode"], e["batch"]) for e in r["peer_same_placement"]}
     assert same == {("dora", m, b) for m in ("balanced", "replicas") for b in (1, 8)}
-    assert set(Path(tempfile.gettempdir()).glob("zendyn-peers-*")) == before  # Ray's files gone
+    assert not list(tmp_path.glob("zendyn-peers-*"))  # Ray's files gone
 
 
 def test_a_dora_dataflow_is_the_placements_links(tmp_path: Path) -> None:
