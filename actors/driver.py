@@ -44,7 +44,7 @@ from .hosting import SINK, SOURCE, SOURCE_KINDS, source_frames
 from .keys import RunKeys
 from .placement import Placement
 from .recovery import Recovery
-from .trajectory import Cursor
+from .trajectory import Source
 from .wire import encode
 
 __all__ = ["Driver"]
@@ -66,7 +66,7 @@ class Driver:
         self._observed: set[str] = set()  # source kinds something subscribes to
         self._feed_pubs: dict[str, Link] = {}  # worker -> its sources' link
         self.messages = 0
-        self.trajectory: Cursor | None = None  # what `Publish` sends from
+        self.trajectory: Source | None = None  # what `Publish` sends from
         self.delivered: list[tuple[int, np.ndarray]] = []  # (first tick, Q_D) to yield
 
     def declare(self, session: zenoh.Session) -> list[Any]:

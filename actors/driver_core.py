@@ -33,6 +33,7 @@ from zendyn.schema import MalformedPayloadError, NodeId, Schema
 
 from .control import Ready, decode_control
 from .events import (
+    Arrived,
     Deliver,
     DriverEvent,
     DriverInstruction,
@@ -142,6 +143,7 @@ class DriverCore:
         self.streaming = False
         self.stopped_early = False  # the user stopped the run before its last tick was sent
         self.ticks = 0
+        self.available = 0  # ticks a live source has (`begin`: all of them otherwise)
         self._sent = self._delivered = 0
         self._last_progress = 0.0
         self._version = 0  # the last placement version published
@@ -273,14 +275,16 @@ class DriverCore:
         if isinstance(step, Duplicate):
             self.duplicates += 1
             return []
-        if self.serving:  # inputs come from an outside client: count, keep nothing
-            self.served += step.release
-            return []
         if step.release and sink.whole:  # its one sink channel carries every joint in order
             tau = sink.pending[frame.first] = np.array(frame.values)
         else:
             tau = sink.pending.setdefault(frame.first, np.zeros((frame.count, self.schema.n)))
             tau[:, sink.columns[channel]] = frame.values
+        if self.serving:  # an outside client's inputs: each batch delivered once complete
+            if not step.release:
+                return []
+            self.served += 1
+            return [Deliver(frame.first, sink.pending.pop(frame.first))]
         if step.release:
             sent_at = self.publish_times.pop(frame.first)[0]
             self.latencies.append((frame.first, frame.count, e.now - sent_at))
@@ -298,9 +302,11 @@ class DriverCore:
         return [self.placement.lane_for(first // self.batch)]
 
     # --- streaming ------------------------------------------------------------------------
-    def begin(self, ticks: int, now: float) -> None:
-        """Stream `ticks` ticks from now on (a run streams one trajectory: ticks are ids)."""
+    def begin(self, ticks: int, now: float, live: bool = False) -> None:
+        """Stream `ticks` ticks from now on (a run streams one trajectory: ticks are ids);
+        `live`: the ticks come one by one (`Arrived`), and a batch goes out once whole."""
         self.ticks, self.streaming, self._last_progress = ticks, True, now
+        self.available = 0 if live else ticks
         self._sent = self._delivered = 0
         self._done = {}
 
@@ -326,8 +332,12 @@ class DriverCore:
         return Publish(first, count, lane, again)
 
     def _has_room(self) -> bool:
-        """A batch is left to send, and the window has room for it."""
-        return self._sent * self.batch < self.ticks and self._sent - self._delivered < self.window
+        """A batch is left to send, its ticks have arrived, and the window has room for it."""
+        return (
+            self._sent * self.batch < self.ticks
+            and min((self._sent + 1) * self.batch, self.ticks) <= self.available
+            and self._sent - self._delivered < self.window
+        )
 
     def _inflight(self) -> list[int]:
         firsts = range(self._delivered * self.batch, self._sent * self.batch, self.batch)
@@ -361,7 +371,8 @@ class DriverCore:
             # the next batch due: every later (re)publish is due later still
             oldest = min((self._sent_at.get(f, now) for f in inflight), default=now)
             self._redrive_due = oldest + self.expire_after
-        if not self.complete and now - self._last_progress > self.stall_timeout:
+        waiting = self._delivered * self.batch >= self.available  # for a live source's next
+        if not self.complete and not waiting and now - self._last_progress > self.stall_timeout:
             spans = ticks_spans(self._inflight(), self.batch, self.ticks)
             why = f"no progress for {self.stall_timeout:.0f} s"
             out.append(Fail(f"run {self.run}: {why}; ticks not completed: {spans}"))
@@ -444,6 +455,9 @@ class DriverCore:
             self.seen[event.worker] = event.now
         elif isinstance(event, FaultInjected):
             self.faults[event.worker] = event.now
+        elif isinstance(event, Arrived):  # a stall counts from here: the source was idle
+            self.available, self._last_progress = event.ticks, event.now
+            return self._step(event.now) if self.streaming else []
         elif isinstance(event, StopSending):
             self.stopped_early = self.streaming and self._sent * self.batch < self.ticks
             self.ticks = min(self.ticks, self._sent * self.batch)

@@ -134,9 +134,18 @@ class StopSending:
     now: float
 
 
+@dataclass(frozen=True)
+class Arrived:
+    """A live source has the states of its first `ticks` ticks at `now`: those may be sent."""
+
+    ticks: int
+    now: float
+
+
 DriverEvent = (
-    WorkerToken | HostToken | ReadyIn | SeenIn | ResultIn | FaultInjected | StopSending | Timer
-)
+    WorkerToken | HostToken | ReadyIn | SeenIn | ResultIn | FaultInjected | StopSending | Arrived
+    | Timer
+)  # fmt: skip
 
 
 # --- the driver's instructions --------------------------------------------------------
@@ -167,7 +176,8 @@ class Publish:
 
 @dataclass(frozen=True)
 class Deliver:
-    """Q_D of ticks [first, first + len(tau)), complete: the next in tick order."""
+    """Q_D of ticks [first, first + len(tau)), complete: the next in tick order (in a served
+    run, whichever batch completed)."""
 
     first: int
     tau: np.ndarray

@@ -10,6 +10,7 @@ is also this module's oracle in the tests.
 
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass
 
@@ -93,13 +94,42 @@ class Layout:
         layout = cls.of(frame_id, names, (counts[0], counts[1], counts[2]))
         return layout if layout.length == len(raw) else None
 
-    def _structure(self) -> np.ndarray:
+    @functools.cached_property
+    def shared(self) -> np.ndarray:
         """A mask of the bytes every message of this layout shares (all but stamps, values)."""
         mask = np.ones(self.length, dtype=bool)
         mask[4:12] = False
         for at, count in zip(self.arrays, self.counts, strict=True):
             mask[at : at + 8 * count] = False
         return mask
+
+    @functools.cached_property
+    def spans(self) -> tuple[tuple[int, int], ...]:
+        """The byte ranges [start, stop) of `shared`."""
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], self.shared.astype(np.int8), [0]])))
+        return tuple(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+    def fits(self, raw: bytes) -> bool:
+        """Whether one message has this layout (a live topic's next one usually has)."""
+        template = self.template
+        return len(raw) == self.length and all(raw[a:b] == template[a:b] for a, b in self.spans)
+
+    def one(self, raw: bytes) -> tuple[int, np.ndarray, np.ndarray]:
+        """(stamp in ns, position, velocity) of one message that `fits`."""
+        sec, nanosec = struct.unpack_from("<iI", raw, 4)
+        position, velocity = (
+            np.frombuffer(raw, "<f8", self.counts[f], self.arrays[f]) for f in (0, 1)
+        )
+        return sec * 1_000_000_000 + nanosec, position, velocity
+
+    def message(self, stamp: int, arrays: tuple[np.ndarray, ...]) -> bytes:
+        """One message of this layout: `encode` for a single stamp (ns), without numpy's
+        per-call cost of a batch (a live topic answers one message at a time)."""
+        out = bytearray(self.template)
+        struct.pack_into("<iI", out, 4, stamp // 1_000_000_000, stamp % 1_000_000_000)
+        for at, count, values in zip(self.arrays, self.counts, arrays, strict=True):
+            out[at : at + 8 * count] = np.ascontiguousarray(values, dtype="<f8").tobytes()
+        return bytes(out)
 
     def values(self, rows: np.ndarray, field: int) -> np.ndarray:
         """(m, count) float64: array `field` (0 position, 1 velocity, 2 effort) of rows."""
@@ -114,7 +144,7 @@ def decode(raws: list[bytes]) -> tuple[Layout, np.ndarray, np.ndarray] | None:
     if layout is None or any(len(raw) != layout.length for raw in raws):
         return None
     rows = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), layout.length)
-    shared = layout._structure()
+    shared = layout.shared
     if not (rows[:, shared] == np.frombuffer(layout.template, dtype=np.uint8)[shared]).all():
         return None
     sec = np.ascontiguousarray(rows[:, 4:8]).view("<i4")[:, 0].astype(np.int64)

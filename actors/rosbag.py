@@ -25,7 +25,10 @@ from zendyn.actors import jointstate_cdr
 from zendyn.schema import InputError, Robot
 from zendyn.schema.notice import Say
 
-__all__ = ["EFFORT_TOPIC", "JointStates", "is_bag", "read_joint_states", "write_efforts"]
+__all__ = [
+    "EFFORT_TOPIC", "JOINT_STATE", "JointStates", "is_bag", "read_joint_states", "typestore",
+    "write_efforts",
+]  # fmt: skip
 
 EFFORT_TOPIC = "/zendyn/joint_effort"
 PROGRESS = 100_000  # messages between two progress lines
@@ -38,7 +41,9 @@ def is_bag(path: Path) -> bool:
 
 
 @functools.cache
-def _typestore() -> Any:
+def typestore() -> Any:
+    """rosbags' message types of ROS 2 Jazzy (JointState is one type in every distribution,
+    with one RIHS01 hash), built once per process."""
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_JAZZY)
@@ -79,7 +84,7 @@ def _blocks(path: Path, topic: str, say: Say | None) -> Iterator[list[bytes]]:
     from rosbags.rosbag2.errors import ReaderError
 
     try:
-        with AnyReader([path], default_typestore=_typestore()) as reader:
+        with AnyReader([path], default_typestore=typestore()) as reader:
             connections = [c for c in reader.connections if c.topic == topic]
             if not connections:
                 found = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
@@ -148,7 +153,7 @@ def read_joint_states(
     """The joint states of `topic` in `path`, in the robot's coordinates; `InputError` in
     one line for a missing bag, topic or joint, a NaN, a length that disagrees, or two
     messages out of time order. `say` hears how far the reading is (`_blocks`)."""
-    store = _typestore()  # JointState is one type in every distribution (one RIHS01 hash)
+    store = typestore()  # JointState is one type in every distribution (one RIHS01 hash)
     stamps, q_rows, dq_rows, has_dq = [], [], [], []
     first = 0
     batches = (b for raws in _blocks(path, topic, say) for b in _batches(raws, store))
@@ -211,7 +216,7 @@ def write_efforts(
     with tempfile.TemporaryDirectory(dir=path.parent) as folder:
         bag = Path(folder) / "bag"
         with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-            connection = writer.add_connection(EFFORT_TOPIC, JOINT_STATE, typestore=_typestore())
+            connection = writer.add_connection(EFFORT_TOPIC, JOINT_STATE, typestore=typestore())
             for at, (ns, row) in enumerate(zip(stamps.tolist(), rows, strict=True), start=1):
                 writer.write(connection, ns, row.data)
                 if say is not None and at % PROGRESS == 0:

@@ -42,6 +42,7 @@ from .description import describe, extension_modules
 from .driver import Driver
 from .driver_core import DriverCore
 from .events import (
+    Arrived,
     FaultInjected,
     StopSending,
     Timer,
@@ -54,7 +55,7 @@ from .placement import Placement, place
 from .processes import LocalWorkers
 from .recovery import Chaos
 from .serving import serve_run
-from .trajectory import Cursor, Trajectory
+from .trajectory import Cursor, Source
 from .transport import (
     concrete_listen,
     config_value,
@@ -255,28 +256,29 @@ class Run:
     # --- streaming ----------------------------------------------------------------------
     def stream(
         self,
-        trajectory: Trajectory,
+        trajectory: Source,
         progress: Callable[[int, int], None] | None = None,
         stop: Callable[[], bool] = lambda: False,
+        live: bool = False,
     ) -> Iterator[tuple[int, np.ndarray]]:
         """Drive the trajectory through the run; yield (first tick, Q_D (count, n)) in order.
         `progress(done, total)` after each delivery, and every half second while none comes
         (a scenario's faults due at a time fire during a stall too). Once `stop()`, no new
-        batch goes out, and the stream ends after those in flight."""
+        batch goes out, and the stream ends after those in flight. `live`: the states come
+        as they arrive (`arrived`), and a batch goes out once its ticks have all come."""
         if trajectory.n != self.schema.n:
             msg = f"trajectory has {trajectory.n} joints, the robot {self.schema.n}"
             raise RunError(msg)
         if self.core.ticks_sent:  # ticks are the run's ids: a second trajectory would reuse them
             msg = f"run {self.id} has streamed a trajectory already; start another Run"
             raise RunError(msg)
-        self.driver.trajectory = Cursor(
-            trajectory, max(4096, self.options.batch * self.options.window)
-        )
+        block = max(4096, self.options.batch * self.options.window)
+        self.driver.trajectory = trajectory if live else Cursor(trajectory, block)
         chaos = Chaos(self.options.chaos, -(-trajectory.ticks // self.options.batch),
                       self.options.chaos_seed)  # fmt: skip
         t0 = time.perf_counter()
         self.started_at = self.started_at or time.time()
-        self.core.begin(trajectory.ticks, time.time())
+        self.core.begin(trajectory.ticks, time.time(), live)
         delivered, done, stopping = 0, 0, False
         told = time.monotonic()  # when `progress` was last called
         try:
@@ -306,6 +308,10 @@ class Run:
             self.core.streaming = False
         self.stream_seconds += time.perf_counter() - t0
 
+    def arrived(self, ticks: int) -> None:
+        """A live stream's source has its first `ticks` states (any thread may say so)."""
+        self.driver.inbox.put(Arrived(ticks, time.time()))
+
     def _kill_a_local_worker(self, chaos: Chaos) -> None:
         """Chaos: SIGKILL a live local worker (drawn from the seeded schedule's generator);
         a replacement starts, as a supervisor would start one."""
@@ -315,9 +321,12 @@ class Run:
             self.driver.inbox.put(FaultInjected(victim, at))
             log.warning("run %s: chaos killed worker %s (pid %d)", self.id, victim, pid)
 
-    def serve(self, until: Callable[[], bool]) -> int:
+    def serve(
+        self, until: Callable[[], bool], results: Callable[[int, np.ndarray], None] | None = None
+    ) -> int:
         """Keep the run up for clients that publish its inputs themselves (any Zenoh
         client, see docs/runtime.md) until `until()`; returns the batches they completed.
+        `results(first, tau)` hears each batch's Q_D as it completes (in this thread).
         The run must read its sources from their keys (`RunOptions(sources="keys")`)."""
         if self.options.sources != "keys":
             msg = f"run {self.id}: serving outside clients needs sources='keys', not 'link'"
@@ -325,6 +334,10 @@ class Run:
         self.core.serving = True
         while not until():
             self.driver.pump(0.2)
+            while self.driver.delivered:
+                first, tau = self.driver.delivered.pop(0)
+                if results is not None:
+                    results(first, tau)
             lost = [p.pid for p in self.workers.exited()] if self.workers else []
             if lost:
                 msg = f"run {self.id}: worker process(es) {lost} exited while serving"

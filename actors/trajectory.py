@@ -15,13 +15,29 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 from zendyn.schema import InputError, Robot
 
-__all__ = ["GENERATORS", "Cursor", "Trajectory", "load_trajectory", "make_trajectory"]
+__all__ = [
+    "GENERATORS", "Cursor", "Source", "Trajectory", "load_trajectory", "make_trajectory",
+]  # fmt: skip
 
 GENERATORS = ("sinusoid", "random", "min-jerk")
+
+
+class Source(Protocol):
+    """What a run streams: `ticks` states of an n-coordinate robot, any range on demand
+    (a `Trajectory`, or a live topic's states as they arrive)."""
+
+    @property
+    def n(self) -> int: ...
+
+    @property
+    def ticks(self) -> int: ...
+
+    def slice(self, start: int, stop: int) -> tuple[np.ndarray, ...]: ...
 
 
 @dataclass(frozen=True)
@@ -119,9 +135,17 @@ class Cursor:
     the current block is a view of it; any other starts a new block there. The values are
     those of `Trajectory.slice`: every generator is elementwise in the tick."""
 
-    def __init__(self, trajectory: Trajectory, block: int = 4096) -> None:
+    def __init__(self, trajectory: Source, block: int = 4096) -> None:
         self.trajectory, self.block = trajectory, block
         self._at, self._arrays = (0, 0), trajectory.slice(0, 0)
+
+    @property
+    def n(self) -> int:
+        return self.trajectory.n
+
+    @property
+    def ticks(self) -> int:
+        return self.trajectory.ticks
 
     def slice(self, start: int, stop: int) -> tuple[np.ndarray, ...]:
         """(q, dq, ddq, fext) for ticks [start, stop), as `Trajectory.slice`."""

@@ -25,6 +25,7 @@ from zendyn.schema import ZendynError
 __all__ = [
     "PEER_AUTOCONNECT",
     "RECONNECT",
+    "SWITCH_INTERVAL_S",
     "add_transport_options",
     "concrete_listen",
     "config_value",
@@ -36,6 +37,11 @@ __all__ = [
     "open_session",
     "zenoh_config",
 ]
+
+# A frame that arrives while a process's main thread computes waits for the GIL in Zenoh's
+# callback thread; Python hands the GIL over every 5 ms by default. 0.5 ms cut the
+# single-tick latency by 6-14% in paired runs (UR5, batch 1, window 1, 3 workers).
+SWITCH_INTERVAL_S = 0.0005
 
 
 def free_port(address: str = "127.0.0.1") -> int:

@@ -156,12 +156,17 @@ def test_the_cdr_codec_is_rosbags_byte_for_byte(frame: str, counts: tuple[int, i
     for f, name in enumerate(FIELDS):
         assert (arrays[f] == np.array([getattr(m, name) for m in messages]).reshape(4, -1)).all()
     assert [row.tobytes() for row in jointstate_cdr.encode(layout, stamps, arrays)] == raws
+    for k, raw in enumerate(raws):  # one message at a time, as a live topic's come
+        assert layout.fits(raw)
+        stamp, position, velocity = layout.one(raw)
+        assert stamp == stamps[k] and (position == arrays[0][k]).all()
+        assert (velocity == arrays[1][k]).all()
+        assert layout.message(stamp, tuple(a[k] for a in arrays)) == raw
     other = STATE(header=HEADER(stamp=TIME(sec=0, nanosec=0), frame_id=frame + "x"), name=names,
                   position=np.zeros(counts[0]), velocity=np.zeros(counts[1]),
                   effort=np.zeros(counts[2]))  # fmt: skip
-    assert (
-        jointstate_cdr.decode([*raws, bytes(STORE.serialize_cdr(other, STATE.__msgtype__))]) is None
-    )
+    other_raw = bytes(STORE.serialize_cdr(other, STATE.__msgtype__))
+    assert jointstate_cdr.decode([*raws, other_raw]) is None and not layout.fits(other_raw)
 
 
 def test_messages_that_change_their_joints_are_read_one_by_one(tmp_path: Path) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -13,6 +14,7 @@ from typing import Any
 
 import numpy as np
 from zendyn.actors import rosbag
+from zendyn.actors.cli.ros2 import run_bridge
 from zendyn.actors.cli.schema import add_robot_options, schema_from_args
 from zendyn.actors.cli.words import examples
 from zendyn.actors.credentials import open_run_session
@@ -24,15 +26,21 @@ from zendyn.actors.output import emit
 from zendyn.actors.report import accuracy, summarize
 from zendyn.actors.run import Run, RunOptions
 from zendyn.actors.trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
-from zendyn.actors.transport import add_transport_options, describe_transport, zenoh_config
+from zendyn.actors.transport import (
+    SWITCH_INTERVAL_S,
+    add_transport_options,
+    describe_transport,
+    zenoh_config,
+)
 from zendyn.actors.worker import Worker
 from zendyn.dashboards.launch import finish_dashboard, start_dashboard
 from zendyn.schema import InputError, RunError
 from zendyn.schema.notice import stderr
 
-__all__ = ["WORKER_SWITCH_INTERVAL_S", "finish_dashboard", "register", "start_dashboard"]
+__all__ = ["finish_dashboard", "register", "start_dashboard"]
 
-WORKER_SWITCH_INTERVAL_S = 0.0005
+DEFAULT_TICKS = 3000  # of a built-in trajectory
+DEFAULT_BATCH = 16
 
 
 def _trajectory(args: argparse.Namespace, robot: Any) -> Trajectory:
@@ -43,7 +51,8 @@ def _trajectory(args: argparse.Namespace, robot: Any) -> Trajectory:
         s = rosbag.read_joint_states(path, robot, args.topic, None if args.quiet else stderr)
         return Trajectory("bag", robot.n, len(s.stamps), s.rate_hz, links=robot.links,
                           data=(s.q, s.dq, s.ddq), stamps=s.stamps)  # fmt: skip
-    return make_trajectory(robot, args.trajectory, args.ticks, args.rate, args.seed)
+    ticks = DEFAULT_TICKS if args.ticks is None else args.ticks
+    return make_trajectory(robot, args.trajectory, ticks, args.rate, args.seed)
 
 
 def _write_results(path: Path, run: Run, trajectory: Trajectory, quiet: bool) -> None:
@@ -178,16 +187,22 @@ def _table(summary: dict[str, Any]) -> str:
 
 
 def _options(args: argparse.Namespace) -> RunOptions:
+    """The run's options; with `--sources ros2`, `--connect` is the ROS 2 graph's (cli.ros2)
+    and the driver sends the topic's states to the workers as it sends a trajectory's."""
+    ros2 = args.sources == "ros2"
+    served = args.serve or args.serve_seconds
+    sources = "link" if ros2 else args.sources or ("keys" if served else "link")
+    batch = args.batch if args.batch is not None else 1 if ros2 else DEFAULT_BATCH
     return RunOptions(
-        workers=args.workers, batch=args.batch, window=args.window, placement=args.placement,
-        run_id=args.run, connect=tuple(args.connect), listen=tuple(args.listen), config=args.config,
+        workers=args.workers, batch=batch, window=args.window, placement=args.placement,
+        run_id=args.run, connect=() if ros2 else tuple(args.connect), listen=tuple(args.listen),
+        config=args.config,
         worker_config=args.worker_config,
         cfg=tuple(args.cfg), mode=args.mode, expect_workers=args.expect_workers,
         startup_timeout=args.startup_timeout, expire_after=args.expire_after,
         rejoin_timeout=args.rejoin_timeout, reconnect_grace=args.reconnect_grace,
         chaos=args.chaos, chaos_seed=args.seed,
-        sources=args.sources or ("keys" if args.serve or args.serve_seconds else "link"),
-        insecure=args.insecure, profile=args.profile,
+        sources=sources, insecure=args.insecure, profile=args.profile,
     )  # fmt: skip
 
 
@@ -205,6 +220,8 @@ def _serve(run: Run, seconds: float | None) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     schema = schema_from_args(args)
+    if args.sources == "ros2":
+        return run_bridge(args, schema, _options(args))
     if args.serve or args.serve_seconds:
         with Run(schema, _options(args)) as run:
             _serve(run, args.serve_seconds)
@@ -251,10 +268,7 @@ def _worker(args: argparse.Namespace) -> int:
     worker_id = checked_worker_id(args.id)  # a bad id fails before any connection
     own, listens = args.config is not None, bool(args.listen and not args.connect)
     session = open_run_session(conf, args.run, own, bool(args.connect), wait=not listens)
-    # A link that arrives while the main thread computes waits for the GIL in Zenoh's
-    # callback thread; Python hands the GIL over every 5 ms by default. 0.5 ms cut the
-    # single-tick latency by 6-14% in paired runs (UR5, batch 1, window 1, 3 workers).
-    sys.setswitchinterval(WORKER_SWITCH_INTERVAL_S)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # a link waits for the GIL no more than this
     worker = Worker(
         session, args.run, worker_id, startup_timeout=args.startup_timeout, host=args.host,
         driver_grace=args.driver_grace, transport=describe_transport(conf),
@@ -287,8 +301,9 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--expect-workers", type=int, help="wait for this many workers (default: --workers, or 1)"
     )
     p.add_argument(
-        "--ticks", type=int, default=3000, help="ticks of a built-in trajectory (default 3000)"
-    )
+        "--ticks", type=int, help=f"ticks of a built-in trajectory (default {DEFAULT_TICKS});"
+        " with --sources ros2, stop after this many messages (default: at SIGTERM)",
+    )  # fmt: skip
     p.add_argument(
         "--trajectory",
         default="sinusoid",
@@ -296,7 +311,10 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--rate", type=float, default=1000.0, help="tick rate in Hz (default 1000)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--batch", type=int, default=16, help="ticks per message (default 16)")
+    p.add_argument(
+        "--batch", type=int,
+        help=f"ticks per message (default {DEFAULT_BATCH}; 1 with --sources ros2)",
+    )  # fmt: skip
     p.add_argument("--window", type=int, default=8, help="batches in flight at most (default 8)")
     p.add_argument(
         "--placement",
@@ -320,7 +338,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument(
         "--topic", default="/joint_states",
-        help="the bag's sensor_msgs/msg/JointState topic (default /joint_states)",
+        help="the bag's or live sensor_msgs/msg/JointState topic (default /joint_states)",
+    )  # fmt: skip
+    p.add_argument(
+        "--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
+        help="with --sources ros2: the ROS 2 domain id (default $ROS_DOMAIN_ID, else 0)",
     )  # fmt: skip
     p.add_argument("--json", help="write the summary as JSON to FILE, or - for stdout")
     p.add_argument("--startup-timeout", type=float, default=60.0)
@@ -354,9 +376,10 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--serve-seconds", type=float, help="with --serve: stop after this long")
     p.add_argument(
-        "--sources", choices=SOURCES,
+        "--sources", choices=(*SOURCES, "ros2"),
         help="how workers get the inputs: link (one message per batch from the driver; the "
-        "default) or keys (the public q, dq, ddq, fext keys; the default with --serve)",
+        "default), keys (the public q, dq, ddq, fext keys; the default with --serve) or ros2 "
+        "(a live JointState topic as rmw_zenoh carries it, --connect its router; docs/ros2.md)",
     )  # fmt: skip
     p.add_argument(
         "--rerun-save", type=Path, metavar="FILE.rrd", help="record the run's dashboard to a file"

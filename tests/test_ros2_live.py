@@ -1,0 +1,185 @@
+"""Live ROS 2 topics without ROS: rmw_zenoh's key, token and attachment formats against its
+design document's examples and rosbags' type hashes, JointStates to states, and a node
+that follows the specification (benchmarks/ros2_talker.py: rosbags' CDR, its own keys)
+publishing at 500 Hz through a `zendyn router`, every effort read back equal to Pinocchio.
+No real rmw_zenoh node runs here (no ROS install); docs/ros2.md says what that leaves."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+import zenoh.ext
+from conftest import CLI
+from rosbags.typesys import Stores, get_typestore
+from zendyn.actors.rmw_zenoh import (
+    ATTACHMENT_SIZE,
+    JOINT_STATE,
+    RIHS01,
+    Attachment,
+    Entity,
+    data_key,
+    liveliness_token,
+)
+from zendyn.actors.ros2_states import JointStateStream, StateError
+from zendyn.actors.transport import free_port
+from zendyn.schema import build_schema, load_robot, pinocchio_tau
+
+ROOT = Path(__file__).resolve().parent.parent
+STORE = get_typestore(Stores.ROS2_JAZZY)
+STATE, HEADER, TIME = (STORE.types[t] for t in (
+    "sensor_msgs/msg/JointState", "std_msgs/msg/Header", "builtin_interfaces/msg/Time"))  # fmt: skip
+UR5 = load_robot("ur5")
+EPOCH_NS = 1_766_400_000_123_456_789
+
+
+def test_the_type_hashes_are_rosbags_own() -> None:
+    for name, hash_ in RIHS01.items():
+        assert STORE.hash_rihs01(name) == hash_
+
+
+def test_keys_and_tokens_are_the_design_documents() -> None:
+    # rmw_zenoh's design document: a talker on /chatter in domain 0
+    chatter = "0/chatter/std_msgs::msg::dds_::String_/" + RIHS01["std_msgs/msg/String"]
+    assert data_key(0, "/chatter", "std_msgs/msg/String") == chatter
+    assert data_key(3, "/robot1/joint_states", JOINT_STATE) == (
+        "3/robot1/joint_states/sensor_msgs::msg::dds_::JointState_/" + RIHS01[JOINT_STATE]
+    )
+    zid = "aac3178e146ba6f1fc6e6a4085e77f21"
+    assert liveliness_token(0, zid, 0, "talker", "", Entity("NN", 0)) == (
+        f"@ros2_lv/0/{zid}/0/0/NN/%/%/talker"
+    )
+    publisher = Entity("MP", 10, "/chatter", "std_msgs/msg/String")
+    assert liveliness_token(0, zid, 0, "talker", "", publisher) == (
+        f"@ros2_lv/0/{zid}/0/10/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/"
+        f"{RIHS01['std_msgs/msg/String']}/::,10:,:,:,,"
+    )
+    nested = Entity("MS", 2, "/arm/joint_states", JOINT_STATE)
+    token = liveliness_token(1, zid, 4, "zendyn", "/lab/cell", nested)
+    assert token.startswith(f"@ros2_lv/1/{zid}/4/2/MS/%/lab%cell/zendyn/%arm%joint_states/")
+    zenoh.KeyExpr(token)  # every one is a valid key expression
+
+
+def test_the_attachment_is_33_bytes_of_zenoh_ext() -> None:
+    gid = bytes(range(16))
+    raw = Attachment(7, 1_766_400_000_000_000_001, gid).encode()
+    assert len(raw) == ATTACHMENT_SIZE
+    assert raw[:8] == (7).to_bytes(8, "little", signed=True)
+    assert raw[8:16] == (1_766_400_000_000_000_001).to_bytes(8, "little", signed=True)
+    assert raw[16] == 16 and raw[17:] == gid  # the gid: a sequence of 16 bytes
+    assert Attachment.decode(raw) == Attachment(7, 1_766_400_000_000_000_001, gid)
+    with pytest.raises(ValueError, match="33 bytes"):
+        Attachment.decode(raw[:-1])
+
+
+def _message(stamp: int, names: list[str], q: np.ndarray, dq: np.ndarray | None) -> bytes:
+    header = HEADER(stamp=TIME(sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id="base")
+    m = STATE(header=header, name=names, position=np.asarray(q, float),
+              velocity=np.zeros(0) if dq is None else np.asarray(dq, float), effort=np.zeros(0))  # fmt: skip
+    return bytes(STORE.serialize_cdr(m, STATE.__msgtype__))
+
+
+@pytest.mark.parametrize("velocity", [True, False])
+def test_joint_states_become_states_by_name_with_backward_differences(velocity: bool) -> None:
+    rng = np.random.default_rng(4)
+    order = [5, 2, 0, 4, 1, 3]  # the message's own order, with a gripper's joint the robot lacks
+    names = [UR5.coordinates[i] for i in order] + ["finger"]
+    stream = JointStateStream(UR5)
+    stamps = EPOCH_NS + np.cumsum(rng.integers(1_900_000, 2_100_000, 5))
+    q, dq = rng.normal(size=(5, 6)), rng.normal(size=(5, 6))
+    got = []
+    for k in range(5):
+        sent_dq = np.append(dq[k][order], 9.0) if velocity else None
+        got.append(stream.state(_message(int(stamps[k]), names, np.append(q[k][order], 1.0),
+                                         sent_dq)))  # fmt: skip
+    dt = np.diff(stamps).astype(float) * 1e-9  # from int64 ns
+    want_dq = dq if velocity else np.vstack([np.zeros(6), np.diff(q, axis=0) / dt[:, None]])
+    want_ddq = np.vstack([np.zeros(6), np.diff(want_dq, axis=0) / dt[:, None]])
+    assert [s.stamp for s in got] == stamps.tolist()
+    assert np.array_equal(np.array([s.q for s in got]), q)
+    assert np.allclose(np.array([s.dq for s in got]), want_dq, rtol=1e-12, atol=0)
+    assert np.allclose(np.array([s.ddq for s in got]), want_ddq, rtol=1e-12, atol=0)
+
+
+def test_a_message_that_is_no_state_is_refused_by_kind_and_the_stream_goes_on() -> None:
+    names = list(UR5.coordinates)
+    stream = JointStateStream(UR5)
+    stream.state(_message(EPOCH_NS, names, np.zeros(6), np.zeros(6)))
+    bad = {
+        "joints": _message(EPOCH_NS + 1, names[:-1], np.zeros(5), np.zeros(5)),
+        "lengths": _message(EPOCH_NS + 2, names, np.zeros(5), np.zeros(6)),
+        "nan": _message(EPOCH_NS + 3, names, np.full(6, np.nan), np.zeros(6)),
+        "stamp": _message(EPOCH_NS, names, np.zeros(6), np.zeros(6)),
+        "cdr": b"\x00\x01\x00\x00 not a joint state",
+    }
+    for kind, raw in bad.items():
+        with pytest.raises(StateError) as err:
+            stream.state(raw)
+        assert err.value.kind == kind
+    after = stream.state(_message(EPOCH_NS + 2_000_000, names, np.ones(6), np.zeros(6)))
+    assert after.q.tolist() == [1.0] * 6 and after.ddq.tolist() == [0.0] * 6  # after the first
+
+
+def _tokens(port: int) -> list[str]:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    with zenoh.open(conf) as session:
+        return sorted(str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**",
+                                                                           timeout=3.0) if r.ok)  # fmt: skip
+
+
+def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(tmp_path: Path) -> None:
+    port = free_port()
+    router = subprocess.Popen([*CLI, "router", "--listen", f"tcp/127.0.0.1:{port}",
+                               "--seconds", "240"], stdout=subprocess.PIPE, text=True)  # fmt: skip
+    ticks = 400
+    try:
+        assert router.stdout is not None and router.stdout.readline().startswith("zendyn router")
+        run = subprocess.Popen(
+            [*CLI, "run", "--robot", "ur5", "--sources", "ros2", "--connect",
+             f"tcp/127.0.0.1:{port}", "--ticks", str(ticks), "--workers", "2",
+             "--json", str(tmp_path / "run.json")],
+            stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert run.stdout is not None and "answering /joint_states" in run.stdout.readline()
+        tokens = _tokens(port)
+        kinds = {t.split("/")[5] for t in tokens if "/zendyn" in t}
+        assert kinds == {"NN", "MS", "MP"}, tokens
+        talk = tmp_path / "talk.json"
+        subprocess.run(
+            [sys.executable, str(ROOT / "benchmarks" / "ros2_talker.py"), "--connect",
+             f"tcp/127.0.0.1:{port}", "--joints", ",".join(UR5.coordinates), "--rate", "500",
+             "--count", str(ticks), "--extra", "--out", str(talk)],
+            check=True, timeout=120,
+        )  # fmt: skip
+        assert run.wait(timeout=60) == 0
+    finally:
+        for proc in (router, *([run] if "run" in locals() else [])):
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert summary["answered"] == ticks and summary["received"] == ticks + 4
+    assert summary["skipped"] == {"type": 1, "joints": 1, "nan": 1, "cdr": 1}
+    talked = json.loads(talk.read_text())
+    assert talked["sent"] == ticks and talked["answered"] == ticks
+    replies = talked["replies"]
+    assert [r["attachment"]["seq"] for r in replies] == list(range(1, ticks + 1))
+    assert {r["attachment"]["size"] for r in replies} == {33}
+    assert all(r["names"] == list(UR5.coordinates) for r in replies)
+    stamps = np.array([s["stamp"] for s in talked["states"]], dtype=np.int64)
+    assert [r["stamp"] for r in replies] == stamps.tolist()
+    q = np.array([s["q"] for s in talked["states"]])
+    dq = np.array([s["dq"] for s in talked["states"]])
+    dt = np.diff(stamps).astype(float) * 1e-9
+    ddq = np.vstack([np.zeros(6), np.diff(dq, axis=0) / dt[:, None]])
+    assert np.array_equal(np.array([r["position"] for r in replies]), q)
+    ref = pinocchio_tau(build_schema(UR5), q, dq, ddq)
+    tau = np.array([r["effort"] for r in replies])
+    assert np.max(np.abs(tau - ref) / np.maximum(1, np.abs(ref))) <= 1e-9
