@@ -3,7 +3,9 @@ real, in a loopback-only network namespace, results equal to the reference."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +33,12 @@ def test_node_tasks_one_call_per_node_equal_the_reference() -> None:
 
 
 def test_peer_benchmark_in_a_loopback_namespace(
-    random_robot, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    random_robot, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setenv("TMPDIR", str(tmp_path))  # its own: tests running beside it use /tmp
+    # a temporary folder of its own (tests beside it use /tmp), with a short path: Ray puts
+    # Unix sockets under it, whose paths may have 107 characters at most
+    tmp = Path(tempfile.mkdtemp(prefix="zp"))
+    monkeypatch.setenv("TMPDIR", str(tmp))
     urdf = str(random_robot(3, seed=5).urdf)  # a small chain (64 actors) keeps the test short
     r = zendyn_json(
         "bench", "--robot", urdf, "--workers", "2", "--batches", "1,8", "--seconds", "0.3",
@@ -52,7 +57,8 @@ def test_peer_benchmark_in_a_loopback_namespace(
     assert set(r["peer_ratios"]) == ENGINES - {"zendyn"}
     same = {(e["engine"], e["mode"], e["batch"]) for e in r["peer_same_placement"]}
     assert same == {("dora", m, b) for m in ("balanced", "replicas") for b in (1, 8)}
-    assert not list(tmp_path.glob("zendyn-peers-*"))  # Ray's files gone
+    assert not list(tmp.glob("zendyn-peers-*"))  # Ray's files gone
+    shutil.rmtree(tmp)
 
 
 def test_a_dora_dataflow_is_the_placements_links(tmp_path: Path) -> None:
