@@ -275,16 +275,14 @@ class DriverCore:
         if isinstance(step, Duplicate):
             self.duplicates += 1
             return []
+        if self.serving:  # inputs come from an outside client: count, keep nothing
+            self.served += step.release
+            return []
         if step.release and sink.whole:  # its one sink channel carries every joint in order
             tau = sink.pending[frame.first] = np.array(frame.values)
         else:
             tau = sink.pending.setdefault(frame.first, np.zeros((frame.count, self.schema.n)))
             tau[:, sink.columns[channel]] = frame.values
-        if self.serving:  # an outside client's inputs: each batch delivered once complete
-            if not step.release:
-                return []
-            self.served += 1
-            return [Deliver(frame.first, sink.pending.pop(frame.first))]
         if step.release:
             sent_at = self.publish_times.pop(frame.first)[0]
             self.latencies.append((frame.first, frame.count, e.now - sent_at))

@@ -176,8 +176,7 @@ class Publish:
 
 @dataclass(frozen=True)
 class Deliver:
-    """Q_D of ticks [first, first + len(tau)), complete: the next in tick order (in a served
-    run, whichever batch completed)."""
+    """Q_D of ticks [first, first + len(tau)), complete: the next in tick order."""
 
     first: int
     tau: np.ndarray

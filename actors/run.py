@@ -321,12 +321,9 @@ class Run:
             self.driver.inbox.put(FaultInjected(victim, at))
             log.warning("run %s: chaos killed worker %s (pid %d)", self.id, victim, pid)
 
-    def serve(
-        self, until: Callable[[], bool], results: Callable[[int, np.ndarray], None] | None = None
-    ) -> int:
+    def serve(self, until: Callable[[], bool]) -> int:
         """Keep the run up for clients that publish its inputs themselves (any Zenoh
         client, see docs/runtime.md) until `until()`; returns the batches they completed.
-        `results(first, tau)` hears each batch's Q_D as it completes (in this thread).
         The run must read its sources from their keys (`RunOptions(sources="keys")`)."""
         if self.options.sources != "keys":
             msg = f"run {self.id}: serving outside clients needs sources='keys', not 'link'"
@@ -334,10 +331,6 @@ class Run:
         self.core.serving = True
         while not until():
             self.driver.pump(0.2)
-            while self.driver.delivered:
-                first, tau = self.driver.delivered.pop(0)
-                if results is not None:
-                    results(first, tau)
             lost = [p.pid for p in self.workers.exited()] if self.workers else []
             if lost:
                 msg = f"run {self.id}: worker process(es) {lost} exited while serving"
