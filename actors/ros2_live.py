@@ -173,8 +173,11 @@ class Ros2Bridge:
         self._declared.clear()
 
     def summary(self) -> dict[str, Any]:
-        """What the bridge did: messages received, answered and skipped (by fault)."""
+        """What the bridge did: messages received, answered, skipped (by fault) and stopped
+        (states that came after the stop, or before it in a batch not yet sent)."""
         lat = np.asarray(self.latencies) * 1e3
+        with self._lock:
+            stopped = max(0, self.states.count - self.run.core.ticks_sent)
         return {
             "topic": self.topic,
             "domain": self.domain,
@@ -182,6 +185,7 @@ class Ros2Bridge:
             "received": self.received,
             "answered": self.answered,
             "skipped": dict(self.faults),
+            "stopped": stopped,
             "bridge_latency_ms": {
                 "p50": float(np.percentile(lat, 50)) if len(lat) else 0.0,
                 "p99": float(np.percentile(lat, 99)) if len(lat) else 0.0,

@@ -7,8 +7,11 @@ No real rmw_zenoh node runs here (no ROS install); docs/ros2.md says what that l
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -183,3 +186,51 @@ def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(tmp_path: 
     ref = pinocchio_tau(build_schema(UR5), q, dq, ddq)
     tau = np.array([r["effort"] for r in replies])
     assert np.max(np.abs(tau - ref) / np.maximum(1, np.abs(ref))) <= 1e-9
+
+
+def test_a_stopped_bridge_counts_what_it_did_not_send_and_exits_0(tmp_path: Path) -> None:
+    port = free_port()
+    router = subprocess.Popen([*CLI, "router", "--listen", f"tcp/127.0.0.1:{port}",
+                               "--seconds", "120"], stdout=subprocess.PIPE, text=True)  # fmt: skip
+    procs = [router]
+    try:
+        assert router.stdout is not None and router.stdout.readline().startswith("zendyn router")
+        run = subprocess.Popen(
+            [*CLI, "run", "--robot", "ur5", "--sources", "ros2", "--connect",
+             f"tcp/127.0.0.1:{port}", "--workers", "1", "--json", str(tmp_path / "run.json")],
+            stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        procs.append(run)
+        assert run.stdout is not None and "answering /joint_states" in run.stdout.readline()
+        talker = subprocess.Popen(
+            [sys.executable, str(ROOT / "benchmarks" / "ros2_talker.py"), "--connect",
+             f"tcp/127.0.0.1:{port}", "--joints", ",".join(UR5.coordinates), "--rate", "500",
+             "--count", "5000", "--out", str(tmp_path / "talk.json")],
+        )  # fmt: skip
+        procs.append(talker)
+        deadline = time.monotonic() + 60
+        while not _answered(port) and time.monotonic() < deadline:
+            time.sleep(0.2)  # the stream is under way: the stop comes in the middle of it
+        run.send_signal(signal.SIGTERM)
+        assert run.wait(timeout=60) == 0
+    finally:
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert 0 < summary["answered"] < 5000 and summary["skipped"] == {}
+    assert summary["answered"] + summary["stopped"] == summary["received"], summary
+
+
+def _answered(port: int) -> bool:
+    """Whether an effort has come back on the router at `port` (a session of its own)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    got = threading.Event()
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber("0/zendyn/joint_effort/**", lambda _s: got.set())
+        got.wait(1.0)
+        sub.undeclare()
+    return got.is_set()

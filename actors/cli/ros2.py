@@ -43,6 +43,7 @@ def _table(summary: dict) -> str:
         f" {summary['domain']}) answered {summary['answered']}/{summary['received']} messages"
         f" in {summary['seconds']:.1f} s",
         f"  skipped      {skipped}",
+        f"  stopped      {summary['stopped']} (came at or after the stop, not sent)",
         f"  in bridge    p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms"
         " (message in to effort out)",
     ])  # fmt: skip
@@ -76,4 +77,5 @@ def run_bridge(args: argparse.Namespace, schema: Schema, options: RunOptions) ->
             "seconds": time.monotonic() - started, **bridge.summary(),
         }  # fmt: skip
     emit(summary, args.json, None if args.quiet else _table(summary))
-    return 0 if summary["answered"] == summary["received"] - sum(summary["skipped"].values()) else 1
+    unanswered = summary["received"] - sum(summary["skipped"].values()) - summary["stopped"]
+    return 0 if summary["answered"] == unanswered else 1
