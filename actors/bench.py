@@ -115,12 +115,14 @@ def cpu_per_batch(
     workers_before: list[dict[str, Any]], workers_after: list[dict[str, Any]], batches: int,
 ) -> dict[str, Any]:  # fmt: skip
     """Each process's CPU per batch over a stream of `batches`, by thread
-    (zendyn.actors.cpu): the driver's main thread (`rest`), Zenoh's threads and its
-    callbacks' threads; a worker's main thread split into its kernels (their CPU) and the
-    `rest`, per batch it computed (a lane computes only its share)."""
+    (zendyn.actors.cpu): Zenoh's own threads (`zenoh`), and the runtime's Python work
+    (`rest`: the main thread and the threads Zenoh's callbacks run in, of which `callbacks`
+    is the latter's part); for a worker, less its kernels (`kernels`, their CPU), per batch
+    it computed (a lane computes only its share)."""
     driver = {k: _us(driver_after[k] - driver_before.get(k, 0.0), batches) for k in driver_after}
     out: dict[str, Any] = {
-        "driver": {"rest": driver.pop("main", 0.0), **driver,
+        "driver": {"rest": round(driver.pop("main", 0.0) + driver.get("callbacks", 0.0), 1),
+                   **driver,
                    "total": _us(sum(driver_after.values()) - sum(driver_before.values()), batches)},
         "workers": {},
     }  # fmt: skip
@@ -132,7 +134,7 @@ def cpu_per_batch(
         kernels = w["kernel_cpu_s"] - was["kernel_cpu_s"]
         out["workers"][w["id"]] = {
             "batches": own, "kernels": _us(kernels, own),
-            "rest": _us(cpu.get("main", 0.0) - kernels, own),
+            "rest": _us(cpu.get("main", 0.0) + cpu.get("callbacks", 0.0) - kernels, own),
             "zenoh": _us(cpu.get("zenoh", 0.0), own),
             "callbacks": _us(cpu.get("callbacks", 0.0), own), "total": _us(sum(cpu.values()), own),
         }  # fmt: skip

@@ -1,10 +1,15 @@
 """The driver's Zenoh shell: what arrives becomes events for its `DriverCore`, and the
 core's instructions become puts (zendyn.actors.events). No decision is made here.
 
-Zenoh callbacks only enqueue (`inbox`); `pump` hands the events to the core one by one, in
-arrival order, on the run's thread, and carries out what comes back: batches published to
-their lane's workers and to the public source keys, placements, deliveries (`delivered`,
-for the run to yield), refusals, and the warnings of redrives and recoveries.
+While the run streams, a result is handled where it arrives, in its subscriber's callback
+thread: the batch it completes is delivered and the next one published at once (a hop to
+the run's thread cost as much CPU as the rest of a batch's handling, and delayed the next
+batch by as much), unless a window of deliveries waits for the run's reader (who sets
+the pace). Every other message is queued (`inbox`) and `pump` hands it to the core on the
+run's thread. One lock makes the two take turns; what comes back is carried out
+where it was decided: batches published to their lane's workers and to the public source
+keys, placements, deliveries (`delivered`, for the run to yield), refusals, and the
+warnings of redrives and recoveries.
 """
 
 from __future__ import annotations
@@ -12,7 +17,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import queue
+import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -40,11 +47,10 @@ from .events import (
     SeenIn,
     WorkerToken,
 )  # fmt: skip
-from .hosting import SINK, SOURCE, SOURCE_KINDS, source_frames
+from .hosting import SINK, SOURCE, SOURCE_KINDS, SourceLinks
 from .keys import RunKeys
 from .placement import Placement
 from .recovery import Recovery
-from .trajectory import Source
 from .wire import encode
 
 __all__ = ["Driver"]
@@ -60,14 +66,16 @@ class Driver:
 
     def __init__(self, keys: RunKeys, core: DriverCore) -> None:
         self.keys, self.core, self.id = keys, core, keys.run
-        self.inbox: queue.SimpleQueue[DriverEvent] = queue.SimpleQueue()
+        self.inbox: queue.SimpleQueue[DriverEvent | None] = queue.SimpleQueue()  # None: a wake
+        self.turn = threading.Lock()  # held by whichever thread works on the core now
+        self._failed: RunError | None = None  # raised in a callback thread, for `pump`
         self.rejections = Rejections(log, f"run {self.id}")  # malformed messages
         self.sources: dict[str, zenoh.Publisher] = {}  # source kind -> its public key
         self._observed: set[str] = set()  # source kinds something subscribes to
         self._feed_pubs: dict[str, Link] = {}  # worker -> its sources' link
         self.messages = 0
-        self.trajectory: Source | None = None  # what `Publish` sends from
-        self.delivered: list[tuple[int, np.ndarray]] = []  # (first tick, Q_D) to yield
+        self.trajectory: SourceLinks | None = None  # what `Publish` sends from
+        self.delivered: deque[tuple[int, np.ndarray]] = deque()  # (first tick, Q_D) to yield
 
     def declare(self, session: zenoh.Session) -> list[Any]:
         """Subscribe to the workers' tokens, ready messages, counters and results."""
@@ -110,7 +118,17 @@ class Driver:
 
     def _on_sink(self, message: Message) -> None:
         worker = self.keys.parse(message.key).worker
-        self.inbox.put(ResultIn(worker, message.key, message.payload, message.tag, time.time()))
+        event = ResultIn(worker, message.key, message.payload, message.tag, time.time())
+        if not self.core.streaming or len(self.delivered) >= self.core.window:
+            self.inbox.put(event)  # the run's thread: it yields what it delivers first
+            return
+        waiting = not self.delivered  # the run's thread may be waiting for this delivery
+        try:
+            self.handle(event)
+        except RunError as exc:
+            self._failed = exc
+        if (waiting and self.delivered) or self._failed is not None:
+            self.inbox.put(None)
 
     def _observer(self, kind: str) -> Callable[[zenoh.MatchingStatus], None]:
         """Track whether something subscribes to source `kind`'s public key."""
@@ -122,16 +140,26 @@ class Driver:
 
     # --- events in, instructions out ----------------------------------------------------------
     def pump(self, timeout: float) -> bool:
-        """Hand one event to the core if one arrives within `timeout`; True if one did."""
+        """Hand one event to the core if one arrives within `timeout` (or wake for a
+        delivery made in a callback thread); True if one did."""
         try:
             event = self.inbox.get(timeout=timeout)
         except queue.Empty:
             return False
-        self.execute(self.core.handle(event))
+        if self._failed is not None:
+            raise self._failed
+        if event is not None:
+            self.handle(event)
         return True
 
+    def handle(self, event: DriverEvent) -> None:
+        """Hand `event` to the core and carry out what it calls for, in turn with the
+        callback threads."""
+        with self.turn:
+            self.execute(self.core.handle(event))
+
     def execute(self, todo: list[DriverInstruction]) -> None:
-        """Carry out the core's instructions."""
+        """Carry out the core's instructions (the caller holds `turn`, or streams nothing)."""
         for ins in todo:
             if isinstance(ins, Publish):
                 self._publish(ins)
@@ -175,18 +203,18 @@ class Driver:
         """Send a batch to its lane's workers (link sources), and to the public source keys
         when something subscribes to them (or the workers read them: keys sources)."""
         assert self.trajectory is not None and self.core.placement is not None
-        q, dq, ddq, fext = self.trajectory.slice(ins.first, ins.first + ins.count)
-        values = dict(zip(SOURCE_KINDS, (q, dq, ddq, fext), strict=True))
         tag = self.core.placement.tag
         if ins.lane is not None:
             feeds = self.core.lanes[ins.lane].feeds
-            for w, payload in source_frames(self.id, ins.first, values, feeds):
+            for w, payload in self.trajectory.frames(ins.first, ins.count, feeds):
                 self._feed_pubs[w].put(payload, tag)
                 self.messages += 1
-        for kind, pub in self.sources.items():
-            if self.core.sources == "keys" or kind in self._observed:
-                pub.put(encode(self.id, ins.first, values[kind]))
-                self.messages += 1
+        if self.core.sources == "keys" or self._observed:
+            values = self.trajectory.values(ins.first, ins.count)
+            for kind, pub in self.sources.items():
+                if self.core.sources == "keys" or kind in self._observed:
+                    pub.put(encode(self.id, ins.first, values[kind]))
+                    self.messages += 1
 
     def close(self) -> None:
         """Undeclare the source keys and the links to workers."""

@@ -289,6 +289,9 @@ class DriverCore:
             self._sent_at.pop(frame.first, None)
             self._sent_to.pop(frame.first, None)
             self._done[frame.first] = sink.pending.pop(frame.first)
+            if self.streaming:  # delivered, and the next batch out: no wait for a timer
+                self._last_progress = e.now
+                return self._step(e.now)
         return []
 
     def _lanes_of(self, first: int) -> list[int]:

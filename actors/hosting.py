@@ -28,6 +28,7 @@ from zendyn.schema import NodeId, Plan, Schema
 
 from .placement import Placement
 from .state import Channel, Dest, Wiring, wire
+from .trajectory import Cursor
 from .wire import encode
 
 __all__ = [
@@ -39,13 +40,13 @@ __all__ = [
     "Field",
     "Hosting",
     "Segment",
+    "SourceLinks",
     "buffer_rows",
     "cycle_links",
     "host",
     "link_nodes",
     "pack_sources",
     "segments",
-    "source_frames",
     "without_loads",
 ]
 
@@ -205,19 +206,44 @@ def pack_sources(arrays: Mapping[str, np.ndarray], ids: list[NodeId]) -> np.ndar
     return np.concatenate([arrays[i.kind].reshape(ticks, -1) for i in ids], axis=1)
 
 
-def source_frames(
-    run: str, first: int, arrays: Mapping[str, np.ndarray],
-    feeds: Sequence[tuple[str, list[NodeId]]],
-) -> list[tuple[str, bytes]]:  # fmt: skip
-    """The driver's source link messages of the batch at `first`: per worker it feeds, the
-    sources that worker reads (`pack_sources`). In a batch without loads (every fext zero,
-    as in most runs) the fext fields are left off and the worker zeroes them
-    (`without_loads`): 3n values a tick instead of 9n for n joints."""
-    loads = bool(np.count_nonzero(arrays[LOADS]))
-    return [
-        (w, encode(run, first, pack_sources(arrays, [i for i in ids if loads or i.kind != LOADS])))
-        for w, ids in feeds
-    ]
+class SourceLinks:
+    """The driver's source link messages, packed a block of the trajectory at a time: per
+    set of sources a worker reads, one (ticks, L) array with the loads and one without, so
+    a batch's message is a header and a row slice (per batch of one tick, packing it anew
+    was most of the driver's work). In a batch without loads (every fext zero, as in most
+    runs) the fext fields are left off and the worker zeroes them (`without_loads`): 3n
+    values a tick instead of 9n for n joints."""
+
+    def __init__(self, run: str, cursor: Cursor) -> None:
+        self.run, self.cursor = run, cursor
+        self._block: tuple[np.ndarray, ...] = ()  # the cursor's block the packs are of
+        self._packs: dict[tuple[NodeId, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._loaded: list[int] = [0]  # per tick of the block, the ticks with loads before it
+
+    def values(self, first: int, count: int) -> dict[str, np.ndarray]:
+        """Each source kind's values of the batch at `first` (the public keys' messages)."""
+        return dict(zip(SOURCE_KINDS, self.cursor.slice(first, first + count), strict=True))
+
+    def frames(
+        self, first: int, count: int, feeds: Sequence[tuple[str, list[NodeId]]]
+    ) -> list[tuple[str, bytes]]:
+        """Per worker of `feeds`, the message of the sources it reads for the batch at `first`."""
+        lo, block = self.cursor.block_of(first, first + count)
+        if block is not self._block:
+            self._block, self._packs = block, {}
+            fext = block[SOURCE_KINDS.index(LOADS)]
+            self._loaded = [0, *np.cumsum(fext.reshape(len(fext), -1).any(axis=1)).tolist()]
+        a, b = first - lo, first - lo + count
+        loads = self._loaded[b] > self._loaded[a]
+        out = []
+        for w, ids in feeds:
+            pack = self._packs.get(key := tuple(ids))
+            if pack is None:
+                arrays = dict(zip(SOURCE_KINDS, block, strict=True))
+                short = [i for i in ids if i.kind != LOADS]
+                pack = self._packs[key] = (pack_sources(arrays, ids), pack_sources(arrays, short))
+            out.append((w, encode(self.run, first, pack[0 if loads else 1][a:b])))
+        return out
 
 
 def without_loads(segs: tuple[Segment, ...]) -> tuple[Segment, ...]:

@@ -48,11 +48,11 @@ from .events import (
     WorkerInstruction,
     WorkerToken,
 )
-from .hosting import SINK, SOURCE, SOURCE_KINDS, source_frames
+from .hosting import SINK, SOURCE, SOURCE_KINDS, SourceLinks
 from .keys import RunKeys
 from .placement import Placement, place, tag_of
 from .state import Advance, Channel, Dest, Expire
-from .trajectory import Trajectory
+from .trajectory import Cursor, Trajectory
 from .wire import encode
 from .worker_core import WorkerCore
 
@@ -122,7 +122,7 @@ class LocalRun:
         self.log: list[tuple[str, str]] = []  # (who, instruction) in the order they came
         self.delivered: list[tuple[int, np.ndarray]] = []
         self.deliveries = 0
-        self._trajectory: Trajectory | None = None
+        self._trajectory: SourceLinks | None = None
         self._feeds: dict[str, Any] = {}
         self._later: list[tuple[float, Any]] = []  # frames held back: (due, delivery)
         for i in range(workers):
@@ -171,13 +171,12 @@ class LocalRun:
 
     def _publish(self, ins: Publish) -> None:
         assert self._trajectory is not None and self.driver.placement is not None
-        values = dict(zip(SOURCE_KINDS, self._trajectory.slice(ins.first, ins.first + ins.count),
-                          strict=True))  # fmt: skip
         if ins.lane is not None:
             feeds = self.driver.lanes[ins.lane].feeds
-            for w, payload in source_frames(self.keys.run, ins.first, values, feeds):
+            for w, payload in self._trajectory.frames(ins.first, ins.count, feeds):
                 self._feeds[w].put(payload, self.driver.placement.tag)
         if self.sources == "keys":
+            values = self._trajectory.values(ins.first, ins.count)
             for kind in SOURCE_KINDS:
                 self.bus.put(
                     self.keys.node(NodeId(kind)), encode(self.keys.run, ins.first, values[kind])
@@ -258,7 +257,7 @@ class LocalRun:
     # --- the schedule ---------------------------------------------------------------------
     def stream(self, trajectory: Trajectory) -> list[tuple[int, np.ndarray]]:
         """Place, then stream `trajectory`; (first tick, Q_D) per batch, in tick order."""
-        self._trajectory = trajectory
+        self._trajectory = SourceLinks(self.keys.run, Cursor(trajectory))
         self._settle(lambda: self.driver.enough(len(self.workers)))
         self._driver(self.driver.place())
         self._settle(lambda: self.driver.placed)

@@ -47,7 +47,7 @@ from .events import (
     StopSending,
     Timer,
 )
-from .hosting import SOURCES
+from .hosting import SOURCES, SourceLinks
 from .keys import RunKeys
 from .model import Profile, choose, load_profile
 from .options import RunOptions, new_run_id
@@ -184,7 +184,8 @@ class Run:
             ),
         )
         self._declared += self.driver.declare_sources()
-        self.driver.execute(self.core.place())
+        with self.driver.turn:
+            self.driver.execute(self.core.place())
         self._wait(lambda: self.core.placed, "the workers to take the first placement")
 
     def _policy(self, workers: list[str], version: int, hosts: dict[str, str]) -> Placement:
@@ -250,7 +251,7 @@ class Run:
             if waiting is not None:
                 waiting.poll(seen)
             if not self.driver.pump(0.05):  # time passed: the core may place again
-                self.driver.execute(self.core.handle(Timer(time.time())))
+                self.driver.handle(Timer(time.time()))
         return True
 
     # --- streaming ----------------------------------------------------------------------
@@ -273,7 +274,8 @@ class Run:
             msg = f"run {self.id} has streamed a trajectory already; start another Run"
             raise RunError(msg)
         block = max(4096, self.options.batch * self.options.window)
-        self.driver.trajectory = trajectory if live else Cursor(trajectory, block)
+        # a live source's states beyond the batch may not have come: no block ahead
+        self.driver.trajectory = SourceLinks(self.id, Cursor(trajectory, 1 if live else block))
         chaos = Chaos(self.options.chaos, -(-trajectory.ticks // self.options.batch),
                       self.options.chaos_seed)  # fmt: skip
         t0 = time.perf_counter()
@@ -282,18 +284,18 @@ class Run:
         delivered, done, stopping = 0, 0, False
         told = time.monotonic()  # when `progress` was last called
         try:
-            self.driver.execute(self.core.handle(Timer(time.time())))  # the first window
+            self.driver.handle(Timer(time.time()))  # the first window
             while not self.core.complete:
                 if stop() and not stopping:
                     stopping = True
-                    self.driver.execute(self.core.handle(StopSending(time.time())))
+                    self.driver.handle(StopSending(time.time()))
                 self.driver.pump(0.5)
-                self.driver.execute(self.core.handle(Timer(time.time())))
+                self.driver.handle(Timer(time.time()))
                 if progress is not None and time.monotonic() - told > 0.5:
                     told = time.monotonic()
                     progress(done, trajectory.ticks)
                 while self.driver.delivered:
-                    first, tau = self.driver.delivered.pop(0)
+                    first, tau = self.driver.delivered.popleft()
                     self.results.append((first, tau))
                     self.deliveries.append((time.time(), len(tau)))
                     yield first, tau
@@ -305,7 +307,8 @@ class Run:
                     if chaos.due(delivered):
                         self._kill_a_local_worker(chaos)
         finally:
-            self.core.streaming = False
+            with self.driver.turn:
+                self.core.streaming = False
         self.stream_seconds += time.perf_counter() - t0
 
     def arrived(self, ticks: int) -> None:

@@ -149,11 +149,17 @@ class Cursor:
 
     def slice(self, start: int, stop: int) -> tuple[np.ndarray, ...]:
         """(q, dq, ddq, fext) for ticks [start, stop), as `Trajectory.slice`."""
+        lo, arrays = self.block_of(start, stop)
+        return tuple(a[start - lo : stop - lo] for a in arrays)
+
+    def block_of(self, start: int, stop: int) -> tuple[int, tuple[np.ndarray, ...]]:
+        """The block that holds ticks [start, stop): its first tick and its arrays (the same
+        objects until another block starts, so what is derived from them can be kept)."""
         lo, hi = self._at
         if not lo <= start <= stop <= hi:
             lo, hi = start, min(self.trajectory.ticks, max(stop, start + self.block))
             self._at, self._arrays = (lo, hi), self.trajectory.slice(lo, hi)
-        return tuple(a[start - lo : stop - lo] for a in self._arrays)
+        return lo, self._arrays
 
 
 def _range(robot: Robot) -> tuple[np.ndarray, np.ndarray]:

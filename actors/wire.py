@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from zendyn.schema import MalformedPayloadError
 
-__all__ = ["FORMAT_VERSION", "MAGIC", "Frame", "check_batch", "decode", "encode"]
+__all__ = ["FORMAT_VERSION", "MAGIC", "Frame", "check_batch", "decode", "decode_as", "encode"]
 
 MAGIC = b"ZDYN"
 FORMAT_VERSION = 1
@@ -103,15 +103,23 @@ def _values(body: memoryview, dims: tuple[int, ...], count: int, flags: int) -> 
 
 def decode(payload: bytes, run: str | None = None, shape: tuple[int, ...] | None = None) -> Frame:
     """Parse and validate a message; `run` and `shape`, when given, must match."""
-    if run is not None and shape is not None:  # the data path: the header checked in a few compares
-        fixed, rlen, tail, per_tick = _expected(run, tuple(shape))
-        at = _HEAD.size + len(tail)
-        if payload[:7] == fixed and payload[8:10] == rlen and payload[_HEAD.size : at] == tail:
-            flags, (first, count) = payload[7], _FIRST_COUNT.unpack_from(payload, 10)
-            if flags <= TICKS_LAST and count >= 1 and len(payload) == at + per_tick * count:
-                body = memoryview(payload)[at:]
-                return Frame(run, first, _values(body, tuple(shape), count, flags))
+    if run is not None and shape is not None:
+        frame = decode_as(payload, run, tuple(shape))
+        if frame is not None:
+            return frame
     return _decode(payload, run, shape)
+
+
+def decode_as(payload: bytes, run: str, shape: tuple[int, ...]) -> Frame | None:
+    """The data path: a message of `run` and `shape` checked in a few compares, or None if
+    its header is not one (`decode` then says what is wrong). Non-finite values raise."""
+    fixed, rlen, tail, per_tick = _expected(run, shape)
+    at = _HEAD.size + len(tail)
+    if payload[:7] == fixed and payload[8:10] == rlen and payload[_HEAD.size : at] == tail:
+        flags, (first, count) = payload[7], _FIRST_COUNT.unpack_from(payload, 10)
+        if flags <= TICKS_LAST and count >= 1 and len(payload) == at + per_tick * count:
+            return Frame(run, first, _values(memoryview(payload)[at:], shape, count, flags))
+    return None
 
 
 def _decode(payload: bytes, run: str | None, shape: tuple[int, ...] | None) -> Frame:

@@ -4,8 +4,10 @@ It announces itself with a liveliness token, fetches the run's description and t
 constants it needs (queries, so it may start late), then turns what arrives into events for
 its `WorkerCore` (zendyn.actors.worker_core), which decides, and carries out the
 instructions that come back: kernels (`Batches`), coalesced link messages (over the `Bus`),
-a node's own key whenever something subscribes to it. Zenoh callbacks only enqueue; one
-thread does all the work, in arrival order.
+a node's own key whenever something subscribes to it. A data frame is handled where it
+arrives, in its subscriber's callback thread (a hop to another thread cost as much CPU as
+the rest of the frame's handling); control messages are queued for the main thread, which
+also keeps the time. One lock makes the two take turns.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ from .worker_telemetry import FLUSH_EVERY_S, WorkerTelemetry, layout
 __all__ = ["Worker"]
 
 log = logging.getLogger("zendyn.worker")
-TIMER_EVERY_S = 0.05  # how often a busy worker hands its core the time (grace, expiry)
+TIMER_EVERY_S = 0.05  # how often the main thread hands the core the time (grace, expiry)
 BLOCK = zenoh.CongestionControl.BLOCK
 
 
@@ -94,6 +96,9 @@ class Worker:
         self.links: dict[Dest, Link] = {}
         self._watched: dict[int, list[NodeId]] = {}  # group -> its observed nodes
         self._kernels = threading.Thread()  # loads the compiled kernels (`start`)
+        self._turn = threading.Lock()  # held by whichever thread works on the core now
+        self._retired: list[Any] = []  # declarations replaced, undeclared outside the lock
+        self._flushed = self._timed = 0.0  # when the telemetry went out, the core was timed
 
     # --- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -180,10 +185,11 @@ class Worker:
 
     def _declare(self, placement: Placement, hosting: Hosting) -> None:
         """Subscribers of the hosting's channels, publishers of its links and of its nodes'
-        public keys (each watching whether anything reads it), its telemetry keys."""
-        for d in self._data:
-            d.undeclare()
-        self._data.clear()
+        public keys (each watching whether anything reads it), its telemetry keys. The old
+        ones are retired: undeclared once the lock is free (a callback waiting for the lock
+        must not be waited for while it is held)."""
+        self._retired += self._data
+        self._data = []
         self.observed = set()
         for channel in hosting.wiring.channels:
             key = self.keys.channel(channel, self.id)
@@ -230,7 +236,10 @@ class Worker:
             assert admission is not None
             judged = admission.judge(channel, message.payload, message.tag, time.time())
             if isinstance(judged, tuple):
-                put(("frame", judged))
+                with self._turn:
+                    if not self.stopping.is_set():
+                        self._execute(core.handle(judged[0]), judged)
+                        self._keep_time(judged[0].now)
             elif judged is not None:
                 put(judged)
 
@@ -238,24 +247,37 @@ class Worker:
 
     # --- the loop -----------------------------------------------------------------------
     def serve(self) -> None:
-        """Process messages until the run's stop signal, or its driver gone for good."""
+        """Process control messages and keep the time (frames are handled as they arrive)
+        until the run's stop signal, or its driver gone for good."""
         assert self.core is not None
-        last_timer = last_flush = 0.0
         while not self.stopping.is_set():
             try:
-                item = self.inbox.get(timeout=0.25)
+                item = self.inbox.get(timeout=TIMER_EVERY_S)
             except queue.Empty:
                 item = None
-            if item is not None:
-                self._handle(item)
-            now = time.time()
-            if now - last_flush > FLUSH_EVERY_S:
-                last_flush = now
-                self._flush()
-            if item is None or now - last_timer > TIMER_EVERY_S:  # the core's timers
-                last_timer = now
-                self._execute(self.core.handle(Timer(now)), None)
-        self._flush()
+            with self._turn:
+                if item is not None:
+                    self._handle(item)
+                self._keep_time(time.time())
+            self._undeclare_retired()
+        with self._turn:
+            self._flush()
+
+    def _keep_time(self, now: float) -> None:
+        """What is due by `now`: the telemetry's flush, the core's timers (grace, expiry).
+        Asked after every frame too: a stream that keeps the lock busy delays neither."""
+        assert self.core is not None
+        if now - self._flushed > FLUSH_EVERY_S:
+            self._flushed = now
+            self._flush()
+        if now - self._timed > TIMER_EVERY_S:
+            self._timed = now
+            self._execute(self.core.handle(Timer(now)), None)
+
+    def _undeclare_retired(self) -> None:
+        while self._retired:
+            with contextlib.suppress(zenoh.ZError):
+                self._retired.pop().undeclare()
 
     def _handle(self, item: WorkerEvent | tuple[str, Any]) -> None:
         assert self.core is not None
@@ -263,9 +285,7 @@ class Worker:
             self._execute(self.core.handle(item), None)
             return
         what, data = item
-        if what == "frame":
-            self._execute(self.core.handle(data[0]), data)
-        elif what == "observe":
+        if what == "observe":
             self._observed(self.observed | {data[0]} if data[1] else self.observed - {data[0]})
         elif what == "layout":
             data.reply(self.keys.telemetry(self.id, "layout"), self._layout)
@@ -363,6 +383,7 @@ class Worker:
         )  # fmt: skip
 
     def close(self) -> None:
+        self._undeclare_retired()
         for d in self._data + self._declared:
             with contextlib.suppress(zenoh.ZError):
                 d.undeclare()

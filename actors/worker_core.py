@@ -41,7 +41,7 @@ from .hosting import SOURCE, Hosting, host, without_loads
 from .keys import RunKeys
 from .placement import Placement, tag_of
 from .state import Channel, Duplicate, Expire, WorkerState
-from .wire import check_batch, decode
+from .wire import check_batch, decode, decode_as
 
 __all__ = ["Admission", "Counts", "WorkerCore"]
 
@@ -84,10 +84,15 @@ class Admission:
         if self.stale(tag):
             return StaleIn()
         try:
-            short = self.short.get(channel)
-            frame = decode(payload, self.run, self.shapes[channel] if short is None else None)
-            if short is not None and frame.values.shape[1:] not in (self.shapes[channel], short):
-                msg = f"value shape {frame.values.shape[1:]}, expected {self.shapes[channel]}"
+            short, shape = self.short.get(channel), self.shapes[channel]
+            # a source link leaves the loads off unless they are nonzero: tried first
+            frame = (None if short is None else decode_as(payload, self.run, short)) or (
+                decode_as(payload, self.run, shape)
+            )
+            if frame is None:  # not one of the shapes: the full decoding says what is wrong
+                frame = decode(payload, self.run, shape if short is None else None)
+            if short is not None and frame.values.shape[1:] not in (shape, short):
+                msg = f"value shape {frame.values.shape[1:]}, expected {shape}"
                 raise MalformedPayloadError(f"{msg} or {short} (without the loads)")
             if self.on_grid:
                 check_batch(frame, self.batch)

@@ -185,9 +185,11 @@ def test_the_driver_accepts_each_result_once_from_its_lane(ur5: Schema) -> None:
     assert core.handle(_result(core, "w0", 0, tag=b"0")) == [] and core.stale == 1
     (bad,) = core.handle(_result(core, "w0", 0, tag=None))
     assert isinstance(bad, Rejected) and bad.error == "no placement tag of this run"
-    assert core.handle(_result(core, "w0", 0)) == []
-    delivered = core.handle(Timer(0.6))
-    assert isinstance(delivered[0], Deliver) and delivered[0].first == 0
+    # the result that completes a batch delivers it and sends the next one, with no timer
+    delivered, publish = core.handle(_result(core, "w0", 0))
+    assert isinstance(delivered, Deliver) and delivered.first == 0
+    assert isinstance(publish, Publish) and publish.first == 16 and not publish.again
+    assert core.handle(Timer(0.6)) == []
     assert core.handle(_result(core, "w0", 0)) == [] and core.duplicates == 1
     (bad,) = core.handle(_result(core, "w0", 36))
     assert isinstance(bad, Rejected) and "were not published by this run" in str(bad.error)
@@ -201,8 +203,8 @@ def test_a_stopped_driver_sends_nothing_new_and_completes_what_it_sent(ur5: Sche
     assert core.handle(StopSending(0.3)) == [] and core.stopped_early
     delivered: list[int] = []
     for first in range(0, 16, 4):
-        assert core.handle(_result(core, f"w{first // 4 % 2}", first)) == []
-        out = core.handle(Timer(0.4))
+        out = core.handle(_result(core, f"w{first // 4 % 2}", first))
+        out += core.handle(Timer(0.4))
         assert not [i for i in out if isinstance(i, Publish)], "nothing new after the stop"
         delivered += [i.first for i in out if isinstance(i, Deliver)]
     assert delivered == [0, 4, 8, 12] and core.complete and core.ticks_sent == 16

@@ -20,7 +20,8 @@ from zendyn.schema import ZendynError
 
 
 def cpu_line(cpu: dict[str, Any]) -> str:
-    """A row's CPU per batch: the driver's total, and its workers' parts (their mean)."""
+    """A row's CPU per batch: the driver's total, and its workers' parts (their mean:
+    kernels + the rest of the runtime's Python + Zenoh's threads)."""
     workers = list(cpu["workers"].values())
 
     def mean(part: str) -> float:
@@ -28,7 +29,7 @@ def cpu_line(cpu: dict[str, Any]) -> str:
 
     return (
         f"{cpu['driver']['total']:.0f}, {mean('kernels'):.0f} + {mean('rest'):.0f}"
-        f" + {mean('zenoh') + mean('callbacks'):.0f}"
+        f" + {mean('zenoh'):.0f}"
     )
 
 
