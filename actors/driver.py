@@ -5,11 +5,13 @@ While the run streams, a result is handled where it arrives, in its subscriber's
 thread: the batch it completes is delivered and the next one published at once (a hop to
 the run's thread cost as much CPU as the rest of a batch's handling, and delayed the next
 batch by as much), unless a window of deliveries waits for the run's reader (who sets
-the pace). Every other message is queued (`inbox`) and `pump` hands it to the core on the
-run's thread. One lock makes the two take turns; what comes back is carried out
-where it was decided: batches published to their lane's workers and to the public source
-keys, placements, deliveries (`delivered`, for the run to yield), refusals, and the
-warnings of redrives and recoveries.
+the pace), or the stream is live (its next batch waits for the source, not for a result,
+and the reader answers each delivery at once: the hop back to the run's thread came on
+top, 1 kHz ROS 2 states waited 2.5 ms instead of 1.4-1.9 at p50). Every other message is
+queued (`inbox`) and `pump` hands it to the core on the run's thread. One lock makes the
+two take turns; what comes back is carried out where it was decided: batches published to
+their lane's workers and to the public source keys, placements, deliveries (`delivered`,
+for the run to yield), refusals, and the warnings of redrives and recoveries.
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ class Driver:
         self.inbox: queue.SimpleQueue[DriverEvent | None] = queue.SimpleQueue()  # None: a wake
         self.turn = threading.Lock()  # held by whichever thread works on the core now
         self._failed: RunError | None = None  # raised in a callback thread, for `pump`
+        self.inline = True  # results handled in the callback thread (`_on_sink`) when streaming
         self.rejections = Rejections(log, f"run {self.id}")  # malformed messages
         self.sources: dict[str, zenoh.Publisher] = {}  # source kind -> its public key
         self._observed: set[str] = set()  # source kinds something subscribes to
@@ -119,7 +122,7 @@ class Driver:
     def _on_sink(self, message: Message) -> None:
         worker = self.keys.parse(message.key).worker
         event = ResultIn(worker, message.key, message.payload, message.tag, time.time())
-        if not self.core.streaming or len(self.delivered) >= self.core.window:
+        if not self.inline or not self.core.streaming or len(self.delivered) >= self.core.window:
             self.inbox.put(event)  # the run's thread: it yields what it delivers first
             return
         waiting = not self.delivered  # the run's thread may be waiting for this delivery

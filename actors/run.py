@@ -276,6 +276,7 @@ class Run:
         block = max(4096, self.options.batch * self.options.window)
         # a live source's states beyond the batch may not have come: no block ahead
         self.driver.trajectory = SourceLinks(self.id, Cursor(trajectory, 1 if live else block))
+        self.driver.inline = not live  # see zendyn.actors.driver
         chaos = Chaos(self.options.chaos, -(-trajectory.ticks // self.options.batch),
                       self.options.chaos_seed)  # fmt: skip
         t0 = time.perf_counter()
