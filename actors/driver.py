@@ -212,12 +212,12 @@ class Driver:
             for w, payload in self.trajectory.frames(ins.first, ins.count, feeds):
                 self._feed_pubs[w].put(payload, tag)
                 self.messages += 1
-        if self.core.sources == "keys" or self._observed:
+        read = [k for k in self.sources if self.core.sources == "keys" or k in self._observed]
+        if read:
             values = self.trajectory.values(ins.first, ins.count)
-            for kind, pub in self.sources.items():
-                if self.core.sources == "keys" or kind in self._observed:
-                    pub.put(encode(self.id, ins.first, values[kind]))
-                    self.messages += 1
+            for kind in read:
+                self.sources[kind].put(encode(self.id, ins.first, values[kind]))
+                self.messages += 1
 
     def close(self) -> None:
         """Undeclare the source keys and the links to workers."""

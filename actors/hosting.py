@@ -208,16 +208,17 @@ def pack_sources(arrays: Mapping[str, np.ndarray], ids: list[NodeId]) -> np.ndar
 
 class SourceLinks:
     """The driver's source link messages, packed a block of the trajectory at a time: per
-    set of sources a worker reads, one (ticks, L) array with the loads and one without, so
-    a batch's message is a header and a row slice (per batch of one tick, packing it anew
-    was most of the driver's work). In a batch without loads (every fext zero, as in most
+    set of sources a worker reads, one (ticks, L) array, with the loads or without as the
+    block's batches are sent, so a batch's message is a header and a row slice (per batch
+    of one tick, packing it anew was most of the driver's work; a live source's block is
+    one batch). In a batch without loads (every fext zero, as in most
     runs) the fext fields are left off and the worker zeroes them (`without_loads`): 3n
     values a tick instead of 9n for n joints."""
 
     def __init__(self, run: str, cursor: Cursor) -> None:
         self.run, self.cursor = run, cursor
         self._block: tuple[np.ndarray, ...] = ()  # the cursor's block the packs are of
-        self._packs: dict[tuple[NodeId, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._packs: dict[tuple[tuple[NodeId, ...], bool], np.ndarray] = {}  # (ids, loads)
         self._loaded: list[int] = [0]  # per tick of the block, the ticks with loads before it
 
     def values(self, first: int, count: int) -> dict[str, np.ndarray]:
@@ -237,12 +238,12 @@ class SourceLinks:
         loads = self._loaded[b] > self._loaded[a]
         out = []
         for w, ids in feeds:
-            pack = self._packs.get(key := tuple(ids))
+            pack = self._packs.get(key := (tuple(ids), loads))
             if pack is None:
                 arrays = dict(zip(SOURCE_KINDS, block, strict=True))
-                short = [i for i in ids if i.kind != LOADS]
-                pack = self._packs[key] = (pack_sources(arrays, ids), pack_sources(arrays, short))
-            out.append((w, encode(self.run, first, pack[0 if loads else 1][a:b])))
+                sent = [i for i in ids if loads or i.kind != LOADS]
+                pack = self._packs[key] = pack_sources(arrays, sent)
+            out.append((w, encode(self.run, first, pack[a:b])))
         return out
 
 
