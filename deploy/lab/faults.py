@@ -142,7 +142,8 @@ class Injector:
 
     def _fuzz(self, fault: Fault) -> str:
         """`count` malformed messages on every key the run's workers and driver read, from
-        a session with the run's credentials (blocking until Zenoh takes each)."""
+        a session with the run's credentials (blocking until Zenoh takes each, and until
+        the workers answer a query sent after them)."""
         run = self.run
         assert run.placement is not None
         messages = flood(run.schema, run.placement, run.id, run.options.batch)
@@ -150,6 +151,10 @@ class Injector:
         with_credentials(conf, run.id, connect=False)
         with zenoh.open(conf) as session:
             messages.send(session, self.rng, fault.count, dashboard=False)
+            # a query behind the puts on the same link: once the workers answer, none of
+            # the flood still waits in this session's queue when it closes
+            for _ in session.get(run.keys.stats(), timeout=10.0):
+                pass
         self.fuzzed.append(messages.expected(len(run.placement.workers)))
         return f"{fault.count} malformed messages on {len(messages.round(dashboard=False))} keys"
 

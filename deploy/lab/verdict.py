@@ -97,7 +97,9 @@ def _fuzz_row(
     }
     per_worker = [w["malformed_control"] for w in summary["workers"]]
     counted = sorted({c.get("placement", 0) + c.get("stop", 0) for c in per_worker})
-    measured = f"{got}, per worker placement+stop {counted} (sent: {want}, {each} each)"
+    payloads = [w["malformed"] for w in summary["workers"]]  # the rest are the driver's
+    measured = (f"{got} (workers' payloads {payloads}), per worker placement+stop {counted} "
+                f"(sent: {want}, {each} each)")  # fmt: skip
     accounted = bool(fuzzed) and got == want and counted == [each]
     return _row("fuzz_accounted", budget, measured, accounted == budget)
 
