@@ -1,6 +1,52 @@
-"""zendyn.actors: the runtime. Its core (layer 1: the driver's and workers' decisions in
-`driver_core` and `worker_core`, their events, placements, keys, the wire format, the data
-bus over Zenoh or memory, the in-memory runner `local`, the cost model) imports only the
-schema; its Zenoh shells (layer 2: `run`, `driver`, `worker` and what they use, and the
-measurements over them: `report`, `analyze`, `bench`, `calibrate`, `peers`) import the
-core too; `cli`, the command line, is the top layer (docs/architecture.md)."""
+"""zendyn.actors: the runtime, a package per layer (docs/architecture.md).
+
+- `core` (layer 1): the driver's and workers' decisions (`DriverCore`, `WorkerCore`), their
+  events, placements, batches, the cost model and `LocalRun`, the whole runtime in memory;
+- `data` (layer 1): the wire format, the key space, the bus over Zenoh or memory, the
+  Zenoh configurations, trajectories;
+- `ros2` (layer 1): ROS 2 formats without a ROS install (bags, CDR, rmw_zenoh's keys);
+- `shells` (layer 2): `Run` with its `Driver`, and `Worker`, over Zenoh, and what they use;
+- `measure` (layer 2): the run's report, analysis, benchmark and calibration; `peers`
+  (layer 2) the Dask, Ray and dora-rs side of the benchmark;
+- `cli` (layer 4): the command line.
+
+The names below load on first use (PEP 562): importing a core module imports no shell.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .core.local import Faults, LocalRun
+    from .core.options import RunOptions
+    from .data.trajectory import Trajectory, load_trajectory, make_trajectory
+    from .shells.run import Run
+    from .shells.worker import Worker
+
+_WHERE = {
+    "core.local": ("Faults", "LocalRun"),
+    "core.options": ("RunOptions",),
+    "data.trajectory": ("Trajectory", "load_trajectory", "make_trajectory"),
+    "shells.run": ("Run",),
+    "shells.worker": ("Worker",),
+}
+_MODULE = {name: module for module, names in _WHERE.items() for name in names}
+
+
+def __getattr__(name: str) -> Any:
+    """Import the module that defines `name` the first time it is asked for."""
+    module = _MODULE.get(name)
+    if module is None:
+        msg = f"module {__name__!r} has no attribute {name!r}"
+        raise AttributeError(msg)
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+__all__ = [
+    "Faults", "LocalRun", "Run", "RunOptions", "Trajectory", "Worker", "load_trajectory",
+    "make_trajectory",
+]  # fmt: skip

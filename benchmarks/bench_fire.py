@@ -15,9 +15,9 @@ import argparse
 import time
 
 import numpy as np
-from zendyn.actors.batches import Batches
-from zendyn.actors.hosting import host
-from zendyn.actors.placement import place
+from zendyn.actors.core.batches import Batches
+from zendyn.actors.core.hosting import host
+from zendyn.actors.core.placement import place
 from zendyn.schema import Evaluator, build_schema, constant_values, load_robot
 from zendyn.schema.allocator import keep_temporaries_in_heap
 

@@ -1,5 +1,5 @@
 """UR5 over 1, 2 and 3 namespace hosts with the same 3 workers, measured side by side,
-each beside the cost model's prediction (zendyn.actors.model).
+each beside the cost model's prediction (zendyn.actors.core.model).
 
     sudo python benchmarks/bench_hosts.py [--rounds 2] [--ticks 30000]
         [--placements auto,balanced] [--json FILE]
@@ -26,9 +26,9 @@ import tempfile
 from pathlib import Path
 
 import msgspec
-from zendyn.actors.calibrate import HOST_BATCHES, End, calibrate, host_hops
-from zendyn.actors.model import Prediction, Profile, predict
-from zendyn.actors.placement import place
+from zendyn.actors.core.model import Prediction, Profile, predict
+from zendyn.actors.core.placement import place
+from zendyn.actors.measure.calibrate import HOST_BATCHES, End, calibrate, host_hops
 from zendyn.deploy.lab.labrun import lab_hosts, run_across, worker_hosts
 from zendyn.deploy.lab.netns import Lab
 from zendyn.schema import build_schema, load_robot

@@ -17,8 +17,8 @@ import json
 import sys
 from pathlib import Path
 
-from zendyn.actors.analyze import measure_one
-from zendyn.actors.model import RunConfig, load_profile, prediction
+from zendyn.actors.core.model import RunConfig, load_profile, prediction
+from zendyn.actors.measure.analyze import measure_one
 from zendyn.schema import build_schema, load_robot
 
 FIXED = ("balanced", "level", "replicas", "lanes:2")

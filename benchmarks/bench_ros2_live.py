@@ -74,7 +74,7 @@ def responder(connect: str) -> None:
 
 def one(answerer: str, rate: float, seconds: float, workers: int) -> dict:
     """Talk to one answerer at `rate` for `seconds` through a fresh router."""
-    from zendyn.actors.transport import free_port
+    from zendyn.actors.data.transport import free_port
     from zendyn.schema import load_robot
 
     port = free_port()

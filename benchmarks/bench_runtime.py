@@ -3,7 +3,7 @@
     python benchmarks/bench_runtime.py [--robot ur5] [--workers 3] [--placement P,...]
         [--json FILE]
 
-The same measurement as `zendyn bench` (zendyn.actors.bench). Targets on a 2-core machine
+The same measurement as `zendyn bench` (zendyn.actors.measure.bench). Targets on a 2-core machine
 for UR5 with 3 workers: ratio_vs_reference >= 1.0 at the best batch <= 1024, p50
 single-tick latency <= 3 ms.
 """
@@ -14,8 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
-from zendyn.actors.bench import BATCHES, PLACEMENTS, bench
 from zendyn.actors.cli.bench import table
+from zendyn.actors.measure.bench import BATCHES, PLACEMENTS, bench
 from zendyn.schema import build_schema, load_robot
 from zendyn.schema.allocator import keep_temporaries_in_heap
 

@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-from zendyn.actors.bench import _runtime
-from zendyn.actors.model import RunConfig, load_profile, prediction
-from zendyn.actors.trajectory import make_trajectory
+from zendyn.actors.core.model import RunConfig, load_profile, prediction
+from zendyn.actors.data.trajectory import make_trajectory
+from zendyn.actors.measure.bench import _runtime
 from zendyn.schema import Evaluator, Schema, build_schema, load_robot
 from zendyn.schema.analysis import list_schedule, schema_dag
 from zendyn.schema.chains import random_urdf, write_urdf

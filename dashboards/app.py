@@ -28,17 +28,17 @@ import msgspec
 import rerun as rr
 import rerun_cli
 import zenoh
-from zendyn.actors.control import Counters, Layout, Rejections, decode_control
-from zendyn.actors.credentials import open_run_session
-from zendyn.actors.description import (
+from zendyn.actors.core.control import Counters, Layout, Rejections, decode_control
+from zendyn.actors.core.placement import Placement
+from zendyn.actors.data.description import (
     refusal,
     refused_extensions,
     schema_from_description,
 )
-from zendyn.actors.keys import RunKeys
-from zendyn.actors.placement import Placement
-from zendyn.actors.transport import free_port, zenoh_config
-from zendyn.actors.wire import Frame, check_batch, decode
+from zendyn.actors.data.keys import RunKeys
+from zendyn.actors.data.transport import free_port, zenoh_config
+from zendyn.actors.data.wire import Frame, check_batch, decode
+from zendyn.actors.shells.credentials import open_run_session
 from zendyn.schema import MalformedPayloadError, NodeId, RunError
 
 from .blueprint import blueprint

@@ -6,10 +6,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from zendyn.actors.description import extension_modules
-from zendyn.actors.processes import end_process
-from zendyn.actors.run import Run
-from zendyn.actors.transport import connect_args
+from zendyn.actors.data.description import extension_modules
+from zendyn.actors.data.transport import connect_args
+from zendyn.actors.shells.processes import end_process
+from zendyn.actors.shells.run import Run
 from zendyn.schema import RunError
 
 __all__ = ["finish_dashboard", "start_dashboard"]

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 import rerun.urdf
-from zendyn.actors.levels import widen
+from zendyn.actors.core.levels import widen
 from zendyn.schema import MalformedPayloadError, NodeId, Schema, pinocchio_tau
 
 from .graph import group_graph, group_id, groups, schema_graph

@@ -9,7 +9,7 @@ import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 
-from zendyn.actors.acl import access_control
+from zendyn.actors.shells.acl import access_control
 from zendyn.schema import RunError, Schema
 
 __all__ = ["DEPLOY", "WORKERS", "secured_folder"]

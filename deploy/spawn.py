@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from zendyn.actors.acl import identity_config
-from zendyn.actors.keys import RunKeys
-from zendyn.actors.transport import connect_args, open_session
+from zendyn.actors.data.keys import RunKeys
+from zendyn.actors.data.transport import connect_args, open_session
+from zendyn.actors.shells.acl import identity_config
 from zendyn.schema import RunError
 
 from .inventory import Host, Inventory, router_names

@@ -56,7 +56,7 @@ def decode(payload: bytes) -> tuple[int, list[float]]:
 
 
 def run_config(run: str) -> Path:
-    """Where a local run writes its client config (see zendyn.actors.credentials)."""
+    """Where a local run writes its client config (see zendyn.actors.shells.credentials)."""
     base = os.environ.get("XDG_RUNTIME_DIR")
     root = Path(base) / "zendyn" if base else Path(tempfile.gettempdir()) / f"zendyn-{os.getuid()}"
     return root / "runs" / f"{run}.json5"

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from zendyn.actors.credentials import with_credentials
-from zendyn.actors.transport import zenoh_config
+from zendyn.actors.data.transport import zenoh_config
+from zendyn.actors.shells.credentials import with_credentials
 from zendyn.schema import Robot, load_robot
 from zendyn.schema.chains import random_urdf, write_urdf
 

@@ -1,14 +1,14 @@
 """The driver's and the workers' decisions, event by event, with no transport and no clock
-(zendyn.actors.driver_core, zendyn.actors.worker_core)."""
+(zendyn.actors.core.driver_core, zendyn.actors.core.worker_core)."""
 
 from __future__ import annotations
 
 import msgspec
 import numpy as np
 import pytest
-from zendyn.actors.control import Ready
-from zendyn.actors.driver_core import DriverCore
-from zendyn.actors.events import (
+from zendyn.actors.core.control import Ready
+from zendyn.actors.core.driver_core import DriverCore
+from zendyn.actors.core.events import (
     Adopt,
     Deliver,
     DriverSeen,
@@ -31,12 +31,12 @@ from zendyn.actors.events import (
     Timer,
     WorkerToken,
 )  # fmt: skip
-from zendyn.actors.hosting import SINK, link_nodes
-from zendyn.actors.keys import RunKeys
-from zendyn.actors.placement import Placement, place
-from zendyn.actors.state import Advance, Expire
-from zendyn.actors.wire import encode
-from zendyn.actors.worker_core import WorkerCore
+from zendyn.actors.core.hosting import SINK, link_nodes
+from zendyn.actors.core.placement import Placement, place
+from zendyn.actors.core.state import Advance, Expire
+from zendyn.actors.core.worker_core import WorkerCore
+from zendyn.actors.data.keys import RunKeys
+from zendyn.actors.data.wire import encode
 from zendyn.schema import Schema, build_schema, load_robot
 
 KEYS = RunKeys("r1")

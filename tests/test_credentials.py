@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 import zenoh
 from conftest import CLI, run_client
-from zendyn.actors.credentials import RunCredentials, run_config
-from zendyn.actors.run import Run, RunOptions
-from zendyn.actors.trajectory import make_trajectory
-from zendyn.actors.transport import zenoh_config
+from zendyn.actors.data.trajectory import make_trajectory
+from zendyn.actors.data.transport import zenoh_config
+from zendyn.actors.shells.credentials import RunCredentials, run_config
+from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.schema import build_schema, load_robot
 
 

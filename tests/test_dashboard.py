@@ -15,8 +15,8 @@ import pyarrow as pa
 import pytest
 from conftest import CLI, zendyn_json
 from rerun.chunk import RrdReader
-from zendyn.actors.placement import place
-from zendyn.actors.transport import loopback_endpoint
+from zendyn.actors.core.placement import place
+from zendyn.actors.data.transport import loopback_endpoint
 from zendyn.dashboards.timeline import ROW, WIDTH, Firing, critical_path
 from zendyn.schema import Schema, build_schema, load_robot
 from zendyn.schema.robot import robots_root

@@ -16,7 +16,7 @@ import pytest
 from conftest import CLI, SYSTEM_REQUIRED, children, listening, need, running, zendyn_json
 from PIL import Image
 from playwright.sync_api import sync_playwright
-from zendyn.actors.transport import free_port, loopback_endpoint
+from zendyn.actors.data.transport import free_port, loopback_endpoint
 from zendyn.dashboards.app import _end_viewer, _rerun_binary
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

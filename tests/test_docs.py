@@ -28,7 +28,7 @@ from pathlib import Path
 import pytest
 from conftest import CLI
 from zendyn.actors.cli import build_parser
-from zendyn.actors.transport import free_port
+from zendyn.actors.data.transport import free_port
 from zendyn.deploy.lab.netns import Lab
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CLI, children, listening, running
-from zendyn.actors.transport import free_port
+from zendyn.actors.data.transport import free_port
 from zendyn.deploy.lab.netns import _namespaces
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -12,9 +12,9 @@ import time
 import numpy as np
 import pytest
 from conftest import CLI, zendyn_json
-from zendyn.actors.run import Run, RunOptions
-from zendyn.actors.trajectory import make_trajectory
-from zendyn.actors.transport import loopback_endpoint
+from zendyn.actors.data.trajectory import make_trajectory
+from zendyn.actors.data.transport import loopback_endpoint
+from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.schema import (
     Evaluator,
     Extension,

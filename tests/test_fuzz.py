@@ -16,9 +16,9 @@ from pathlib import Path
 
 import zenoh
 from conftest import CLI, children
-from zendyn.actors.credentials import run_config
-from zendyn.actors.placement import place
-from zendyn.actors.transport import loopback_endpoint
+from zendyn.actors.core.placement import place
+from zendyn.actors.data.transport import loopback_endpoint
+from zendyn.actors.shells.credentials import run_config
 from zendyn.deploy.lab.fuzz import flood
 from zendyn.schema import build_schema, load_robot
 

@@ -1,4 +1,4 @@
-"""A whole run in one process (zendyn.actors.local): every worker's hosting and core, real
+"""A whole run in one process (zendyn.actors.core.local): every worker's hosting and core, real
 link layouts and the real wire format, frames delivered in a seeded random order. No
 network: this checks the protocol itself reproduces the reference evaluator exactly."""
 
@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from zendyn.actors.bus import Message
-from zendyn.actors.hosting import cycle_links
-from zendyn.actors.local import LocalRun
-from zendyn.actors.placement import place
-from zendyn.actors.trajectory import Trajectory
-from zendyn.actors.wire import decode
+from zendyn.actors.core.hosting import cycle_links
+from zendyn.actors.core.local import LocalRun
+from zendyn.actors.core.placement import place
+from zendyn.actors.data.bus import Message
+from zendyn.actors.data.trajectory import Trajectory
+from zendyn.actors.data.wire import decode
 from zendyn.schema import Evaluator, build_schema, load_robot
 from zendyn.schema.robot import robots_root
 

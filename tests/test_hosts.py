@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 from conftest import CLI
-from zendyn.actors.transport import free_port
+from zendyn.actors.data.transport import free_port
 from zendyn.deploy.lab.labrun import lab_hosts, run_across
 from zendyn.deploy.lab.netns import Lab, sweep
 from zendyn.schema import ZendynError, build_schema, load_robot

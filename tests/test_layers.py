@@ -94,6 +94,6 @@ def test_each_package_says_what_lives_there_and_what_it_may_import() -> None:
 def test_the_check_finds_an_import_that_reaches_up(tmp_path: Path) -> None:
     """The walk sees imports inside functions and relative ones."""
     path = tmp_path / "state.py"
-    path.write_text("def f():\n    from .cli import main\n    from zendyn.deploy import spawn\n")
+    path.write_text("def f():\n    from ..cli import main\n    from zendyn.deploy import spawn\n")
     known = {"zendyn.actors.cli", "zendyn.deploy.spawn"}
-    assert _imports("zendyn.actors.state", path, known) >= known
+    assert _imports("zendyn.actors.core.state", path, known) >= known

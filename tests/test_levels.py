@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from zendyn.actors.levels import DepthWindows, widen
-from zendyn.actors.report import summarize
-from zendyn.actors.run import Run, RunOptions
-from zendyn.actors.trajectory import make_trajectory
+from zendyn.actors.core.levels import DepthWindows, widen
+from zendyn.actors.data.trajectory import make_trajectory
+from zendyn.actors.measure.report import summarize
+from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.schema import Plan, build_schema, load_robot
 
 

@@ -1,4 +1,4 @@
-"""The runtime in one process over the in-memory bus (zendyn.actors.local): the driver's and
+"""The runtime in one process over the in-memory bus (zendyn.actors.core.local): the driver's and
 workers' cores, the real kernels, keys and wire format, deliveries in a seeded order with
 injected faults. Exactly-once delivery and recovery are checked exactly (the ticks
 delivered, the cores' instructions); the runtime tests that mean "the runtime does X" run
@@ -10,9 +10,9 @@ import itertools
 
 import numpy as np
 import pytest
-from zendyn.actors.local import Faults, LocalRun
-from zendyn.actors.run import Run, RunOptions
-from zendyn.actors.trajectory import Trajectory, make_trajectory
+from zendyn.actors.core.local import Faults, LocalRun
+from zendyn.actors.data.trajectory import Trajectory, make_trajectory
+from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.schema import Evaluator, RunError, Schema, build_schema, load_robot
 
 TICKS, BATCH = 160, 8

@@ -1,4 +1,4 @@
-"""The cost model (zendyn.actors.model): its equations on profiles whose answer is known
+"""The cost model (zendyn.actors.core.model): its equations on profiles whose answer is known
 by hand, the calibration on this machine, and `--placement auto` in a real run."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from pathlib import Path
 import msgspec
 import pytest
 from conftest import CLI, zendyn_json
-from zendyn.actors.hosting import host
-from zendyn.actors.model import (
+from zendyn.actors.core.hosting import host
+from zendyn.actors.core.model import (
     KernelCost,
     Profile,
     RunConfig,
@@ -25,7 +25,7 @@ from zendyn.actors.model import (
     reference_seconds_per_tick,
     worker_ids,
 )
-from zendyn.actors.placement import place
+from zendyn.actors.core.placement import place
 from zendyn.schema import InputError, Plan, build_schema, load_robot
 
 UR5 = build_schema(load_robot("ur5"))

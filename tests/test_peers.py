@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CLI, zendyn_json
-from zendyn.actors.hosting import SINK, SOURCE
+from zendyn.actors.core.hosting import SINK, SOURCE
+from zendyn.actors.data.trajectory import make_trajectory
 from zendyn.actors.peers.dora_engine import dataflow_yaml
 from zendyn.actors.peers.dora_flow import DRIVER, Flow
 from zendyn.actors.peers.tasks import NodeTasks
-from zendyn.actors.trajectory import make_trajectory
 from zendyn.schema import Evaluator, build_schema, load_robot
 
 ENGINES = {"zendyn", "dask", "ray", "dora", "reference", "pinocchio"}

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from zendyn.actors.placement import Placement, actors, place
+from zendyn.actors.core.placement import Placement, actors, place
 from zendyn.schema import NodeId, ZendynError, build_schema, load_robot
 
 SCHEMA = build_schema(load_robot("ur5"))

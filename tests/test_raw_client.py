@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from zendyn.actors.transport import loopback_endpoint
+from zendyn.actors.data.transport import loopback_endpoint
 from zendyn.schema import Evaluator, build_schema, load_robot
 
 ROOT = Path(__file__).resolve().parent.parent

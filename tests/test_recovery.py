@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CLI
-from zendyn.actors.fetch import fetch_constants
-from zendyn.actors.keys import RunKeys
-from zendyn.actors.serving import constants_handler
-from zendyn.actors.transport import loopback_endpoint, open_session, zenoh_config
-from zendyn.actors.wire import encode
+from zendyn.actors.data.keys import RunKeys
+from zendyn.actors.data.transport import loopback_endpoint, open_session, zenoh_config
+from zendyn.actors.data.wire import encode
+from zendyn.actors.shells.fetch import fetch_constants
+from zendyn.actors.shells.serving import constants_handler
 from zendyn.schema import NodeId, RunError, build_schema, constant_values, load_robot
 
 

@@ -20,7 +20,8 @@ import zenoh
 import zenoh.ext
 from conftest import CLI
 from rosbags.typesys import Stores, get_typestore
-from zendyn.actors.rmw_zenoh import (
+from zendyn.actors.data.transport import free_port
+from zendyn.actors.ros2.rmw_zenoh import (
     ATTACHMENT_SIZE,
     JOINT_STATE,
     RIHS01,
@@ -29,8 +30,7 @@ from zendyn.actors.rmw_zenoh import (
     data_key,
     liveliness_token,
 )
-from zendyn.actors.ros2_states import JointStateStream, StateError
-from zendyn.actors.transport import free_port
+from zendyn.actors.ros2.states import JointStateStream, StateError
 from zendyn.schema import build_schema, load_robot, pinocchio_tau
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -15,8 +15,8 @@ from conftest import CLI
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
-from zendyn.actors import jointstate_cdr, rosbag
-from zendyn.actors.rosbag import EFFORT_TOPIC, read_joint_states
+from zendyn.actors.ros2 import jointstate_cdr, rosbag
+from zendyn.actors.ros2.rosbag import EFFORT_TOPIC, read_joint_states
 from zendyn.schema import InputError, build_schema, load_robot, pinocchio_tau
 
 STORE = get_typestore(Stores.ROS2_JAZZY)

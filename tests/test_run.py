@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import zenoh
 from conftest import CLI, run_client, zendyn_json
-from zendyn.actors.hosting import SOURCE, host, link_nodes
-from zendyn.actors.report import accuracy, summarize
-from zendyn.actors.run import Run, RunOptions
-from zendyn.actors.trajectory import make_trajectory
-from zendyn.actors.transport import loopback_endpoint
-from zendyn.actors.wire import decode
+from zendyn.actors.core.hosting import SOURCE, host, link_nodes
+from zendyn.actors.data.trajectory import make_trajectory
+from zendyn.actors.data.transport import loopback_endpoint
+from zendyn.actors.data.wire import decode
+from zendyn.actors.measure.report import accuracy, summarize
+from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.schema import (
     Evaluator,
     NodeId,

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import zenoh
 from conftest import CLI
-from zendyn.actors.keys import RunKeys
-from zendyn.actors.transport import connect_args, free_port
-from zendyn.actors.wire import encode
+from zendyn.actors.data.keys import RunKeys
+from zendyn.actors.data.transport import connect_args, free_port
+from zendyn.actors.data.wire import encode
 from zendyn.deploy.secure import secured_folder
 from zendyn.schema import build_schema, load_robot
 

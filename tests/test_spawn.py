@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from conftest import CLI, need, zendyn_json
-from zendyn.actors.transport import free_port
+from zendyn.actors.data.transport import free_port
 from zendyn.deploy.secure import secured_folder
 from zendyn.schema import build_schema, load_robot
 

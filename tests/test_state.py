@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from zendyn.actors.state import Advance, Duplicate, Expire, Wiring, WorkerState
+from zendyn.actors.core.state import Advance, Duplicate, Expire, Wiring, WorkerState
 
 # Two channels; group 0 needs a, group 1 needs a and b; the link to x needs group 0 only.
 WIRING = Wiring(channels=("a", "b"), group_needs=(0b01, 0b11), link_needs={"x": 0b01})

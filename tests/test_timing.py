@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from zendyn.actors.levels import widen
-from zendyn.actors.timing import Fired, Released, Timings
+from zendyn.actors.core.levels import widen
+from zendyn.actors.core.timing import Fired, Released, Timings
 
 # four groups: 0 and 1 read channel 0, group 2 reads channel 1 and group 0, group 3 reads
 # groups 1 and 2; group 1's outputs go on link 0, group 3's on links 0 and 1

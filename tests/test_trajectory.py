@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import zendyn_json
-from zendyn.actors.report import joined
-from zendyn.actors.trajectory import GENERATORS, Cursor, load_trajectory, make_trajectory
+from zendyn.actors.data.trajectory import GENERATORS, Cursor, load_trajectory, make_trajectory
+from zendyn.actors.measure.report import joined
 from zendyn.schema import InputError, load_robot
 
 ROBOT = load_robot("ur5")

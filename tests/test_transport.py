@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from conftest import CLI
-from zendyn.actors.transport import (
+from zendyn.actors.data.transport import (
     RECONNECT,
     config_value,
     describe_transport,
@@ -94,7 +94,7 @@ def test_a_worker_waiting_for_its_run_says_what_it_sees() -> None:
 
 _RX_THREADS = """
 import collections, os, time
-from zendyn.actors.transport import loopback_endpoint, open_session, zenoh_config
+from zendyn.actors.data.transport import loopback_endpoint, open_session, zenoh_config
 endpoint = loopback_endpoint()
 with open_session(zenoh_config(listen=[endpoint])), open_session(zenoh_config(connect=[endpoint])):
     time.sleep(0.5)  # the rx threads start with the first link

@@ -6,7 +6,7 @@ import struct
 
 import numpy as np
 import pytest
-from zendyn.actors.wire import MAGIC, decode, encode
+from zendyn.actors.data.wire import MAGIC, decode, encode
 from zendyn.schema import MalformedPayloadError
 
 
@@ -65,7 +65,7 @@ def test_random_damage_raises_only_malformed_payload() -> None:
 
 def test_every_key_a_run_builds_parses_back() -> None:
     """RunKeys builds the keys and takes them apart again (no key is split by hand)."""
-    from zendyn.actors.keys import RunKeys
+    from zendyn.actors.data.keys import RunKeys
     from zendyn.schema import NodeId
 
     k = RunKeys("r1")
@@ -94,8 +94,8 @@ def test_a_channel_s_key_is_its_sender_s_link_or_part_or_the_source_key() -> Non
     """A worker's typed input channels map to the keys its senders publish on: the whole
     link, the part of one depth (a cycle of workers), the source's public key; and their
     telemetry names stay `w:<sender>[~<depth>]`, `src:<kind>`."""
-    from zendyn.actors.keys import RunKeys
-    from zendyn.actors.state import Channel, Dest
+    from zendyn.actors.core.state import Channel, Dest
+    from zendyn.actors.data.keys import RunKeys
 
     k = RunKeys("r1")
     assert k.channel(Channel("w0"), "w1") == k.link("w0", Dest("w1")) == "zendyn/r1/@link/w0/w1"

@@ -8,9 +8,9 @@ import json
 import sys
 from pathlib import Path
 
-from zendyn.actors.acl import access_control, worker_ids
 from zendyn.actors.cli.schema import add_robot_options, schema_from_args
 from zendyn.actors.cli.words import examples
+from zendyn.actors.shells.acl import access_control, worker_ids
 from zendyn.schema import InputError
 
 __all__ = ["register"]

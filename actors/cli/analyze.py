@@ -8,14 +8,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from zendyn.actors.analyze import PROCESSORS, analyze
 from zendyn.actors.cli.schema import add_robot_options, schema_from_args
 from zendyn.actors.cli.words import examples
-from zendyn.actors.model import (
+from zendyn.actors.core.model import (
     RunConfig,
     load_profile,
 )
-from zendyn.actors.output import emit
+from zendyn.actors.data.output import emit
+from zendyn.actors.measure.analyze import PROCESSORS, analyze
 from zendyn.schema import InputError
 
 

@@ -8,14 +8,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from zendyn.actors.bench import ACCURACY, BATCHES, PEER_BATCHES, PLACEMENTS, bench
 from zendyn.actors.cli.schema import add_robot_options, schema_from_args
 from zendyn.actors.cli.words import examples
-from zendyn.actors.model import load_profile
-from zendyn.actors.output import emit
+from zendyn.actors.core.model import load_profile
+from zendyn.actors.core.placement import place
+from zendyn.actors.data.output import emit
+from zendyn.actors.measure.bench import ACCURACY, BATCHES, PEER_BATCHES, PLACEMENTS, bench
 from zendyn.actors.peers import PEERS, check_engines
 from zendyn.actors.peers.compare import peers_table
-from zendyn.actors.placement import place
 from zendyn.schema import ZendynError
 
 

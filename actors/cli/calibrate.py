@@ -9,16 +9,16 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import msgspec
-from zendyn.actors.calibrate import Remote, calibrate, host_hops, remote_ends
 from zendyn.actors.cli.schema import add_robot_options, schema_from_args
 from zendyn.actors.cli.words import examples
-from zendyn.actors.model import (
+from zendyn.actors.core.model import (
     default_profile_path,
 )
-from zendyn.actors.options import new_run_id
-from zendyn.actors.output import emit
-from zendyn.actors.run import RunOptions
-from zendyn.actors.transport import add_transport_options, zenoh_config
+from zendyn.actors.core.options import new_run_id
+from zendyn.actors.data.output import emit
+from zendyn.actors.data.transport import add_transport_options, zenoh_config
+from zendyn.actors.measure.calibrate import Remote, calibrate, host_hops, remote_ends
+from zendyn.actors.shells.run import RunOptions
 from zendyn.schema import InputError
 
 

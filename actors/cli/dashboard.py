@@ -6,10 +6,10 @@ import argparse
 from pathlib import Path
 
 from zendyn.actors.cli.words import examples
-from zendyn.actors.description import (
+from zendyn.actors.data.description import (
     add_allow_extension,
 )
-from zendyn.actors.transport import add_transport_options
+from zendyn.actors.data.transport import add_transport_options
 
 
 def register(commands: argparse._SubParsersAction) -> None:

@@ -16,10 +16,10 @@ import time
 from pathlib import Path
 
 import zenoh
-from zendyn.actors.output import emit
-from zendyn.actors.ros2_live import Ros2Bridge
-from zendyn.actors.run import Run, RunOptions
-from zendyn.actors.transport import SWITCH_INTERVAL_S, open_session, zenoh_config
+from zendyn.actors.data.output import emit
+from zendyn.actors.data.transport import SWITCH_INTERVAL_S, open_session, zenoh_config
+from zendyn.actors.shells.ros2_live import Ros2Bridge
+from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.schema import InputError, Schema
 
 __all__ = ["ROS_ROUTER", "run_bridge"]

@@ -19,7 +19,12 @@ import time
 from pathlib import Path
 
 from zendyn.actors.cli.words import examples
-from zendyn.actors.transport import add_transport_options, config_value, open_session, zenoh_config
+from zendyn.actors.data.transport import (
+    add_transport_options,
+    config_value,
+    open_session,
+    zenoh_config,
+)
 from zendyn.schema import InputError
 
 __all__ = ["register"]

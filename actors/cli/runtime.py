@@ -13,26 +13,26 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from zendyn.actors import rosbag
 from zendyn.actors.cli.ros2 import run_bridge
 from zendyn.actors.cli.schema import add_robot_options, schema_from_args
 from zendyn.actors.cli.words import examples
-from zendyn.actors.credentials import open_run_session
-from zendyn.actors.description import add_allow_extension
-from zendyn.actors.driver_core import RECONNECT_GRACE
-from zendyn.actors.hosting import SOURCES
-from zendyn.actors.keys import checked_worker_id
-from zendyn.actors.output import emit
-from zendyn.actors.report import accuracy, summarize
-from zendyn.actors.run import Run, RunOptions
-from zendyn.actors.trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
-from zendyn.actors.transport import (
+from zendyn.actors.core.driver_core import RECONNECT_GRACE
+from zendyn.actors.core.hosting import SOURCES
+from zendyn.actors.data.description import add_allow_extension
+from zendyn.actors.data.keys import checked_worker_id
+from zendyn.actors.data.output import emit
+from zendyn.actors.data.trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
+from zendyn.actors.data.transport import (
     SWITCH_INTERVAL_S,
     add_transport_options,
     describe_transport,
     zenoh_config,
 )
-from zendyn.actors.worker import Worker
+from zendyn.actors.measure.report import accuracy, summarize
+from zendyn.actors.ros2 import rosbag
+from zendyn.actors.shells.credentials import open_run_session
+from zendyn.actors.shells.run import Run, RunOptions
+from zendyn.actors.shells.worker import Worker
 from zendyn.dashboards.launch import finish_dashboard, start_dashboard
 from zendyn.schema import InputError, RunError
 from zendyn.schema.notice import stderr
@@ -57,7 +57,7 @@ def _trajectory(args: argparse.Namespace, robot: Any) -> Trajectory:
 
 def _write_results(path: Path, run: Run, trajectory: Trajectory, quiet: bool) -> None:
     """Q_D per delivered tick: .npz (tick, tau), .csv, or a rosbag2 .mcap of JointStates
-    (`zendyn.actors.rosbag`), each with its input's stamp (a bag's, else tick / rate)."""
+    (`zendyn.actors.ros2.rosbag`), each with its input's stamp (a bag's, else tick / rate)."""
     robot = run.schema.robot
     ticks = (
         np.concatenate([np.arange(f, f + len(t)) for f, t in run.results])

@@ -6,8 +6,8 @@ import argparse
 from pathlib import Path
 
 from zendyn.actors.cli.words import examples
-from zendyn.actors.keys import key_chunk
-from zendyn.actors.output import emit
+from zendyn.actors.data.keys import key_chunk
+from zendyn.actors.data.output import emit
 from zendyn.deploy.lab.scenario import Scenario, ScenarioError, load_scenario
 from zendyn.deploy.lab.scenario_run import run_inside, run_scenario
 from zendyn.deploy.lab.verdict import table

@@ -8,8 +8,8 @@ import threading
 from pathlib import Path
 
 from zendyn.actors.cli.words import examples
-from zendyn.actors.keys import RunKeys
-from zendyn.actors.transport import add_transport_options, open_session, zenoh_config
+from zendyn.actors.data.keys import RunKeys
+from zendyn.actors.data.transport import add_transport_options, open_session, zenoh_config
 from zendyn.deploy.inventory import load_inventory
 from zendyn.deploy.spawn import announced, spawn, state_path, stop
 

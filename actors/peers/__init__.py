@@ -24,7 +24,7 @@ from typing import Any
 
 from zendyn.schema import Schema, ZendynError
 
-from ..description import describe
+from ..data.description import describe
 
 __all__ = ["PEERS", "check_engines", "installed", "measure_peers"]
 

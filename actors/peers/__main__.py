@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from ..description import schema_from_description
+from ..data.description import schema_from_description
 from . import DISTRIBUTIONS, installed
 from .measure import measure
 from .tasks import NodeTasks

@@ -15,9 +15,9 @@ from functools import cached_property
 
 from zendyn.schema import NodeId, Schema
 
-from ..hosting import SINK, SOURCE, Hosting, host, link_nodes
-from ..placement import Placement, place
-from ..state import Channel, Dest
+from ..core.hosting import SINK, SOURCE, Hosting, host, link_nodes
+from ..core.placement import Placement, place
+from ..core.state import Channel, Dest
 
 __all__ = ["DORA_MODES", "DRIVER", "Flow", "input_id", "output_id"]
 

@@ -22,10 +22,10 @@ import pyarrow as pa
 from dora import Node
 from zendyn.schema import NodeId, constant_values
 
-from ..batches import Batches
-from ..description import schema_from_description
-from ..hosting import LOADS, pack_sources
-from ..state import Duplicate, WorkerState
+from ..core.batches import Batches
+from ..core.hosting import LOADS, pack_sources
+from ..core.state import Duplicate, WorkerState
+from ..data.description import schema_from_description
 from .dora_flow import Flow, input_id, output_id
 from .measure import measure
 

@@ -14,8 +14,8 @@ from typing import Any, Protocol
 import numpy as np
 from zendyn.schema import Evaluator, Schema
 
-from ..report import percentiles
-from ..trajectory import make_trajectory
+from ..data.trajectory import make_trajectory
+from ..measure.report import percentiles
 
 __all__ = ["CYCLE", "Engine", "measure"]
 

@@ -14,7 +14,7 @@ import numpy as np
 import ray
 from ray.dag import InputNode, MultiOutputNode
 
-from ..placement import place
+from ..core.placement import place
 from .tasks import NodeTasks, evaluate, install
 
 __all__ = ["RAY_MODES", "RayEngine"]

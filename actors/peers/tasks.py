@@ -16,9 +16,9 @@ import numpy as np
 from zendyn.schema import NodeId, Schema
 from zendyn.schema.plan import Plan
 
-from ..description import schema_from_description
-from ..hosting import SOURCE_KINDS
-from ..placement import actors
+from ..core.hosting import SOURCE_KINDS
+from ..core.placement import actors
+from ..data.description import schema_from_description
 
 __all__ = ["NodeTasks", "evaluate", "install"]
 

@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 import zenoh
-from zendyn.actors.credentials import with_credentials
-from zendyn.actors.report import malformed_payloads, stale_results
-from zendyn.actors.run import Run
-from zendyn.actors.transport import zenoh_config
-from zendyn.actors.wire import MalformedPayloadError, decode, encode
+from zendyn.actors.data.transport import zenoh_config
+from zendyn.actors.data.wire import MalformedPayloadError, decode, encode
+from zendyn.actors.measure.report import malformed_payloads, stale_results
+from zendyn.actors.shells.credentials import with_credentials
+from zendyn.actors.shells.run import Run
 
 from .fuzz import flood
 from .labrun import wait_for_router

@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
-from zendyn.actors.hosting import host
-from zendyn.actors.keys import RunKeys
-from zendyn.actors.placement import Placement
-from zendyn.actors.wire import encode
+from zendyn.actors.core.hosting import host
+from zendyn.actors.core.placement import Placement
+from zendyn.actors.data.keys import RunKeys
+from zendyn.actors.data.wire import encode
 from zendyn.schema import Schema
 
 __all__ = ["Flood", "flood"]

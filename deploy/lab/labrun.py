@@ -16,7 +16,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from zendyn.actors.transport import connect_args
+from zendyn.actors.data.transport import connect_args
 from zendyn.deploy.inventory import router_names
 from zendyn.schema import RunError
 

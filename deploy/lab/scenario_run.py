@@ -21,11 +21,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from zendyn.actors.keys import key_chunk
-from zendyn.actors.report import accuracy, summarize
-from zendyn.actors.run import Run, RunOptions
-from zendyn.actors.trajectory import Trajectory, load_trajectory, make_trajectory
-from zendyn.actors.transport import connect_args, free_port
+from zendyn.actors.data.keys import key_chunk
+from zendyn.actors.data.trajectory import Trajectory, load_trajectory, make_trajectory
+from zendyn.actors.data.transport import connect_args, free_port
+from zendyn.actors.measure.report import accuracy, summarize
+from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.dashboards.launch import finish_dashboard, start_dashboard
 from zendyn.deploy.inventory import router_names
 from zendyn.deploy.secure import secured_folder

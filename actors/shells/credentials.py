@@ -24,7 +24,7 @@ from pathlib import Path
 import zenoh
 from zendyn.schema import ZendynError
 
-from .transport import config_value, is_loopback, open_session
+from ..data.transport import config_value, is_loopback, open_session
 
 __all__ = [
     "RunCredentials", "announce", "open_run_session", "run_config", "runs_folder",

@@ -1,9 +1,9 @@
 """A worker's decisions, apart from its transport: typed events in, typed instructions out
-(zendyn.actors.events).
+(zendyn.actors.core.events).
 
-The shell (`zendyn.actors.worker.Worker` over Zenoh, `zendyn.actors.local` in memory) turns
-what arrives into events and carries out what comes back; this core holds every choice in
-between, with no I/O and no clock of its own (times come with the events):
+The shell (`Worker` in zendyn.actors.shells.worker over Zenoh, zendyn.actors.core.local in
+memory) turns what arrives into events and carries out what comes back; this core holds
+every choice in between, with no I/O and no clock of its own (times come with the events):
 
 - which placement to take (a newer one than the current, checked against the schema);
 - which frames to admit (`Admission`, asked where a frame arrives: another placement's
@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from zendyn.schema import MalformedPayloadError, NodeId, Schema
 
+from ..data.keys import RunKeys
+from ..data.wire import check_batch, decode, decode_as
 from .events import (
     Adopt,
     DriverSeen,
@@ -38,10 +40,8 @@ from .events import (
     WorkerInstruction,
 )  # fmt: skip
 from .hosting import SOURCE, Hosting, host, without_loads
-from .keys import RunKeys
 from .placement import Placement, tag_of
 from .state import Channel, Duplicate, Expire, WorkerState
-from .wire import check_batch, decode, decode_as
 
 __all__ = ["Admission", "Counts", "WorkerCore"]
 

@@ -2,7 +2,7 @@
 
 It announces itself with a liveliness token, fetches the run's description and the
 constants it needs (queries, so it may start late), then turns what arrives into events for
-its `WorkerCore` (zendyn.actors.worker_core), which decides, and carries out the
+its `WorkerCore` (zendyn.actors.core.worker_core), which decides, and carries out the
 instructions that come back: kernels (`Batches`), coalesced link messages (over the `Bus`),
 a node's own key whenever something subscribes to it. A data frame is handled where it
 arrives, in its subscriber's callback thread (a hop to another thread cost as much CPU as
@@ -28,10 +28,9 @@ import numpy as np
 import zenoh
 from zendyn.schema import NodeId
 
-from .batches import Batches
-from .bus import Link, Message, ZenohBus
-from .control import Ready, Rejections
-from .events import (
+from ..core.batches import Batches
+from ..core.control import Ready, Rejections
+from ..core.events import (
     Adopt,
     DriverSeen,
     FrameIn,
@@ -44,13 +43,14 @@ from .events import (
     WorkerEvent,
     WorkerInstruction,
 )
+from ..core.hosting import Hosting
+from ..core.placement import Placement
+from ..core.state import Advance, Channel, Dest, Expire
+from ..core.worker_core import WorkerCore
+from ..data.bus import Link, Message, ZenohBus
+from ..data.keys import RunKeys, checked_worker_id, default_host, key_chunk
+from ..data.wire import encode
 from .fetch import fetch_constants, fetch_description, measure_clock
-from .hosting import Hosting
-from .keys import RunKeys, checked_worker_id, default_host, key_chunk
-from .placement import Placement
-from .state import Advance, Channel, Dest, Expire
-from .wire import encode
-from .worker_core import WorkerCore
 from .worker_telemetry import FLUSH_EVERY_S, WorkerTelemetry, layout
 
 __all__ = ["Worker"]
@@ -364,7 +364,7 @@ class Worker:
 
     def _flush(self) -> None:
         """The times of the batches released since the last flush as spans and level
-        windows (zendyn.actors.timing), and the counters, out on the telemetry keys."""
+        windows (zendyn.actors.core.timing), and the counters, out on the telemetry keys."""
         if self.core is None or self.batches is None:
             return
         taken = self.batches.timings.take(self.clock_offset)

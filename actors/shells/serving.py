@@ -11,9 +11,9 @@ from typing import Any
 import zenoh
 from zendyn.schema import Schema, constant_values
 
-from .keys import RunKeys
-from .placement import Placement
-from .wire import encode
+from ..core.placement import Placement
+from ..data.keys import RunKeys
+from ..data.wire import encode
 
 __all__ = ["constants_handler", "serve_run"]
 

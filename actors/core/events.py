@@ -1,8 +1,8 @@
 """The typed events the runtime's cores take and the instructions they give back.
 
-A shell (over Zenoh: zendyn.actors.run, zendyn.actors.worker; in memory:
-zendyn.actors.local) turns what arrives into these events and carries the instructions
-out; the cores (zendyn.actors.driver_core, zendyn.actors.worker_core) decide. Every event
+A shell (over Zenoh: zendyn.actors.shells.run, zendyn.actors.shells.worker; in memory:
+zendyn.actors.core.local) turns what arrives into these events and carries the instructions
+out; the cores (zendyn.actors.core.driver_core, zendyn.actors.core.worker_core) decide. Every event
 carries the time it happened on, so the cores need no clock. docs/architecture.md lists
 them with the path a frame takes.
 """

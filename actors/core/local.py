@@ -2,7 +2,7 @@
 and the workers' cores, their kernels, and a seeded schedule of deliveries and faults.
 
 `LocalRun` is the runtime without processes or a network: the same cores as `Run` and
-`Worker` (zendyn.actors.driver_core, zendyn.actors.worker_core), the same kernels, keys,
+`Worker` (zendyn.actors.core.driver_core, zendyn.actors.core.worker_core), the same kernels, keys,
 wire format and placements, with frames on a `MemoryBus` and control messages (tokens,
 placements, ready messages) handed over directly. A seeded generator picks which pending
 delivery happens next (so frames arrive in any order), on a virtual clock; `Faults` adds a
@@ -23,8 +23,11 @@ import msgspec
 import numpy as np
 from zendyn.schema import NodeId, RunError, Schema, constant_values
 
+from ..data.bus import MemoryBus, Message
+from ..data.keys import RunKeys
+from ..data.trajectory import Cursor, Trajectory
+from ..data.wire import encode
 from .batches import Batches
-from .bus import MemoryBus, Message
 from .control import Ready
 from .driver_core import DriverCore
 from .events import (
@@ -49,11 +52,8 @@ from .events import (
     WorkerToken,
 )
 from .hosting import SINK, SOURCE, SOURCE_KINDS, SourceLinks
-from .keys import RunKeys
 from .placement import Placement, place, tag_of
 from .state import Advance, Channel, Dest, Expire
-from .trajectory import Cursor, Trajectory
-from .wire import encode
 from .worker_core import WorkerCore
 
 __all__ = ["Faults", "LocalRun"]

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from ..data.transport import connect_args
 from .acl import identity_config
-from .transport import connect_args
 
 EPHEMERAL = "tcp/127.0.0.1:0"  # a port the system picks as the worker binds: none to race for
 

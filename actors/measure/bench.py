@@ -27,14 +27,14 @@ import zenoh
 from zendyn.schema import Evaluator, Schema
 from zendyn.schema.crosscheck import pinocchio_ticks
 
-from .cpu import thread_times
-from .model import Profile, RunConfig, load_profile, prediction
-from .peers import measure_peers
-from .peers.compare import compare
+from ..core.model import Profile, RunConfig, load_profile, prediction
+from ..data.trajectory import make_trajectory
+from ..data.transport import loopback_endpoint, zenoh_config
+from ..peers import measure_peers
+from ..peers.compare import compare
+from ..shells.cpu import thread_times
+from ..shells.run import Run, RunOptions
 from .report import accuracy, percentiles, summarize
-from .run import Run, RunOptions
-from .trajectory import make_trajectory
-from .transport import loopback_endpoint, zenoh_config
 
 __all__ = ["BATCHES", "PEER_BATCHES", "PLACEMENTS", "bench"]
 
@@ -115,7 +115,7 @@ def cpu_per_batch(
     workers_before: list[dict[str, Any]], workers_after: list[dict[str, Any]], batches: int,
 ) -> dict[str, Any]:  # fmt: skip
     """Each process's CPU per batch over a stream of `batches`, by thread
-    (zendyn.actors.cpu): Zenoh's own threads (`zenoh`), and the runtime's Python work
+    (zendyn.actors.shells.cpu): Zenoh's own threads (`zenoh`), and the runtime's Python work
     (`rest`: the main thread and the threads Zenoh's callbacks run in, of which `callbacks`
     is the latter's part); for a worker, less its kernels (`kernels`, their CPU), per batch
     it computed (a lane computes only its share)."""
@@ -161,7 +161,7 @@ def _count_messages(endpoint: str, key: str, seconds: float) -> None:
 def _zenoh_rate(seconds: float) -> float:
     endpoint, key = loopback_endpoint(), "zendyn/bench/raw"
     call = f"_count_messages({endpoint!r}, {key!r}, {seconds + 2.0})"
-    code = f"from zendyn.actors.bench import _count_messages; {call}"
+    code = f"from zendyn.actors.measure.bench import _count_messages; {call}"
     sink = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert sink.stdout is not None

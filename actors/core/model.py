@@ -43,7 +43,7 @@ __all__ = [
     "worker_ids",
 ]  # fmt: skip
 
-HEADER_BYTES = 40  # about a data frame's header (zendyn.actors.wire: 22 + shape + run id)
+HEADER_BYTES = 40  # about a data frame's header (zendyn.actors.data.wire: 22 + shape + run id)
 SHIPPED = Path(__file__).with_name("profile.json")  # measured on this project's machine
 
 

@@ -26,10 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 from zendyn.schema import NodeId, Plan, Schema
 
+from ..data.trajectory import Cursor
+from ..data.wire import encode
 from .placement import Placement
 from .state import Channel, Dest, Wiring, wire
-from .trajectory import Cursor
-from .wire import encode
 
 __all__ = [
     "LOADS",

@@ -5,7 +5,7 @@ A link is a publisher on a key; a frame is its payload with an optional tag (the
 version, a Zenoh attachment). The runtime's shells publish and subscribe through a `Bus`
 only, so the same cores run over Zenoh across processes and hosts, or in one process over
 `MemoryBus`, whose deliveries a seeded runner orders, delays, repeats or drops
-(zendyn.actors.local).
+(zendyn.actors.core.local).
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ class _MemoryLink:
 class MemoryBus:
     """The bus in one process: a put queues one delivery per matching subscriber in
     `pending` (subscribers are matched when the frame is put, as Zenoh does); `deliver`
-    hands one over. Whoever drives the bus chooses the order (zendyn.actors.local)."""
+    hands one over. Whoever drives the bus chooses the order (zendyn.actors.core.local)."""
 
     subscribers: list[_MemorySubscription] = field(default_factory=list)
     pending: list[tuple[Callable[[Message], None], Message]] = field(default_factory=list)

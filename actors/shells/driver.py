@@ -1,5 +1,5 @@
 """The driver's Zenoh shell: what arrives becomes events for its `DriverCore`, and the
-core's instructions become puts (zendyn.actors.events). No decision is made here.
+core's instructions become puts (zendyn.actors.core.events). No decision is made here.
 
 While the run streams, a result is handled where it arrives, in its subscriber's callback
 thread: the batch it completes is delivered and the next one published at once (a hop to
@@ -29,10 +29,9 @@ import numpy as np
 import zenoh
 from zendyn.schema import NodeId, RunError
 
-from .bus import Link, Message, ZenohBus
-from .control import Rejections
-from .driver_core import DriverCore
-from .events import (
+from ..core.control import Rejections
+from ..core.driver_core import DriverCore
+from ..core.events import (
     Deliver,
     DriverEvent,
     DriverInstruction,
@@ -49,11 +48,12 @@ from .events import (
     SeenIn,
     WorkerToken,
 )  # fmt: skip
-from .hosting import SINK, SOURCE, SOURCE_KINDS, SourceLinks
-from .keys import RunKeys
-from .placement import Placement
-from .recovery import Recovery
-from .wire import encode
+from ..core.hosting import SINK, SOURCE, SOURCE_KINDS, SourceLinks
+from ..core.placement import Placement
+from ..core.recovery import Recovery
+from ..data.bus import Link, Message, ZenohBus
+from ..data.keys import RunKeys
+from ..data.wire import encode
 
 __all__ = ["Driver"]
 

@@ -30,8 +30,8 @@ from dataclasses import dataclass
 
 from zendyn.schema import MalformedPayloadError, NodeId, RunError
 
-from .hosting import SINK, SOURCE
-from .state import Channel, Dest
+from ..core.hosting import SINK, SOURCE
+from ..core.state import Channel, Dest
 
 __all__ = [
     "Key", "RunKeys", "checked_worker_id", "default_host", "default_worker_id", "key_chunk",

@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 from zendyn.schema import Evaluator, pinocchio_tau
 
-from .levels import widen
-from .placement import actors
-from .run import Run
-from .trajectory import Trajectory
+from ..core.levels import widen
+from ..core.placement import actors
+from ..data.trajectory import Trajectory
+from ..shells.run import Run
 
 __all__ = ["accuracy", "malformed_payloads", "percentiles", "stale_results", "summarize"]
 

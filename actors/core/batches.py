@@ -4,7 +4,7 @@ core's `Store` and `Advance` instructions. No I/O.
 Each open batch is one plan buffer (constants copied in once, buffers reused from a small
 pool), filled by the frames that arrive and by the groups that fire; its raw times
 (arrivals, each compiled call with its cycle counts, each link's send) go to `timings`
-when it is released, which makes them spans and level windows in bulk (zendyn.actors.timing).
+when it is released, which makes them spans and level windows in bulk (zendyn.actors.core.timing).
 """
 
 from __future__ import annotations

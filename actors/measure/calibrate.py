@@ -1,4 +1,4 @@
-"""`zendyn calibrate`: measure this machine's costs for the model (zendyn.actors.model).
+"""`zendyn calibrate`: measure this machine's costs for the model (zendyn.actors.core.model).
 
 1. Kernels, in this process: every group of the robot's whole schema fired alone at
    batches 1, 16, 256 and 4096 (a batch longer than the plan's chunk on one chunk, times
@@ -35,8 +35,8 @@ import numpy as np
 from zendyn.schema import Plan, Schema
 from zendyn.schema.reference import chunk_ticks
 
-from .hosting import SINK, SOURCE, host
-from .model import (
+from ..core.hosting import SINK, SOURCE, host
+from ..core.model import (
     KernelCost,
     Profile,
     batch_costs,
@@ -44,11 +44,11 @@ from .model import (
     input_bytes,
     kernel_seconds,
 )
-from .placement import Placement
+from ..core.placement import Placement
+from ..core.state import Channel, Dest
+from ..data.trajectory import make_trajectory
+from ..shells.run import Run, RunOptions
 from .report import percentiles
-from .run import Run, RunOptions
-from .state import Channel, Dest
-from .trajectory import make_trajectory
 
 __all__ = ["HOST_BATCHES", "End", "Remote", "calibrate", "host_hops", "remote_ends"]
 

@@ -22,10 +22,10 @@ from zendyn.schema.analysis import (
     slowdowns,
 )
 
-from .model import Profile, RunConfig, prediction, reference_seconds_per_tick
+from ..core.model import Profile, RunConfig, prediction, reference_seconds_per_tick
+from ..data.trajectory import make_trajectory
+from ..shells.run import Run, RunOptions
 from .report import percentiles
-from .run import Run, RunOptions
-from .trajectory import make_trajectory
 
 __all__ = ["analyze"]
 

@@ -30,8 +30,8 @@ from typing import Any
 
 from zendyn.schema import InputError, Schema
 
-from .hosting import SOURCE, SOURCE_KINDS
-from .keys import RunKeys
+from ..core.hosting import SOURCE, SOURCE_KINDS
+from ..data.keys import RunKeys
 
 __all__ = ["ROLES", "access_control", "identity_config", "worker_ids"]
 

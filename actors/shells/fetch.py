@@ -14,11 +14,11 @@ import numpy as np
 import zenoh
 from zendyn.schema import NodeId, RunError, Schema, ZendynError
 
-from .control import Rejections
-from .description import refusal, refused_extensions, schema_from_description
-from .keys import RunKeys
-from .waiting import Waiting
-from .wire import decode
+from ..core.control import Rejections
+from ..data.description import refusal, refused_extensions, schema_from_description
+from ..data.keys import RunKeys
+from ..data.waiting import Waiting
+from ..data.wire import decode
 
 __all__ = ["CONSTANTS_PATIENCE_S", "fetch_constants", "fetch_description", "measure_clock"]
 

@@ -21,9 +21,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from zendyn.actors import jointstate_cdr
 from zendyn.schema import InputError, Robot
 from zendyn.schema.notice import Say
+
+from . import jointstate_cdr
 
 __all__ = [
     "EFFORT_TOPIC", "JOINT_STATE", "JointStates", "is_bag", "read_joint_states", "typestore",

@@ -14,14 +14,14 @@ import msgspec
 import numpy as np
 import zenoh
 
-from .batches import GroupInfo
-from .control import Counters, Layout, Rejections
+from ..core.batches import GroupInfo
+from ..core.control import Counters, Layout, Rejections
+from ..core.hosting import Hosting
+from ..core.timing import Taken, Windows
+from ..core.worker_core import Counts, WorkerCore
+from ..data.keys import RunKeys
+from ..data.wire import encode
 from .cpu import thread_times
-from .hosting import Hosting
-from .keys import RunKeys
-from .timing import Taken, Windows
-from .wire import encode
-from .worker_core import Counts, WorkerCore
 
 __all__ = ["FLUSH_EVERY_S", "WorkerTelemetry", "layout"]
 

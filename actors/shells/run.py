@@ -9,7 +9,7 @@
 
 It starts the local workers (processes, Zenoh peers on loopback), serves the run's
 description and constants (queryables, so late workers still get them), and turns what
-arrives over Zenoh into events for its `DriverCore` (zendyn.actors.driver_core), which
+arrives over Zenoh into events for its `DriverCore` (zendyn.actors.core.driver_core), which
 decides where to place the actors, which batches to send to which lane (at most `window`
 in flight), which results to accept and when to recover; the shell carries that out.
 
@@ -36,27 +36,23 @@ import numpy as np
 import zenoh
 from zendyn.schema import MalformedPayloadError, RunError, Schema
 
-from .control import Stats, checked_control
-from .credentials import RunCredentials, announce
-from .description import describe, extension_modules
-from .driver import Driver
-from .driver_core import DriverCore
-from .events import (
+from ..core.control import Stats, checked_control
+from ..core.driver_core import DriverCore
+from ..core.events import (
     Arrived,
     FaultInjected,
     StopSending,
     Timer,
 )
-from .hosting import SOURCES, SourceLinks
-from .keys import RunKeys
-from .model import Profile, choose, load_profile
-from .options import RunOptions, new_run_id
-from .placement import Placement, place
-from .processes import LocalWorkers
-from .recovery import Chaos
-from .serving import serve_run
-from .trajectory import Cursor, Source
-from .transport import (
+from ..core.hosting import SOURCES, SourceLinks
+from ..core.model import Profile, choose, load_profile
+from ..core.options import RunOptions, new_run_id
+from ..core.placement import Placement, place
+from ..core.recovery import Chaos
+from ..data.description import describe, extension_modules
+from ..data.keys import RunKeys
+from ..data.trajectory import Cursor, Source
+from ..data.transport import (
     concrete_listen,
     config_value,
     describe_transport,
@@ -64,7 +60,11 @@ from .transport import (
     open_session,
     zenoh_config,
 )
-from .waiting import Waiting
+from ..data.waiting import Waiting
+from .credentials import RunCredentials, announce
+from .driver import Driver
+from .processes import LocalWorkers
+from .serving import serve_run
 
 __all__ = ["Run", "RunOptions"]
 
@@ -107,7 +107,7 @@ class Run:
         self.profile: Profile | None = None  # the model's calibration (placement "auto")
         self.chosen: dict[str, Any] | None = None  # what "auto" chose, on which prediction
 
-    # what the core decided, as the summary (zendyn.actors.report) reads it
+    # what the core decided, as the summary (zendyn.actors.measure.report) reads it
     placement = property(lambda self: self.core.placement)
     messages = property(lambda self: self.driver.messages)
     rejections = property(lambda self: self.driver.rejections)
@@ -190,7 +190,7 @@ class Run:
 
     def _policy(self, workers: list[str], version: int, hosts: dict[str, str]) -> Placement:
         """The run's placement policy over `workers`; `auto`: the model's choice over them
-        and their hosts (zendyn.actors.model)."""
+        and their hosts (zendyn.actors.core.model)."""
         policy, opt = self.options.placement, self.options
         if policy == "auto":
             if self.profile is None:
@@ -276,7 +276,7 @@ class Run:
         block = max(4096, self.options.batch * self.options.window)
         # a live source's states beyond the batch may not have come: no block ahead
         self.driver.trajectory = SourceLinks(self.id, Cursor(trajectory, 1 if live else block))
-        self.driver.inline = not live  # see zendyn.actors.driver
+        self.driver.inline = not live  # see zendyn.actors.shells.driver
         chaos = Chaos(self.options.chaos, -(-trajectory.ticks // self.options.batch),
                       self.options.chaos_seed)  # fmt: skip
         t0 = time.perf_counter()

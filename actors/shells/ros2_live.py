@@ -25,10 +25,10 @@ import numpy as np
 import zenoh
 from zendyn.schema import NodeId, RunError
 
-from . import jointstate_cdr
-from .rmw_zenoh import JOINT_STATE, Attachment, Entity, data_key, dds_type, liveliness_token
-from .ros2_states import JointStateStream, State, StateError
-from .rosbag import EFFORT_TOPIC
+from ..ros2 import jointstate_cdr
+from ..ros2.rmw_zenoh import JOINT_STATE, Attachment, Entity, data_key, dds_type, liveliness_token
+from ..ros2.rosbag import EFFORT_TOPIC
+from ..ros2.states import JointStateStream, State, StateError
 from .run import Run
 
 __all__ = ["LiveStates", "Ros2Bridge"]

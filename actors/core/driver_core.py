@@ -1,9 +1,9 @@
 """The driver's decisions, apart from its transport: typed events in, typed instructions out
-(zendyn.actors.events).
+(zendyn.actors.core.events).
 
-The shell (`zendyn.actors.run.Run` over Zenoh, `zendyn.actors.local` in memory) turns what
-arrives into events and carries out what comes back; this core holds every choice of the
-driver, with no I/O and no clock of its own (times come with the events):
+The shell (`Run` in zendyn.actors.shells.run over Zenoh, zendyn.actors.core.local in
+memory) turns what arrives into events and carries out what comes back; this core holds
+every choice of the driver, with no I/O and no clock of its own (times come with the events):
 
 - membership: which workers are live, on which hosts, which took which placement;
 - placement: when to place (at the start, after a worker was lost or joined, again if a
@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from zendyn.schema import MalformedPayloadError, NodeId, Schema
 
+from ..data.wire import decode
 from .control import Ready, decode_control
 from .events import (
     Arrived,
@@ -57,7 +58,6 @@ from .hosting import SINK, SOURCE, link_nodes
 from .placement import Placement
 from .recovery import Recovery, ticks_spans
 from .state import Channel, Duplicate, Wiring, WorkerState
-from .wire import decode
 
 __all__ = ["RECONNECT_GRACE", "DriverCore", "Lane", "Placer"]
 

@@ -103,7 +103,7 @@ class Stats(_Message, forbid_unknown_fields=False):
     cpu_s: Seconds
     levels: list[Any]
     malformed_control: dict[Name, Count] = msgspec.field(default_factory=dict)
-    cpu_threads: dict[Name, float] = msgspec.field(default_factory=dict)  # zendyn.actors.cpu
+    cpu_threads: dict[Name, float] = msgspec.field(default_factory=dict)  # zendyn.actors.shells.cpu
     batches: Count = 0  # released
     kernel_cpu_s: Seconds = 0.0  # CPU in the kernels (their wall time is in busy_s)
 
