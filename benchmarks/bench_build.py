@@ -7,7 +7,7 @@ the URDF (`load_robot`), building the schema (`build_schema`, which counts every
 operations), the plan and workspace (`Evaluator`), the first state and the median of the
 next ones, beside Pinocchio's rnea + crba for one state; then `zendyn dynamics` for one
 state as a new process, cold (nothing stored) and warm (its plan stored by the cold run,
-zendyn.schema.stored), wall time. Default robots: UR5, Panda's hand
+zendyn.schema.compute.stored), wall time. Default robots: UR5, Panda's hand
 (a mimic finger), PR2 (ten mimic joints), Unitree G1 with hands (43 joints) and TIAGo dual
 (101 joints). Targets (issue 34): TIAGo dual's one state at most 10 s from a cold process,
 1 s warm.
@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 from zendyn.schema import Evaluator, build_schema, kernels, load_robot
-from zendyn.schema.robot import robots_root
+from zendyn.schema.model.robot import robots_root
 
 ROBOTS = (
     "ur5",

@@ -19,7 +19,7 @@ from zendyn.actors.core.batches import Batches
 from zendyn.actors.core.hosting import host
 from zendyn.actors.core.placement import place
 from zendyn.schema import Evaluator, build_schema, constant_values, load_robot
-from zendyn.schema.allocator import keep_temporaries_in_heap
+from zendyn.schema.compute.allocator import keep_temporaries_in_heap
 
 BATCHES = (1, 16, 256, 1024)
 

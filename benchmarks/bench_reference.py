@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 from zendyn.schema import Evaluator, Schema, build_schema, load_robot, reference
-from zendyn.schema.allocator import keep_temporaries_in_heap
-from zendyn.schema.chains import random_urdf, write_urdf
-from zendyn.schema.crosscheck import pinocchio_ticks
+from zendyn.schema.analysis.crosscheck import pinocchio_ticks
+from zendyn.schema.compute.allocator import keep_temporaries_in_heap
+from zendyn.schema.model.chains import random_urdf, write_urdf
 
 BATCHES = (1, 64, 1024)
 CLASSIC = {"lagrange_euler_4x4_n6": {"mul": 66_271, "add": 51_548}, "rnea_n6": {"mul": 852}}

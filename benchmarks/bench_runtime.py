@@ -17,7 +17,7 @@ from pathlib import Path
 from zendyn.actors.cli.bench import table
 from zendyn.actors.measure.bench import BATCHES, PLACEMENTS, bench
 from zendyn.schema import build_schema, load_robot
-from zendyn.schema.allocator import keep_temporaries_in_heap
+from zendyn.schema.compute.allocator import keep_temporaries_in_heap
 
 
 def main() -> None:

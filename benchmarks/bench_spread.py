@@ -7,8 +7,8 @@ and ticks/s at batch 256 (window 4) of `balanced` and `level` over 2 local worke
 1 worker and the reference evaluator in this process (its time per call), all in one run;
 each measured speed-up (1 worker's figure over 2 workers') beside the cost model's (the
 profile given, or the shipped one) and the paper's (T1/Tp of the schema's DAG list-scheduled
-on 2 processors, zendyn.schema.analysis), and the model's latency on 16 cores. Every runtime
-result is checked against the reference (`max_abs_diff_reference`).
+on 2 processors, zendyn.schema.analysis.parallelism), and the model's latency on 16 cores.
+Every runtime result is checked against the reference (`max_abs_diff_reference`).
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from zendyn.actors.core.model import RunConfig, load_profile, prediction
 from zendyn.actors.data.trajectory import make_trajectory
 from zendyn.actors.measure.bench import _runtime
 from zendyn.schema import Evaluator, Schema, build_schema, load_robot
-from zendyn.schema.analysis import list_schedule, schema_dag
-from zendyn.schema.chains import random_urdf, write_urdf
+from zendyn.schema.analysis.parallelism import list_schedule, schema_dag
+from zendyn.schema.model.chains import random_urdf, write_urdf
 
 PLACEMENTS = ("balanced", "level")
 BATCH = 256

@@ -9,6 +9,10 @@ Build a schema from a robot, evaluate it in process, and check it against Pinocc
 The bottom layer (docs/architecture.md): it imports no other zendyn package, and every
 other one may import it. Its errors (`errors`) are the project's only exceptions module.
 
+Its packages: `model` (the robot, the node kinds of levels 0-IV, the builder), `compute`
+(plans, kernels, the reference evaluator) and `analysis` (parallelism, summaries, Pinocchio's
+check); beside them `errors`, `notice` and `friction`, the worked example of an extension.
+
 Names load on first use (PEP 562), so a command that needs only the errors (`zendyn
 router`) starts without importing Pinocchio and numba.
 """
@@ -19,22 +23,22 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from .build import DEFAULT_GRAVITY, Extension, Schema, SchemaBuilder, build_schema
-    from .crosscheck import max_rel_diff, pinocchio_dynamics, pinocchio_tau
+    from .analysis.crosscheck import max_rel_diff, pinocchio_dynamics, pinocchio_tau
+    from .compute.plan import Plan, constant_values
+    from .compute.reference import Dynamics, Evaluator, forward_dynamics, inverse_dynamics
     from .errors import InputError, MalformedPayloadError, RobotError, RunError, ZendynError
-    from .nodes import PAPER_LEVELS, Kind, Node, NodeId, Ops, Role
-    from .plan import Plan, constant_values
-    from .reference import Dynamics, Evaluator, forward_dynamics, inverse_dynamics
-    from .robot import BUILTIN_ROBOTS, Robot, load_robot
+    from .model.build import DEFAULT_GRAVITY, Extension, Schema, SchemaBuilder, build_schema
+    from .model.nodes import PAPER_LEVELS, Kind, Node, NodeId, Ops, Role
+    from .model.robot import BUILTIN_ROBOTS, Robot, load_robot
 
 _WHERE = {
-    "build": ("DEFAULT_GRAVITY", "Extension", "Schema", "SchemaBuilder", "build_schema"),
-    "crosscheck": ("max_rel_diff", "pinocchio_dynamics", "pinocchio_tau"),
+    "model.build": ("DEFAULT_GRAVITY", "Extension", "Schema", "SchemaBuilder", "build_schema"),
+    "analysis.crosscheck": ("max_rel_diff", "pinocchio_dynamics", "pinocchio_tau"),
     "errors": ("InputError", "MalformedPayloadError", "RobotError", "RunError", "ZendynError"),
-    "nodes": ("PAPER_LEVELS", "Kind", "Node", "NodeId", "Ops", "Role"),
-    "plan": ("Plan", "constant_values"),
-    "reference": ("Dynamics", "Evaluator", "forward_dynamics", "inverse_dynamics"),
-    "robot": ("BUILTIN_ROBOTS", "Robot", "load_robot"),
+    "model.nodes": ("PAPER_LEVELS", "Kind", "Node", "NodeId", "Ops", "Role"),
+    "compute.plan": ("Plan", "constant_values"),
+    "compute.reference": ("Dynamics", "Evaluator", "forward_dynamics", "inverse_dynamics"),
+    "model.robot": ("BUILTIN_ROBOTS", "Robot", "load_robot"),
 }
 _MODULE = {name: module for module, names in _WHERE.items() for name in names}
 

@@ -15,9 +15,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .build import SchemaBuilder
-from .nodes import Kind, NodeId, Ops, Params, Role
-from .robot import Robot
+from .model.build import SchemaBuilder
+from .model.nodes import Kind, NodeId, Ops, Params, Role
+from .model.robot import Robot
 
 __all__ = ["FRICTION", "joint_friction"]
 

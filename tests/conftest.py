@@ -16,7 +16,7 @@ import zenoh
 from zendyn.actors.data.transport import zenoh_config
 from zendyn.actors.shells.credentials import with_credentials
 from zendyn.schema import Robot, load_robot
-from zendyn.schema.chains import random_urdf, write_urdf
+from zendyn.schema.model.chains import random_urdf, write_urdf
 
 STATES = 200  # random states per robot for every correctness check
 

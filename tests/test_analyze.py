@@ -1,4 +1,4 @@
-"""`zendyn analyze` and zendyn.schema.analysis: work, span, the paper's matrix analysis
+"""`zendyn analyze` and zendyn.schema.analysis.parallelism: work, span, the paper's matrix analysis
 from explicit information graphs, list schedules, and the plots read back."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from conftest import CLI, zendyn_json
 from PIL import Image
 from rerun.chunk import RrdReader
 from zendyn.schema import build_schema, load_robot
-from zendyn.schema.analysis import (
+from zendyn.schema.analysis.parallelism import (
     Dag,
     closed_form,
     graph_figures,

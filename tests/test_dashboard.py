@@ -19,7 +19,7 @@ from zendyn.actors.core.placement import place
 from zendyn.actors.data.transport import loopback_endpoint
 from zendyn.dashboards.timeline import ROW, WIDTH, Firing, critical_path
 from zendyn.schema import Schema, build_schema, load_robot
-from zendyn.schema.robot import robots_root
+from zendyn.schema.model.robot import robots_root
 
 
 @pytest.fixture(autouse=True)

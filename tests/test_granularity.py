@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from conftest import random_state, zendyn_json
 from zendyn.schema import Evaluator, InputError, build_schema, load_robot
-from zendyn.schema.crosscheck import max_rel_diff, pinocchio_dynamics
-from zendyn.schema.products import cascade_levels
+from zendyn.schema.analysis.crosscheck import max_rel_diff, pinocchio_dynamics
+from zendyn.schema.model.products import cascade_levels
 
 
 def _depth(schema) -> int:

@@ -13,7 +13,7 @@ from zendyn.actors.data.bus import Message
 from zendyn.actors.data.trajectory import Trajectory
 from zendyn.actors.data.wire import decode
 from zendyn.schema import Evaluator, build_schema, load_robot
-from zendyn.schema.robot import robots_root
+from zendyn.schema.model.robot import robots_root
 
 
 def simulate(

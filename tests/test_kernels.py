@@ -22,8 +22,8 @@ from zendyn.schema import (
     kernels,
     load_robot,
 )
-from zendyn.schema.arithmetic import inertia
-from zendyn.schema.counting import count_ops
+from zendyn.schema.compute.arithmetic import inertia
+from zendyn.schema.compute.counting import count_ops
 
 
 def _A_of(ev: Evaluator, q: np.ndarray) -> np.ndarray:
@@ -168,10 +168,10 @@ def test_a_kernel_that_does_not_compile_is_one_line_naming_it(monkeypatch) -> No
 def test_a_fresh_cache_compiles_and_a_warm_one_loads_saying_which(tmp_path) -> None:
     """On a fresh numba cache the kernels compile; the next process loads them, and a slow
     load (here: any, the notice threshold at zero) says it loaded rather than compiled. A
-    cache whose arithmetic digest differs (zendyn.schema.arithmetic changed alone, which
+    cache whose arithmetic digest differs (zendyn.schema.compute.arithmetic changed alone, which
     numba does not see) is compiled afresh."""
     code = (
-        "from zendyn.schema import kernels; kernels.COMPILE_NOTICE_S = 0.0;"
+        "from zendyn.schema.compute import kernels; kernels.COMPILE_NOTICE_S = 0.0;"
         " kernels.compile_kernels()"
     )
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}

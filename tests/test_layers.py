@@ -97,3 +97,13 @@ def test_the_check_finds_an_import_that_reaches_up(tmp_path: Path) -> None:
     path.write_text("def f():\n    from ..cli import main\n    from zendyn.deploy import spawn\n")
     known = {"zendyn.actors.cli", "zendyn.deploy.spawn"}
     assert _imports("zendyn.actors.core.state", path, known) >= known
+
+
+def test_no_package_holds_more_than_fifteen_modules() -> None:
+    """A folder says where a module belongs only while it stays small (docs/architecture.md)."""
+    folders: dict[Path, int] = {}
+    for path in _modules().values():
+        if path.name != "__init__.py":
+            folders[path.parent] = folders.get(path.parent, 0) + 1
+    crowded = {str(f.relative_to(ROOT)): n for f, n in folders.items() if n > 15}
+    assert folders and not crowded, crowded

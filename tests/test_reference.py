@@ -21,7 +21,7 @@ from zendyn.schema import (
     pinocchio_dynamics,
     reference,
 )
-from zendyn.schema.robot import robot_from_model, robots_root
+from zendyn.schema.model.robot import robot_from_model, robots_root
 
 TOL = 1e-9
 

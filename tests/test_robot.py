@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from zendyn.schema import BUILTIN_ROBOTS, RobotError, load_robot
-from zendyn.schema.robot import builtin_robot_path
+from zendyn.schema.model.robot import builtin_robot_path
 
 
 @pytest.mark.parametrize("name", sorted(BUILTIN_ROBOTS))

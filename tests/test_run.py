@@ -27,7 +27,7 @@ from zendyn.schema import (
     load_robot,
     pinocchio_dynamics,
 )
-from zendyn.schema.robot import robots_root
+from zendyn.schema.model.robot import robots_root
 
 
 def processes_of(run_id: str) -> list[int]:

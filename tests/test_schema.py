@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 from zendyn.schema import NodeId, build, build_schema, load_robot
-from zendyn.schema.robot import robots_root
-from zendyn.schema.summary import level_violations, paper_counts, schema_summary
+from zendyn.schema.analysis.summary import level_violations, paper_counts, schema_summary
+from zendyn.schema.model.robot import robots_root
 
 
 @pytest.mark.parametrize("n", range(1, 13))

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from conftest import random_state
 from zendyn.schema import Evaluator, build_schema, load_robot, pinocchio_dynamics
-from zendyn.schema.build import DEFAULT_GRAVITY
-from zendyn.schema.chains import random_urdf, write_urdf
-from zendyn.schema.stored import NO_STORE_ENV, evaluator, stored_plan_path
+from zendyn.schema.compute.stored import NO_STORE_ENV, evaluator, stored_plan_path
+from zendyn.schema.model.build import DEFAULT_GRAVITY
+from zendyn.schema.model.chains import random_urdf, write_urdf
 
 
 @pytest.fixture

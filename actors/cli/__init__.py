@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 from zendyn.schema import ZendynError
-from zendyn.schema.allocator import keep_temporaries_in_heap
+from zendyn.schema.compute.allocator import keep_temporaries_in_heap
 
 from .words import join_values
 

@@ -12,14 +12,14 @@ import sys
 from typing import Any
 
 import numpy as np
-from zendyn.schema import stored
-from zendyn.schema.build import DEFAULT_GRAVITY, Extension, Schema, build_schema
-from zendyn.schema.crosscheck import pinocchio_dynamics
+from zendyn.schema.analysis.crosscheck import pinocchio_dynamics
+from zendyn.schema.analysis.summary import schema_summary, summary_table
+from zendyn.schema.compute import stored
+from zendyn.schema.compute.reference import Evaluator
 from zendyn.schema.errors import InputError
-from zendyn.schema.products import GRANULARITIES
-from zendyn.schema.reference import Evaluator
-from zendyn.schema.robot import BUILTIN_ROBOTS, load_robot
-from zendyn.schema.summary import schema_summary, summary_table
+from zendyn.schema.model.build import DEFAULT_GRAVITY, Extension, Schema, build_schema
+from zendyn.schema.model.products import GRANULARITIES
+from zendyn.schema.model.robot import BUILTIN_ROBOTS, load_robot
 
 from .words import examples
 
@@ -108,7 +108,7 @@ def _print_json(obj: Any) -> None:
 
 def _evaluator(args: argparse.Namespace) -> tuple[Evaluator, bool]:
     """The command's evaluator, and whether its plan came from the store (a schema with
-    extensions is built every time: see zendyn.schema.stored)."""
+    extensions is built every time: see zendyn.schema.compute.stored)."""
     if args.friction or args.extension:
         return Evaluator(schema_from_args(args)), False
     gravity = parse_vector("--gravity", args.gravity, 3)

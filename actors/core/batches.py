@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from zendyn.schema import NodeId
-from zendyn.schema.allocator import release_free_memory
-from zendyn.schema.plan import Values
-from zendyn.schema.reference import chunk_ticks
+from zendyn.schema.compute.allocator import release_free_memory
+from zendyn.schema.compute.plan import Values
+from zendyn.schema.compute.reference import chunk_ticks
 
 from .hosting import LOADS, Hosting, buffer_rows, without_loads
 from .state import Channel, Dest

@@ -19,7 +19,7 @@ from typing import Any
 
 import msgspec
 from zendyn.schema import InputError, Plan, Schema
-from zendyn.schema.stored import cache_dir
+from zendyn.schema.compute.stored import cache_dir
 
 from .hosting import SINK, SOURCE, Hosting, Segment, host, without_loads
 from .placement import Placement, place

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 from zendyn.schema import Extension, Schema, build_schema
-from zendyn.schema.robot import robot_from_model, robot_from_urdf_text
+from zendyn.schema.model.robot import robot_from_model, robot_from_urdf_text
 
 __all__ = [
     "add_allow_extension", "describe", "extension_modules", "refusal", "refused_extensions",

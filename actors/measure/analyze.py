@@ -1,7 +1,7 @@
 """`zendyn analyze`: the parallelism of a robot's schema, the paper's matrix-operation
 analysis, list schedules on fewer processors, and (`--measure`) real runs beside them.
 
-The figures come from zendyn.schema.analysis; this module adds the measured runs and the
+The figures come from zendyn.schema.analysis.parallelism; this module adds the measured runs and the
 plots (Rerun `--rerun-save`, and a PNG with matplotlib, `pip install zendyn[plots]`).
 """
 
@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from zendyn.schema import Schema
-from zendyn.schema.analysis import (
+from zendyn.schema.analysis.parallelism import (
     closed_form,
     dag_profile,
     graph_figures,

@@ -25,7 +25,7 @@ from typing import Any
 
 import zenoh
 from zendyn.schema import Evaluator, Schema
-from zendyn.schema.crosscheck import pinocchio_ticks
+from zendyn.schema.analysis.crosscheck import pinocchio_ticks
 
 from ..core.model import Profile, RunConfig, load_profile, prediction
 from ..data.trajectory import make_trajectory

@@ -33,7 +33,7 @@ from typing import Any
 import msgspec
 import numpy as np
 from zendyn.schema import Plan, Schema
-from zendyn.schema.reference import chunk_ticks
+from zendyn.schema.compute.reference import chunk_ticks
 
 from ..core.hosting import SINK, SOURCE, host
 from ..core.model import (

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 from zendyn.schema import NodeId, Schema
-from zendyn.schema.plan import Plan
+from zendyn.schema.compute.plan import Plan
 
 from ..core.hosting import SOURCE_KINDS
 from ..core.placement import actors

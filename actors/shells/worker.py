@@ -105,7 +105,7 @@ class Worker:
         """Announce (host first, so a driver that sees the worker knows its host), fetch the
         run, and listen for placements and the stop signal. The compiled kernels load from
         numba's cache meanwhile, in a thread (a placement is taken up once they are)."""
-        from zendyn.schema.kernels import compile_kernels
+        from zendyn.schema.compute.kernels import compile_kernels
 
         self._kernels = threading.Thread(target=compile_kernels, daemon=True)
         self._kernels.start()

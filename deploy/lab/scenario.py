@@ -15,7 +15,7 @@ from typing import Literal, get_args, get_type_hints
 import msgspec
 from zendyn.deploy.inventory import router_names
 from zendyn.schema.errors import ScenarioError
-from zendyn.schema.robot import BUILTIN_ROBOTS
+from zendyn.schema.model.robot import BUILTIN_ROBOTS
 
 __all__ = [
     "ACTIONS",

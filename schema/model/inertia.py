@@ -1,7 +1,7 @@
 """Level I, the inertial model: pseudo-inertia matrices H_k and gravity loads F_Gk.
 
 Both are constants of a run (no per-tick input); they are computed once and published once.
-The arithmetic is in zendyn.schema.kernels (`inertia`, `gravity`).
+The arithmetic is in zendyn.schema.compute.kernels (`inertia`, `gravity`).
 """
 
 from __future__ import annotations

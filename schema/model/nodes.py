@@ -92,7 +92,7 @@ class Kind:
     """A class of schema objects: its paper level, output shape rule, roles and computation.
 
     A built-in kind is `lower`ed: `lower(node, row)` gives the compiled kernel of
-    zendyn.schema.kernels that computes the node, the rows it reads (`row(node_id)` is a
+    zendyn.schema.compute.kernels that computes the node, the rows it reads (`row(node_id)` is a
     node's first row in the plan's buffer) and its constants. An extension's kind has a
     `kernel(params, *inputs)` instead, pure and batched: nodes on the first axis, ticks on
     the last. Each input is (N, *shape, B) for a single role, or (N, K, *shape, B) for a

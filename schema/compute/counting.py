@@ -1,6 +1,6 @@
 """Operation counts taken from the kernels themselves: an instrumented evaluation of a tick.
 
-Each built-in node's kernel (zendyn.schema.kernels) runs once, uncompiled, on numbers that
+Each built-in node's kernel (zendyn.schema.compute.kernels) runs once, uncompiled, on numbers that
 count every multiplication and every addition or subtraction done with them; what one node
 does is its `Ops`. So the counts behind the schema's tables, placements and analytics are
 the compiled code's own, not formulas kept beside it. Sines, cosines and sign changes are
@@ -13,8 +13,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from ..model.nodes import Node, NodeId, Ops
 from .kernels import PYTHON_KERNELS, SCRATCH_ROWS
-from .nodes import Node, NodeId, Ops
 
 __all__ = ["Counted", "count_ops"]
 

@@ -4,7 +4,7 @@ Every element is a trace tr(X Y^T) = sum(X * Y) of two 4x4 objects whose last ro
 zero (stored as their 3x4 top rows): a sum of 12 products. The product dA_0k/dq_s · H_k is
 shared by every m and c element of (s, k), so it is an object of its own (`dAH`).
 Symmetries used: m_j^sk = m_s^jk (only s <= j exists) and c_ij^sk = c_ji^sk (only i <= j).
-The arithmetic is in zendyn.schema.kernels (`times_inertia`, `traces`, `dot`, `loads`).
+The arithmetic is in zendyn.schema.compute.kernels (`times_inertia`, `traces`, `dot`, `loads`).
 """
 
 from __future__ import annotations

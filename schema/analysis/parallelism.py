@@ -21,7 +21,7 @@ from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .build import Schema
+from ..model.build import Schema
 
 __all__ = [
     "Dag",

@@ -14,7 +14,7 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
-from .robot import Robot
+from ..model.robot import Robot
 
 __all__ = [
     "PinocchioDynamics", "max_rel_diff", "pinocchio_dynamics", "pinocchio_tau", "pinocchio_ticks",

@@ -1,7 +1,7 @@
 """The arithmetic of every built-in node kind, one function per operation, over a plan's
 buffer V of rows x ticks (ticks last, so each inner loop runs over a contiguous vector of
-ticks). Plain Python on numpy arrays: `zendyn.schema.kernels` compiles them (numba), and
-`zendyn.schema.counting` runs them on counting numbers to count each node's operations.
+ticks). Plain Python on numpy arrays: `zendyn.schema.compute.kernels` compiles them (numba), and
+`zendyn.schema.compute.counting` runs them on counting numbers to count each node's operations.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""The compiled kernels: the arithmetic of every built-in node kind (zendyn.schema.arithmetic),
-as machine code (numba), and the dispatcher that runs a plan's nodes.
+"""The compiled kernels: the arithmetic of every built-in node kind
+(zendyn.schema.compute.arithmetic), as machine code (numba), and the dispatcher that runs a
+plan's nodes.
 
 A plan lays every node's value out as rows of one buffer V of shape (rows, ticks): ticks
 last, so each inner loop runs over a contiguous vector of ticks, which the compiler
@@ -11,7 +12,7 @@ tiles that fit in L2);
 `run_groups` runs several groups in one call and tells how the call's time split between
 them (a worker fires every ready group of a batch so, with its spans kept). The same
 functions run uncompiled, on counting numbers, to count each node's scalar operations
-(zendyn.schema.counting).
+(zendyn.schema.compute.counting).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ from llvmlite import ir
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from ..errors import InputError
+from ..notice import stderr, told_if_slow
 from . import arithmetic
 from .arithmetic import (
     constant,
@@ -46,8 +49,6 @@ from .arithmetic import (
     traces,
     transform,
 )  # fmt: skip
-from .errors import InputError
-from .notice import stderr, told_if_slow
 
 __all__ = [
     "OPS", "SCRATCH_ROWS", "TILE", "Entry", "compile_kernels", "fuse", "padded", "run",
@@ -233,7 +234,7 @@ def _name_the_failure() -> None:
 def _compile_dispatchers() -> None:
     """Compile (or load) the dispatchers with their kernels. Numba checks a cached function
     against its own file only, so the dispatchers' cached code, which holds the kernels,
-    would outlive a change to zendyn.schema.arithmetic alone: the arithmetic's digest is
+    would outlive a change to zendyn.schema.compute.arithmetic alone: the arithmetic's digest is
     kept beside that cache, and a cache compiled from other arithmetic is dropped first."""
     stamp = Path(_run._cache._cache_path) / "arithmetic.sha256"
     digest = hashlib.sha256(Path(arithmetic.__file__).read_bytes()).hexdigest()

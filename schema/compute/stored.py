@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import DEFAULT_GRAVITY, build_schema
+from ..model.build import DEFAULT_GRAVITY, build_schema
+from ..model.robot import Robot
 from .plan import Layout, Program
 from .reference import Evaluator
-from .robot import Robot
 
 __all__ = ["NO_STORE_ENV", "cache_dir", "evaluator", "plan_key", "stored_plan_path"]
 
@@ -43,9 +43,9 @@ def cache_dir() -> Path:
 @functools.cache
 def _source_digest() -> str:
     """The digest of this package's source: a plan stored by other code is not reused."""
-    h = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(path.name.encode() + b"\0" + path.read_bytes())
+    h, package = hashlib.sha256(), Path(__file__).parent.parent
+    for path in sorted(package.rglob("*.py")):
+        h.update(str(path.relative_to(package)).encode() + b"\0" + path.read_bytes())
     return h.hexdigest()
 
 

@@ -12,12 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .build import Schema, build_schema
-from .errors import InputError
-from .nodes import NodeId
+from ..errors import InputError
+from ..model.build import Schema, build_schema
+from ..model.nodes import NodeId
+from ..model.products import quadratic_form
+from ..model.robot import Robot
 from .plan import Layout, Plan, Values
-from .products import quadratic_form
-from .robot import Robot
 
 __all__ = [
     "CHUNK_BYTES",
@@ -99,7 +99,7 @@ Results = dict[str, tuple[slice, tuple[int, ...]]]  # name -> its columns in a g
 class Evaluator:
     """A workspace for one schema (Pinocchio's `Data`): its plan, constants and buffers.
 
-    `Evaluator.restored` makes one from a stored plan (zendyn.schema.stored) without the
+    `Evaluator.restored` makes one from a stored plan (zendyn.schema.compute.stored) without the
     schema's nodes, which it builds only if `schema` is asked for."""
 
     def __init__(self, schema: Schema) -> None:

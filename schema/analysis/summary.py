@@ -10,9 +10,9 @@ from __future__ import annotations
 from collections import Counter
 from typing import Any
 
-from .build import Schema
-from .nodes import PAPER_LEVELS, Ops
-from .robot import Robot
+from ..model.build import Schema
+from ..model.nodes import PAPER_LEVELS, Ops
+from ..model.robot import Robot
 
 __all__ = [
     "SYMMETRIES",

@@ -10,7 +10,7 @@ for joints s, i, j on the path from the base to k; every other derivative is zer
 prismatic proximal joint i, W_i W_j = 0 exactly, so those second derivatives do not exist.
 All derivatives have an identically zero last row: they are stored as their 3x4 top rows
 (shape (3, 4)), and a consumer reads them as the 4x4 objects of the paper. The arithmetic
-is in zendyn.schema.kernels (`transform`, `derivative`, `second_derivative`).
+is in zendyn.schema.compute.kernels (`transform`, `derivative`, `second_derivative`).
 """
 
 from __future__ import annotations

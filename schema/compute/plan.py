@@ -5,7 +5,7 @@ hosts) as rows of one buffer (rows, B), ticks last; per kind, `Values` gives a v
 shape (slots + 1, *shape, B) (the last slot stays zero: padding for extension kernels).
 Its `groups` hold the nodes of one kind at one emerged depth each, constants first, then
 by depth, so a group can run as soon as the groups and inputs of lower depths are there.
-Built-in kinds are lowered to the compiled kernels of zendyn.schema.kernels; an
+Built-in kinds are lowered to the compiled kernels of zendyn.schema.compute.kernels; an
 extension's kind runs its own batched kernel on its gathered inputs. Values of nodes
 outside the set, and of sources, are given from outside ("external").
 """
@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.build import Schema
+from ..model.nodes import Kind, Node, NodeId, Params
 from . import kernels
-from .build import Schema
-from .nodes import Kind, Node, NodeId, Params
 
 __all__ = ["Group", "Layout", "Plan", "Program", "Values", "constant_values"]
 
@@ -35,7 +35,7 @@ class Values(dict[str, np.ndarray]):
 
 @dataclass(frozen=True, eq=False)
 class Program:
-    """A plan's compiled nodes, lowered (see zendyn.schema.kernels): per entry (a node, or
+    """A plan's compiled nodes, lowered (see zendyn.schema.compute.kernels): per entry (a node, or
     traces fused by `kernels.fuse`) its operation code, first output row and where its rows
     and constants start in `args` and `pars`."""
 
@@ -105,7 +105,7 @@ def _value_rows(shape: tuple[int, ...]) -> int:
 
 class Layout:
     """Where each kind's values sit in one buffer and the runs that evaluate them: what
-    evaluating a plan needs once it is built, without the schema (zendyn.schema.stored
+    evaluating a plan needs once it is built, without the schema (zendyn.schema.compute.stored
     keeps it on disk). `runs` are compiled ranges of the program, or extension groups."""
 
     sizes: dict[str, int]  # kind -> its slots

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .errors import RobotError
+from ..errors import RobotError
 
 __all__ = [
     "BUILTIN_ROBOTS",

@@ -5,7 +5,7 @@ its object schema".
 joints on the path from the base to link k, and m, c, QG and QF elements only where k is at
 or beyond every differentiated joint. Each node's depth is computed from its inputs
 (inputs are always created before their consumers), never declared; its scalar
-operations per tick are counted from its compiled kernel (zendyn.schema.counting).
+operations per tick are counted from its compiled kernel (zendyn.schema.compute.counting).
 """
 
 from __future__ import annotations
@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
+from ..compute.counting import count_ops
+from ..errors import InputError
+from ..notice import stderr, told_if_slow
 from . import assembly, elements, geometry, inertia, inputs, products
-from .counting import count_ops
-from .errors import InputError
 from .nodes import Kind, Node, NodeId, Ops, frozen_params
-from .notice import stderr, told_if_slow
 from .robot import Robot
 
 __all__ = ["DEFAULT_GRAVITY", "Extension", "Schema", "SchemaBuilder", "build_schema"]
@@ -230,7 +230,7 @@ def _elements(b: SchemaBuilder, robot: Robot) -> None:
 
 
 def _element_products(b: SchemaBuilder, s: int, n: int) -> None:
-    """[M_s]{q̈}, {q̇}ᵀ[C_s]{q̇} and Q_s at element granularity (see zendyn.schema.products)."""
+    """[M_s]{q̈}, {q̇}ᵀ[C_s]{q̇} and Q_s at element granularity (see zendyn.schema.model.products)."""
     kinds = products.element_kinds(n)
     row = [b.add(kinds["Mp"], (s, j), [[NodeId("M", (s,))], [NodeId("ddq")]], (), col=j - 1)
            for j in range(1, n + 1)]  # fmt: skip
@@ -310,7 +310,7 @@ def build_schema(
 ) -> Schema:  # fmt: skip
     """The object schema of `robot`'s Lagrange-Euler model, gravity in the base frame,
     with the nodes that `extensions` add; `granularity` "element" builds level IV's
-    products as the paper's information graphs (zendyn.schema.products)."""
+    products as the paper's information graphs (zendyn.schema.model.products)."""
     if granularity not in products.GRANULARITIES:
         msg = f"granularity must be one of {', '.join(products.GRANULARITIES)}, got {granularity!r}"
         raise InputError(msg)

@@ -2,7 +2,7 @@
 Q_s = [M_s]{ddq} + {dq}^T [C_s] {dq} (1) and the drive force Q_Ds = Q_s - Q_Gs - Q_Fs (4).
 
 Assembly is scatter-sums of elements into rows and matrices: an entry costs the additions
-of the elements that land on it. The arithmetic is in zendyn.schema.kernels (`linear`,
+of the elements that land on it. The arithmetic is in zendyn.schema.compute.kernels (`linear`,
 `dot`, `quadratic`).
 """
 
