@@ -28,7 +28,8 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-from zendyn.schema import Evaluator, build_schema, kernels, load_robot
+from zendyn.schema import Evaluator, build_schema, load_robot
+from zendyn.schema.compute import kernels
 from zendyn.schema.model.robot import robots_root
 
 ROBOTS = (

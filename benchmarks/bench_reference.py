@@ -23,8 +23,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from zendyn.schema import Evaluator, Schema, build_schema, load_robot, reference
+from zendyn.schema import Evaluator, Schema, build_schema, load_robot
 from zendyn.schema.analysis.crosscheck import pinocchio_ticks
+from zendyn.schema.compute import reference
 from zendyn.schema.compute.allocator import keep_temporaries_in_heap
 from zendyn.schema.model.chains import random_urdf, write_urdf
 

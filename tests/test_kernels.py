@@ -12,16 +12,8 @@ import numba
 import numpy as np
 import pytest
 from conftest import zendyn_json
-from zendyn.schema import (
-    Evaluator,
-    InputError,
-    NodeId,
-    Ops,
-    Plan,
-    build_schema,
-    kernels,
-    load_robot,
-)
+from zendyn.schema import Evaluator, InputError, NodeId, Ops, Plan, build_schema, load_robot
+from zendyn.schema.compute import kernels
 from zendyn.schema.compute.arithmetic import inertia
 from zendyn.schema.compute.counting import count_ops
 

@@ -15,12 +15,11 @@ from zendyn.schema import (
     InputError,
     NodeId,
     build_schema,
-    kernels,
     load_robot,
     max_rel_diff,
     pinocchio_dynamics,
-    reference,
 )
+from zendyn.schema.compute import kernels, reference
 from zendyn.schema.model.robot import robot_from_model, robots_root
 
 TOL = 1e-9

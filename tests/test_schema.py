@@ -6,8 +6,9 @@ import dataclasses
 
 import numpy as np
 import pytest
-from zendyn.schema import NodeId, build, build_schema, load_robot
+from zendyn.schema import NodeId, build_schema, load_robot
 from zendyn.schema.analysis.summary import level_violations, paper_counts, schema_summary
+from zendyn.schema.model import build
 from zendyn.schema.model.robot import robots_root
 
 
