@@ -30,6 +30,7 @@ __all__ = [
     "Prediction",
     "Profile",
     "RunConfig",
+    "RunPolicy",
     "batch_costs",
     "choose",
     "default_profile_path",
@@ -329,3 +330,32 @@ def choose(
     if window == 1:
         return min(scored, key=lambda c: c[1].latency_ms)
     return max(scored, key=lambda c: c[1].ticks_per_s)
+
+
+@dataclass
+class RunPolicy:
+    """A run's placement policy over the live workers: a named one, or `auto`, the model's
+    choice over them and their hosts (the profile loaded when first needed; `chosen` says
+    what it chose, on which prediction)."""
+
+    schema: Schema
+    name: str
+    batch: int
+    window: int
+    driver_host: str
+    profile_path: Path | None = None
+    say: Callable[[str], None] | None = print
+    profile: Profile | None = None
+    chosen: dict[str, Any] | None = None
+
+    def __call__(self, workers: list[str], version: int, hosts: dict[str, str]) -> Placement:
+        policy = self.name
+        if policy == "auto":
+            if self.profile is None:
+                self.profile = load_profile(self.profile_path, say=self.say)
+            on = {**hosts, "driver": self.driver_host}
+            policy, predicted = choose(
+                self.schema, workers, self.batch, self.window, self.profile, on
+            )
+            self.chosen = {"policy": policy, "prediction": predicted.to_json()}
+        return place(self.schema, workers, policy, version, hosts)

@@ -6,7 +6,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from zendyn.schema import RunError
+
 from .driver_core import RECONNECT_GRACE
+from .hosting import SOURCES
 
 __all__ = ["RunOptions", "new_run_id"]
 
@@ -46,3 +49,15 @@ class RunOptions:
     worker_log: Path | None = None  # where local workers' stderr goes (default: inherited)
     insecure: bool = False  # a local run without per-run credentials: any local process joins
     profile: Path | None = None  # the model's calibration, for placement "auto"
+
+    def check(self) -> None:
+        """Refuse, in one line, the options no run can start with."""
+        if self.batch < 1 or self.window < 1:
+            msg = f"--batch and --window must be at least 1, got {self.batch} and {self.window}"
+            raise RunError(msg)
+        if self.sources not in SOURCES:
+            msg = f"sources must be one of {', '.join(SOURCES)}, got {self.sources!r}"
+            raise RunError(msg)
+        if not 0 <= self.reconnect_grace < float("inf"):
+            msg = f"--reconnect-grace must be a number of seconds >= 0, got {self.reconnect_grace}"
+            raise RunError(msg)

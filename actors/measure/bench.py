@@ -85,7 +85,7 @@ def _runtime(
         workers=workers, batch=batch, window=window, telemetry=telemetry, placement=placement
     )
     run = Run(schema, options)
-    run.profile = profile  # None: the one `zendyn calibrate` wrote, or the shipped one
+    run.policy.profile = profile  # None: the one `zendyn calibrate` wrote, or the shipped one
     with run:
         workers_before, driver_before = run.collect_stats(), thread_times()
         for _ in run.stream(traj):

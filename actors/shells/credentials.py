@@ -12,6 +12,7 @@ the files when it ends, and a reader removes those of a run whose process is gon
 from __future__ import annotations
 
 import json
+import logging
 import os
 import secrets
 import socket
@@ -24,12 +25,15 @@ from pathlib import Path
 import zenoh
 from zendyn.schema import ZendynError
 
+from ..core.options import RunOptions
 from ..data.transport import config_value, is_loopback, open_session
 
 __all__ = [
-    "RunCredentials", "announce", "open_run_session", "run_config", "runs_folder",
-    "with_credentials",
+    "RunCredentials", "announce", "local_credentials", "open_run_session", "run_config",
+    "runs_folder", "with_credentials",
 ]  # fmt: skip
+
+log = logging.getLogger("zendyn.run")
 
 AWAIT_RUN_S = 10.0  # as long as a connect is retried: the grace of a process started first
 
@@ -209,3 +213,23 @@ def open_run_session(
             f" (it writes its credentials to {where}), or start the run with --insecure"
         )
         raise ZendynError(msg) from None
+
+
+def local_credentials(
+    run: str, conf: zenoh.Config, options: RunOptions, client: bool
+) -> tuple[RunCredentials | None, Path | None]:
+    """A local run's own user and password, written for its processes and set in `conf`: a
+    run that only listens on loopback, with no Zenoh config of its own and connecting to
+    nothing (others keep their config's: a router's access control). With `--insecure`,
+    none, and the run's PID file (its processes need not wait for credentials)."""
+    listen = config_value(conf, "listen/endpoints") or []
+    own = options.config is None and options.worker_config is None
+    if client or not (all(map(is_loopback, listen)) and not options.connect and own):
+        return None, None
+    if options.insecure:
+        log.warning("run %s: --insecure: any local process may join the run", run)
+        return None, announce(run)
+    credentials = RunCredentials.generate(run)
+    credentials.write(listen)
+    conf.insert_json5("transport/auth/usrpwd", json.dumps(credentials.usrpwd()))
+    return credentials, None

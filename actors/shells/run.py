@@ -44,10 +44,9 @@ from ..core.events import (
     StopSending,
     Timer,
 )
-from ..core.hosting import SOURCES, SourceLinks
-from ..core.model import Profile, choose, load_profile
+from ..core.hosting import SourceLinks
+from ..core.model import RunPolicy
 from ..core.options import RunOptions, new_run_id
-from ..core.placement import Placement, place
 from ..core.recovery import Chaos
 from ..data.description import describe, extension_modules
 from ..data.keys import RunKeys
@@ -56,12 +55,11 @@ from ..data.transport import (
     concrete_listen,
     config_value,
     describe_transport,
-    is_loopback,
     open_session,
     zenoh_config,
 )
 from ..data.waiting import Waiting
-from .credentials import RunCredentials, announce
+from .credentials import RunCredentials, local_credentials
 from .driver import Driver
 from .processes import LocalWorkers
 from .serving import serve_run
@@ -78,19 +76,13 @@ class Run:
     def __init__(self, schema: Schema, options: RunOptions | None = None) -> None:
         self.schema = schema
         self.options = opt = options or RunOptions()
-        if opt.batch < 1 or opt.window < 1:
-            msg = f"--batch and --window must be at least 1, got {opt.batch} and {opt.window}"
-            raise RunError(msg)
-        if opt.sources not in SOURCES:
-            msg = f"sources must be one of {', '.join(SOURCES)}, got {opt.sources!r}"
-            raise RunError(msg)
-        if not 0 <= opt.reconnect_grace < float("inf"):
-            msg = f"--reconnect-grace must be a number of seconds >= 0, got {opt.reconnect_grace}"
-            raise RunError(msg)
+        opt.check()
         self.id = opt.run_id or new_run_id()
         self.keys = RunKeys(self.id)
+        self.policy = RunPolicy(schema, opt.placement, opt.batch, opt.window,
+                                socket.gethostname(), opt.profile, say=log.warning)  # fmt: skip
         self.core = DriverCore(
-            schema, self.id, self._policy, opt.batch, opt.window, opt.sources, opt.expire_after,
+            schema, self.id, self.policy, opt.batch, opt.window, opt.sources, opt.expire_after,
             opt.stall_timeout, opt.rejoin_timeout, opt.reconnect_grace,
         )  # fmt: skip
         self.driver = Driver(self.keys, self.core)
@@ -104,8 +96,6 @@ class Run:
         self.deliveries: list[tuple[float, int]] = []  # (time, ticks) per delivered batch
         self.credentials: RunCredentials | None = None  # a local run's (see `credentials`)
         self._announced: Path | None = None  # an --insecure local run's PID file
-        self.profile: Profile | None = None  # the model's calibration (placement "auto")
-        self.chosen: dict[str, Any] | None = None  # what "auto" chose, on which prediction
 
     # what the core decided, as the summary (zendyn.actors.measure.report) reads it
     placement = property(lambda self: self.core.placement)
@@ -121,6 +111,7 @@ class Run:
     ticks_sent = property(lambda self: self.core.ticks_sent)
     ticks_replayed = property(lambda self: self.core.ticks_replayed)
     stopped_early = property(lambda self: self.core.stopped_early)
+    chosen = property(lambda self: self.policy.chosen)  # what "auto" chose, on which prediction
 
     def local_workers(self) -> dict[str, int]:
         """The run's own local worker processes: id -> PID (the lab's faults end them)."""
@@ -154,7 +145,7 @@ class Run:
         self.endpoints = tuple(connect) if self.client else (concrete_listen(conf)[0],)
         self.endpoint = self.endpoints[0]
         self.transport = describe_transport(conf)
-        self.credentials = self._credentials(conf)
+        self.credentials, self._announced = local_credentials(self.id, conf, opt, self.client)
         self.session = s = open_session(conf)
         info = describe(
             self.schema, run=self.id, batch=opt.batch, window=opt.window,
@@ -188,71 +179,28 @@ class Run:
             self.driver.execute(self.core.place())
         self._wait(lambda: self.core.placed, "the workers to take the first placement")
 
-    def _policy(self, workers: list[str], version: int, hosts: dict[str, str]) -> Placement:
-        """The run's placement policy over `workers`; `auto`: the model's choice over them
-        and their hosts (zendyn.actors.core.model)."""
-        policy, opt = self.options.placement, self.options
-        if policy == "auto":
-            if self.profile is None:
-                self.profile = load_profile(opt.profile, say=log.warning)
-            on = {**hosts, "driver": socket.gethostname()}
-            policy, predicted = choose(
-                self.schema, workers, opt.batch, opt.window, self.profile, on
-            )
-            self.chosen = {"policy": policy, "prediction": predicted.to_json()}
-        return place(self.schema, workers, policy, version, hosts)
-
-    def _credentials(self, conf: zenoh.Config) -> RunCredentials | None:
-        """A local run's own user and password, written for its processes (see
-        `credentials`): a run that only listens on loopback, with no Zenoh config of its own
-        and connecting to nothing. Others keep their config's (a router's access control)."""
-        opt = self.options
-        listen = config_value(conf, "listen/endpoints") or []
-        own = opt.config is None and opt.worker_config is None  # no credentials of its own
-        local = all(map(is_loopback, listen)) and not opt.connect and own
-        if self.client or not local:
-            return None
-        if opt.insecure:
-            log.warning("run %s: --insecure: any local process may join the run", self.id)
-            self._announced = announce(self.id)  # its processes need not wait for credentials
-            return None
-        credentials = RunCredentials.generate(self.id)
-        credentials.write(listen)
-        conf.insert_json5("transport/auth/usrpwd", json.dumps(credentials.usrpwd()))
-        return credentials
-
     def _wait(
-        self,
-        done: Callable[[], bool],
-        what: str,
-        abort: Callable[[], bool] = lambda: False,
-        seen: Callable[[], str] = lambda: "",
+        self, done: Callable[[], bool], what: str, seen: Callable[[], str] | None = None,
         hint: str = "",
-    ) -> bool:
-        """Pump until `done()` (True) or `abort()` (False); a timeout, or before streaming a
-        local worker that exits, is an error. With a `hint`, say every few seconds what is
-        `seen` so far (and say it again on timing out)."""
-        deadline = time.monotonic() + self.options.startup_timeout
+    ) -> None:  # fmt: skip
+        """Pump until `done()`; a timeout, or a local worker that exits, is an error. With a
+        `hint`, say every few seconds what is `seen` so far (and again on timing out)."""
+        limit = self.options.startup_timeout
+        deadline = time.monotonic() + limit
         waiting = Waiting(log, f"run {self.id}", what, self.transport, hint) if hint else None
+        seen = seen or (lambda: f"live: {sorted(self.core.live)}")
         while not done():
-            if abort():
-                return False
-            for p in self.workers.exited() if self.workers and not self.core.streaming else ():
-                code = p.returncode
-                msg = f"local worker (pid {p.pid}) exited (code {code}) waiting for {what}"
+            for p in self.workers.exited() if self.workers else ():
+                msg = f"local worker (pid {p.pid}) exited (code {p.returncode}) waiting for {what}"
                 raise RunError(msg)
             if time.monotonic() > deadline:
-                limit = self.options.startup_timeout
-                live = sorted(self.core.live)
-                msg = f"timed out after {limit:.0f} s waiting for {what} (live: {live})"
-                if waiting is not None:
-                    msg = f"run {self.id}: timed out after {limit:.0f} s {waiting.line(seen())}"
+                said = waiting.line(seen()) if waiting else f"waiting for {what} ({seen()})"
+                msg = f"run {self.id}: timed out after {limit:.0f} s {said}"
                 raise RunError(msg)
             if waiting is not None:
                 waiting.poll(seen)
             if not self.driver.pump(0.05):  # time passed: the core may place again
                 self.driver.handle(Timer(time.time()))
-        return True
 
     # --- streaming ----------------------------------------------------------------------
     def stream(
