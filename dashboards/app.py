@@ -47,6 +47,9 @@ from .recorder import Recorder
 __all__ = ["serve_dashboard"]
 
 log = logging.getLogger("zendyn.dashboard")
+# how long nothing must arrive, once the run's processes are gone, before the dashboard
+# ends: a worker's last values may still be on their way when its token's end has come
+QUIET_S = 1.0
 
 
 def _query_json(session: zenoh.Session, key: str, timeout: float) -> Any:
@@ -216,13 +219,14 @@ def serve_dashboard(args: argparse.Namespace) -> int:
         rejections = Rejections(log, f"dashboard of run {args.run}")
         driver_gone = False
         gone_at = 0.0
-        last_flush = time.monotonic()
+        last_flush = last_item = time.monotonic()
         while not stop.is_set():
             try:
                 item = inbox.get(timeout=0.1)
             except queue.Empty:
                 item = None
             if item is not None:
+                last_item = time.monotonic()
                 what = item[0]
                 try:
                     if what == "spans":
@@ -258,7 +262,9 @@ def serve_dashboard(args: argparse.Namespace) -> int:
             if time.monotonic() - last_flush > 0.25:
                 recorder.flush()
                 last_flush = time.monotonic()
-            if driver_gone and (not workers or time.monotonic() - gone_at > 5.0) and inbox.empty():
+            now = time.monotonic()
+            gone = driver_gone and (not workers or now - gone_at > 5.0)
+            if gone and inbox.empty() and now - last_item > QUIET_S:
                 break
         recorder.flush()
         rec.flush()

@@ -229,11 +229,16 @@ def test_a_mimic_joint_is_drawn_where_the_joint_it_follows_puts_it(tmp_path: Pat
     link's frame A_0,9 is logged from the run like every other."""
     rrd, ticks = tmp_path / "hand.rrd", 64
     urdf = robots_root() / "panda_description/urdf/panda.urdf"
-    zendyn_json("run", "--robot", str(urdf), "--ticks", str(ticks), "--batch", "8",
-                "--rerun-save", str(rrd), "--json", "-", "--quiet")  # fmt: skip
+    done = subprocess.run([*CLI, "run", "--robot", str(urdf), "--ticks", str(ticks), "--batch",
+                           "8", "--rerun-save", str(rrd), "--json", os.devnull],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
     data = read(rrd)
     first, second = (data[f"/robot/joints/panda_finger_joint{j}"] for j in (1, 2))
-    assert first["tick"] == second["tick"] == list(range(ticks))
+    # on a failure, the dashboard's own account: its batches and the messages it refused
+    said = [line for line in done.stdout.splitlines() + done.stderr.splitlines()
+            if "dashboard" in line or "malformed" in line]  # fmt: skip
+    assert first["tick"] == second["tick"] == list(range(ticks)), said
     a, b = (np.array(j["Transform3D:translation"])[:, 0] for j in (first, second))
     assert np.ptp(a[:, 1]) > 1e-3  # the finger moves
     assert np.allclose(b[:, 1], -a[:, 1]) and np.allclose(b[:, [0, 2]], a[:, [0, 2]])
