@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
 from conftest import zendyn_json
 
 
+@pytest.mark.long
 def test_bench_json_contract() -> None:
     r = zendyn_json(
         "bench", "--workers", "2", "--batches", "1,16", "--seconds", "0.4",

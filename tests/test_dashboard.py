@@ -186,6 +186,7 @@ def test_critical_path_walks_back_through_the_latest_inputs() -> None:
     assert critical_path([]) == []
 
 
+@pytest.mark.long
 def test_a_dashboard_that_fell_behind_reads_no_corrupt_message(tmp_path: Path) -> None:
     """Paused mid-run (as a busy or profiled process is), the dashboard then works through
     its backlog. Samples kept past their callback read overwritten payloads here (72-90

@@ -67,6 +67,7 @@ def _home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     subprocess.run(["rerun", "analytics", "disable"], capture_output=True, timeout=60, check=False)
 
 
+@pytest.mark.long
 @needs_chromium
 def test_web_viewer_renders_and_binds_loopback_only(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
@@ -159,6 +160,7 @@ def blank_panels(image: Image.Image) -> dict[str, tuple[int, int]]:
     return blank
 
 
+@pytest.mark.long
 @needs_chromium
 def test_every_panel_draws(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     _home(tmp_path, monkeypatch)

@@ -14,6 +14,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
 import zenoh
 from conftest import CLI, children
 from zendyn.actors.core.placement import place
@@ -33,6 +34,7 @@ def rss_mb(pid: int) -> float:
     return 0.0
 
 
+@pytest.mark.long
 def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
     schema = build_schema(load_robot("ur5"))
     messages = flood(schema, place(schema, WORKERS), RUN, BATCH)

@@ -157,6 +157,7 @@ def test_a_kernel_that_does_not_compile_is_one_line_naming_it(monkeypatch) -> No
     assert "\n" not in str(err.value)
 
 
+@pytest.mark.long
 def test_a_fresh_cache_compiles_and_a_warm_one_loads_saying_which(tmp_path) -> None:
     """On a fresh numba cache the kernels compile; the next process loads them, and a slow
     load (here: any, the notice threshold at zero) says it loaded rather than compiled. A

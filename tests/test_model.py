@@ -154,6 +154,7 @@ def test_without_a_calibration_the_shipped_profile_is_used_and_said(
         load_profile(bad)
 
 
+@pytest.mark.long
 def test_calibration_measures_this_machine_and_analyze_predicts_from_it(tmp_path: Path) -> None:
     out = tmp_path / "profile.json"
     done = subprocess.run([*CLI, "calibrate", "--seconds", "0.3", "--out", str(out), "--quiet"],

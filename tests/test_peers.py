@@ -32,6 +32,7 @@ def test_node_tasks_one_call_per_node_equal_the_reference() -> None:
     assert np.array_equal(tau, Evaluator(schema)(*q).tau)  # the same kernels: bit for bit
 
 
+@pytest.mark.long
 def test_peer_benchmark_in_a_loopback_namespace(
     random_robot, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -159,6 +159,7 @@ def _rss_kib(pid: int) -> int | None:
     return None
 
 
+@pytest.mark.long
 def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None:
     """100,000 ticks at batch 8 while --chaos kills three workers (replacements start):
     nothing lost, and no process's resident memory grows after its warm-up by 10% or more.

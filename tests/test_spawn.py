@@ -231,6 +231,7 @@ def test_spawn_refusals_are_one_line_and_leave_nothing(
     assert not (root / ".spawn-sp3.json").exists()
 
 
+@pytest.mark.long
 def test_calibrate_measures_the_hop_to_another_host(sshd: tuple[Path, int], tmp_path: Path) -> None:
     """`zendyn calibrate --hosts`: runs whose worker it started over SSH on the inventory's
     first host give the profile its hop between hosts; it stops what it started."""

@@ -3,7 +3,7 @@
 `Ros2Bridge` joins a ROS 2 graph's Zenoh (rmw_zenohd's router, or any session of it) as
 a node `zendyn` with a subscriber of the joint states and a publisher of
 `/zendyn/joint_effort`, declared with the liveliness tokens rmw_zenoh's graph reads
-(`rmw_zenoh`). Each message becomes the next tick of a live stream (`ros2_states`,
+(`rmw_zenoh`). Each message becomes the next tick of a live stream (`zendyn.actors.ros2.states`,
 `LiveStates`): the run's driver sends it to the workers as it sends any trajectory's
 ticks, once its batch is whole (`--batch 1`: at once), with the same exactly-once
 delivery under faults, and each batch's Q_D comes back in tick order to `answer`, which
