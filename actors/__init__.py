@@ -15,8 +15,9 @@ The names below load on first use (PEP 562): importing a core module imports no 
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from zendyn.schema.lazy import first_use
 
 if TYPE_CHECKING:
     from .core.local import Faults, LocalRun
@@ -32,18 +33,7 @@ _WHERE = {
     "shells.run": ("Run",),
     "shells.worker": ("Worker",),
 }
-_MODULE = {name: module for module, names in _WHERE.items() for name in names}
-
-
-def __getattr__(name: str) -> Any:
-    """Import the module that defines `name` the first time it is asked for."""
-    module = _MODULE.get(name)
-    if module is None:
-        msg = f"module {__name__!r} has no attribute {name!r}"
-        raise AttributeError(msg)
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = first_use(__name__, _WHERE)
 
 
 __all__ = [

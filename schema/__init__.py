@@ -19,8 +19,9 @@ router`) starts without importing Pinocchio and numba.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from .lazy import first_use
 
 if TYPE_CHECKING:
     from .analysis.crosscheck import max_rel_diff, pinocchio_dynamics, pinocchio_tau
@@ -40,18 +41,7 @@ _WHERE = {
     "compute.reference": ("Dynamics", "Evaluator", "forward_dynamics", "inverse_dynamics"),
     "model.robot": ("BUILTIN_ROBOTS", "Robot", "load_robot"),
 }
-_MODULE = {name: module for module, names in _WHERE.items() for name in names}
-
-
-def __getattr__(name: str) -> Any:
-    """Import the submodule that defines `name` the first time it is asked for."""
-    module = _MODULE.get(name)
-    if module is None:
-        msg = f"module {__name__!r} has no attribute {name!r}"
-        raise AttributeError(msg)
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = first_use(__name__, _WHERE)
 
 
 __all__ = [
