@@ -8,6 +8,8 @@ import os
 import shutil
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +77,14 @@ def need(program: str | None, package: str) -> None:
     if SYSTEM_REQUIRED:
         pytest.fail(line)
     pytest.skip(line)
+
+
+def until(done: Callable[[], bool], what: str, timeout: float = 30.0) -> None:
+    """Wait for `done` (polled every 10 ms), failing with `what` after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while not done():
+        assert time.monotonic() < deadline, f"not within {timeout} s: {what}"
+        time.sleep(0.01)
 
 
 def zendyn_json(*args: str, timeout: float = 300) -> dict:

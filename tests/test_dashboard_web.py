@@ -143,7 +143,8 @@ PANELS = {
 def blank_panels(image: Image.Image) -> dict[str, tuple[int, int]]:
     """The panels without content: (coloured, dark) pixel counts inside each panel, below
     its title. An empty view draws at most a grey grid or a grey "(empty)": none coloured,
-    a hundred dark at most; measured with data, the sparsest panel had 369 and 401."""
+    a hundred dark at most; with data, the sparsest panel had 369 and 401 (and a loaded CI
+    machine's workers' panel, plotting few counters, 144 coloured)."""
     pixels = np.asarray(image.convert("RGB")).astype(int)
     height, width = pixels.shape[:2]
     top, content = 36, height - 36 - 28
@@ -155,7 +156,7 @@ def blank_panels(image: Image.Image) -> dict[str, tuple[int, int]]:
         ]
         colour = int(((area.max(axis=2) - area.min(axis=2)) > 60).sum())
         ink = int((area.mean(axis=2) < 110).sum())
-        if (colour if what == "colour" else ink) < 150:
+        if (colour < 50) if what == "colour" else (ink < 150):
             blank[name] = (colour, ink)
     return blank
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from conftest import CLI, run_client, zendyn_json
+from conftest import CLI, run_client, until, zendyn_json
 from zendyn.actors.core.hosting import SOURCE, host, link_nodes
 from zendyn.actors.data.trajectory import make_trajectory
 from zendyn.actors.data.transport import loopback_endpoint
@@ -225,16 +225,14 @@ def test_source_keys_are_published_while_something_subscribes() -> None:
             )
             for k in got
         ]
-        time.sleep(0.5)  # the driver learns of the subscribers (matching status)
+        until(lambda: run.driver.observed == set(got), "the driver learns of the subscribers")
         for first, _ in run.stream(traj):
             if first == 76:  # unsubscribe half-way: the driver stops publishing the keys
-                deadline = time.monotonic() + 5.0  # once what it published so far is here
-                while min(map(len, got.values())) < run.ticks_sent // 4:
-                    assert time.monotonic() < deadline, "published source frames missing"
-                    time.sleep(0.01)
+                sent = run.ticks_sent // 4  # once what it published so far is here
+                until(lambda n=sent: min(map(len, got.values())) >= n, "published source frames")
                 for sub in subs:
                     sub.undeclare()
-                time.sleep(0.5)
+                until(lambda: not run.driver.observed, "the driver learns they are gone")
         with pytest.raises(RunError, match="has streamed a trajectory already"):
             next(run.stream(traj))  # ticks are the run's ids: one trajectory per run
     q, _dq, _ddq, fext = traj.slice(0, 160)

@@ -133,6 +133,11 @@ class Driver:
         if (waiting and self.delivered) or self._failed is not None:
             self.inbox.put(None)
 
+    @property
+    def observed(self) -> frozenset[str]:
+        """The source kinds something outside subscribes to now (their keys are published)."""
+        return frozenset(self._observed)
+
     def _observer(self, kind: str) -> Callable[[zenoh.MatchingStatus], None]:
         """Track whether something subscribes to source `kind`'s public key."""
 
