@@ -7,11 +7,10 @@ import json
 import os
 import signal
 import subprocess
-import time
 
 import numpy as np
 import pytest
-from conftest import CLI, zendyn_json
+from conftest import CLI, until, zendyn_json
 from zendyn.actors.data.trajectory import make_trajectory
 from zendyn.actors.data.transport import loopback_endpoint
 from zendyn.actors.shells.run import Run, RunOptions
@@ -108,8 +107,8 @@ def test_workers_import_only_the_extensions_they_allow(tmp_path) -> None:
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
     )  # fmt: skip
     try:
-        time.sleep(3.0)  # the driver imports the extension and serves the description
-        marker.unlink(missing_ok=True)  # (the driver's own import)
+        until(marker.exists, "the driver imports the extension", timeout=120)
+        marker.unlink()  # (the driver's own import)
         worker = subprocess.run(
             [*CLI, "worker", "--run", "ext1", "--connect", endpoint],
             capture_output=True, text=True, env=env, timeout=120,

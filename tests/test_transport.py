@@ -97,9 +97,14 @@ import collections, os, time
 from zendyn.actors.data.transport import loopback_endpoint, open_session, zenoh_config
 endpoint = loopback_endpoint()
 with open_session(zenoh_config(listen=[endpoint])), open_session(zenoh_config(connect=[endpoint])):
-    time.sleep(0.5)  # the rx threads start with the first link
-    names = [open(f"/proc/self/task/{t}/comm").read() for t in os.listdir("/proc/self/task")]
-print(sum(n.startswith("rx-") for n in names))
+    counts = []
+    for _ in range(100):  # the rx threads start with the first link: up to 10 s, until steady
+        time.sleep(0.1)
+        names = [open(f"/proc/self/task/{t}/comm").read() for t in os.listdir("/proc/self/task")]
+        counts.append(sum(n.startswith("rx-") for n in names))
+        if len(counts) >= 5 and counts[-1] and len(set(counts[-5:])) == 1:
+            break
+print(counts[-1])
 """
 
 
