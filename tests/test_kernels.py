@@ -182,3 +182,33 @@ def test_a_fresh_cache_compiles_and_a_warm_one_loads_saying_which(tmp_path) -> N
     again = subprocess.run(run, env=env, capture_output=True, text=True, timeout=300, check=True)
     assert again.stderr.splitlines()[-1].startswith("zendyn: kernels compiled in "), again.stderr
     assert stamp.read_text() != "the digest of other arithmetic"
+
+
+_INTERRUPTED_IN_A_CALLBACK = """
+import signal
+from llvmlite.binding import executionengine as ee
+notify = ee.ExecutionEngine._raw_object_cache_notify
+calls = []
+def interrupted(engine, data):  # Ctrl-C comes while numba is in its ctypes callback
+    calls.append(1)
+    signal.raise_signal(signal.SIGINT)
+    return notify(engine, data)
+ee._notify_c_hook = ee._ObjectCacheNotifyFunc(interrupted)
+from zendyn.schema.compute.kernels import compile_kernels
+try:
+    compile_kernels()
+    print("not interrupted", len(calls))
+except KeyboardInterrupt:
+    print("interrupted", len(calls))
+"""
+
+
+def test_ctrl_c_while_the_kernels_load_is_not_lost() -> None:
+    """Numba's ctypes callbacks swallow a KeyboardInterrupt raised in them: a `zendyn run
+    --serve` interrupted while loading its kernels went on waiting for workers. The signal
+    is raised once the kernels are loaded."""
+    done = subprocess.run([sys.executable, "-c", _INTERRUPTED_IN_A_CALLBACK],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    said, calls = done.stdout.split()[:-1], int(done.stdout.split()[-1])
+    assert calls > 0, "numba's callback was not reached: the test tests nothing"
+    assert said == ["interrupted"], done.stderr[-2000:]

@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -249,6 +250,29 @@ def _compile_dispatchers() -> None:
             stamp.write_text(digest)
 
 
+@contextlib.contextmanager
+def _signals_after() -> Iterator[None]:
+    """Numba loads and compiles through ctypes callbacks, where a KeyboardInterrupt (Ctrl-C,
+    or the CLI's SIGTERM) is printed and swallowed: the process would go on as if never
+    told. In the main thread, a SIGINT or SIGTERM that comes meanwhile is raised after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    came: list[int] = []
+    held = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s, handler in held.items():
+        if callable(handler):  # a signal ignored, or the default's, is left as it is
+            signal.signal(s, lambda signum, _frame: came.append(signum))
+    try:
+        yield
+    finally:
+        for s, handler in held.items():
+            if callable(handler):
+                signal.signal(s, handler)
+        if came:
+            signal.raise_signal(came[0])
+
+
 def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
     """Compile (or load from numba's on-disk cache) every kernel and the dispatcher, once
     per process; returns the seconds it took. If that takes longer than COMPILE_NOTICE_S
@@ -261,7 +285,7 @@ def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
         say = progress or stderr
         started = time.monotonic()
         slow = "preparing the kernels (compiled on a machine's first run, loaded after)"
-        with told_if_slow(COMPILE_NOTICE_S, slow, say):
+        with _signals_after(), told_if_slow(COMPILE_NOTICE_S, slow, say):
             try:
                 _compile_dispatchers()
             except Exception:  # numba's errors are many classes: find the kernel, say it
