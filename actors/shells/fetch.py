@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import socket
 import time
 from collections.abc import Callable
 from typing import Any
@@ -20,7 +21,7 @@ from ..data.keys import RunKeys
 from ..data.waiting import Waiting
 from ..data.wire import decode
 
-__all__ = ["CONSTANTS_PATIENCE_S", "fetch_constants", "fetch_description", "measure_clock"]
+__all__ = ["CONSTANTS_PATIENCE_S", "clock_offset", "fetch_constants", "fetch_description"]
 
 CONSTANTS_PATIENCE_S = 20.0  # how long a worker asks for a run's constants (see below)
 log = logging.getLogger("zendyn.worker")
@@ -63,10 +64,13 @@ def fetch_description(
     raise RunError(msg)
 
 
-def measure_clock(session: zenoh.Session, keys: RunKeys) -> tuple[float, float] | None:
-    """(rtt, offset): the driver's clock minus ours, NTP style: the reply against the
-    midpoint of the fastest of five round trips; None if the driver never answered."""
-    best: tuple[float, float] | None = None
+def clock_offset(session: zenoh.Session, keys: RunKeys, driver_host: str, who: str) -> float:
+    """Seconds to add to our clock's times to get the driver's: 0 on the driver's own host
+    (one clock: measuring would only add noise, or if the driver never answers), else NTP
+    style, the reply against the midpoint of the fastest of five round trips."""
+    if driver_host == socket.gethostname():
+        return 0.0
+    best: tuple[float, float] | None = None  # (rtt, offset)
     for _ in range(5):
         t0 = time.time()
         for reply in session.get(keys.clock, timeout=2.0):
@@ -75,7 +79,10 @@ def measure_clock(session: zenoh.Session, keys: RunKeys) -> tuple[float, float] 
                 offset = float(reply.ok.payload.to_bytes()) - (t0 + t1) / 2
                 if best is None or t1 - t0 < best[0]:
                     best = (t1 - t0, offset)
-    return best
+    if best is None:
+        return 0.0
+    log.info("%s: clock offset %.3f ms (rtt %.3f ms)", who, 1e3 * best[1], 1e3 * best[0])
+    return best[1]
 
 
 def fetch_constants(

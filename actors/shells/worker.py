@@ -3,11 +3,11 @@
 It announces itself with a liveliness token, fetches the run's description and the
 constants it needs (queries, so it may start late), then turns what arrives into events for
 its `WorkerCore` (zendyn.actors.core.worker_core), which decides, and carries out the
-instructions that come back: kernels (`Batches`), coalesced link messages (over the `Bus`),
-a node's own key whenever something subscribes to it. A data frame is handled where it
-arrives, in its subscriber's callback thread (a hop to another thread cost as much CPU as
-the rest of the frame's handling); control messages are queued for the main thread, which
-also keeps the time. One lock makes the two take turns.
+instructions that come back on its `DataPlane` (zendyn.actors.shells.data_plane): kernels,
+coalesced link messages, a node's own key whenever something subscribes to it. A data
+frame is handled where it arrives, in its subscriber's callback thread (a hop to another
+thread cost as much CPU as the rest of the frame's handling); control messages are queued
+for the main thread, which also keeps the time. One lock makes the two take turns.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ import numpy as np
 import zenoh
 from zendyn.schema import NodeId
 
-from ..core.batches import Batches
 from ..core.control import Ready, Rejections
 from ..core.events import (
     Adopt,
@@ -43,15 +42,14 @@ from ..core.events import (
     WorkerEvent,
     WorkerInstruction,
 )
-from ..core.hosting import Hosting
 from ..core.placement import Placement
-from ..core.state import Advance, Channel, Dest, Expire
+from ..core.state import Advance, Channel, Expire
 from ..core.worker_core import WorkerCore
-from ..data.bus import Link, Message, ZenohBus
+from ..data.bus import Message
 from ..data.keys import RunKeys, checked_worker_id, default_host, key_chunk
-from ..data.wire import encode
-from .fetch import fetch_constants, fetch_description, measure_clock
-from .worker_telemetry import FLUSH_EVERY_S, WorkerTelemetry, layout
+from .data_plane import DataPlane
+from .fetch import clock_offset, fetch_constants, fetch_description
+from .worker_telemetry import FLUSH_EVERY_S, WorkerTelemetry
 
 __all__ = ["Worker"]
 
@@ -69,13 +67,13 @@ class Worker:
         host: str | None = None, driver_grace: float = 10.0, transport: str = "",
         allow_extensions: tuple[str, ...] = (),
     ) -> None:  # fmt: skip
-        self.session, self.bus = session, ZenohBus(session)
+        self.session = session
         self.transport = transport  # how the session is connected, for the waiting line
         self.allow_extensions = allow_extensions  # modules beyond zendyn's a run may name
         self.keys = RunKeys(run)
         self.id = checked_worker_id(worker_id)
         self.host = key_chunk(host) if host else default_host()
-        self.record_events, self.expire_after = record_events, expire_after
+        self.expire_after = expire_after
         self.startup_timeout = startup_timeout
         self.driver_grace = driver_grace  # seconds the driver may be gone (a router restart)
         self.inbox: queue.SimpleQueue[WorkerEvent | tuple[str, Any]] = queue.SimpleQueue()
@@ -83,21 +81,15 @@ class Worker:
         self.rejections = Rejections(log, f"worker {self.id}")  # malformed messages
         self.stopping = threading.Event()
         self.core: WorkerCore | None = None
-        self.batches: Batches | None = None
-        self._tag = b"0"  # the placement version, attached to every link message
-        self._phases: list[str] = []  # per group of the placement, its busy_s key
+        self.plane = DataPlane(
+            session, self.keys, self.id, self.measured, record_events, self.inbox.put
+        )
         self._constants: dict[NodeId, np.ndarray] = {}  # fetched once per run
-        self.observed: set[NodeId] = set()
         self.telemetry = True
         self.clock_offset = 0.0  # seconds to add to local times to get the driver's clock
         self._declared: list[Any] = []
-        self._data: list[Any] = []  # declarations of the current placement
-        self._io: tuple[Any, ...] = ()  # what they were declared for (`_take`)
-        self.links: dict[Dest, Link] = {}
-        self._watched: dict[int, list[NodeId]] = {}  # group -> its observed nodes
         self._kernels = threading.Thread()  # loads the compiled kernels (`start`)
         self._turn = threading.Lock()  # held by whichever thread works on the core now
-        self._retired: list[Any] = []  # declarations replaced, undeclared outside the lock
         self._flushed = self._timed = 0.0  # when the telemetry went out, the core was timed
 
     # --- set-up -------------------------------------------------------------------------
@@ -122,15 +114,10 @@ class Worker:
             int(info.get("batch", 1)), int(info.get("window", 8)),
             float(info.get("expire_after_s", self.expire_after)), self.driver_grace,
         )  # fmt: skip
-        self.record_events = self.record_events or bool(info.get("record_events", False))
+        self.plane.record_events |= bool(info.get("record_events", False))
         self.telemetry = bool(info.get("telemetry", True))
-        if info.get("host", socket.gethostname()) != socket.gethostname():
-            # on the driver's own host the clocks are one: measuring would only add noise
-            best = measure_clock(self.session, self.keys)
-            if best is not None:
-                self.clock_offset = best[1]
-                log.info("worker %s: clock offset %.3f ms (rtt %.3f ms)", self.id,
-                         1e3 * best[1], 1e3 * best[0])  # fmt: skip
+        driver_host = str(info.get("host", socket.gethostname()))
+        self.clock_offset = clock_offset(self.session, self.keys, driver_host, f"worker {self.id}")
         put = self.inbox.put
         self._declared += [
             self.session.declare_subscriber(
@@ -151,77 +138,22 @@ class Worker:
                 put(PlacementIn(reply.ok.payload.to_bytes()))
 
     def _take(self, placement: Placement) -> None:
-        """Build the actors this worker hosts under `placement`. Their I/O is declared anew
-        only if it changed: a placement that moves nothing (the sessions' router failed
-        over) keeps every subscriber and publisher and is taken in a few milliseconds."""
+        """Take up `placement`: its constants, the data plane laid out for it, then ready."""
         assert self.core is not None
         self._flush()  # the old placement's batches, while its telemetry key is declared
-        if self.batches is not None:  # buffers laid out for the old placement
-            self.measured.kernel_cpu_s += self.batches.kernel_cpu
-            self.batches.close()
         hosting = self.core.took(placement)
         constants = fetch_constants(
             self.session, self.keys, self.core.schema, self._constants, hosting.constants
         )
-        self.batches = Batches(hosting, constants, self.core.window, time.time)
-        self._tag = placement.tag
-        self._phases = [f"fire:{g.kind.name}" for g in hosting.plan.groups]
-        hosted = placement.hosted(self.id)
-        io = (hosting.wiring.channels, tuple(hosting.outputs), hosted)
-        if io != self._io:
-            self._declare(placement, hosting)
-            self._io = io
-        self._observed(self.observed)
-        self._layout = layout(self.id, placement.version, hosting, self.batches.groups)
-        self.session.put(self.keys.telemetry(self.id, "layout"), self._layout)
+        self.plane.take(placement, hosting, constants, self.core.window, self._frame_callback)
         self._kernels.join()  # ready means ready to compute: the first batch waits for nothing
-        ready = Ready(placement.version, os.getpid(), len(hosted))
+        ready = Ready(placement.version, os.getpid(), len(placement.hosted(self.id)))
         self.session.put(
             self.keys.ready(self.id), msgspec.json.encode(ready), congestion_control=BLOCK
         )
         log.info(
             "worker %s hosts %d actors (placement %d)", self.id, ready.actors, placement.version
         )
-
-    def _declare(self, placement: Placement, hosting: Hosting) -> None:
-        """Subscribers of the hosting's channels, publishers of its links and of its nodes'
-        public keys (each watching whether anything reads it), its telemetry keys. The old
-        ones are retired: undeclared once the lock is free (a callback waiting for the lock
-        must not be waited for while it is held)."""
-        self._retired += self._data
-        self._data = []
-        self.observed = set()
-        for channel in hosting.wiring.channels:
-            key = self.keys.channel(channel, self.id)
-            self._data.append(self.bus.subscribe(key, self._frame_callback(channel)))
-        self.links = {
-            dst: self.bus.publisher(self.keys.link(self.id, dst)) for dst in hosting.outputs
-        }
-        self._data += list(self.links.values())
-        self.node_pubs = {}
-        put = self.inbox.put
-        for node_id in placement.hosted(self.id):
-            pub = self.session.declare_publisher(self.keys.node(node_id), congestion_control=BLOCK)
-            watch = (lambda i: lambda status: put(("observe", (i, status.matching))))(node_id)
-            # in Zenoh's thread: one Python thread per listener would be hundreds per worker
-            listener = pub.declare_matching_listener(zenoh.handlers.Callback(watch, indirect=False))
-            self.node_pubs[node_id] = pub
-            self._data += [listener, pub]
-        layout_key = self.keys.telemetry(self.id, "layout")
-        self._data.append(self.session.declare_queryable(layout_key, lambda q: put(("layout", q))))
-        self.measured.publisher = self.session.declare_publisher(self.keys.telemetry(self.id))
-        self._data.append(self.measured.publisher)
-
-    def _observed(self, observed: set[NodeId]) -> None:
-        """The hosted nodes something subscribes to: kept by the batches, published per group."""
-        assert self.batches is not None
-        self.observed = observed
-        self.batches.kept = frozenset(observed)
-        self._watched = {
-            g: [i for i in info.ids if i in observed]
-            for g, info in enumerate(self.batches.groups)
-            if observed.intersection(info.ids)
-        }
 
     def _frame_callback(self, channel: Channel) -> Callable[[Message], None]:
         """Where a frame arrives (Zenoh's thread): the core's admission judges it, and the
@@ -259,7 +191,7 @@ class Worker:
                 if item is not None:
                     self._handle(item)
                 self._keep_time(time.time())
-            self._undeclare_retired()
+            self.plane.undeclare_retired()
         with self._turn:
             self._flush()
 
@@ -274,11 +206,6 @@ class Worker:
             self._timed = now
             self._execute(self.core.handle(Timer(now)), None)
 
-    def _undeclare_retired(self) -> None:
-        while self._retired:
-            with contextlib.suppress(zenoh.ZError):
-                self._retired.pop().undeclare()
-
     def _handle(self, item: WorkerEvent | tuple[str, Any]) -> None:
         assert self.core is not None
         if not isinstance(item, tuple):
@@ -286,9 +213,10 @@ class Worker:
             return
         what, data = item
         if what == "observe":
-            self._observed(self.observed | {data[0]} if data[1] else self.observed - {data[0]})
+            observed = self.plane.observed
+            self.plane.observe(observed | {data[0]} if data[1] else observed - {data[0]})
         elif what == "layout":
-            data.reply(self.keys.telemetry(self.id, "layout"), self._layout)
+            data.reply(self.keys.telemetry(self.id, "layout"), self.plane.layout)
             data.drop()
         elif what == "stats":
             data.reply(self.keys.stats(self.id), json.dumps(self.stats()))
@@ -301,19 +229,15 @@ class Worker:
         values go into the batch before anything fires)."""
         for ins in todo:
             if isinstance(ins, Advance):
-                self._advance(ins)
+                self.plane.advance(ins)
             elif isinstance(ins, Store):
-                assert self.batches is not None and frame is not None
-                t0, e = time.perf_counter(), frame[0]
-                self.batches.arrive(e.first, e.count, e.channel, frame[1], e.now)
-                self.measured.spent("receive", t0)
-                if self.record_events:
-                    self.measured.events.append([e.first, "arrive", str(e.channel), e.now])
+                assert frame is not None
+                self.plane.store(*frame)
             elif isinstance(ins, Expire):
                 log.warning("worker %s: batch %d expired, missing %s", self.id, ins.batch,
                             [str(c) for c in ins.missing])  # fmt: skip
-                assert self.batches is not None
-                self.batches.drop(ins.batch)
+                assert self.plane.batches is not None
+                self.plane.batches.drop(ins.batch)
             elif isinstance(ins, Adopt):
                 self._take(ins.placement)
             elif isinstance(ins, Rejected):
@@ -323,67 +247,29 @@ class Worker:
                     log.warning("worker %s: %s; leaving", self.id, ins.reason)
                 self.stopping.set()
 
-    def _advance(self, ins: Advance) -> None:
-        """Fire what an arrival made ready, send the links it completed, release the batch
-        if it is done."""
-        batches = self.batches
-        assert batches is not None
-        first = ins.batch
-        if ins.fires:
-            batches.fire(first, ins.fires)
-            self.measured.fired += len(ins.fires)
-            if self._watched:
-                self._publish_watched(first, ins.fires)
-        for dst in ins.sends:
-            self._send(first, dst)
-        if ins.release:
-            batches.release(first)
-
-    def _publish_watched(self, first: int, groups: tuple[int, ...]) -> None:
-        """The values of the observed nodes among `groups` on their own keys."""
-        assert self.batches is not None
-        for g in groups:
-            for node_id in self._watched.get(g, ()):
-                value = self.batches.node_value(first, node_id)
-                self.node_pubs[node_id].put(encode(self.keys.run, first, value))
-                self.measured.published += 1
-
-    def _send(self, first: int, dst: Dest) -> None:
-        assert self.batches is not None
-        t0 = time.perf_counter()
-        payload = encode(self.keys.run, first, self.batches.link(first, dst), ticks_last=True)
-        t1 = time.perf_counter()
-        now = self.batches.sent(first, dst)  # the moment the data is handed to Zenoh
-        if self.record_events:
-            self.measured.events.append([first, "send", str(dst), now])
-        self.links[dst].put(payload, self._tag)
-        measured = self.measured
-        measured.add("pack", t1 - t0)
-        measured.spent("put", t1)
-        measured.sent += 1
-
     def _flush(self) -> None:
         """The times of the batches released since the last flush as spans and level
         windows (zendyn.actors.core.timing), and the counters, out on the telemetry keys."""
-        if self.core is None or self.batches is None:
+        batches = self.plane.batches
+        if self.core is None or batches is None:
             return
-        taken = self.batches.timings.take(self.clock_offset)
-        self.measured.taken(taken, self._phases, self.record_events)
+        taken = batches.timings.take(self.clock_offset)
+        self.measured.taken(taken, self.plane.phases, self.plane.record_events)
         self.measured.flush(self.session, self.keys, self.id, self.core.counts, self.telemetry)
 
     def stats(self) -> dict[str, Any]:
         """This worker's counters and timings (the answer on @stats/<worker>)."""
         assert self.core is not None
         self._flush()  # the batches released since the last flush count too
-        b = self.batches
+        b = self.plane.batches
         return self.measured.stats(
             self.id, self.host, self.core, self.rejections, self.clock_offset,
-            None if b is None or not self.record_events else b.groups,
+            None if b is None or not self.plane.record_events else b.groups,
             0.0 if b is None else b.kernel_cpu,
         )  # fmt: skip
 
     def close(self) -> None:
-        self._undeclare_retired()
-        for d in self._data + self._declared:
+        self.plane.close()
+        for d in self._declared:
             with contextlib.suppress(zenoh.ZError):
                 d.undeclare()
