@@ -29,8 +29,8 @@ from ..core.options import RunOptions
 from ..data.transport import config_value, is_loopback, open_session
 
 __all__ = [
-    "RunCredentials", "announce", "local_credentials", "open_run_session", "run_config",
-    "runs_folder", "with_credentials",
+    "LocalAccess", "RunCredentials", "announce", "local_credentials", "open_run_session",
+    "run_config", "runs_folder", "with_credentials",
 ]  # fmt: skip
 
 log = logging.getLogger("zendyn.run")
@@ -215,21 +215,38 @@ def open_run_session(
         raise ZendynError(msg) from None
 
 
+@dataclass
+class LocalAccess:
+    """How a local run's own processes join it: its credentials, or with `--insecure` its
+    PID file (they need not wait for credentials); neither for a run in a config's care."""
+
+    credentials: RunCredentials | None = None
+    announced: Path | None = None
+
+    def remove(self) -> None:
+        """The run is over: its credentials open nothing, and their files go."""
+        if self.announced is not None:
+            self.announced.unlink(missing_ok=True)
+        if self.credentials is not None:
+            self.credentials.remove()
+        self.credentials = self.announced = None
+
+
 def local_credentials(
     run: str, conf: zenoh.Config, options: RunOptions, client: bool
-) -> tuple[RunCredentials | None, Path | None]:
+) -> LocalAccess:
     """A local run's own user and password, written for its processes and set in `conf`: a
     run that only listens on loopback, with no Zenoh config of its own and connecting to
     nothing (others keep their config's: a router's access control). With `--insecure`,
-    none, and the run's PID file (its processes need not wait for credentials)."""
+    none, and the run's PID file."""
     listen = config_value(conf, "listen/endpoints") or []
     own = options.config is None and options.worker_config is None
     if client or not (all(map(is_loopback, listen)) and not options.connect and own):
-        return None, None
+        return LocalAccess()
     if options.insecure:
         log.warning("run %s: --insecure: any local process may join the run", run)
-        return None, announce(run)
+        return LocalAccess(announced=announce(run))
     credentials = RunCredentials.generate(run)
     credentials.write(listen)
     conf.insert_json5("transport/auth/usrpwd", json.dumps(credentials.usrpwd()))
-    return credentials, None
+    return LocalAccess(credentials)

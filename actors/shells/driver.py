@@ -27,9 +27,9 @@ from typing import Any
 
 import numpy as np
 import zenoh
-from zendyn.schema import NodeId, RunError
+from zendyn.schema import MalformedPayloadError, NodeId, RunError
 
-from ..core.control import Rejections
+from ..core.control import Rejections, Stats, checked_control
 from ..core.driver_core import DriverCore
 from ..core.events import (
     Deliver,
@@ -223,6 +223,18 @@ class Driver:
             for kind in read:
                 self.sources[kind].put(encode(self.id, ins.first, values[kind]))
                 self.messages += 1
+
+    def query_stats(self) -> list[dict[str, Any]]:
+        """Every worker's counters and timings (a query on @stats/*), sorted by worker id; a
+        malformed answer is counted, as any malformed message."""
+        stats = []
+        for reply in self.session.get(self.keys.stats(), timeout=10.0):
+            if reply.ok is not None:
+                try:
+                    stats.append(checked_control(Stats, reply.ok.payload.to_bytes()))
+                except MalformedPayloadError as exc:
+                    self.rejections.count("stats", str(reply.ok.key_expr), exc)
+        return sorted(stats, key=lambda s: s["id"])
 
     def close(self) -> None:
         """Undeclare the source keys and the links to workers."""

@@ -29,14 +29,12 @@ import socket
 import subprocess
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zenoh
-from zendyn.schema import MalformedPayloadError, RunError, Schema
+from zendyn.schema import RunError, Schema
 
-from ..core.control import Stats, checked_control
 from ..core.driver_core import DriverCore
 from ..core.events import (
     Arrived,
@@ -59,7 +57,7 @@ from ..data.transport import (
     zenoh_config,
 )
 from ..data.waiting import Waiting
-from .credentials import RunCredentials, local_credentials
+from .credentials import LocalAccess, RunCredentials, local_credentials
 from .driver import Driver
 from .processes import LocalWorkers
 from .serving import serve_run
@@ -94,8 +92,7 @@ class Run:
         self.stream_seconds = 0.0
         self.started_at = 0.0  # when streaming began (driver's clock)
         self.deliveries: list[tuple[float, int]] = []  # (time, ticks) per delivered batch
-        self.credentials: RunCredentials | None = None  # a local run's (see `credentials`)
-        self._announced: Path | None = None  # an --insecure local run's PID file
+        self.access = LocalAccess()  # a local run's credentials or PID file (`credentials`)
 
     # what the core decided, as the summary (zendyn.actors.measure.report) reads it
     placement = property(lambda self: self.core.placement)
@@ -112,6 +109,11 @@ class Run:
     ticks_replayed = property(lambda self: self.core.ticks_replayed)
     stopped_early = property(lambda self: self.core.stopped_early)
     chosen = property(lambda self: self.policy.chosen)  # what "auto" chose, on which prediction
+
+    @property
+    def credentials(self) -> RunCredentials | None:
+        """A local run's own credentials (their client config lets a tool join it)."""
+        return self.access.credentials
 
     def local_workers(self) -> dict[str, int]:
         """The run's own local worker processes: id -> PID (the lab's faults end them)."""
@@ -145,7 +147,7 @@ class Run:
         self.endpoints = tuple(connect) if self.client else (concrete_listen(conf)[0],)
         self.endpoint = self.endpoints[0]
         self.transport = describe_transport(conf)
-        self.credentials, self._announced = local_credentials(self.id, conf, opt, self.client)
+        self.access = local_credentials(self.id, conf, opt, self.client)
         self.session = s = open_session(conf)
         info = describe(
             self.schema, run=self.id, batch=opt.batch, window=opt.window,
@@ -291,16 +293,9 @@ class Run:
 
     # --- stop and report ----------------------------------------------------------------
     def collect_stats(self) -> list[dict[str, Any]]:
-        """Every worker's counters and timings (a query on @stats/*)."""
+        """Every worker's counters and timings (a query on @stats/*), by worker id."""
         assert self.session is not None
-        stats = []
-        for reply in self.session.get(self.keys.stats(), timeout=10.0):
-            if reply.ok is not None:
-                try:
-                    stats.append(checked_control(Stats, reply.ok.payload.to_bytes()))
-                except MalformedPayloadError as exc:
-                    self.driver.rejections.count("stats", str(reply.ok.key_expr), exc)
-        self.worker_stats = sorted(stats, key=lambda s: s["id"])
+        self.worker_stats = self.driver.query_stats()
         return self.worker_stats
 
     def stop(self) -> None:
@@ -309,7 +304,7 @@ class Run:
         The session stays open until the workers' tokens go (5 s at most): closed at once,
         it could lose the stop message, and remote workers would wait out their grace."""
         if self.session is None:
-            self._forget_credentials()
+            self.access.remove()
             return
         with contextlib.suppress(zenoh.ZError):
             self.session.put(self.keys.stop, self.id.encode(), congestion_control=BLOCK)
@@ -324,13 +319,4 @@ class Run:
                 d.undeclare()
         self.session.close()
         self.session = None
-        self._forget_credentials()
-
-    def _forget_credentials(self) -> None:
-        """The run is over: its credentials open nothing, and their files go."""
-        if self._announced is not None:
-            self._announced.unlink(missing_ok=True)
-            self._announced = None
-        if self.credentials is not None:
-            self.credentials.remove()
-            self.credentials = None
+        self.access.remove()
