@@ -43,6 +43,7 @@ def test_peer_benchmark_in_a_loopback_namespace(
     urdf = str(random_robot(3, seed=5).urdf)  # a small chain (64 actors) keeps the test short
     r = zendyn_json(
         "bench", "--robot", urdf, "--workers", "2", "--batches", "1,8", "--seconds", "0.3",
+        "--placement", "balanced,replicas",  # dora's two modes: auto is tests/test_bench.py's
         "--peers", "dask,ray,dora", "--json", "-", timeout=900,
     )  # fmt: skip
     assert {(e["engine"], e["batch"]) for e in r["peers"]} == {
