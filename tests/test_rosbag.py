@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from conftest import CLI
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
-from zendyn.actors.ros2 import jointstate_cdr, rosbag
+from zendyn.actors.ros2 import jointstate_cdr, mcap_scan, rosbag
 from zendyn.actors.ros2.rosbag import EFFORT_TOPIC, read_joint_states
 from zendyn.schema import InputError, build_schema, load_robot, pinocchio_tau
 
@@ -30,13 +30,17 @@ FIELDS = ("position", "velocity", "effort")
 def write_bag(
     path: Path, count: int, velocity: bool = True, storage: StoragePlugin = StoragePlugin.MCAP,
     names: list[str] | None = None, topic: str = "/joint_states", bad_at: int | None = None,
+    compression: CompressionMode = CompressionMode.NONE,
 ) -> np.ndarray:  # fmt: skip
     """A bag of UR5 JointStates at about 500 Hz (jittered stamps), its joints reversed and
     a gripper's added; returns the stamps (int64 ns)."""
     names = names or [*UR5.coordinates[::-1], "gripper"]
     rng = np.random.default_rng(count)
     stamps = EPOCH_NS + np.cumsum(rng.integers(1_900_000, 2_100_000, count))
-    with Writer(path, version=9, storage_plugin=storage) as writer:
+    bag = Writer(path, version=9, storage_plugin=storage)
+    if compression != CompressionMode.NONE:
+        bag.set_compression(compression, CompressionFormat.ZSTD)
+    with bag as writer:
         connection = writer.add_connection(topic, STATE.__msgtype__, typestore=STORE)
         for i, ns in enumerate(int(s) for s in stamps):
             t = (ns - EPOCH_NS) * 1e-9
@@ -113,6 +117,50 @@ def test_a_single_mcap_file_reads_as_its_folder(tmp_path: Path) -> None:
     np.testing.assert_allclose(states.dq, dq, rtol=0, atol=1e-15)
     np.testing.assert_allclose(states.ddq, ddq, rtol=1e-12, atol=1e-9)
     assert states.rate_hz == pytest.approx(500, rel=0.05)
+
+
+def _rosbags_messages(path: Path) -> list[bytes]:
+    with AnyReader([path], default_typestore=STORE) as reader:
+        return [bytes(raw) for _, _, raw in reader.messages()]
+
+
+@pytest.mark.parametrize("compression", [CompressionMode.NONE, CompressionMode.STORAGE])
+def test_an_mcap_is_scanned_to_the_messages_rosbags_reads(
+    tmp_path: Path, compression: CompressionMode
+) -> None:
+    """Several chunks (1 MiB each, as rosbags writes them), uncompressed or zstd: the same
+    messages in the same order as rosbags' reader; and the same joint states from them."""
+    write_bag(tmp_path / "bag", 8000, compression=compression)
+    (file,) = (tmp_path / "bag").glob("*.mcap")
+    scanned = mcap_scan.scan(file)
+    assert scanned is not None and len(scanned.chunks) >= 3
+    ((channel, (topic, schema)),) = scanned.channels.items()
+    assert (topic, schema) == ("/joint_states", "sensor_msgs/msg/JointState")
+    assert scanned.counts == {channel: 8000}
+    messages = [m for chunk in scanned.messages({channel}) for m in chunk]
+    assert messages == _rosbags_messages(file)
+
+
+def test_a_bag_compressed_message_by_message_is_read_by_rosbags(tmp_path: Path) -> None:
+    """rosbag2's per-message compression is not the scan's: rosbags reads such a bag, to
+    the same joint states as the same bag uncompressed."""
+    write_bag(tmp_path / "plain", 40)
+    write_bag(tmp_path / "each", 40, compression=CompressionMode.MESSAGE)
+    assert rosbag._mcap_file(tmp_path / "each") is None
+    (single,) = (tmp_path / "each").glob("*.mcap")  # its own metadata says so too
+    assert mcap_scan.scan(single) is None
+    plain, each = (
+        read_joint_states(tmp_path / "plain", UR5),
+        read_joint_states(tmp_path / "each", UR5),
+    )
+    assert (plain.stamps == each.stamps).all() and (plain.q == each.q).all()
+
+
+def test_a_file_that_is_not_mcap_is_refused_in_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"\x01" + b"\xff" * 20)  # a record longer than the file
+    with pytest.raises(InputError, match=r"cannot read bag .*bad\.mcap"):
+        read_joint_states(bad, UR5)
 
 
 @pytest.mark.parametrize(

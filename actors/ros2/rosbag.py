@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import shutil
+import struct
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -24,7 +25,8 @@ import numpy as np
 from zendyn.schema import InputError, Robot
 from zendyn.schema.notice import Say
 
-from . import jointstate_cdr
+from . import jointstate_cdr, mcap_scan
+from .mcap_scan import compressed_one_by_one
 
 __all__ = [
     "EFFORT_TOPIC", "JOINT_STATE", "JointStates", "is_bag", "read_joint_states", "typestore",
@@ -77,24 +79,84 @@ def _slope(values: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     return (values[ahead] - values[behind]) / (dt_ns.astype(float) * 1e-9)[:, None]
 
 
+def _mcap_file(path: Path) -> Path | None:
+    """The one MCAP file of a bag (a .mcap, or a folder of one whose messages are not
+    compressed one by one), for `mcap_scan`; None for any other bag."""
+    if path.suffix == ".mcap":
+        return path
+    files = [f for f in path.iterdir() if f.name != "metadata.yaml"]
+    metadata = (path / "metadata.yaml").read_text(errors="replace")
+    if len(files) != 1 or files[0].suffix != ".mcap" or compressed_one_by_one(metadata):
+        return None
+    return files[0]
+
+
+def _in_blocks(chunks: Iterator[list[bytes]]) -> Iterator[list[bytes]]:
+    """The same messages, PROGRESS at a time (the last block may be shorter)."""
+    block: list[bytes] = []
+    for chunk in chunks:
+        block += chunk
+        while len(block) >= PROGRESS:
+            yield block[:PROGRESS]
+            block = block[PROGRESS:]
+    if block:
+        yield block
+
+
+def _checked(path: Path, topic: str, found: dict[str, set[str]]) -> None:
+    """`InputError` unless the bag has `topic` (`found`: topic -> its types) of JointState."""
+    if topic not in found:
+        msg = f"{path}: no topic {topic} (topics: {', '.join(sorted(found)) or 'none'})"
+        raise InputError(msg)
+    wrong = sorted(found[topic] - {JOINT_STATE})
+    if wrong:
+        msg = f"{path}: topic {topic} carries {wrong[0]}, expected {JOINT_STATE}"
+        raise InputError(msg)
+
+
 def _blocks(path: Path, topic: str, say: Say | None) -> Iterator[list[bytes]]:
     """The CDR bytes of every JointState on `topic`, in bag order, PROGRESS messages at a
     time (a bag of millions is never held as Python objects all at once); `say` hears how
-    far the reading is after each block."""
+    far the reading is after each block. An MCAP bag as rosbag2 writes it is read by
+    `mcap_scan`, any other by rosbags."""
+    try:
+        file = _mcap_file(path)
+        scanned = None if file is None else mcap_scan.scan(file)
+    except (OSError, ValueError, struct.error) as exc:
+        msg = f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+        raise InputError(msg) from None
+    if scanned is None:
+        yield from _blocks_by_rosbags(path, topic, say)
+        return
+    found: dict[str, set[str]] = {}
+    for name, schema in scanned.channels.values():
+        found.setdefault(name, set()).add(schema)
+    _checked(path, topic, found)
+    ids = {c for c, (name, _) in scanned.channels.items() if name == topic}
+    total, read = sum(scanned.counts.get(c, 0) for c in ids), 0
+    try:
+        for block in _in_blocks(scanned.messages(ids)):
+            read += len(block)
+            yield block
+            if say is not None and len(block) == PROGRESS:
+                say(f"reading {path}: {read:,} of {total:,} messages")
+    except (OSError, ValueError, struct.error) as exc:
+        msg = f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+        raise InputError(msg) from None
+
+
+def _blocks_by_rosbags(path: Path, topic: str, say: Say | None) -> Iterator[list[bytes]]:
+    """`_blocks` through rosbags' reader, message by message."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.rosbag2.errors import ReaderError
 
     try:
         with AnyReader([path], default_typestore=typestore()) as reader:
+            found: dict[str, set[str]] = {}
+            for c in reader.connections:
+                found.setdefault(c.topic, set()).add(c.msgtype)
+            _checked(path, topic, found)
             connections = [c for c in reader.connections if c.topic == topic]
-            if not connections:
-                found = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
-                msg = f"{path}: no topic {topic} (topics: {found})"
-                raise InputError(msg)
-            wrong = [c.msgtype for c in connections if c.msgtype != JOINT_STATE]
-            if wrong:
-                msg = f"{path}: topic {topic} carries {wrong[0]}, expected {JOINT_STATE}"
-                raise InputError(msg)
             block: list[bytes] = []
             read = 0
             for _, _, raw in reader.messages(connections=connections):
