@@ -141,6 +141,27 @@ def test_an_mcap_is_scanned_to_the_messages_rosbags_reads(
     assert messages == _rosbags_messages(file)
 
 
+def test_efforts_are_written_as_rosbags_writes_them_one_by_one(tmp_path: Path) -> None:
+    """The rows written a chunk at a time (`mcap_rows`) are the bytes rosbags' `write` of
+    each message gives: records, chunk boundaries, indexes, summary, across chunks."""
+    count = 8000  # over 1 MiB of records: several chunks
+    rng = np.random.default_rng(5)
+    stamps = EPOCH_NS + np.cumsum(rng.integers(1_900_000, 2_100_000, count))
+    q, dq, tau = (rng.standard_normal((count, UR5.n)) for _ in range(3))
+    rosbag.write_efforts(tmp_path / "rows.mcap", UR5, stamps, q, dq, tau)
+    layout = jointstate_cdr.Layout.of(b"", tuple(c.encode() for c in UR5.coordinates), (6, 6, 6))
+    rows = jointstate_cdr.encode(layout, stamps, (q, dq, tau))
+    one_by_one = tmp_path / "oracle" / "bag"  # the name write_efforts gives its bag (metadata)
+    one_by_one.parent.mkdir()
+    with Writer(one_by_one, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connection = writer.add_connection(EFFORT_TOPIC, STATE.__msgtype__, typestore=STORE)
+        for ns, row in zip(stamps.tolist(), rows, strict=True):
+            writer.write(connection, ns, row.tobytes())
+    (one,) = one_by_one.glob("*.mcap")
+    assert (tmp_path / "rows.mcap").read_bytes() == one.read_bytes()
+    assert len(mcap_scan.scan(one).chunks) >= 3
+
+
 def test_a_bag_compressed_message_by_message_is_read_by_rosbags(tmp_path: Path) -> None:
     """rosbag2's per-message compression is not the scan's: rosbags reads such a bag, to
     the same joint states as the same bag uncompressed."""

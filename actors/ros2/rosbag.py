@@ -267,7 +267,7 @@ def write_efforts(
     """A single-file MCAP rosbag2 with `EFFORT_TOPIC`: per tick a JointState with the input's
     stamp, the robot's coordinates, the position and velocity used and effort = tau; `say`
     hears how far the writing is every PROGRESS messages."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+    from .mcap_rows import rows_writer, write_rows
 
     if path.suffix != ".mcap":
         msg = f"--out {path}: a bag is written as one .mcap file"
@@ -277,11 +277,11 @@ def write_efforts(
     stamps = np.asarray(stamps, dtype=np.int64)
     rows = jointstate_cdr.encode(layout, stamps, (q, dq, tau))
     with tempfile.TemporaryDirectory(dir=path.parent) as folder:
-        bag = Path(folder) / "bag"
-        with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        with rows_writer(Path(folder) / "bag") as writer:
             connection = writer.add_connection(EFFORT_TOPIC, JOINT_STATE, typestore=typestore())
-            for at, (ns, row) in enumerate(zip(stamps.tolist(), rows, strict=True), start=1):
-                writer.write(connection, ns, row.data)
-                if say is not None and at % PROGRESS == 0:
-                    say(f"writing {path}: {at:,} of {len(rows):,} messages")
-        shutil.move(str(next(bag.glob("*.mcap"))), path)
+            for at in range(0, len(rows), PROGRESS):
+                done = min(at + PROGRESS, len(rows))
+                write_rows(writer, connection, stamps[at:done], rows[at:done])
+                if say is not None and done - at == PROGRESS:
+                    say(f"writing {path}: {done:,} of {len(rows):,} messages")
+        shutil.move(str(next((Path(folder) / "bag").glob("*.mcap"))), path)
