@@ -137,8 +137,9 @@ def test_an_mcap_is_scanned_to_the_messages_rosbags_reads(
     ((channel, (topic, schema)),) = scanned.channels.items()
     assert (topic, schema) == ("/joint_states", "sensor_msgs/msg/JointState")
     assert scanned.counts == {channel: 8000}
-    messages = [m for chunk in scanned.messages({channel}) for m in chunk]
-    assert messages == _rosbags_messages(file)
+    blocks = list(scanned.messages({channel}))
+    assert all(isinstance(b, np.ndarray) for b in blocks)  # one layout: rows, chunk by chunk
+    assert [bytes(m) for b in blocks for m in b] == _rosbags_messages(file)
 
 
 def test_efforts_are_written_as_rosbags_writes_them_one_by_one(tmp_path: Path) -> None:

@@ -137,13 +137,21 @@ class Layout:
         return np.ascontiguousarray(rows[:, at : at + 8 * count]).view("<f8")
 
 
-def decode(raws: list[bytes]) -> tuple[Layout, np.ndarray, np.ndarray] | None:
+def decode(raws: list[bytes] | np.ndarray) -> tuple[Layout, np.ndarray, np.ndarray] | None:
     """(layout, stamps in ns (m,), the messages as rows (m, length) of bytes) when every
-    message has the first one's layout; None otherwise (then decode them one by one)."""
-    layout = Layout.read(raws[0]) if raws else None
-    if layout is None or any(len(raw) != layout.length for raw in raws):
+    message has the first one's layout; None otherwise (then decode them one by one).
+    `raws`: each message's bytes, or messages of one size as rows already."""
+    layout = Layout.read(bytes(raws[0])) if len(raws) else None
+    if layout is None:
         return None
-    rows = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), layout.length)
+    if isinstance(raws, np.ndarray):
+        if raws.shape[1] != layout.length:
+            return None
+        rows = raws
+    elif any(len(raw) != layout.length for raw in raws):
+        return None
+    else:
+        rows = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), layout.length)
     shared = layout.shared
     if not (rows[:, shared] == np.frombuffer(layout.template, dtype=np.uint8)[shared]).all():
         return None

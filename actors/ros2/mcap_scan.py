@@ -19,12 +19,15 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["Scan", "compressed_one_by_one", "scan"]
+import numpy as np
+
+__all__ = ["Messages", "Scan", "compressed_one_by_one", "scan"]
 
 MAGIC = b"\x89MCAP0\r\n"
 SCHEMA, CHANNEL, MESSAGE, CHUNK, STATISTICS, METADATA = 0x03, 0x04, 0x05, 0x06, 0x0B, 0x0C
 _RECORD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+HEAD = 31  # a message record before its data: opcode, length and the four fields above
 
 
 def _string(buf: bytes | mmap.mmap, at: int) -> tuple[str, int]:
@@ -42,22 +45,67 @@ class Scan:
     counts: dict[int, int]  # channel id -> messages
     chunks: list[tuple[int, int, int]]
 
-    def messages(self, ids: set[int]) -> Iterator[list[bytes]]:
-        """The data of the messages on channels `ids`, one list per chunk, in time order."""
+    def messages(self, ids: set[int]) -> Iterator[Messages]:
+        """The data of the messages on channels `ids`, one block per chunk, in time order:
+        rows (m, L) of bytes where the chunk's messages are all of one size (a recording's
+        usually are), else a list of their bytes."""
         with self.path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m:
             for start, _, _ in self.chunks:
                 records = _chunk_records(m, start)
-                found: list[tuple[int, bytes]] = []
+                found: list[tuple[int, int, int]] = []  # (log time, data start, data end)
                 at, end = 0, len(records)
                 while at < end:
                     op, length = _RECORD.unpack_from(records, at)
+                    if (
+                        op == MESSAGE
+                        and not found
+                        and (rows := _table(records, at, length, ids)) is not None
+                    ):
+                        yield rows
+                        break
                     if op == MESSAGE:
                         channel, _, log_time, _ = _MESSAGE.unpack_from(records, at + 9)
                         if channel in ids:
-                            found.append((log_time, records[at + 31 : at + 9 + length]))
+                            found.append((log_time, at + 31, at + 9 + length))
                     at += 9 + length
-                found.sort(key=lambda item: item[0])  # stable: one time keeps file order
-                yield [data for _, data in found]
+                else:
+                    found.sort(key=lambda item: item[0])  # stable: one time keeps file order
+                    yield _as_rows(records, found)
+
+
+Messages = np.ndarray | list[bytes]  # a block of messages: rows of one size, or each's bytes
+
+
+def _table(records: bytes, at: int, length: int, ids: set[int]) -> np.ndarray | None:
+    """When the records from `at` to the chunk's end are all messages of `length` (one
+    layout: a recording's usual chunk), the data of those on channels `ids` in time order,
+    as rows, with no Python per message; else None."""
+    size = 9 + length
+    if (len(records) - at) % size:
+        return None
+    table = np.frombuffer(records, dtype=np.uint8, offset=at).reshape(-1, size)
+    lengths = np.ascontiguousarray(table[:, 1:9]).view("<u8")[:, 0]
+    if not ((table[:, 0] == MESSAGE).all() and (lengths == length).all()):
+        return None
+    channels = np.ascontiguousarray(table[:, 9:11]).view("<u2")[:, 0]
+    times = np.ascontiguousarray(table[:, 15:23]).view("<u8")[:, 0]
+    keep = np.flatnonzero(np.isin(channels, list(ids)))
+    order = keep[np.argsort(times[keep], kind="stable")]  # one time keeps file order
+    return table[order, HEAD:]
+
+
+def _as_rows(records: bytes, found: list[tuple[int, int, int]]) -> Messages:
+    """The messages `found` in `records` as rows (m, L), a view, when they are records of
+    one size one after another (a chunk of one topic's messages of one layout), else a
+    list of their bytes."""
+    starts = np.fromiter((a for _, a, _ in found), dtype=np.int64, count=len(found))
+    width = found[0][2] - found[0][1] if found else 0
+    step = HEAD + width
+    if len(found) < 2 or (np.diff(starts) != step).any():
+        return [records[a:b] for _, a, b in found]
+    first = int(starts[0]) - HEAD
+    table = np.frombuffer(records, dtype=np.uint8, count=step * len(found), offset=first)
+    return table.reshape(len(found), step)[:, HEAD:]
 
 
 def _chunk_records(m: mmap.mmap, start: int) -> bytes:

@@ -26,7 +26,7 @@ from zendyn.schema import InputError, Robot
 from zendyn.schema.notice import Say
 
 from . import jointstate_cdr, mcap_scan
-from .mcap_scan import compressed_one_by_one
+from .mcap_scan import Messages, compressed_one_by_one
 
 __all__ = [
     "EFFORT_TOPIC", "JOINT_STATE", "JointStates", "is_bag", "read_joint_states", "typestore",
@@ -91,16 +91,28 @@ def _mcap_file(path: Path) -> Path | None:
     return files[0]
 
 
-def _in_blocks(chunks: Iterator[list[bytes]]) -> Iterator[list[bytes]]:
-    """The same messages, PROGRESS at a time (the last block may be shorter)."""
-    block: list[bytes] = []
+def _in_blocks(chunks: Iterator[Messages]) -> Iterator[Messages]:
+    """The same messages, PROGRESS at a time (the last block may be shorter): rows while
+    every chunk's are rows of one width, else each message's bytes."""
+    pieces: list[Messages] = []
+    held = 0
     for chunk in chunks:
-        block += chunk
-        while len(block) >= PROGRESS:
+        pieces.append(chunk)
+        held += len(chunk)
+        while held >= PROGRESS:
+            block = _joined(pieces)
+            pieces, held = [block[PROGRESS:]], held - PROGRESS
             yield block[:PROGRESS]
-            block = block[PROGRESS:]
-    if block:
-        yield block
+    if held:
+        yield _joined(pieces)
+
+
+def _joined(pieces: list[Messages]) -> Messages:
+    """Blocks of messages as one: rows if all are rows of one width, else bytes."""
+    rows = [p for p in pieces if isinstance(p, np.ndarray)]
+    if len(rows) == len(pieces) and len({r.shape[1] for r in rows}) == 1:
+        return np.concatenate(rows)
+    return [bytes(m) for p in pieces for m in p]
 
 
 def _checked(path: Path, topic: str, found: dict[str, set[str]]) -> None:
@@ -114,7 +126,7 @@ def _checked(path: Path, topic: str, found: dict[str, set[str]]) -> None:
         raise InputError(msg)
 
 
-def _blocks(path: Path, topic: str, say: Say | None) -> Iterator[list[bytes]]:
+def _blocks(path: Path, topic: str, say: Say | None) -> Iterator[Messages]:
     """The CDR bytes of every JointState on `topic`, in bag order, PROGRESS messages at a
     time (a bag of millions is never held as Python objects all at once); `say` hears how
     far the reading is after each block. An MCAP bag as rosbag2 writes it is read by
@@ -189,7 +201,7 @@ class _Batch:
     velocity: list[np.ndarray]
 
 
-def _batches(raws: list[bytes], store: Any) -> list[_Batch]:
+def _batches(raws: Messages, store: Any) -> list[_Batch]:
     """The messages by runs of one joint list: one run, decoded as a whole, when they share
     one CDR layout (`jointstate_cdr`), else message by message (rosbags' `store`)."""
     shared = jointstate_cdr.decode(raws)
@@ -198,7 +210,7 @@ def _batches(raws: list[bytes], store: Any) -> list[_Batch]:
         names = [n.decode() for n in layout.names]
         return [_Batch(names, stamps.tolist(), [layout.values(rows, 0)], [layout.values(rows, 1)])]
     batches: list[_Batch] = []
-    for raw in raws:
+    for raw in raws if isinstance(raws, list) else [r.tobytes() for r in raws]:
         m = store.deserialize_cdr(raw, JOINT_STATE)
         stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
         if not batches or batches[-1].names != list(m.name):
