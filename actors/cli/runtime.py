@@ -9,6 +9,7 @@ import signal
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -255,9 +256,11 @@ def _run(args: argparse.Namespace) -> int:
         finish_dashboard(dashboard, timeout=0)
         raise
     finish_dashboard(dashboard, timeout=0 if stopped() else 60)  # stopped: it ends now
-    if args.out:
-        _write_results(Path(args.out), run, trajectory, args.quiet)
-    summary = summarize(run, trajectory, accuracy(run, trajectory, args.pinocchio_ticks))
+    with ThreadPoolExecutor(1) as beside:  # the check (compiled kernels, no GIL) and the file
+        checked = beside.submit(accuracy, run, trajectory, args.pinocchio_ticks)
+        if args.out:
+            _write_results(Path(args.out), run, trajectory, args.quiet)
+        summary = summarize(run, trajectory, checked.result())
     emit(summary, args.json, None if args.quiet else _table(summary))
     return stopped.exit_code
 
