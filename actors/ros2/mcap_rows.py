@@ -21,10 +21,11 @@ from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk
 
+from .mcap_scan import CHUNK, HEAD, MESSAGE, MESSAGE_INDEX
+
 __all__ = ["CHUNK_BYTES", "RowsMcapWriter", "rows_writer", "write_rows"]
 
 CHUNK_BYTES = 2**20  # rosbags closes a chunk once its records pass this many bytes
-HEAD = 31  # a message record before its data: opcode, length, channel, sequence, two times
 
 
 class RowsMcapWriter(McapWriter):
@@ -49,7 +50,7 @@ class RowsMcapWriter(McapWriter):
             count = min(len(rows) - at, (CHUNK_BYTES - start) // size + 1)  # one past the limit
             ts = stamps[at : at + count]
             block = np.zeros(count, dtype=record)
-            block["op"], block["length"], block["channel"] = 0x05, size - 9, channel
+            block["op"], block["length"], block["channel"] = MESSAGE, size - 9, channel
             block["log"] = block["publish"] = ts
             block["data"] = rows[at : at + count]
             pending.bio.write(block.tobytes())
@@ -80,14 +81,16 @@ class RowsMcapWriter(McapWriter):
                          struct.pack("<I", len(name)), name,
                          struct.pack("<Q", len(compressed)), compressed])  # fmt: skip
         chunk_start = self.bio.tell()
-        self.bio.write(struct.pack("<BQ", 0x06, len(body)) + body)
+        self.bio.write(struct.pack("<BQ", CHUNK, len(body)) + body)
         chunk_end = self.bio.tell()
         indexes = []
         for channel, parts in self._index.items():
             entries = np.concatenate(parts).tobytes()
             indexes.append(struct.pack("<HQ", channel, self.bio.tell()))
             head = struct.pack("<HI", channel, len(entries))
-            self.bio.write(struct.pack("<BQ", 0x07, len(head) + len(entries)) + head + entries)
+            self.bio.write(
+                struct.pack("<BQ", MESSAGE_INDEX, len(head) + len(entries)) + head + entries
+            )
         entry = BytesIO()
         entry.write(times + struct.pack("<QQ", chunk_start, chunk_end - chunk_start))
         entry.write(struct.pack("<I", 10 * len(indexes)) + b"".join(indexes))

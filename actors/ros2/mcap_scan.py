@@ -21,10 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Messages", "Scan", "compressed_one_by_one", "scan"]
+__all__ = [
+    "CHUNK", "HEAD", "MESSAGE", "MESSAGE_INDEX", "Messages", "Scan", "compressed_one_by_one",
+    "scan",
+]  # fmt: skip
 
 MAGIC = b"\x89MCAP0\r\n"
-SCHEMA, CHANNEL, MESSAGE, CHUNK, STATISTICS, METADATA = 0x03, 0x04, 0x05, 0x06, 0x0B, 0x0C
+SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX = 0x03, 0x04, 0x05, 0x06, 0x07  # opcodes
+STATISTICS, METADATA = 0x0B, 0x0C
 _RECORD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 HEAD = 31  # a message record before its data: opcode, length and the four fields above
@@ -66,7 +70,7 @@ class Scan:
                     if op == MESSAGE:
                         channel, _, log_time, _ = _MESSAGE.unpack_from(records, at + 9)
                         if channel in ids:
-                            found.append((log_time, at + 31, at + 9 + length))
+                            found.append((log_time, at + HEAD, at + 9 + length))
                     at += 9 + length
                 else:
                     found.sort(key=lambda item: item[0])  # stable: one time keeps file order
