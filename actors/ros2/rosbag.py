@@ -115,6 +115,11 @@ def _joined(pieces: list[Messages]) -> Messages:
     return [bytes(m) for p in pieces for m in p]
 
 
+def _unreadable(path: Path, exc: Exception) -> InputError:
+    """The one-line error of a bag that cannot be read: the first line of the reason."""
+    return InputError(f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}")
+
+
 def _checked(path: Path, topic: str, found: dict[str, set[str]]) -> None:
     """`InputError` unless the bag has `topic` (`found`: topic -> its types) of JointState."""
     if topic not in found:
@@ -135,8 +140,7 @@ def _blocks(path: Path, topic: str, say: Say | None) -> Iterator[Messages]:
         file = _mcap_file(path)
         scanned = None if file is None else mcap_scan.scan(file)
     except (OSError, ValueError, struct.error) as exc:
-        msg = f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
-        raise InputError(msg) from None
+        raise _unreadable(path, exc) from None
     if scanned is None:
         yield from _blocks_by_rosbags(path, topic, say)
         return
@@ -153,8 +157,7 @@ def _blocks(path: Path, topic: str, say: Say | None) -> Iterator[Messages]:
             if say is not None and len(block) == PROGRESS:
                 say(f"reading {path}: {read:,} of {total:,} messages")
     except (OSError, ValueError, struct.error) as exc:
-        msg = f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
-        raise InputError(msg) from None
+        raise _unreadable(path, exc) from None
 
 
 def _blocks_by_rosbags(path: Path, topic: str, say: Say | None) -> Iterator[list[bytes]]:
@@ -182,8 +185,7 @@ def _blocks_by_rosbags(path: Path, topic: str, say: Say | None) -> Iterator[list
             if block:
                 yield block
     except (AnyReaderError, ReaderError, OSError, KeyError, ValueError) as exc:
-        msg = f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
-        raise InputError(msg) from None
+        raise _unreadable(path, exc) from None
 
 
 def _count(connections: list[Any]) -> int:
