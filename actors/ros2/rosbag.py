@@ -16,7 +16,7 @@ import functools
 import shutil
 import struct
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -120,8 +120,12 @@ def _unreadable(path: Path, exc: Exception) -> InputError:
     return InputError(f"cannot read bag {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}")
 
 
-def _checked(path: Path, topic: str, found: dict[str, set[str]]) -> None:
-    """`InputError` unless the bag has `topic` (`found`: topic -> its types) of JointState."""
+def _checked(path: Path, topic: str, channels: Iterable[tuple[str, str]]) -> None:
+    """`InputError` unless the bag's `channels` ((topic, type) each) have `topic`, of
+    JointState only."""
+    found: dict[str, set[str]] = {}
+    for name, msgtype in channels:
+        found.setdefault(name, set()).add(msgtype)
     if topic not in found:
         msg = f"{path}: no topic {topic} (topics: {', '.join(sorted(found)) or 'none'})"
         raise InputError(msg)
@@ -144,10 +148,7 @@ def _blocks(path: Path, topic: str, say: Say | None) -> Iterator[Messages]:
     if scanned is None:
         yield from _blocks_by_rosbags(path, topic, say)
         return
-    found: dict[str, set[str]] = {}
-    for name, schema in scanned.channels.values():
-        found.setdefault(name, set()).add(schema)
-    _checked(path, topic, found)
+    _checked(path, topic, scanned.channels.values())
     ids = {c for c, (name, _) in scanned.channels.items() if name == topic}
     total, read = sum(scanned.counts.get(c, 0) for c in ids), 0
     try:
@@ -167,10 +168,7 @@ def _blocks_by_rosbags(path: Path, topic: str, say: Say | None) -> Iterator[list
 
     try:
         with AnyReader([path], default_typestore=typestore()) as reader:
-            found: dict[str, set[str]] = {}
-            for c in reader.connections:
-                found.setdefault(c.topic, set()).add(c.msgtype)
-            _checked(path, topic, found)
+            _checked(path, topic, ((c.topic, c.msgtype) for c in reader.connections))
             connections = [c for c in reader.connections if c.topic == topic]
             block: list[bytes] = []
             read = 0
