@@ -130,6 +130,17 @@ def children(pid: int) -> set[int]:
     return found
 
 
+def local_workers(pid: int) -> list[int]:
+    """The `zendyn worker` processes below `pid` (a run's local workers: forked from its fork
+    server, they name themselves so), by PID."""
+    found = []
+    for p in sorted(children(pid) - {pid}):
+        with contextlib.suppress(OSError):
+            if Path(f"/proc/{p}/cmdline").read_bytes().startswith(b"zendyn worker "):
+                found.append(p)
+    return found
+
+
 def running(pids: set[int]) -> list[int]:
     """Those of `pids` that still run (neither gone nor a zombie waiting for its parent)."""
     left = []

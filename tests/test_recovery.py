@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CLI
+from conftest import CLI, children, local_workers
 from zendyn.actors.data.keys import RunKeys
 from zendyn.actors.data.transport import loopback_endpoint, open_session, zenoh_config
 from zendyn.actors.data.wire import encode
@@ -26,17 +26,10 @@ from zendyn.actors.shells.serving import constants_handler
 from zendyn.schema import NodeId, RunError, build_schema, constant_values, load_robot
 
 
-def _children(pid: int) -> list[int]:
-    try:
-        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    except FileNotFoundError:
-        return []
-
-
 def _workers(driver: subprocess.Popen[bytes], count: int, timeout: float = 60) -> list[int]:
     """The PIDs of the driver's `count` local workers, once they are all started."""
     deadline = time.monotonic() + timeout
-    while len(pids := _children(driver.pid)) < count:
+    while len(pids := local_workers(driver.pid)) < count:
         assert driver.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
     return pids
@@ -183,7 +176,7 @@ def test_a_chaos_soak_keeps_every_tick_and_a_flat_memory(tmp_path: Path) -> None
         if " ticks" in log:  # streaming (the first placement was taken), then every
             # re-placement: a worker lost, or a replacement joined (it takes actors)
             replaced += [time.monotonic()] * (1 + log.count("; placement ") - len(replaced))
-        for pid in [proc.pid, *_children(proc.pid)]:
+        for pid in children(proc.pid):
             rss = _rss_kib(pid)
             if rss is not None:
                 samples.setdefault(pid, []).append((time.monotonic(), rss))

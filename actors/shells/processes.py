@@ -1,9 +1,16 @@
 """A run's local worker processes: starting one, and ending a child process this process
 started (wait for it to leave, then SIGTERM, then SIGKILL; only ever by PID, on a process
-we hold)."""
+we hold).
+
+A local worker is forked from a fork server (multiprocessing's `forkserver`) that has
+imported the worker's modules and loaded the compiled kernels once (zendyn.actors.shells.
+warm): each worker then starts in milliseconds rather than spending about a second of CPU
+on the same imports, which on a machine of few cores the run's other processes wait for."""
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 import random
 import subprocess
 import sys
@@ -11,33 +18,91 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
+
+from setproctitle import setproctitle
 
 from ..data.transport import connect_args
 from .acl import identity_config
 
 EPHEMERAL = "tcp/127.0.0.1:0"  # a port the system picks as the worker binds: none to race for
 
-__all__ = ["LocalWorkers", "end_process", "spawn_worker"]
+_FORKS = multiprocessing.get_context("forkserver")
+_FORKS.set_forkserver_preload(["zendyn.actors.shells.warm"])
+
+__all__ = ["Forked", "LocalWorkers", "end_process", "spawn_worker", "warm_up"]
+
+
+def warm_up() -> None:
+    """Start the fork server now (it imports for about a second), so that it is ready by
+    the time the first worker is asked for; once per process, a no-op after."""
+    from multiprocessing import forkserver
+
+    forkserver.ensure_running()
+
+
+def _worker_main(argv: list[str], env: dict[str, str], log: str | None) -> None:
+    """A forked worker: `zendyn worker` with `argv` in environment `env` (the run's, as a
+    child process of the run would have; the fork server's is as it was when it started),
+    named so in `ps`, its stderr appended to `log` if given (else the fork server's)."""
+    os.environ.clear()
+    os.environ.update(env)
+    setproctitle(f"zendyn {' '.join(argv)}")
+    if log is not None:
+        os.dup2(os.open(log, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644), 2)
+    from zendyn.actors.cli import main
+
+    sys.exit(main(argv))
+
+
+class Forked:
+    """A forked worker process with the part of `subprocess.Popen`'s interface the run uses
+    (`pid`, `returncode`, `poll`, `wait`, `terminate`, `kill`)."""
+
+    def __init__(self, process: multiprocessing.process.BaseProcess) -> None:
+        self.process = process
+
+    pid = property(lambda self: self.process.pid)
+    returncode = property(lambda self: self.process.exitcode)
+
+    def poll(self) -> int | None:
+        return self.process.exitcode
+
+    def wait(self, timeout: float | None = None) -> int:
+        self.process.join(timeout)
+        if self.process.exitcode is None:
+            raise subprocess.TimeoutExpired(f"worker pid {self.pid}", timeout or 0.0)
+        return self.process.exitcode
+
+    def terminate(self) -> None:
+        self.process.terminate()
+
+    def kill(self) -> None:
+        self.process.kill()
 
 
 def spawn_worker(
     run: str, worker: str, endpoints: Sequence[str], client: bool, extensions: list[str],
-    config: Path | None, stderr: IO[bytes] | None,
-) -> subprocess.Popen[bytes]:  # fmt: skip
+    config: Path | None, log: Path | None,
+) -> Forked:  # fmt: skip
     """Start worker `worker` of `run` connected to `endpoints`: the run's listening endpoint,
     or for a client of routers, those routers (then the worker is their client too). A
     `{worker}` in the config's path: each worker's own identity."""
-    cmd = [sys.executable, "-m", "zendyn.actors.cli", "worker", "--run", run, "--id", worker,
-           *connect_args(endpoints)]  # fmt: skip
-    cmd += [] if client else ["--listen", EPHEMERAL]  # its port told to peers by gossip
-    cmd += [a for m in extensions for a in ("--allow-extension", m)]
+    argv = ["worker", "--run", run, "--id", worker, *connect_args(endpoints)]
+    argv += [] if client else ["--listen", EPHEMERAL]  # its port told to peers by gossip
+    argv += [a for m in extensions for a in ("--allow-extension", m)]
     if config is not None:
-        cmd += ["--config", identity_config(str(config), worker)]
-    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=stderr)
+        argv += ["--config", identity_config(str(config), worker)]
+    process = _FORKS.Process(
+        target=_worker_main,
+        args=(argv, dict(os.environ), None if log is None else str(log)),
+        daemon=True,
+    )
+    process.start()
+    return Forked(process)
 
 
-def end_process(proc: subprocess.Popen[Any], wait_s: float, grace_s: float) -> None:
+def end_process(proc: subprocess.Popen[Any] | Forked, wait_s: float, grace_s: float) -> None:
     """Give `proc` `wait_s` seconds to exit by itself, then SIGTERM it and give it `grace_s`
     more, then SIGKILL it; returns once it has exited."""
     try:
@@ -60,8 +125,8 @@ class LocalWorkers:
     client: bool
     extensions: list[str]
     config: Path | None
-    stderr: IO[bytes] | None
-    processes: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+    log: Path | None  # where their stderr goes (None: this process's)
+    processes: dict[str, Forked] = field(default_factory=dict)
 
     def spawn(self, count: int) -> None:
         """Start `count` more."""
@@ -69,10 +134,10 @@ class LocalWorkers:
             wid = f"w{len(self.processes)}"
             self.processes[wid] = spawn_worker(
                 self.run, wid, self.endpoints, self.client, self.extensions, self.config,
-                self.stderr,
+                self.log,
             )  # fmt: skip
 
-    def exited(self) -> list[subprocess.Popen[bytes]]:
+    def exited(self) -> list[Forked]:
         """The ones that have exited."""
         return [p for p in self.processes.values() if p.poll() is not None]
 

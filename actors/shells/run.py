@@ -26,7 +26,6 @@ import contextlib
 import json
 import logging
 import socket
-import subprocess
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -59,7 +58,7 @@ from ..data.transport import (
 from ..data.waiting import Waiting
 from .credentials import LocalAccess, RunCredentials, local_credentials
 from .driver import Driver
-from .processes import LocalWorkers
+from .processes import Forked, LocalWorkers, warm_up
 from .serving import serve_run
 
 __all__ = ["Run", "RunOptions"]
@@ -120,7 +119,7 @@ class Run:
         return {} if self.workers is None else {w: p.pid for w, p in self.local.items()}
 
     @property
-    def local(self) -> dict[str, subprocess.Popen[bytes]]:
+    def local(self) -> dict[str, Forked]:
         """The run's own worker processes by id."""
         return {} if self.workers is None else self.workers.processes
 
@@ -139,6 +138,8 @@ class Run:
     def start(self) -> None:
         """Open the session, serve the run, start and place the workers."""
         opt = self.options
+        if opt.workers:
+            warm_up()  # the workers' fork server imports while this session opens
         conf = zenoh_config(opt.config, opt.mode, opt.connect, opt.listen, opt.cfg)
         self.client = config_value(conf, "mode") == "client"
         connect = config_value(conf, "connect/endpoints") or []
@@ -160,10 +161,9 @@ class Run:
             *serve_run(s, self.keys, self.schema, description, lambda: self.core.published),
             *self.driver.declare(s),
         ]
-        stderr = None if opt.worker_log is None else open(opt.worker_log, "ab")  # noqa: SIM115
         self.workers = LocalWorkers(
             self.id, self.endpoints, self.client, extension_modules(self.schema),
-            opt.worker_config or opt.config, stderr,
+            opt.worker_config or opt.config, opt.worker_log,
         )  # fmt: skip
         self.workers.spawn(opt.workers)
         expect = opt.expect_workers if opt.expect_workers is not None else max(1, opt.workers)
