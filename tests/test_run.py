@@ -242,7 +242,11 @@ def test_source_keys_are_published_while_something_subscribes() -> None:
         assert firsts == list(range(0, firsts[-1] + 4, 4)) and 80 <= firsts[-1] < 100, kind
         for f in frames:
             np.testing.assert_array_equal(f.values, want[f.first : f.first + f.count])
-    assert run.messages == 40 * fed + len(got["q"]) + len(got["fext"])
+    # the links' 40 batches, and the source frames: every one received was published, and
+    # the few published between the undeclaration and the driver learning of it are lost
+    # (the driver goes on sending meanwhile, from the results' callbacks); none past tick 100
+    published = run.messages - 40 * fed
+    assert len(got["q"]) + len(got["fext"]) <= published <= 2 * (100 // 4)
 
 
 @pytest.mark.parametrize("placement", ["balanced", "replicas"])

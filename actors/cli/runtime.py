@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import signal
 import sys
@@ -20,20 +19,16 @@ from zendyn.actors.cli.words import examples
 from zendyn.actors.core.driver_core import RECONNECT_GRACE
 from zendyn.actors.core.hosting import SOURCES
 from zendyn.actors.data.description import add_allow_extension
-from zendyn.actors.data.keys import checked_worker_id
 from zendyn.actors.data.output import emit
 from zendyn.actors.data.trajectory import GENERATORS, Trajectory, load_trajectory, make_trajectory
 from zendyn.actors.data.transport import (
-    SWITCH_INTERVAL_S,
     add_transport_options,
-    describe_transport,
     zenoh_config,
 )
 from zendyn.actors.measure.report import accuracy, summarize
 from zendyn.actors.ros2 import rosbag
-from zendyn.actors.shells.credentials import open_run_session
 from zendyn.actors.shells.run import Run, RunOptions
-from zendyn.actors.shells.worker import Worker
+from zendyn.actors.shells.worker_process import WorkerSpec, serve_worker
 from zendyn.dashboards.launch import finish_dashboard, start_dashboard
 from zendyn.schema import InputError, RunError
 from zendyn.schema.notice import stderr
@@ -266,26 +261,13 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _worker(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     conf = zenoh_config(args.config, args.mode, args.connect, args.listen, args.cfg)
-    worker_id = checked_worker_id(args.id)  # a bad id fails before any connection
-    own, listens = args.config is not None, bool(args.listen and not args.connect)
-    session = open_run_session(conf, args.run, own, bool(args.connect), wait=not listens)
-    sys.setswitchinterval(SWITCH_INTERVAL_S)  # a link waits for the GIL no more than this
-    worker = Worker(
-        session, args.run, worker_id, startup_timeout=args.startup_timeout, host=args.host,
-        driver_grace=args.driver_grace, transport=describe_transport(conf),
-        allow_extensions=tuple(args.allow_extension),
+    spec = WorkerSpec(
+        args.run, args.id, args.host, args.startup_timeout, args.driver_grace,
+        tuple(args.allow_extension),
     )  # fmt: skip
-    for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C: leave cleanly, like the stop key
-        signal.signal(sig, lambda *_: worker.stopping.set())
-    try:
-        worker.start()
-        worker.serve()
-    finally:
-        worker.close()
-        session.close()
-    return 0
+    listen_only = bool(args.listen and not args.connect)
+    return serve_worker(spec, conf, args.config is not None, bool(args.connect), listen_only)
 
 
 def register(commands: argparse._SubParsersAction) -> None:

@@ -21,9 +21,12 @@ from pathlib import Path
 from typing import Any
 
 from setproctitle import setproctitle
+from zendyn.schema import ZendynError
+from zendyn.schema.compute.allocator import keep_temporaries_in_heap
 
-from ..data.transport import connect_args
+from ..data.transport import zenoh_config
 from .acl import identity_config
+from .worker_process import WorkerSpec, serve_worker
 
 EPHEMERAL = "tcp/127.0.0.1:0"  # a port the system picks as the worker binds: none to race for
 
@@ -41,18 +44,27 @@ def warm_up() -> None:
     forkserver.ensure_running()
 
 
-def _worker_main(argv: list[str], env: dict[str, str], log: str | None) -> None:
-    """A forked worker: `zendyn worker` with `argv` in environment `env` (the run's, as a
-    child process of the run would have; the fork server's is as it was when it started),
-    named so in `ps`, its stderr appended to `log` if given (else the fork server's)."""
+def _worker_main(
+    spec: WorkerSpec, endpoints: list[str], client: bool, config: str | None,
+    env: dict[str, str], log: str | None,
+) -> None:  # fmt: skip
+    """A forked worker (see `spawn_worker`) in environment `env`: the run's, as a child
+    process of the run would have (the fork server's is as it was when it started). Named
+    `zendyn worker ...` in `ps`; its stderr appended to `log` if given (else the fork
+    server's, the run's); an error is one line and exit code 2, as the CLI's."""
     os.environ.clear()
     os.environ.update(env)
-    setproctitle(f"zendyn {' '.join(argv)}")
     if log is not None:
         os.dup2(os.open(log, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644), 2)
-    from zendyn.actors.cli import main
-
-    sys.exit(main(argv))
+    setproctitle(f"zendyn worker --run {spec.run} --id {spec.worker_id}")
+    keep_temporaries_in_heap()
+    listen = [] if client else [EPHEMERAL]  # its port told to peers by gossip
+    try:
+        conf = zenoh_config(None if config is None else Path(config), None, endpoints, listen)
+        sys.exit(serve_worker(spec, conf, config is not None, True, False))
+    except ZendynError as exc:
+        print(f"zendyn: error: {exc}", file=sys.stderr)
+        sys.exit(2)
 
 
 class Forked:
@@ -88,16 +100,17 @@ def spawn_worker(
     """Start worker `worker` of `run` connected to `endpoints`: the run's listening endpoint,
     or for a client of routers, those routers (then the worker is their client too). A
     `{worker}` in the config's path: each worker's own identity."""
-    argv = ["worker", "--run", run, "--id", worker, *connect_args(endpoints)]
-    argv += [] if client else ["--listen", EPHEMERAL]  # its port told to peers by gossip
-    argv += [a for m in extensions for a in ("--allow-extension", m)]
-    if config is not None:
-        argv += ["--config", identity_config(str(config), worker)]
-    process = _FORKS.Process(
-        target=_worker_main,
-        args=(argv, dict(os.environ), None if log is None else str(log)),
-        daemon=True,
+    spec = WorkerSpec(run, worker, allow_extensions=tuple(extensions))
+    path = None if config is None else identity_config(str(config), worker)
+    args = (
+        spec,
+        list(endpoints),
+        client,
+        path,
+        dict(os.environ),
+        None if log is None else str(log),
     )
+    process = _FORKS.Process(target=_worker_main, args=args, daemon=True)
     process.start()
     return Forked(process)
 
