@@ -91,7 +91,8 @@ def one(answerer: str, rate: float, seconds: float, workers: int) -> dict:
                    "--json", f"{tmp}/run.json"]  # fmt: skip
         else:
             cmd = [sys.executable, __file__, "--responder", endpoint]
-        env = dict(os.environ, ANCHOR_SECONDS=str(seconds + 60), PYTHONPATH=str(HERE))
+        path = os.pathsep.join(filter(None, (str(HERE), os.environ.get("PYTHONPATH"))))
+        env = dict(os.environ, ANCHOR_SECONDS=str(seconds + 60), PYTHONPATH=path)
         procs.append(subprocess.Popen(cmd, env=env))
         try:
             subprocess.run([sys.executable, str(TALKER), "--connect", endpoint, "--joints", joints,

@@ -4,11 +4,11 @@ core's instructions become puts (zendyn.actors.core.events). No decision is made
 While the run streams, a result is handled where it arrives, in its subscriber's callback
 thread: the batch it completes is delivered and the next one published at once (a hop to
 the run's thread cost as much CPU as the rest of a batch's handling, and delayed the next
-batch by as much), unless a window of deliveries waits for the run's reader (who sets
-the pace), or the stream is live (its next batch waits for the source, not for a result,
-and the reader answers each delivery at once: the hop back to the run's thread came on
-top, 1 kHz ROS 2 states waited 2.5 ms instead of 1.4-1.9 at p50). Every other message is
-queued (`inbox`) and `pump` hands it to the core on the run's thread. One lock makes the
+batch by as much), unless a window of deliveries waits for the run's reader (who sets the
+pace). A live stream (`Run.answer_live`) has no hop to the run's thread at all: each state
+is handed to the core in its source's thread, and each delivery to `answer` in the thread
+of the result that made it. Every other message is queued (`inbox`) and `pump` hands it to
+the core on the run's thread. One lock makes the
 two take turns; what comes back is carried out where it was decided: batches published to
 their lane's workers and to the public source keys, placements, deliveries (`delivered`,
 for the run to yield), refusals, and the warnings of redrives and recoveries.
@@ -71,7 +71,6 @@ class Driver:
         self.inbox: queue.SimpleQueue[DriverEvent | None] = queue.SimpleQueue()  # None: a wake
         self.turn = threading.Lock()  # held by whichever thread works on the core now
         self._failed: RunError | None = None  # raised in a callback thread, for `pump`
-        self.inline = True  # results handled in the callback thread (`_on_sink`) when streaming
         self.rejections = Rejections(log, f"run {self.id}")  # malformed messages
         self.sources: dict[str, zenoh.Publisher] = {}  # source kind -> its public key
         self._observed: set[str] = set()  # source kinds something subscribes to
@@ -79,6 +78,7 @@ class Driver:
         self.messages = 0
         self.trajectory: SourceLinks | None = None  # what `Publish` sends from
         self.delivered: deque[tuple[int, np.ndarray]] = deque()  # (first tick, Q_D) to yield
+        self.answer: Callable[[int, np.ndarray], None] | None = None  # else `delivered`
 
     def declare(self, session: zenoh.Session) -> list[Any]:
         """Subscribe to the workers' tokens, ready messages, counters and results."""
@@ -122,7 +122,7 @@ class Driver:
     def _on_sink(self, message: Message) -> None:
         worker = self.keys.parse(message.key).worker
         event = ResultIn(worker, message.key, message.payload, message.tag, time.time())
-        if not self.inline or not self.core.streaming or len(self.delivered) >= self.core.window:
+        if not self.core.streaming or len(self.delivered) >= self.core.window:
             self.inbox.put(event)  # the run's thread: it yields what it delivers first
             return
         waiting = not self.delivered  # the run's thread may be waiting for this delivery
@@ -172,7 +172,10 @@ class Driver:
             if isinstance(ins, Publish):
                 self._publish(ins)
             elif isinstance(ins, Deliver):
-                self.delivered.append((ins.first, ins.tau))
+                if self.answer is not None:
+                    self.answer(ins.first, ins.tau)
+                else:
+                    self.delivered.append((ins.first, ins.tau))
             elif isinstance(ins, PublishPlacement):
                 payload = ins.placement.to_json()
                 self.session.put(self.keys.placement, payload, congestion_control=BLOCK)

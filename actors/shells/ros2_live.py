@@ -164,8 +164,7 @@ class Ros2Bridge:
 
     def serve(self, stop: Callable[[], bool]) -> None:
         """Answer the topic until `stop()` or `limit` messages, then those in flight."""
-        for first, tau in self.run.stream(self.states, stop=stop, live=True):
-            self.answer(first, tau)
+        self.run.answer_live(self.states, self.answer, stop)
 
     def close(self) -> None:
         for declared in reversed(self._declared):

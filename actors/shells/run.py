@@ -210,38 +210,22 @@ class Run:
         trajectory: Source,
         progress: Callable[[int, int], None] | None = None,
         stop: Callable[[], bool] = lambda: False,
-        live: bool = False,
     ) -> Iterator[tuple[int, np.ndarray]]:
         """Drive the trajectory through the run; yield (first tick, Q_D (count, n)) in order.
         `progress(done, total)` after each delivery, and every half second while none comes
         (a scenario's faults due at a time fire during a stall too). Once `stop()`, no new
-        batch goes out, and the stream ends after those in flight. `live`: the states come
-        as they arrive (`arrived`), and a batch goes out once its ticks have all come."""
-        if trajectory.n != self.schema.n:
-            msg = f"trajectory has {trajectory.n} joints, the robot {self.schema.n}"
-            raise RunError(msg)
-        if self.core.ticks_sent:  # ticks are the run's ids: a second trajectory would reuse them
-            msg = f"run {self.id} has streamed a trajectory already; start another Run"
-            raise RunError(msg)
-        block = max(4096, self.options.batch * self.options.window)
-        # a live source's states beyond the batch may not have come: no block ahead
-        self.driver.trajectory = SourceLinks(self.id, Cursor(trajectory, 1 if live else block))
-        self.driver.inline = not live  # see zendyn.actors.shells.driver
+        batch goes out, and the stream ends after those in flight (a live source:
+        `answer_live`)."""
+        self._begin(trajectory, live=False)
         chaos = Chaos(self.options.chaos, -(-trajectory.ticks // self.options.batch),
                       self.options.chaos_seed)  # fmt: skip
         t0 = time.perf_counter()
-        self.started_at = self.started_at or time.time()
-        self.core.begin(trajectory.ticks, time.time(), live)
         delivered, done, stopping = 0, 0, False
         told = time.monotonic()  # when `progress` was last called
         try:
             self.driver.handle(Timer(time.time()))  # the first window
             while not self.core.complete:
-                if stop() and not stopping:
-                    stopping = True
-                    self.driver.handle(StopSending(time.time()))
-                self.driver.pump(0.5)
-                self.driver.handle(Timer(time.time()))
+                stopping = self._step(stop, stopping)
                 if progress is not None and time.monotonic() - told > 0.5:
                     told = time.monotonic()
                     progress(done, trajectory.ticks)
@@ -262,9 +246,60 @@ class Run:
                 self.core.streaming = False
         self.stream_seconds += time.perf_counter() - t0
 
+    def answer_live(
+        self, source: Source, answer: Callable[[int, np.ndarray], None],
+        stop: Callable[[], bool] = lambda: False,
+    ) -> None:  # fmt: skip
+        """Serve a live `source` (its states told by `arrived`; a batch goes out once its
+        ticks have all come) until `stop()` and those in flight are delivered, or all its
+        ticks are. Each delivery goes to `answer(first, Q_D)` at once, in the thread of the
+        result that completed it, and each state to the core in the thread that tells of it:
+        no hop to the run's thread either way, which keeps the time. Nothing is kept (a live
+        source may run for days)."""
+        self._begin(source, live=True)
+        self.driver.answer = answer
+        t0 = time.perf_counter()
+        stopping = False
+        try:
+            self.driver.handle(Timer(time.time()))
+            while not self.core.complete:
+                stopping = self._step(stop, stopping)
+        finally:
+            with self.driver.turn:
+                self.core.streaming = False
+                self.driver.answer = None
+        self.stream_seconds += time.perf_counter() - t0
+
+    def _begin(self, trajectory: Source, live: bool) -> None:
+        """Check `trajectory` and start streaming it (see `stream`)."""
+        if trajectory.n != self.schema.n:
+            msg = f"trajectory has {trajectory.n} joints, the robot {self.schema.n}"
+            raise RunError(msg)
+        if self.core.ticks_sent:  # ticks are the run's ids: a second trajectory would reuse them
+            msg = f"run {self.id} has streamed a trajectory already; start another Run"
+            raise RunError(msg)
+        block = max(4096, self.options.batch * self.options.window)
+        # a live source's states beyond the batch may not have come: no block ahead
+        self.driver.trajectory = SourceLinks(self.id, Cursor(trajectory, 1 if live else block))
+        self.started_at = self.started_at or time.time()
+        self.core.begin(trajectory.ticks, time.time(), live)
+
+    def _step(self, stop: Callable[[], bool], stopping: bool) -> bool:
+        """One turn of the run's thread while streaming: tell the core of a `stop()` (once),
+        of what arrived (half a second at most), and of the time; returns whether stopping."""
+        if stop() and not stopping:
+            stopping = True
+            self.driver.handle(StopSending(time.time()))
+        self.driver.pump(0.5)
+        self.driver.handle(Timer(time.time()))
+        return stopping
+
     def arrived(self, ticks: int) -> None:
         """A live stream's source has its first `ticks` states (any thread may say so)."""
-        self.driver.inbox.put(Arrived(ticks, time.time()))
+        if self.driver.answer is not None:  # `answer_live`: the core takes it here and now
+            self.driver.handle(Arrived(ticks, time.time()))
+        else:
+            self.driver.inbox.put(Arrived(ticks, time.time()))
 
     def _kill_a_local_worker(self, chaos: Chaos) -> None:
         """Chaos: SIGKILL a live local worker (drawn from the seeded schedule's generator);
