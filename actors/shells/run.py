@@ -3,15 +3,17 @@
 `Run` is the Python API that `zendyn run` is a thin layer over::
 
     with Run(schema, RunOptions(workers=3, batch=16)) as run:
-        for tick, tau in run.stream(trajectory):   # Q_D per tick, in tick order
+        for first, tau in run.stream(trajectory):   # Q_D of ticks first.., in tick order
             ...
-        summary = run.summary()
+        run.collect_stats()
+    summary = summarize(run, trajectory, accuracy(run, trajectory))  # measure.report
 
 It starts the local workers (processes, Zenoh peers on loopback), serves the run's
 description and constants (queryables, so late workers still get them), and turns what
 arrives over Zenoh into events for its `DriverCore` (zendyn.actors.core.driver_core), which
 decides where to place the actors, which batches to send to which lane (at most `window`
-in flight), which results to accept and when to recover; the shell carries that out.
+in flight), which results to accept and when to recover; the shell carries that out. The
+run's thread, while it streams, is `Streams`' (zendyn.actors.shells.streaming).
 
 Sources (`RunOptions.sources`): with `link` (the default) the driver sends each worker that
 reads sources one message per batch holding all it reads (only to the lane computing the
@@ -35,19 +37,13 @@ import zenoh
 from zendyn.schema import RunError, Schema
 
 from ..core.driver_core import DriverCore
-from ..core.events import (
-    Arrived,
-    FaultInjected,
-    StopSending,
-    Timer,
-)
-from ..core.hosting import SourceLinks
+from ..core.events import FaultInjected, Timer
 from ..core.model import RunPolicy
 from ..core.options import RunOptions, new_run_id
 from ..core.recovery import Chaos
 from ..data.description import describe, extension_modules
 from ..data.keys import RunKeys
-from ..data.trajectory import Cursor, Source
+from ..data.trajectory import Source
 from ..data.transport import (
     concrete_listen,
     config_value,
@@ -60,6 +56,7 @@ from .credentials import LocalAccess, RunCredentials, local_credentials
 from .driver import Driver
 from .processes import Forked, LocalWorkers, warm_up
 from .serving import serve_run
+from .streaming import Streams
 
 __all__ = ["Run", "RunOptions"]
 
@@ -86,11 +83,8 @@ class Run:
         self.workers: LocalWorkers | None = None  # the run's own worker processes
         self.session: zenoh.Session | None = None  # public: tools add to the run (the lab)
         self._declared: list[Any] = []
-        self.results: list[tuple[int, np.ndarray]] = []  # (first tick, (count, n)) in order
+        self.streams = Streams(self.driver, opt, schema.n, self._kill_a_local_worker)
         self.worker_stats: list[dict[str, Any]] = []
-        self.stream_seconds = 0.0
-        self.started_at = 0.0  # when streaming began (driver's clock)
-        self.deliveries: list[tuple[float, int]] = []  # (time, ticks) per delivered batch
         self.access = LocalAccess()  # a local run's credentials or PID file (`credentials`)
 
     # what the core decided, as the summary (zendyn.actors.measure.report) reads it
@@ -108,6 +102,11 @@ class Run:
     ticks_replayed = property(lambda self: self.core.ticks_replayed)
     stopped_early = property(lambda self: self.core.stopped_early)
     chosen = property(lambda self: self.policy.chosen)  # what "auto" chose, on which prediction
+    # what was streamed (`Streams`)
+    results = property(lambda self: self.streams.results)
+    deliveries = property(lambda self: self.streams.deliveries)
+    stream_seconds = property(lambda self: self.streams.seconds)
+    started_at = property(lambda self: self.streams.started_at)
 
     @property
     def credentials(self) -> RunCredentials | None:
@@ -204,102 +203,25 @@ class Run:
             if not self.driver.pump(0.05):  # time passed: the core may place again
                 self.driver.handle(Timer(time.time()))
 
-    # --- streaming ----------------------------------------------------------------------
+    # --- streaming (zendyn.actors.shells.streaming) -------------------------------------
     def stream(
-        self,
-        trajectory: Source,
-        progress: Callable[[int, int], None] | None = None,
+        self, trajectory: Source, progress: Callable[[int, int], None] | None = None,
         stop: Callable[[], bool] = lambda: False,
-    ) -> Iterator[tuple[int, np.ndarray]]:
-        """Drive the trajectory through the run; yield (first tick, Q_D (count, n)) in order.
-        `progress(done, total)` after each delivery, and every half second while none comes
-        (a scenario's faults due at a time fire during a stall too). Once `stop()`, no new
-        batch goes out, and the stream ends after those in flight (a live source:
-        `answer_live`)."""
-        self._begin(trajectory, live=False)
-        chaos = Chaos(self.options.chaos, -(-trajectory.ticks // self.options.batch),
-                      self.options.chaos_seed)  # fmt: skip
-        t0 = time.perf_counter()
-        delivered, done, stopping = 0, 0, False
-        told = time.monotonic()  # when `progress` was last called
-        try:
-            self.driver.handle(Timer(time.time()))  # the first window
-            while not self.core.complete:
-                stopping = self._step(stop, stopping)
-                if progress is not None and time.monotonic() - told > 0.5:
-                    told = time.monotonic()
-                    progress(done, trajectory.ticks)
-                while self.driver.delivered:
-                    first, tau = self.driver.delivered.popleft()
-                    self.results.append((first, tau))
-                    self.deliveries.append((time.time(), len(tau)))
-                    yield first, tau
-                    delivered += 1
-                    done = min(first + len(tau), trajectory.ticks)
-                    if progress is not None:
-                        told = time.monotonic()
-                        progress(done, trajectory.ticks)
-                    if chaos.due(delivered):
-                        self._kill_a_local_worker(chaos)
-        finally:
-            with self.driver.turn:
-                self.core.streaming = False
-        self.stream_seconds += time.perf_counter() - t0
+    ) -> Iterator[tuple[int, np.ndarray]]:  # fmt: skip
+        """Drive the trajectory through the run; yield (first tick, Q_D (count, n)) in order
+        (`Streams.stream`: `progress`, `stop`)."""
+        return self.streams.stream(trajectory, progress, stop)
 
     def answer_live(
         self, source: Source, answer: Callable[[int, np.ndarray], None],
         stop: Callable[[], bool] = lambda: False,
     ) -> None:  # fmt: skip
-        """Serve a live `source` (its states told by `arrived`; a batch goes out once its
-        ticks have all come) until `stop()` and those in flight are delivered, or all its
-        ticks are. Each delivery goes to `answer(first, Q_D)` at once, in the thread of the
-        result that completed it, and each state to the core in the thread that tells of it:
-        no hop to the run's thread either way, which keeps the time. Nothing is kept (a live
-        source may run for days)."""
-        self._begin(source, live=True)
-        self.driver.answer = answer
-        t0 = time.perf_counter()
-        stopping = False
-        try:
-            self.driver.handle(Timer(time.time()))
-            while not self.core.complete:
-                stopping = self._step(stop, stopping)
-        finally:
-            with self.driver.turn:
-                self.core.streaming = False
-                self.driver.answer = None
-        self.stream_seconds += time.perf_counter() - t0
-
-    def _begin(self, trajectory: Source, live: bool) -> None:
-        """Check `trajectory` and start streaming it (see `stream`)."""
-        if trajectory.n != self.schema.n:
-            msg = f"trajectory has {trajectory.n} joints, the robot {self.schema.n}"
-            raise RunError(msg)
-        if self.core.ticks_sent:  # ticks are the run's ids: a second trajectory would reuse them
-            msg = f"run {self.id} has streamed a trajectory already; start another Run"
-            raise RunError(msg)
-        block = max(4096, self.options.batch * self.options.window)
-        # a live source's states beyond the batch may not have come: no block ahead
-        self.driver.trajectory = SourceLinks(self.id, Cursor(trajectory, 1 if live else block))
-        self.started_at = self.started_at or time.time()
-        self.core.begin(trajectory.ticks, time.time(), live)
-
-    def _step(self, stop: Callable[[], bool], stopping: bool) -> bool:
-        """One turn of the run's thread while streaming: tell the core of a `stop()` (once),
-        of what arrived (half a second at most), and of the time; returns whether stopping."""
-        if stop() and not stopping:
-            stopping = True
-            self.driver.handle(StopSending(time.time()))
-        self.driver.pump(0.5)
-        self.driver.handle(Timer(time.time()))
-        return stopping
+        """Serve a live `source`, each delivery to `answer` at once (`Streams.answer_live`)."""
+        self.streams.answer_live(source, answer, stop)
 
     def arrived(self, ticks: int) -> None:
         """A live stream's source has its first `ticks` states (any thread may say so)."""
-        if self.driver.answer is not None:  # `answer_live`: the core takes it here and now
-            self.driver.handle(Arrived(ticks, time.time()))
-        else:
-            self.driver.inbox.put(Arrived(ticks, time.time()))
+        self.streams.arrived(ticks)
 
     def _kill_a_local_worker(self, chaos: Chaos) -> None:
         """Chaos: SIGKILL a live local worker (drawn from the seeded schedule's generator);
