@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -386,3 +387,28 @@ def test_progress_is_told_while_the_stream_stalls() -> None:
     tau = np.concatenate([results[f] for f in sorted(results)])
     ref = Evaluator(schema)(*traj.slice(0, traj.ticks)).tau
     assert np.max(np.abs(tau - ref)) <= 1e-9 * max(1.0, float(np.max(np.abs(ref))))
+
+
+SCRIPT = """
+from zendyn.schema import build_schema, load_robot
+from zendyn.actors import Run, RunOptions, make_trajectory
+print("the script's body", flush=True)
+schema = build_schema(load_robot("ur3"))
+with Run(schema, RunOptions(workers=2, batch=8)) as run:
+    print("ticks", sum(len(t) for _, t in run.stream(make_trajectory(schema.robot, "sinusoid", 64))))
+"""
+
+
+@pytest.mark.parametrize("source", ["file", "stdin"])
+def test_a_script_of_the_python_api_runs_once_its_workers_fork_warm(
+    tmp_path: Path, source: str
+) -> None:
+    """A user's script with no `if __name__ == "__main__"` guard (or read from stdin) runs
+    its body once: its local workers, forked from the fork server, do not import it again."""
+    script = tmp_path / "script.py"
+    script.write_text(SCRIPT)
+    args, given = ([str(script)], None) if source == "file" else (["-"], SCRIPT)
+    done = subprocess.run([sys.executable, *args], input=given, capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == ["the script's body", "ticks 64"], done.stdout

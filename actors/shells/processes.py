@@ -9,13 +9,15 @@ on the same imports, which on a machine of few cores the run's other processes w
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import random
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+import types
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,7 +57,9 @@ def _worker_main(
     os.environ.clear()
     os.environ.update(env)
     if log is not None:
-        os.dup2(os.open(log, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644), 2)
+        fd = os.open(log, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        os.dup2(fd, 2)
+        os.close(fd)
     setproctitle(f"zendyn worker --run {spec.run} --id {spec.worker_id}")
     keep_temporaries_in_heap()
     listen = [] if client else [EPHEMERAL]  # its port told to peers by gossip
@@ -102,17 +106,26 @@ def spawn_worker(
     `{worker}` in the config's path: each worker's own identity."""
     spec = WorkerSpec(run, worker, allow_extensions=tuple(extensions))
     path = None if config is None else identity_config(str(config), worker)
-    args = (
-        spec,
-        list(endpoints),
-        client,
-        path,
-        dict(os.environ),
-        None if log is None else str(log),
-    )
+    where = None if log is None else str(log)
+    args = (spec, list(endpoints), client, path, dict(os.environ), where)
     process = _FORKS.Process(target=_worker_main, args=args, daemon=True)
-    process.start()
+    with _main_unseen():
+        process.start()
     return Forked(process)
+
+
+@contextlib.contextmanager
+def _main_unseen() -> Iterator[None]:
+    """Hide this process's `__main__` while a worker is forked: multiprocessing would have
+    the child import it again (a user's script run once more in every worker, unless it
+    guards itself with `if __name__ == "__main__"`; code read from stdin not found at
+    all). A forked worker needs nothing of it."""
+    main = sys.modules["__main__"]
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
 
 
 def end_process(proc: subprocess.Popen[Any] | Forked, wait_s: float, grace_s: float) -> None:
