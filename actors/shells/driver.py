@@ -8,10 +8,10 @@ batch by as much), unless a window of deliveries waits for the run's reader (who
 pace). A live stream (`Run.answer_live`) has no hop to the run's thread at all: each state
 is handed to the core in its source's thread, and each delivery to `answer` in the thread
 of the result that made it. Every other message is queued (`inbox`) and `pump` hands it to
-the core on the run's thread. One lock makes the
-two take turns; what comes back is carried out where it was decided: batches published to
-their lane's workers and to the public source keys, placements, deliveries (`delivered`,
-for the run to yield), refusals, and the warnings of redrives and recoveries.
+the core on the run's thread. One lock makes the two take turns; what comes back is carried
+out where it was decided: batches published to their lane's workers and to the public
+source keys, placements, deliveries (`delivered`, for the run to yield, or `answer`),
+refusals, and the warnings of redrives and recoveries.
 """
 
 from __future__ import annotations
