@@ -24,7 +24,7 @@ from typing import Any
 import msgspec
 from zendyn.actors.core.model import RunConfig, load_profile, prediction
 from zendyn.actors.data.trajectory import make_trajectory
-from zendyn.actors.measure.bench import _runtime
+from zendyn.actors.measure.bench import WARM_UP_BATCHES, _runtime
 from zendyn.schema import Evaluator, Schema, build_schema, load_robot
 from zendyn.schema.analysis.parallelism import list_schedule, schema_dag
 from zendyn.schema.model.chains import random_urdf, write_urdf
@@ -55,7 +55,8 @@ def _robot(label: str, schema: Schema, profile: Any, seconds: float) -> dict[str
     checked = []
 
     def measured(workers: int, placement: str) -> dict[str, Any]:
-        single = _runtime(schema, workers, 1, 1, latency_ticks, placement=placement)
+        single = _runtime(schema, workers, 1, 1, latency_ticks + WARM_UP_BATCHES,
+                          placement=placement, warm_up=WARM_UP_BATCHES)  # fmt: skip
         loaded = _runtime(schema, workers, BATCH, 4, ticks, placement=placement)
         checked.extend((single, loaded))
         return {"latency_ms": single["latency_ms"], "ticks_per_s": loaded["ticks_per_s"]}

@@ -157,6 +157,29 @@ def test_a_kernel_that_does_not_compile_is_one_line_naming_it(monkeypatch) -> No
     assert "\n" not in str(err.value)
 
 
+_FIRST_CALL = """
+import sys
+import numpy as np
+from zendyn.schema.compute import kernels
+kernels.compile_kernels()
+before = set(sys.modules)
+V, ints, floats = np.zeros((2, 8)), np.zeros(0, dtype=np.int64), np.zeros(0)
+bounds, stamps = np.zeros((0, 2), dtype=np.int64), np.zeros(1, dtype=np.int64)
+kernels._run_groups(V, 1, bounds, ints, ints, ints, ints, ints, floats, kernels.TILE, stamps)
+print(sorted(set(sys.modules) - before))
+"""
+
+
+def test_once_the_kernels_are_loaded_their_first_call_waits_for_no_import() -> None:
+    """A dispatcher's first call types its arguments through modules imported on first use
+    (numpy.ma); `compile_kernels` makes that call, so a worker's first batch does not."""
+    done = subprocess.run(
+        [sys.executable, "-c", _FIRST_CALL], capture_output=True, text=True, timeout=300,
+        check=True,
+    )  # fmt: skip
+    assert done.stdout.strip() == "[]", done.stdout
+
+
 @pytest.mark.long
 def test_a_fresh_cache_compiles_and_a_warm_one_loads_saying_which(tmp_path) -> None:
     """On a fresh numba cache the kernels compile; the next process loads them, and a slow

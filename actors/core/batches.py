@@ -114,6 +114,19 @@ class Batches:
             tuple[tuple[int, ...], frozenset[NodeId]], tuple[np.ndarray, np.ndarray] | None
         ] = {}  # `_chunk_rows` per run of groups and observed set
 
+    def warm(self, count: int) -> None:
+        """Make the first batch of `count` ticks wait for nothing: its buffer made, pages
+        touched and pooled, and the scratch of a chunked run (a cold buffer cost the first
+        batch of 1024 UR5 ticks more than its kernels)."""
+        if self.pool.get(count):
+            return
+        plan = self.hosting.plan
+        values = plan.allocate(count)
+        values.flat.fill(0.0)  # np.zeros maps its pages only when they are first written
+        self.pool.setdefault(count, []).append(plan.fill(values, self.constant_values))
+        if self.chunk is not None and count > self.chunk and self._scratch is None:
+            self._scratch = plan.fill(plan.allocate(self.chunk), self.constant_values)
+
     def arrive(
         self, first: int, count: int, channel: Channel, values: np.ndarray, at: float
     ) -> Batch:

@@ -36,7 +36,7 @@ from ..shells.cpu import thread_times
 from ..shells.run import Run, RunOptions
 from .report import accuracy, percentiles, summarize
 
-__all__ = ["BATCHES", "PEER_BATCHES", "PLACEMENTS", "bench"]
+__all__ = ["BATCHES", "PEER_BATCHES", "PLACEMENTS", "WARM_UP_BATCHES", "bench"]
 
 # up to 4096: at 1024 a batch's messages (442 KB of UR5 sources in, its Q_D out) still cost
 # the runtime a fifth to a third of its throughput; the peers (--peers) stop at 1024
@@ -45,6 +45,9 @@ PEER_BATCHES = tuple(b for b in BATCHES if b <= 1024)
 # node parallelism, data parallelism over batches, and the cost model's choice at each batch
 PLACEMENTS = ("balanced", "replicas", "auto")
 ACCURACY = 1e-9  # the most a runtime result may differ from the reference
+# single-batch latency leaves out a run's first batches, as the peers' leaves out theirs:
+# each link's first messages wait for Zenoh's buffers (10-30 ms at batch 256-1024 here)
+WARM_UP_BATCHES = 5
 
 
 def _timed(call: Callable[[], object], batch: int, seconds: float) -> dict[str, Any]:
@@ -76,10 +79,11 @@ def _pinocchio(
 
 def _runtime(
     schema: Schema, workers: int, batch: int, window: int, ticks: int, telemetry: bool = True,
-    placement: str = "balanced", profile: Profile | None = None,
+    placement: str = "balanced", profile: Profile | None = None, warm_up: int = 0,
 ) -> dict[str, Any]:  # fmt: skip
-    """One run of `ticks` on local workers: ticks/s, latency, CPU per batch, accuracy;
-    `profile`: the model's calibration a run of placement `auto` places by."""
+    """One run of `ticks` on local workers: ticks/s, latency (of the batches after the first
+    `warm_up`), CPU per batch, accuracy; `profile`: the model's calibration a run of
+    placement `auto` places by."""
     traj = make_trajectory(schema.robot, "sinusoid", ticks).computed()  # as the reference's
     options = RunOptions(
         workers=workers, batch=batch, window=window, telemetry=telemetry, placement=placement
@@ -98,7 +102,7 @@ def _runtime(
     return {
         "ticks_per_s": s["throughput_ticks_per_s"],
         "msgs_per_s": s["messages"] / s["seconds"],
-        "latency_ms": s["latency_ms"],
+        "latency_ms": percentiles([seconds for _, _, seconds in run.latencies[warm_up:]]),
         "max_abs_diff_reference": checked["max_abs_diff_reference"],
         "cpu_us_per_batch": cpu_per_batch(
             driver_before, driver_after, workers_before, run.worker_stats, batches
@@ -230,8 +234,10 @@ def bench(
             ]  # fmt: skip
     compared = []
     single = {
-        p: _runtime(schema, workers, 1, 1, 300, placement=p, profile=costs) for p in placements
-    }
+        p: _runtime(schema, workers, 1, 1, 300 + WARM_UP_BATCHES, placement=p, profile=costs,
+                    warm_up=WARM_UP_BATCHES)
+        for p in placements
+    }  # fmt: skip
     for p in placements:
         top = max(per[p], key=lambda r: r["ratio_vs_reference"])
         compared.append(
@@ -290,11 +296,11 @@ def bench(
     if peers:  # zendyn at each batch in its fastest placement there, latency at window 1
         for at, batch in enumerate(batches):
             p = max(placements, key=lambda p: per[p][at]["zendyn_ticks_per_s"])
-            one = (
-                single[p]
-                if batch == 1
-                else _runtime(schema, workers, batch, 1, batch * 30, placement=p, profile=costs)
-            )
+            ticks = batch * (30 + WARM_UP_BATCHES)
+            one = single[p] if batch == 1 else _runtime(
+                schema, workers, batch, 1, ticks, placement=p, profile=costs,
+                warm_up=WARM_UP_BATCHES,
+            )  # fmt: skip
             entries.append(
                 {"engine": "zendyn", "placement": p, "batch": batch, "window": window,
                  "ticks_per_s": per[p][at]["zendyn_ticks_per_s"],

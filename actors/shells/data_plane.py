@@ -55,15 +55,17 @@ class DataPlane:
 
     def take(
         self, placement: Placement, hosting: Hosting, constants: dict[NodeId, np.ndarray],
-        window: int, on_frame: OnFrame,
+        window: int, batch: int, on_frame: OnFrame,
     ) -> None:  # fmt: skip
-        """Lay the batches out for `placement`. Its I/O is declared anew only if it changed:
+        """Lay the batches out for `placement`, a buffer of `batch` ticks ready for the
+        first (`Batches.warm`). Its I/O is declared anew only if it changed:
         a placement that moves nothing (the sessions' router failed over) keeps every
         subscriber and publisher and is taken in a few milliseconds."""
         if self.batches is not None:  # buffers laid out for the old placement
             self.measured.kernel_cpu_s += self.batches.kernel_cpu
             self.batches.close()
         self.batches = Batches(hosting, constants, window, time.time)
+        self.batches.warm(batch)
         self.tag = placement.tag
         self.phases = [f"fire:{g.kind.name}" for g in hosting.plan.groups]
         io = (hosting.wiring.channels, tuple(hosting.outputs), placement.hosted(self.id))

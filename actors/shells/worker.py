@@ -145,7 +145,9 @@ class Worker:
         constants = fetch_constants(
             self.session, self.keys, self.core.schema, self._constants, hosting.constants
         )
-        self.plane.take(placement, hosting, constants, self.core.window, self._frame_callback)
+        self.plane.take(
+            placement, hosting, constants, self.core.window, self.core.batch, self._frame_callback
+        )
         self._kernels.join()  # ready means ready to compute: the first batch waits for nothing
         ready = Ready(placement.version, os.getpid(), len(placement.hosted(self.id)))
         self.session.put(

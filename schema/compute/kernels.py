@@ -248,6 +248,18 @@ def _compile_dispatchers() -> None:
     if stale:
         with contextlib.suppress(OSError):  # an unwritable cache: numba cannot keep it either
             stamp.write_text(digest)
+    _first_calls()
+
+
+def _first_calls() -> None:
+    """Call each dispatcher once on no node and no tick: a dispatcher's first call types
+    its arguments through a module numpy imports on first use (numpy.ma, about 20 ms here),
+    which a worker's first batch would otherwise wait for."""
+    V, ints, floats = np.zeros((1, 8)), np.zeros(0, dtype=np.int64), np.zeros(0)
+    _run(V, 0, 0, 0, ints, ints, ints, ints, ints, floats, TILE)
+    no_groups = np.zeros((0, 2), dtype=np.int64)
+    stamps = np.zeros(1, dtype=np.int64)
+    _run_groups(V, 0, no_groups, ints, ints, ints, ints, ints, floats, TILE, stamps)
 
 
 @contextlib.contextmanager
