@@ -7,9 +7,10 @@ import msgspec
 import numpy as np
 import pytest
 from zendyn.actors.core.control import Ready
-from zendyn.actors.core.driver_core import DriverCore
+from zendyn.actors.core.driver_core import REPUBLISH_EVERY_S, DriverCore
 from zendyn.actors.core.events import (
     Adopt,
+    Announce,
     Deliver,
     DriverSeen,
     Fail,
@@ -59,7 +60,8 @@ def _worker(schema: Schema, policy: str = "balanced") -> tuple[WorkerCore, Place
 
 def test_a_worker_takes_only_newer_valid_placements(ur5: Schema) -> None:
     core, placement = _worker(ur5)
-    assert core.handle(PlacementIn(placement.to_json().encode())) == []  # the same version
+    same = core.handle(PlacementIn(placement.to_json().encode()))
+    assert same == [Announce(placement)]  # the one it holds, again: ready again, nothing new
     older = place(ur5, ["w0", "w1"], "balanced", 2)
     assert core.handle(PlacementIn(older.to_json().encode())) == []
     (refused,) = core.handle(PlacementIn(b'{"version": 9}'))
@@ -239,6 +241,51 @@ def test_the_driver_places_again_when_a_worker_is_lost_while_placing(ur5: Schema
     late = msgspec.json.encode(Ready(1, 1, 1))  # an older ready, arriving late: ignored
     core.handle(ReadyIn("w0", KEYS.ready("w0"), late, 0.41))
     assert core.ready["w0"].version == 2
+
+
+def test_a_placement_not_taken_by_every_worker_goes_out_again(ur5: Schema) -> None:
+    """A worker that never heard a placement (or whose ready the driver never heard) would
+    hold the run for good: the placement goes out again (every quarter of the expiry here)
+    until every worker of it is ready, and no more after."""
+    core = _driver(ur5)  # expire_after 1 s
+    every = min(REPUBLISH_EVERY_S, core.expire_after / 4)
+    core.begin(40, 0.2)
+    core.handle(Timer(0.2))
+    core.handle(WorkerToken("w1", False, 0.3))
+    (placing,) = core.handle(Timer(0.3))
+    assert isinstance(placing, PublishPlacement) and placing.placement.version == 2
+    assert not [i for i in core.handle(Timer(0.4)) if isinstance(i, PublishPlacement)]
+    due = 0.4 + every
+    assert not [i for i in core.handle(Timer(due - 0.01)) if isinstance(i, PublishPlacement)]
+    assert core.handle(Timer(due)) == [placing]
+    assert core.handle(Timer(due + every / 2)) == []
+    assert core.handle(Timer(due + every)) == [placing]
+    ready = msgspec.json.encode(Ready(2, 1, 1))
+    taken = core.handle(ReadyIn("w0", KEYS.ready("w0"), ready, due + every + 0.01))
+    assert taken[0] == Placed(placing.placement)
+    later = core.handle(Timer(due + 3 * every))
+    assert not [i for i in later if isinstance(i, PublishPlacement)]
+
+
+def test_a_worker_that_took_a_placement_but_not_the_next_is_placed_around(ur5: Schema) -> None:
+    """Past the expiry, a worker that was ready for an earlier placement but not for the one
+    being placed is lost to the run: the run is placed again over the others. One that was
+    never ready (loading its kernels on a cold machine) is waited for."""
+    core = _driver(ur5)
+    core.begin(40, 0.2)
+    core.handle(Timer(0.2))
+    core.handle(HostToken("w2", "h", True, 0.3))
+    core.handle(WorkerToken("w2", True, 0.3))  # joins: placement 2 over w0, w1, w2
+    (placing,) = [i for i in core.handle(Timer(0.3)) if isinstance(i, PublishPlacement)]
+    assert placing.placement.workers == ("w0", "w1", "w2")
+    ready = msgspec.json.encode(Ready(2, 1, 1))
+    core.handle(ReadyIn("w0", KEYS.ready("w0"), ready, 0.4))  # w1 never hears it, w2 is slow
+    core.handle(Timer(0.4))
+    assert core.live.keys() == {"w0", "w1", "w2"}
+    out = core.handle(Timer(0.4 + core.expire_after + 0.01))
+    (again,) = [i for i in out if isinstance(i, PublishPlacement)]
+    assert again.placement.version == 3 and again.placement.workers == ("w0", "w2")
+    assert "w1" not in core.live
 
 
 @pytest.mark.parametrize("back_at", [0.35, None])

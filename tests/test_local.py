@@ -114,6 +114,34 @@ def test_a_hung_worker_is_placed_around_and_comes_back(ur5: Schema) -> None:
         assert "w2" in run.driver.live and run.workers["w2"].hung_until is None
 
 
+@pytest.mark.parametrize("missed", ["unheard", "unready"])
+def test_a_placement_or_ready_message_missed_is_sent_again(ur5: Schema, missed: str) -> None:
+    """A worker back from a hang misses the placement that places it again (its session
+    was reconnecting), or the driver misses its ready message: the placement goes out
+    again, the worker takes it or says ready again, and the run goes on (it stalled)."""
+    faults = Faults(hang={"w2": (30, 0.35)}, **{missed: {"w2": {3: 1}}})  # type: ignore[arg-type]
+    run = _local(ur5, seed=1, faults=faults, lease_s=0.3)
+    traj = _trajectory(ur5, 480)
+    _every_tick_once(ur5, traj, run.stream(traj))
+    driver = [ins for who, ins in run.log if who == "driver"]
+    assert driver.count("PublishPlacement(v3)") == 2 and "Placed(v3)" in driver
+    if missed == "unready":  # w2 took it the first time: the second makes it say so again
+        assert ("w2", "Announce(v3)") in run.log
+
+
+def test_a_worker_deaf_to_a_placement_is_placed_around(ur5: Schema) -> None:
+    """A worker back from a hang that never hears the placement that places it again (its
+    session came back deaf): past the expiry, the driver takes it as lost and places the
+    run over the others, which complete it (it stalled for good)."""
+    faults = Faults(hang={"w2": (30, 0.35)}, unheard={"w2": {3: 1000}})
+    run = _local(ur5, seed=1, faults=faults, lease_s=0.3)
+    traj = _trajectory(ur5, 480)
+    _every_tick_once(ur5, traj, run.stream(traj))
+    assert run.driver.placement is not None and run.driver.placement.version == 4
+    assert run.driver.placement.workers == ("w0", "w1")
+    assert "w2" not in run.driver.live  # lost to the run until its token comes again
+
+
 def test_a_worker_joining_a_replicas_run_gets_a_lane(ur5: Schema) -> None:
     """A worker that joins takes the current placement (which has no lane for it) and then
     the next, which gives it one."""

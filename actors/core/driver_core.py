@@ -67,6 +67,13 @@ Placer = Callable[[list[str], int, dict[str, str]], Placement]  # workers, versi
 # A client whose router went is back through another within about 20 ms on loopback, and
 # clients of a restarted router within 100 ms of one another: 300 ms leaves room for load.
 RECONNECT_GRACE = 0.3
+# A placement not yet taken by every worker goes out again this often (a quarter of
+# `expire_after` at most, so that it goes out again before the below): a worker whose
+# session was reconnecting when it went out never got it (nor does a lost ready come again).
+# One that took an earlier placement (its kernels are loaded) but not this one after
+# `expire_after` is placed around, as if lost: a worker's session was seen to come back
+# deaf to the driver's puts after another peer of the run was stopped for seconds.
+REPUBLISH_EVERY_S = 1.0
 
 
 @dataclass
@@ -147,6 +154,8 @@ class DriverCore:
         self._sent = self._delivered = 0
         self._last_progress = 0.0
         self._version = 0  # the last placement version published
+        self._republish_due: float | None = None  # when `placing` goes out again
+        self._placing_since: float | None = None  # the first timer after it went out
 
     # --- membership and placement -------------------------------------------------------
     def enough(self, expect: int) -> bool:
@@ -161,6 +170,7 @@ class DriverCore:
         workers = sorted(self.live)
         hosts = {w: self.hosts[w] for w in workers}
         self._version += 1
+        self._republish_due = self._placing_since = None  # the next timer sets them
         r = self._recovery
         if r is not None and set(workers) == set(r.old.workers) and hosts == self._placed_on:
             self.placing = r.old.renumbered(self._version)
@@ -176,6 +186,30 @@ class DriverCore:
     @property
     def placed(self) -> bool:
         return self.placing is None and self.placement is not None
+
+    def _republish(self, now: float) -> list[DriverInstruction]:
+        """The placement being placed, again as often as REPUBLISH_EVERY_S says (a
+        worker that holds it says ready again); past `expire_after`, a worker that took an
+        earlier one but not this is lost to the run (placed around; back with its token)."""
+        p = self.placing
+        if p is None:
+            return []
+        if self._placing_since is None:
+            self._placing_since = now
+        if now - self._placing_since > self.expire_after:
+            deaf = [w for w in p.workers if w in self.ready and self.ready[w].version < p.version]
+            for w in deaf:
+                self._membership(WorkerToken(w, False, now))
+            if deaf:
+                self.placing = None  # the timer places again over the rest
+                return []
+        every = min(REPUBLISH_EVERY_S, self.expire_after / 4)
+        if self._republish_due is None:
+            self._republish_due = now + every
+        elif now >= self._republish_due:
+            self._republish_due = now + every
+            return [PublishPlacement(p)]
+        return []
 
     def _took(self, now: float) -> list[DriverInstruction]:
         """Every worker of the placement being placed took it: build its lanes' ends."""
@@ -444,11 +478,12 @@ class DriverCore:
     def handle(self, event: DriverEvent) -> list[DriverInstruction]:
         """The instructions `event` calls for, in order."""
         if isinstance(event, Timer):
+            again = self._republish(event.now)
             if self.streaming:
-                return self._step(event.now)
+                return again + self._step(event.now)
             if self._version and self.placing is None and self.placement is None:
                 return self.place() if self.enough(1) else []  # lost while first placing
-            return []
+            return again
         out: list[DriverInstruction] = []
         if isinstance(event, WorkerToken | HostToken | ReadyIn):
             out = self._membership(event)

@@ -19,6 +19,7 @@ from .state import Channel, Instruction
 
 __all__ = [
     "Adopt",
+    "Announce",
     "Deliver",
     "DriverEvent",
     "DriverInstruction",
@@ -279,10 +280,18 @@ class Adopt:
 
 
 @dataclass(frozen=True)
+class Announce:
+    """Say again that `placement`, the one held, is taken (its ready message): it was
+    published again, so the driver may not have heard the first."""
+
+    placement: Placement
+
+
+@dataclass(frozen=True)
 class Leave:
     """Leave the run, for `reason`."""
 
     reason: str
 
 
-WorkerInstruction = Instruction | Store | Adopt | Rejected | Leave
+WorkerInstruction = Instruction | Store | Adopt | Announce | Rejected | Leave

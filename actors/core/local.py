@@ -32,6 +32,7 @@ from .control import Ready
 from .driver_core import DriverCore
 from .events import (
     Adopt,
+    Announce,
     Deliver,
     DriverEvent,
     DriverInstruction,
@@ -71,7 +72,9 @@ class Faults:
     worker -> (the delivery after which it stops handling anything, virtual seconds until
     it resumes; None: never); `join`: worker id -> the delivery after which it joins;
     `late`, `repeat`, `drop`: the chance that a frame is held back for `late_s`, delivered
-    twice, or lost."""
+    twice, or lost; `unheard`: worker -> {placement version: how many of its publications
+    the worker misses} (its session was reconnecting, or came back deaf), `unready`: worker
+    -> {version: how many of its ready messages the driver misses}."""
 
     lose: dict[str, int] = field(default_factory=dict)
     hang: dict[str, tuple[int, float | None]] = field(default_factory=dict)
@@ -80,6 +83,8 @@ class Faults:
     late_s: float = 0.05
     repeat: float = 0.0
     drop: float = 0.0
+    unheard: dict[str, dict[int, int]] = field(default_factory=dict)
+    unready: dict[str, dict[int, int]] = field(default_factory=dict)
 
 
 @dataclass
@@ -161,8 +166,10 @@ class LocalRun:
             elif isinstance(ins, Deliver):
                 self.delivered.append((ins.first, ins.tau))
             elif isinstance(ins, PublishPlacement):
-                payload = ins.placement.to_json().encode()
-                self.control += [(w, PlacementIn(payload)) for w in sorted(self.workers)]
+                payload, version = ins.placement.to_json().encode(), ins.placement.version
+                for w in sorted(self.workers):
+                    if not _missed(self.faults.unheard, w, version):
+                        self.control.append((w, PlacementIn(payload)))
             elif isinstance(ins, Placed):
                 self._feeds = {w: self.bus.publisher(self.keys.link(SOURCE, w))
                                for lane in self.driver.lanes for w, _ in lane.feeds}  # fmt: skip
@@ -224,6 +231,8 @@ class LocalRun:
             b.drop(ins.batch)
         elif isinstance(ins, Adopt):
             self._take(wid, w, ins.placement)
+        elif isinstance(ins, Announce):
+            self._ready(wid, ins.placement)
         elif isinstance(ins, Leave):
             self._lose(wid)
 
@@ -239,6 +248,12 @@ class LocalRun:
             self.bus.subscribe(self.keys.channel(c, wid), self._frames(wid, w, c))
             for c in hosting.wiring.channels
         ]
+        self._ready(wid, placement)
+
+    def _ready(self, wid: str, placement: Placement) -> None:
+        """Worker `wid` tells the driver it took `placement` (unless the driver misses it)."""
+        if _missed(self.faults.unready, wid, placement.version):
+            return
         ready = msgspec.json.encode(Ready(placement.version, 0, len(placement.hosted(wid))))
         self.control.append(("driver", ReadyIn(wid, self.keys.ready(wid), ready, self.now)))
 
@@ -351,6 +366,14 @@ class LocalRun:
                 w.hung_until = float("inf") if resume is None else self.now + resume
         for wid in [w for w, at in f.join.items() if at == n]:
             self._join(wid)
+
+
+def _missed(faults: dict[str, dict[int, int]], worker: str, version: int) -> bool:
+    """Whether `worker`'s message of placement `version` is missed (one fewer to miss)."""
+    left = faults.get(worker, {}).get(version, 0)
+    if left:
+        faults[worker][version] = left - 1
+    return left > 0
 
 
 def _name(ins: object) -> str:

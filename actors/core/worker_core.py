@@ -27,6 +27,7 @@ from ..data.keys import RunKeys
 from ..data.wire import check_batch, decode, decode_as
 from .events import (
     Adopt,
+    Announce,
     DriverSeen,
     FrameIn,
     Leave,
@@ -200,6 +201,8 @@ class WorkerCore:
             return [Rejected("placement", RunKeys(self.run).placement, exc, control=True)]
         if self.hosting is None or placement.version > self.hosting.version:
             return [Adopt(placement)]
+        if placement.version == self.hosting.version:
+            return [Announce(placement)]
         return []
 
     def _malformed(self, where: str, error: Exception) -> list[WorkerInstruction]:

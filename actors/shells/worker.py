@@ -31,6 +31,7 @@ from zendyn.schema import NodeId
 from ..core.control import Ready, Rejections
 from ..core.events import (
     Adopt,
+    Announce,
     DriverSeen,
     FrameIn,
     Leave,
@@ -149,13 +150,16 @@ class Worker:
             placement, hosting, constants, self.core.window, self.core.batch, self._frame_callback
         )
         self._kernels.join()  # ready means ready to compute: the first batch waits for nothing
+        actors = self._ready(placement)
+        log.info("worker %s hosts %d actors (placement %d)", self.id, actors, placement.version)
+
+    def _ready(self, placement: Placement) -> int:
+        """Tell the driver that `placement` is taken; the actors hosted."""
         ready = Ready(placement.version, os.getpid(), len(placement.hosted(self.id)))
         self.session.put(
             self.keys.ready(self.id), msgspec.json.encode(ready), congestion_control=BLOCK
         )
-        log.info(
-            "worker %s hosts %d actors (placement %d)", self.id, ready.actors, placement.version
-        )
+        return ready.actors
 
     def _frame_callback(self, channel: Channel) -> Callable[[Message], None]:
         """Where a frame arrives (Zenoh's thread): the core's admission judges it, and the
@@ -242,6 +246,8 @@ class Worker:
                 self.plane.batches.drop(ins.batch)
             elif isinstance(ins, Adopt):
                 self._take(ins.placement)
+            elif isinstance(ins, Announce):
+                self._ready(ins.placement)
             elif isinstance(ins, Rejected):
                 self.rejections.record(ins.what, ins.key, ins.error, ins.control)
             elif isinstance(ins, Leave):
