@@ -30,8 +30,9 @@ from zendyn.actors.ros2.rmw_zenoh import (
     data_key,
     liveliness_token,
 )
-from zendyn.actors.ros2.states import JointStateStream, StateError
-from zendyn.schema import build_schema, load_robot, pinocchio_tau
+from zendyn.actors.ros2.states import JointStateStream, State, StateError
+from zendyn.actors.shells.ros2_live import LiveStates
+from zendyn.schema import RunError, build_schema, load_robot, pinocchio_tau
 
 ROOT = Path(__file__).resolve().parent.parent
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -135,6 +136,25 @@ def _tokens(port: int) -> list[str]:
     with zenoh.open(conf) as session:
         return sorted(str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**",
                                                                            timeout=3.0) if r.ok)  # fmt: skip
+
+
+def test_the_ring_of_live_states_gives_what_was_taken_round_its_end() -> None:
+    """A live stream's ring: a slice is the states taken, as views inside the ring or as
+    copies across its end; ticks it no longer holds (or not yet) are refused, naming them."""
+    live = LiveStates(2, (3, 6), ticks=100, keep=8)
+    taken = np.arange(36.0).reshape(12, 3)
+    for k, row in enumerate(taken):
+        live.append(State(k, row[:2], row[1:], row[::2]), float(k))
+    for start, stop in ((5, 7), (6, 10), (4, 12), (11, 12)):
+        q, dq, ddq, fext = live.slice(start, stop)
+        assert np.array_equal(q, taken[start:stop, :2]) and np.array_equal(
+            dq, taken[start:stop, 1:]
+        )
+        assert np.array_equal(ddq, taken[start:stop, ::2]) and fext.shape == (stop - start, 3, 6)
+    with pytest.raises(RunError, match=r"ticks 3\.\.5 are not held \(the ring has 4\.\.12\)"):
+        live.slice(3, 5)
+    with pytest.raises(RunError, match=r"ticks 11\.\.13 are not held"):
+        live.slice(11, 13)
 
 
 def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(tmp_path: Path) -> None:

@@ -219,7 +219,8 @@ class SourceLinks:
         self.run, self.cursor = run, cursor
         self._block: tuple[np.ndarray, ...] = ()  # the cursor's block the packs are of
         self._packs: dict[tuple[tuple[NodeId, ...], bool], np.ndarray] = {}  # (ids, loads)
-        self._loaded: list[int] = [0]  # per tick of the block, the ticks with loads before it
+        self._loaded: list[int] | None = None  # per tick of the block, the ticks with loads
+        # before it; None: none in the block (most runs; a live block is one tick)
 
     def values(self, first: int, count: int) -> dict[str, np.ndarray]:
         """Each source kind's values of the batch at `first` (the public keys' messages)."""
@@ -233,9 +234,12 @@ class SourceLinks:
         if block is not self._block:
             self._block, self._packs = block, {}
             fext = block[SOURCE_KINDS.index(LOADS)]
-            self._loaded = [0, *np.cumsum(fext.reshape(len(fext), -1).any(axis=1)).tolist()]
+            self._loaded = None
+            if fext.any():
+                loaded = np.cumsum(fext.reshape(len(fext), -1).any(axis=1))
+                self._loaded = [0, *loaded.tolist()]
         a, b = first - lo, first - lo + count
-        loads = self._loaded[b] > self._loaded[a]
+        loads = self._loaded is not None and self._loaded[b] > self._loaded[a]
         out = []
         for w, ids in feeds:
             pack = self._packs.get(key := (tuple(ids), loads))

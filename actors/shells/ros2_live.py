@@ -62,15 +62,22 @@ class LiveStates:
 
     def rows(self, start: int, stop: int) -> np.ndarray:
         """Ring positions of ticks [start, stop), which must still be held."""
+        self._held(start, stop)
+        return np.arange(start, stop) % self.keep
+
+    def slice(self, start: int, stop: int) -> tuple[np.ndarray, ...]:
+        """(q, dq, ddq, fext) of ticks [start, stop): views of the ring where they do not
+        wrap round it (a live batch is mostly one tick: fancy indexing was most of it)."""
+        self._held(start, stop)
+        lo, hi = start % self.keep, start % self.keep + stop - start
+        at = slice(lo, hi) if hi <= self.keep else np.arange(start, stop) % self.keep
+        return self.q[at], self.dq[at], self.ddq[at], self._loads[: stop - start]
+
+    def _held(self, start: int, stop: int) -> None:
         if stop > self.count or start < self.count - self.keep:
             held = f"{max(0, self.count - self.keep)}..{self.count}"
             msg = f"ticks {start}..{stop} are not held (the ring has {held})"
             raise RunError(msg)
-        return np.arange(start, stop) % self.keep
-
-    def slice(self, start: int, stop: int) -> tuple[np.ndarray, ...]:
-        at = self.rows(start, stop)
-        return self.q[at], self.dq[at], self.ddq[at], self._loads[: stop - start]
 
 
 class Ros2Bridge:
