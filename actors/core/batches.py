@@ -124,8 +124,20 @@ class Batches:
         values = plan.allocate(count)
         values.flat.fill(0.0)  # np.zeros maps its pages only when they are first written
         self.pool.setdefault(count, []).append(plan.fill(values, self.constant_values))
-        if self.chunk is not None and count > self.chunk and self._scratch is None:
-            self._scratch = plan.fill(plan.allocate(self.chunk), self.constant_values)
+        if self.chunk is not None and count > self.chunk:
+            self._chunk_buffer()
+
+    def _buffer(self, ticks: int) -> Values:
+        """A new buffer of `ticks`, the constants copied in."""
+        plan = self.hosting.plan
+        return plan.fill(plan.allocate(ticks), self.constant_values)
+
+    def _chunk_buffer(self) -> Values:
+        """The buffer of `chunk` ticks that a chunked run works in (made once)."""
+        if self._scratch is None:
+            assert self.chunk is not None
+            self._scratch = self._buffer(self.chunk)
+        return self._scratch
 
     def arrive(
         self, first: int, count: int, channel: Channel, values: np.ndarray, at: float
@@ -134,9 +146,8 @@ class Batches:
         into its buffer."""
         b = self.open.get(first)
         if b is None:
-            plan = self.hosting.plan
             free = self.pool.get(count)
-            buffer = free.pop() if free else plan.fill(plan.allocate(count), self.constant_values)
+            buffer = free.pop() if free else self._buffer(count)
             b = self.open[first] = Batch(count, buffer, len(self._channel_at), len(self._link_at))
         b.arrivals[self._channel_at[channel]] = at
         rows, width, loads, short = self._inputs[channel]
@@ -191,10 +202,8 @@ class Batches:
         rows = None if self.chunk is None or b.count <= self.chunk else self._chunk_rows(tuple(run))
         if rows is None:
             return plan.run_groups(b.values, run)
-        if self._scratch is None:
-            self._scratch = plan.fill(plan.allocate(self.chunk), self.constant_values)
         rows_in, rows_out = rows
-        batch, scratch = b.values.flat, self._scratch.flat
+        batch, scratch = b.values.flat, self._chunk_buffer().flat
         cycles = np.zeros(len(run), dtype=np.int64)
         for t0 in range(0, b.count, self.chunk):
             ticks = min(self.chunk, b.count - t0)

@@ -68,9 +68,13 @@ class LiveStates:
     def slice(self, start: int, stop: int) -> tuple[np.ndarray, ...]:
         """(q, dq, ddq, fext) of ticks [start, stop): views of the ring where they do not
         wrap round it (a live batch is mostly one tick: fancy indexing was most of it)."""
-        self._held(start, stop)
-        lo, hi = start % self.keep, start % self.keep + stop - start
-        at = slice(lo, hi) if hi <= self.keep else np.arange(start, stop) % self.keep
+        lo = start % self.keep
+        hi = lo + stop - start
+        if hi > self.keep:
+            at: slice | np.ndarray = self.rows(start, stop)
+        else:
+            self._held(start, stop)
+            at = slice(lo, hi)
         return self.q[at], self.dq[at], self.ddq[at], self._loads[: stop - start]
 
     def _held(self, start: int, stop: int) -> None:
