@@ -13,12 +13,17 @@ import pytest
 from conftest import CLI, zendyn_json
 from zendyn.actors.core.hosting import host
 from zendyn.actors.core.model import (
+    LARGE_BYTES,
     KernelCost,
+    Overheads,
     Profile,
     RunConfig,
     batch_costs,
     candidates,
     choose,
+    frame_bytes,
+    input_bytes,
+    kernel_seconds,
     load_profile,
     predict,
     prediction,
@@ -26,6 +31,7 @@ from zendyn.actors.core.model import (
     worker_ids,
 )
 from zendyn.actors.core.placement import place
+from zendyn.actors.measure.calibrate import _relative
 from zendyn.schema import InputError, Plan, build_schema, load_robot
 
 UR5 = build_schema(load_robot("ur5"))
@@ -38,6 +44,7 @@ def only_kernels(per_node_tick: float = 1e-6, cores: int = 64) -> Profile:
         cores=cores, kernels={k: KernelCost(0.0, per_node_tick) for k in KINDS}, fire_s=0.0,
         batch_s=0.0, send_s=0.0, recv_s=0.0, byte_s=0.0, hop_s=0.0, hop_byte_s=0.0,
         driver_batch_s=0.0, driver_msg_s=0.0, recv_path_s=0.0, send_path_s=0.0,
+        loaded_worker=Overheads(0, 0, 0, 0), loaded_driver=Overheads(0, 0, 0, 0),
     )  # fmt: skip
 
 
@@ -73,6 +80,48 @@ def test_a_worker_pays_one_firing_call_for_the_groups_an_arrival_makes_ready() -
         groups = sum(not g.kind.constant for g in host(UR5, lane, w).plan.groups)
         assert 1 <= three.calls[w] <= channels < groups
         assert three.cpu[w] == pytest.approx(1e-3 * three.calls[w])
+
+
+def test_with_batches_in_flight_a_process_pays_its_loaded_overheads() -> None:
+    """At window > 1 a process's CPU per batch is its `loaded_*` overheads: per batch, per
+    message it receives and sends, per byte and per byte of a message beyond LARGE_BYTES
+    (balanced at batch 4096 links megabytes between workers); at window 1, none of them."""
+    parts = (1e-4, 1e-5, 2e-6, 1e-9, 1e-8)
+    profile = msgspec.structs.replace(
+        only_kernels(0.0), loaded_worker=Overheads(*parts), loaded_driver=Overheads(2e-4, 0, 0, 0)
+    )
+    lane = place(UR5, worker_ids(3), "balanced")
+    costs = batch_costs(UR5, lane, 4096, profile)
+    alone, loaded = costs.load(profile, loaded=False), costs.load(profile, loaded=True)
+    assert all(v == 0.0 for v in alone.values()) and loaded["driver"] == pytest.approx(2e-4)
+    for w in lane.workers:
+        h = host(UR5, lane, w)
+        ins = list(input_bytes(h, 4096).values())
+        outs = [frame_bytes(s, 4096) for s in h.outputs.values()]
+        large = sum(max(0, s - LARGE_BYTES) for s in ins + outs)
+        t = costs.traffic[w]
+        assert (t.received, t.sent, t.bytes, t.large) == (
+            len(ins),
+            len(outs),
+            sum(ins + outs),
+            large,
+        )
+        expected = parts[0] + parts[1] * len(ins) + parts[2] * len(outs) + parts[3] * t.bytes
+        assert loaded[w] == pytest.approx(expected + parts[4] * large)
+    assert sum(costs.traffic[w].large for w in lane.workers) > 0
+
+
+def test_the_kernel_scale_is_log_linear_between_the_batches_calibrated() -> None:
+    table = {1: 2.0, 256: 1.0}
+    profile = msgspec.structs.replace(only_kernels(), kernel_scale=table, kernel_load=table)
+    for at in (profile.kernel_scale_at, profile.kernel_load_at):
+        assert (at(1), at(256), at(16), at(4096)) == (2.0, 1.0, pytest.approx(1.5), 1.0)
+    assert only_kernels().kernel_scale_at(16) == 1.0
+    assert msgspec.structs.replace(only_kernels(), kernel_load=1.5).kernel_load_at(16) == 1.5
+    plan = Plan(UR5)
+    assert kernel_seconds(plan, 16, profile)[0] == pytest.approx(
+        1.5 * kernel_seconds(plan, 16, only_kernels())[0]
+    )
 
 
 def test_the_busiest_process_or_the_cores_bound_the_throughput() -> None:
@@ -167,7 +216,11 @@ def test_calibration_measures_this_machine_and_analyze_predicts_from_it(tmp_path
                                   "driver_batch_s", "driver_msg_s")]  # fmt: skip
     assert all(math.isfinite(c) and c >= 0 for c in costs)
     assert profile["recv_path_s"] > 0 and profile["send_path_s"] > 0  # measured, never zero
-    assert 0.25 <= profile["kernel_load"] <= 4 and 0.25 <= profile["overhead_load"] <= 4
+    for per_batch in ("kernel_scale", "kernel_load"):  # each batch `zendyn bench` measures
+        assert sorted(map(int, profile[per_batch])) == [1, 16, 256, 4096]
+        assert all(s > 0 for s in profile[per_batch].values())
+    loaded = [*profile["loaded_worker"].values(), *profile["loaded_driver"].values()]
+    assert all(math.isfinite(c) and c >= 0 for c in loaded) and any(c > 0 for c in loaded)
     a = zendyn_json("analyze", "--robot", "ur5", "--placement", "lanes:2", "--workers", "3",
                     "--batch", "16", "--profile", str(out), "--processors", "1", "2", "--json", "-")  # fmt: skip
     p = a["prediction"]
@@ -182,3 +235,13 @@ def test_placement_auto_runs_and_names_its_choice() -> None:
     chosen = s["placement_chosen"]
     assert s["placement"] == "auto" and chosen["policy"] in candidates(3)
     assert chosen["prediction"]["ticks_per_s"] > 0
+
+
+def test_the_calibration_fits_on_the_relative_error() -> None:
+    """Costs from 1e-5 to 1 s: the fit recovers the parts that made them exactly, and a
+    column constant over the rows (the driver's one message received a batch) stays at 0,
+    its share in the fixed part."""
+    rows = [[1.0, 1.0, n] for n in (1.0, 16.0, 256.0, 4096.0, 65536.0)]
+    times = [2e-5 + 1.5e-5 * n for *_, n in rows]
+    fixed, constant, per = _relative(rows, times)
+    assert (fixed, constant, per) == (pytest.approx(2e-5), 0.0, pytest.approx(1.5e-5))

@@ -5,20 +5,25 @@ latency, the critical path and the bottleneck. docs/model.md gives the equations
 Every process's CPU per batch is the sum of its parts (each firing call, each message
 sent or received, a fixed part per batch); a batch's latency comes from simulating one
 batch through the workers, each firing what its arrived inputs allow, one thing at a
-time, with a hop latency per message. With W batches in flight, the period per batch is
-the largest of: a process's CPU, all processes' CPU over the cores, and the latency / W.
+time, with a hop latency per message. With W batches in flight, a process's CPU is its
+kernels scaled by `kernel_load` at its batch and its loaded overheads (per batch, message and byte,
+measured that way), and the period per batch is the largest of: a process's CPU, all
+processes' CPU over the cores, and the latency / W.
 """
 
 from __future__ import annotations
 
 import heapq
+import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 from zendyn.schema import InputError, Plan, Schema
+from zendyn.schema.compute.plan import Group
 from zendyn.schema.compute.stored import cache_dir
 
 from .hosting import SINK, SOURCE, Hosting, Segment, host, without_loads
@@ -26,11 +31,14 @@ from .placement import Placement, place
 from .state import Advance, Channel, WorkerState
 
 __all__ = [
+    "LARGE_BYTES",
     "Costs",
+    "Overheads",
     "Prediction",
     "Profile",
     "RunConfig",
     "RunPolicy",
+    "Traffic",
     "batch_costs",
     "choose",
     "default_profile_path",
@@ -45,6 +53,9 @@ __all__ = [
 ]  # fmt: skip
 
 HEADER_BYTES = 40  # about a data frame's header (zendyn.actors.data.wire: 22 + shape + run id)
+# a message's bytes beyond this cost a loaded process more (`Overheads.large_byte_s`): here
+# frames of a few MiB cost about 0.5 ns a byte, those of tens of MiB twice that
+LARGE_BYTES = 4 << 20
 SHIPPED = Path(__file__).with_name("profile.json")  # measured on this project's machine
 
 
@@ -84,6 +95,50 @@ class KernelCost(msgspec.Struct, frozen=True):
         return self.call_s + self.node_tick_s * nodes * batch
 
 
+def _at_batch(table: Mapping[int, float], batch: int) -> float:
+    """A per-batch figure at `batch`: linear in log(batch) between the batches of `table`,
+    the nearest one's beyond them (1 for an empty table)."""
+    at = sorted(table)
+    if not at:
+        return 1.0
+    x = math.log(min(max(batch, at[0]), at[-1]))
+    return float(np.interp(x, [math.log(b) for b in at], [table[b] for b in at]))
+
+
+@dataclass
+class Traffic:
+    """A process's messages in one batch: received, sent, their bytes, and their bytes
+    beyond `LARGE_BYTES` of each."""
+
+    received: int = 0
+    sent: int = 0
+    bytes: int = 0
+    large: int = 0
+
+    def add(self, size: int, received: bool) -> None:
+        self.received += received
+        self.sent += not received
+        self.bytes += size
+        self.large += max(0, size - LARGE_BYTES)
+
+
+class Overheads(msgspec.Struct, frozen=True):
+    """A process's CPU besides its kernels with batches in flight (every process busy at
+    once, sharing cores and caches, not woken for each message): per batch, per message
+    received and sent, per byte of them, and per byte of a message beyond `LARGE_BYTES`."""
+
+    batch_s: float
+    recv_s: float
+    send_s: float
+    byte_s: float
+    large_byte_s: float = 0.0
+
+    def seconds(self, t: Traffic) -> float:
+        """One batch of a process with traffic `t`."""
+        return (self.batch_s + self.recv_s * t.received + self.send_s * t.sent
+                + self.byte_s * t.bytes + self.large_byte_s * t.large)  # fmt: skip
+
+
 class Profile(msgspec.Struct, frozen=True, kw_only=True):
     """What `zendyn calibrate` measured on the machines at hand (docs/model.md)."""
 
@@ -92,6 +147,9 @@ class Profile(msgspec.Struct, frozen=True, kw_only=True):
     cores: int = 2  # CPUs the processes share
     kernels: dict[str, KernelCost] = msgspec.field(default_factory=dict)
     kernel_default: KernelCost = KernelCost(5e-6, 1e-8)  # a kind not measured
+    # at the batches calibrated, the whole schema's kernels measured over the fits' (which
+    # are linear in node-ticks, and a batch's buffer in or out of the caches bends that)
+    kernel_scale: dict[int, float] = msgspec.field(default_factory=dict)
     fire_s: float = 5e-6  # a worker's own cost per firing call (besides the kernels)
     batch_s: float = 20e-6  # a worker's fixed cost per batch
     send_s: float = 20e-6  # CPU per message sent (pack, encode, put)
@@ -111,10 +169,18 @@ class Profile(msgspec.Struct, frozen=True, kw_only=True):
     recv_path_byte_s: float = 0.0
     send_path_s: float = 10e-6
     send_path_byte_s: float = 0.0
-    # with batches in flight (every process busy at once, sharing cores and caches, not
-    # waking up for each message): the kernels' CPU, and the rest's, over one batch alone
-    kernel_load: float = 1.0
-    overhead_load: float = 1.0
+    # with batches in flight: the kernels' CPU over one batch alone's (one factor, or one
+    # per batch calibrated, as `kernel_scale`), and the rest of a worker's and the driver's
+    kernel_load: float | dict[int, float] = 1.0
+    loaded_worker: Overheads = Overheads(150e-6, 80e-6, 0.0, 1e-9)
+    loaded_driver: Overheads = Overheads(100e-6, 40e-6, 40e-6, 1e-9)
+
+    def kernel_scale_at(self, batch: int) -> float:
+        return _at_batch(self.kernel_scale, batch)
+
+    def kernel_load_at(self, batch: int) -> float:
+        load = self.kernel_load
+        return load if isinstance(load, float | int) else _at_batch(load, batch)
 
     def hop(self, size: int, across: bool) -> float:
         """A message's latency: `size` bytes, `across` two hosts or within one."""
@@ -146,11 +212,22 @@ class Costs:
     latency_s: float
     critical_path: list[str]  # what the last result waited for, first to last
     calls: dict[str, int] = field(default_factory=dict)  # worker id: its firing calls
+    traffic: dict[str, Traffic] = field(default_factory=dict)  # process: its messages
+    batch: int = 1  # ticks
 
     def load(self, profile: Profile, loaded: bool) -> dict[str, float]:
-        """CPU per process; `loaded`: with batches in flight (every process busy at once)."""
-        k, o = (profile.kernel_load, profile.overhead_load) if loaded else (1.0, 1.0)
-        return {w: o * c + k * self.kernel.get(w, 0.0) for w, c in self.cpu.items()}
+        """CPU per process; `loaded`: with batches in flight (the profile's `loaded_*`)."""
+        if not loaded:
+            return {w: c + self.kernel.get(w, 0.0) for w, c in self.cpu.items()}
+        out = {}
+        for w in self.cpu:
+            t = self.traffic.get(w, Traffic())
+            if w == "driver":
+                out[w] = profile.loaded_driver.seconds(t)
+            else:
+                out[w] = profile.loaded_worker.seconds(t)
+                out[w] += profile.kernel_load_at(self.batch) * self.kernel.get(w, 0.0)
+        return out
 
 
 @dataclass(frozen=True)
@@ -169,16 +246,19 @@ class Prediction:
         }  # fmt: skip
 
 
-def _kernel(profile: Profile, kind: str) -> KernelCost:
-    return profile.kernels.get(kind, profile.kernel_default)
+def _groups_seconds(profile: Profile, groups: Sequence[Group], batch: int) -> float:
+    """The kernels of `groups` on `batch` ticks: each kind's fit, times the profile's
+    `kernel_scale` at `batch`."""
+    fits = (profile.kernels.get(g.kind.name, profile.kernel_default) for g in groups)
+    return profile.kernel_scale_at(batch) * sum(
+        f.seconds(len(g.ids), batch) for f, g in zip(fits, groups, strict=True)
+    )
 
 
 def kernel_seconds(plan: Plan, batch: int, profile: Profile) -> tuple[float, int]:
     """A plan's per-tick groups on `batch` ticks: their kernels' seconds, and how many."""
     groups = [g for g in plan.groups if not g.kind.constant]
-    return sum(_kernel(profile, g.kind.name).seconds(len(g.ids), batch) for g in groups), len(
-        groups
-    )
+    return _groups_seconds(profile, groups, batch), len(groups)
 
 
 def reference_seconds_per_tick(schema: Schema, batch: int, profile: Profile) -> float:
@@ -218,13 +298,17 @@ def batch_costs(
     free = dict.fromkeys(cpu, 0.0)
     kernels = dict.fromkeys(lane.workers, 0.0)
     calls: dict[str, int] = {}
+    traffic = {w: Traffic() for w in cpu}
     events: list[tuple[float, int, str, Channel, int, str]] = []  # t, seq, to, channel, bytes, why
     seq = 0
 
     def post(at: float, src: str, dst: str, channel: Channel, size: int, why: str) -> None:
         nonlocal seq
         seq += 1
-        across = where.get(src, "") != where.get("driver" if dst == SINK else dst, "")
+        receiver = "driver" if dst == SINK else dst
+        traffic[src].add(size, received=False)
+        traffic[receiver].add(size, received=True)
+        across = where.get(src, "") != where.get(receiver, "")
         heapq.heappush(events, (at + p.hop(size, across), seq, dst, channel, size, why))
 
     t = 0.0
@@ -251,8 +335,7 @@ def batch_costs(
         step = states[w].arrived(0, channel, 0.0)
         assert isinstance(step, Advance)  # each channel arrives once in a prediction
         if step.fires:  # the ready groups, in one call (as a worker fires)
-            groups = [h.plan.groups[g] for g in step.fires]
-            kernel = sum(_kernel(p, g.kind.name).seconds(len(g.ids), batch) for g in groups)
+            kernel = _groups_seconds(p, [h.plan.groups[g] for g in step.fires], batch)
             now += p.fire_s + kernel
             cpu[w] += p.fire_s
             kernels[w] += kernel
@@ -265,7 +348,7 @@ def batch_costs(
             why_of[label] = trail
             post(now, w, dst.receiver, Channel(w, dst.depth), size_out, label)
         free[w] = now
-    return Costs(cpu, kernels, done, path, calls)
+    return Costs(cpu, kernels, done, path, calls, traffic, batch)
 
 
 def predict(

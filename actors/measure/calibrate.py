@@ -1,20 +1,25 @@
 """`zendyn calibrate`: measure this machine's costs for the model (zendyn.actors.core.model).
 
-1. Kernels, in this process: every group of the robot's whole schema fired alone at
-   batches 1, 16, 256 and 4096 (a batch longer than the plan's chunk on one chunk, times
-   the chunks, as workers fire it); per kind, a least-squares fit of seconds per call and
+1. Kernels, in this process: the robot's whole schema fired at batches 1, 16, 256 and 4096
+   in one compiled call, as workers fire the groups an arrival makes ready (a batch longer
+   than the plan's chunk on one chunk, times the chunks), each group's share of the call
+   from the kernels' cycle counter; per kind, a least-squares fit of seconds per call and
    per node and tick.
-2. The runtime: eight short runs (1 and N local workers, batches 1 to 4096). At window 1,
-   each worker's main-thread time per message (its `busy_s`: receive, pack, put) is
-   fitted per message and byte, its firings beyond their kernels give `fire_s`, and the
-   rest of its CPU (`cpu_s` before and after: Zenoh's threads, the loop) is fitted per
-   batch, message and byte; the driver's CPU per batch and per message. With batches in
-   flight, the CPU all processes used against the model gives the two load factors.
-3. Hops: the latency a message adds, fixed and per byte, is what makes the model's
+2. The runtime, one batch alone: five short runs at window 1 (1 and N local workers,
+   batches 1 to 4096). Each worker's main-thread time per message (its `busy_s`: receive,
+   pack, put) is fitted per message and byte, its firings beyond their kernels give
+   `fire_s`, and the rest of its CPU (`cpu_s` before and after: Zenoh's threads, the loop)
+   is fitted per batch, message and byte; the driver's CPU per batch and per message.
+3. With batches in flight: eight runs at window 8 (`zendyn run`'s and `zendyn bench`'s),
+   `balanced` and `replicas` on N workers at batches 1 to 4096; each worker's kernel CPU
+   per batch it computed over its modelled kernels, per batch size (`kernel_load`), the
+   rest fitted per batch, message received and sent and byte (`loaded_worker`), the
+   driver's the same way (`loaded_driver`).
+4. Hops: the latency a message adds, fixed and per byte, is what makes the model's
    single-tick latency of the one-worker runs at window 1 (two hops: sources in, results
    out) what they measured. (A link's send time against its arrival at the next worker
    counts the receiver's wait for the GIL when it is busy, which the model counts apart.)
-4. With `--hosts FILE` (an inventory), the hop between hosts the same way: one-worker runs
+5. With `--hosts FILE` (an inventory), the hop between hosts the same way: one-worker runs
    whose worker `zendyn spawn`'s code starts on the inventory's first host.
 
 It writes a profile (JSON, `Profile`'s fields; the user cache directory by default).
@@ -33,11 +38,14 @@ from typing import Any
 import msgspec
 import numpy as np
 from zendyn.schema import Plan, Schema
+from zendyn.schema.compute.plan import Values
 from zendyn.schema.compute.reference import chunk_ticks
 
 from ..core.hosting import SINK, SOURCE, host
 from ..core.model import (
+    Costs,
     KernelCost,
+    Overheads,
     Profile,
     batch_costs,
     frame_bytes,
@@ -54,50 +62,81 @@ __all__ = ["HOST_BATCHES", "End", "Remote", "calibrate", "host_hops", "remote_en
 
 BATCHES = (1, 16, 256, 4096)  # the kernels', as `zendyn bench` measures them
 HOST_BATCHES = (1, 256)  # of the one-worker runs that measure the hop between hosts
-# (workers, batch, window): one worker and N, batches 1, 256 and 4096, alone; N with batches
-# in flight
+# (workers, batch, window, placement): one worker and N, batches 1, 256 and 4096, alone; N
+# with batches in flight, node and data parallelism, at every batch `zendyn bench` measures
+COLD_BYTES = 128 << 20  # more than this machine's caches hold (the kernels' buffers in turn)
+LOADED_WINDOW = 8  # `zendyn run`'s default, and `zendyn bench`'s
 RUNS = (
-    (1, 1, 1), (1, 256, 1), (1, 4096, 1), (3, 1, 1), (3, 256, 1), (3, 16, 4), (3, 256, 4),
-    (3, 4096, 4),
+    (1, 1, 1, "balanced"), (1, 256, 1, "balanced"), (1, 4096, 1, "balanced"),
+    (3, 1, 1, "balanced"), (3, 256, 1, "balanced"),
+    *((3, b, LOADED_WINDOW, p) for p in ("balanced", "replicas") for b in BATCHES),
 )  # fmt: skip
 
 
-def _kernels(schema: Schema, repeat: int = 20) -> dict[str, KernelCost]:
-    """Per kind, seconds per call and per node-tick, from its groups fired alone."""
+def _group_seconds(plan: Plan, buffers: Sequence[Values], repeat: int) -> dict[int, float]:
+    """Each per-tick group's seconds (median of `repeat`, the buffers in turn): the compiled
+    ones in one call, split by the kernels' cycle counter (timed alone where the CPU has
+    none), the others alone."""
+    compiled = [i for i, g in enumerate(plan.groups) if not g.kind.constant and g.kind.lower]
+    shares: list[np.ndarray] = []
+    for at in range(repeat):
+        t0 = time.perf_counter()
+        cycles = np.diff(plan.run_groups(buffers[at % len(buffers)], compiled))
+        wall = time.perf_counter() - t0
+        if cycles.sum() <= 0:
+            break
+        shares.append(wall * cycles / cycles.sum())
+    out = dict(zip(compiled, np.median(shares, axis=0).tolist(), strict=True)) if shares else {}
+    for i, group in enumerate(plan.groups):
+        if not group.kind.constant and i not in out:
+            times = []
+            for at in range(repeat):
+                t0 = time.perf_counter()
+                group.run(buffers[at % len(buffers)])
+                times.append(time.perf_counter() - t0)
+            out[i] = float(np.median(times))
+    return out
+
+
+def _kernels(schema: Schema, repeat: int = 20) -> tuple[dict[str, KernelCost], dict[int, float]]:
+    """Per kind, seconds per call and per node-tick, from the groups fired as workers fire
+    them (`_group_seconds`), fitted on the relative error; and per batch, the whole
+    schema's measured seconds over the fits' (`Profile.kernel_scale`)."""
     plan = Plan(schema)
     constants = plan.constants()
     rng = np.random.default_rng(0)
     chunk = chunk_ticks(plan)
     points: dict[str, list[tuple[int, float]]] = {}  # kind -> (node-ticks, seconds)
+    totals: dict[int, float] = {}  # batch -> seconds of all groups
     for batch in BATCHES:
         # a batch longer than the plan's chunk fires chunk by chunk in a buffer that stays
-        # in cache (as workers and the reference do): timed on one chunk, times the chunks
+        # in cache (as workers and the reference do): timed on one chunk, times the chunks;
+        # a shorter one in its own buffer, cold when it fires: timed on buffers in turn that
+        # the caches cannot hold together
         ticks = batch if chunk is None else min(batch, chunk)
-        values = plan.fill(plan.allocate(ticks), constants)
-        for kind in ("q", "dq", "ddq", "fext"):
-            if kind in values:
-                values[kind][...] = rng.uniform(-1, 1, values[kind].shape)
-        plan.run(values)
-        for group in plan.groups:
-            if group.kind.constant:
-                continue
-            times = []
-            for _ in range(repeat):
-                t0 = time.perf_counter()
-                group.run(values)
-                times.append(time.perf_counter() - t0)
+        size = plan.height * ticks * 8
+        count = 1 if ticks < batch else int(np.clip(COLD_BYTES // size, 1, 64))
+        buffers = [plan.fill(plan.allocate(ticks), constants) for _ in range(count)]
+        for values in buffers:
+            for kind in ("q", "dq", "ddq", "fext"):
+                if kind in values:
+                    values[kind][...] = rng.uniform(-1, 1, values[kind].shape)
+            plan.run(values)
+        for i, seconds in _group_seconds(plan, buffers, max(repeat, count)).items():
+            group = plan.groups[i]
             points.setdefault(group.kind.name, []).append(
-                (len(group.ids) * batch, float(np.median(times)) * batch / ticks)
+                (len(group.ids) * batch, seconds * batch / ticks)
             )
+            totals[batch] = totals.get(batch, 0.0) + seconds * batch / ticks
     out = {}
     for kind, pts in points.items():
-        x = np.array([[1.0, n] for n, _ in pts])
-        y = np.array([t for _, t in pts])
-        call, per = _nonnegative(x, y)
+        x, y = [[1.0, float(n)] for n, _ in pts], [t for _, t in pts]
+        call, per = _relative(x, y)  # batches 1 to 4096: on the relative error
         if per <= 0:  # noise hid the growth with work: at most the cheapest point's rate
-            per = float(np.min(y / x[:, 1]))
-        out[kind] = KernelCost(float(call), float(per))
-    return out
+            per = min(t / n for n, t in pts)
+        out[kind] = KernelCost(call, per)
+    fitted = Profile(kernels=out)
+    return out, {b: t / kernel_seconds(plan, b, fitted)[0] for b, t in totals.items()}
 
 
 def _nonnegative(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -111,13 +150,10 @@ def _nonnegative(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         keep &= coef > 0
 
 
-def _features(
-    schema: Schema, run: Run, kernels: dict[str, KernelCost], batch: int
-) -> dict[str, Any]:
+def _features(schema: Schema, run: Run, measured: Profile, batch: int) -> dict[str, Any]:
     """Per worker its parts per batch (kernel seconds, firings, messages sent and received,
-    bytes out and in), and the driver's messages and bytes."""
+    bytes out and in), and the driver's messages and bytes; `measured`: the kernels'."""
     assert run.placement is not None
-    measured = Profile(kernels=kernels, kernel_default=KernelCost(0.0, 0.0))
     workers: dict[str, list[float]] = {}
     driver = [0.0, 0.0]  # messages, bytes
     calls = batch_costs(schema, run.placement, batch, measured).calls  # firing calls a batch
@@ -164,28 +200,28 @@ def calibrate(
     """Measure `schema`'s kernels and the runtime on this machine (see the module doc)."""
     started = time.monotonic()
     say("calibrating kernels ...")
-    kernels = _kernels(schema)
+    kernels, scale = _kernels(schema)
+    measured = Profile(kernels=kernels, kernel_default=KernelCost(0.0, 0.0), kernel_scale=scale)
     fire: list[float] = []  # main-thread seconds of firings beyond their kernels, per firing
     path: dict[str, tuple[list[list[float]], list[float]]] = {"recv": ([], []), "send": ([], [])}
     rest: tuple[list[list[float]], list[float]] = ([], [])  # CPU beyond the main thread's
     driver: tuple[list[list[float]], list[float]] = ([], [])
     ends: list[End] = []  # one worker at window 1
-    loaded: list[tuple[Run, float, int, float]] = []  # window > 1: (run, CPU, batches, batch)
-    for count, batch, window in RUNS:
+    loaded: list[Loaded] = []  # window > 1
+    for count, batch, window, placement in RUNS:
         count = workers if count > 1 else 1
-        say(f"calibrating the runtime: {count} worker(s), batch {batch}, window {window} ...")
-        run, driver_cpu, before, after, batches = _measured_run(
-            schema, RunOptions(workers=count, batch=batch, window=window), seconds
-        )
-        f = _features(schema, run, kernels, batch)
+        say(f"calibrating the runtime: {count} worker(s), batch {batch}, window {window},"
+            f" {placement} ...")  # fmt: skip
+        options = RunOptions(workers=count, batch=batch, window=window, placement=placement)
+        run, driver_cpu, before, after, batches = _measured_run(schema, options, seconds)
+        if window > 1:
+            loaded.append(Loaded(run, batch, driver_cpu / batches, before, after))
+            continue
+        f = _features(schema, run, measured, batch)
         earlier = {s["id"]: s for s in before}
-        used = driver_cpu
         for s in after:
             kernel, fires, sends, recvs, out_bytes, in_bytes = f["workers"][s["id"]]
             cpu = (s["cpu_s"] - earlier[s["id"]]["cpu_s"]) / batches
-            used += cpu * batches
-            if window > 1:
-                continue
             busy = _busy(s, earlier[s["id"]], batches)
             fired = sum(v for k, v in busy.items() if k.startswith("fire:"))
             fire.append(max(0.0, (fired - kernel) / max(fires, 1)))
@@ -195,19 +231,17 @@ def calibrate(
             path["send"][1].append(busy.get("pack", 0.0) + busy.get("put", 0.0))
             rest[0].append([1.0, sends + recvs, out_bytes + in_bytes])
             rest[1].append(max(0.0, cpu - sum(busy.values())))
-        if window == 1:
-            driver[0].append([1.0, *f["driver"]])
-            driver[1].append(driver_cpu / batches)
-            if count == 1:
-                ends.append(_end(run, batch))
-        else:
-            loaded.append((run, used, batches, batch))
+        driver[0].append([1.0, *f["driver"]])
+        driver[1].append(driver_cpu / batches)
+        if count == 1:
+            ends.append(_end(run, batch))
     recv_path = _nonnegative(np.array(path["recv"][0]), np.array(path["recv"][1]))
     send_path = _nonnegative(np.array(path["send"][0]), np.array(path["send"][1]))
     batch_s, msg_s, byte_s = _nonnegative(np.array(rest[0]), np.array(rest[1]))
     d_batch, d_msg, _ = _nonnegative(np.array(driver[0]), np.array(driver[1]))  # bytes: byte_s
     profile = Profile(
-        cores=os.cpu_count() or 1, kernels=kernels, fire_s=float(np.median(fire)),
+        cores=os.cpu_count() or 1, kernels=kernels, kernel_scale=scale,
+        fire_s=float(np.median(fire)),
         batch_s=float(batch_s), send_s=float(send_path[0] + msg_s),
         recv_s=float(recv_path[0] + msg_s),
         byte_s=float(byte_s + (recv_path[1] + send_path[1]) / 2), hop_s=0.0, hop_byte_s=0.0,
@@ -294,19 +328,70 @@ def host_hops(schema: Schema, profile: Profile, ends: Sequence[End]) -> Profile:
     return msgspec.structs.replace(profile, host_hop_s=hop_s, host_hop_byte_s=hop_byte_s)
 
 
-def _loads(
-    schema: Schema, profile: Profile, loaded: list[tuple[Run, float, int, float]]
-) -> dict[str, float]:
-    """The CPU the processes used with batches in flight (all busy at once: sharing cores
-    and caches, but not waking up for every message) against the model of one batch alone,
-    as a factor on the kernels and one on the rest (least squares over the loaded runs)."""
-    rows, y = [], []
-    for run, used, batches, batch in loaded:
-        assert run.placement is not None
-        modelled = batch_costs(schema, run.placement, int(batch), profile)
-        rows.append([sum(modelled.kernel.values()), sum(modelled.cpu.values())])
-        y.append(used / batches)
-    if len(rows) < 2:
+@dataclasses.dataclass(frozen=True)
+class Loaded:
+    """A run with batches in flight: its batch, the driver's CPU per batch, and the workers'
+    stats before and after streaming."""
+
+    run: Run
+    batch: int
+    driver_s: float
+    before: list[dict[str, Any]]
+    after: list[dict[str, Any]]
+
+
+def _loads(schema: Schema, profile: Profile, loaded: Sequence[Loaded]) -> dict[str, Any]:
+    """With batches in flight: per batch, the workers' kernel CPU over their modelled
+    kernels (`kernel_load`); the rest of a worker's CPU per batch it computed fitted per
+    batch, message received and sent and byte (`loaded_worker`), and the driver's
+    (`loaded_driver`), by
+    non-negative least squares on the relative error (the runs' CPU per batch spans four
+    orders of magnitude)."""
+    kernels: dict[int, list[float]] = {}  # batch: measured, modelled
+    worker: tuple[list[list[float]], list[float]] = ([], [])
+    driver: tuple[list[list[float]], list[float]] = ([], [])
+    for one in loaded:
+        assert one.run.placement is not None
+        lanes = one.run.placement.lanes or (one.run.placement,)
+        modelled = [batch_costs(schema, lane, one.batch, profile) for lane in lanes]
+        earlier = {s["id"]: s for s in one.before}
+        for s in one.after:
+            costs = next(c for c in modelled if s["id"] in c.kernel)
+            was, w = earlier[s["id"]], s["id"]
+            own = s["batches"] - was["batches"]
+            if own <= 0:  # a lane the driver never needed
+                continue
+            cpu, kernel = ((s[k] - was[k]) / own for k in ("cpu_s", "kernel_cpu_s"))
+            sums = kernels.setdefault(one.batch, [0.0, 0.0])
+            sums[0] += kernel
+            sums[1] += costs.kernel[w]
+            worker[0].append(_traffic(costs, w))
+            worker[1].append(cpu - kernel)
+        driver[0].append(_traffic(modelled[0], "driver"))
+        driver[1].append(one.driver_s)
+    if len(driver[1]) < 3:
         return {}
-    kernel, other = np.clip(_nonnegative(np.array(rows), np.array(y)), 0.25, 4.0)
-    return {"kernel_load": float(kernel), "overhead_load": float(other)}
+    return {
+        "kernel_load": {b: got / max(model, 1e-12) for b, (got, model) in kernels.items()},
+        "loaded_worker": Overheads(*_relative(*worker)),
+        "loaded_driver": Overheads(*_relative(*driver)),
+    }
+
+
+def _traffic(costs: Costs, process: str) -> list[float]:
+    """A process's features of `Overheads` in a modelled batch: 1, messages received and
+    sent, bytes, large bytes."""
+    t = costs.traffic[process]
+    return [1.0, t.received, t.sent, t.bytes, t.large]
+
+
+def _relative(x: list[list[float]], y: list[float]) -> list[float]:
+    """Non-negative least squares of `y` on `x` (its first column the fixed part, all
+    ones), each row weighted by 1 / y; a later column constant over the rows is left at 0
+    (the fixed part has its share: the driver receives one message a batch in every run)."""
+    rows, weight = np.array(x), 1.0 / np.maximum(np.array(y), 1e-9)
+    varies = np.ptp(rows, axis=0) > 0
+    varies[0] = True
+    coef = np.zeros(rows.shape[1])
+    coef[varies] = _nonnegative(rows[:, varies] * weight[:, None], np.array(y) * weight)
+    return [float(c) for c in coef]
