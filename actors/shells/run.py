@@ -49,6 +49,7 @@ from ..data.transport import (
     config_value,
     describe_transport,
     open_session,
+    shared_memory_pool,
     zenoh_config,
 )
 from ..data.waiting import Waiting
@@ -139,7 +140,8 @@ class Run:
         opt = self.options
         if opt.workers:
             warm_up()  # the workers' fork server imports while this session opens
-        conf = zenoh_config(opt.config, opt.mode, opt.connect, opt.listen, opt.cfg)
+        pool = shared_memory_pool(opt.batch)
+        conf = zenoh_config(opt.config, opt.mode, opt.connect, opt.listen, opt.cfg, pool)
         self.client = config_value(conf, "mode") == "client"
         connect = config_value(conf, "connect/endpoints") or []
         self.core.redundant = len(connect) > 1
@@ -162,7 +164,7 @@ class Run:
         ]
         self.workers = LocalWorkers(
             self.id, self.endpoints, self.client, extension_modules(self.schema),
-            opt.worker_config or opt.config, opt.worker_log,
+            opt.worker_config or opt.config, opt.worker_log, pool,
         )  # fmt: skip
         self.workers.spawn(opt.workers)
         expect = opt.expect_workers if opt.expect_workers is not None else max(1, opt.workers)
