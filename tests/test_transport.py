@@ -15,14 +15,11 @@ import zenoh
 from conftest import CLI
 from zendyn.actors.data.transport import (
     RECONNECT,
-    SHM_POOL_BYTES,
-    SHM_POOL_KEY,
     config_value,
     describe_transport,
     is_loopback,
     loopback_endpoint,
     open_session,
-    shared_memory_pool,
     zenoh_config,
 )
 
@@ -171,25 +168,3 @@ def test_the_shipped_configs_dial_again_as_zendyn_does(path: Path) -> None:
     """deploy/zenoh/*.json5 set the back-off themselves (for zenohd and other tools too)."""
     conf = zenoh.Config.from_file(str(path))
     assert config_value(conf, "connect/retry") == RECONNECT
-
-
-def test_a_run_of_long_batches_asks_for_a_shared_memory_pool_that_holds_its_frames(
-    tmp_path: Path,
-) -> None:
-    """Zenoh's own pool (16 MiB) up to batch 256; 64 KiB a tick beyond, at most 256 MiB and
-    an eighth of the free space where the segments live (none where it cannot be read); in
-    the loopback defaults only, never over the user's own file."""
-    default, most = SHM_POOL_BYTES
-    roomy = str(tmp_path)  # a disk with some GiB free
-    assert [shared_memory_pool(b, roomy) for b in (1, 256)] == [None, None]
-    assert shared_memory_pool(1024, roomy) == 64 << 20
-    assert shared_memory_pool(1 << 20, roomy) == most
-    assert shared_memory_pool(4096, str(tmp_path / "none")) is None
-    free = os.statvfs("/dev/shm").f_bavail * os.statvfs("/dev/shm").f_frsize
-    assert (shared_memory_pool(1 << 20) or default) <= max(default, free // 8)
-    conf = zenoh_config(shm_pool=64 << 20)
-    assert config_value(conf, SHM_POOL_KEY) == 64 << 20
-    assert config_value(zenoh_config(), SHM_POOL_KEY) == default
-    own = tmp_path / "zenoh.json5"
-    own.write_text('{"mode": "peer", "scouting": {"multicast": {"enabled": false}}}')
-    assert config_value(zenoh_config(own, shm_pool=64 << 20), SHM_POOL_KEY) == default

@@ -35,7 +35,6 @@ __all__ = [
     "is_loopback",
     "loopback_endpoint",
     "open_session",
-    "shared_memory_pool",
     "zenoh_config",
 ]
 
@@ -95,28 +94,6 @@ RECONNECT = {"period_init_ms": 100, "period_max_ms": 100, "period_increase_facto
 # A process's own ZENOH_RUNTIME (read when its first session opens) is kept.
 RUNTIME = "(rx: (worker_threads: 8))"
 
-# Zenoh 1.10 puts a message of more than 3 KB to a peer of the same host through shared
-# memory, from a pool of 16 MiB per process, and one that finds the pool full over the
-# link. A UR5 link frame of `balanced` at batch 4096 is 8-20 MB and several are in flight:
-# a pool for the batch (64 KiB a tick, at most 256 MiB and an eighth of what /dev/shm has
-# free; its pages are only taken when used) ran that at 1.14-1.18x the ticks/s with the
-# driver's pool alone so sized. The segments are the user's only (mode 0600).
-SHM_TICK_BYTES = 64 << 10
-SHM_POOL_BYTES = (16 << 20, 256 << 20)  # Zenoh's default, and the most a process takes
-SHM_POOL_KEY = "transport/shared_memory/transport_optimization/pool_size"
-
-
-def shared_memory_pool(batch: int, shm: str = "/dev/shm") -> int | None:
-    """The shared-memory pool a run's process of batch `batch` asks for, None for Zenoh's
-    default (a batch whose frames fit it, or a `shm` without room)."""
-    low, high = SHM_POOL_BYTES
-    try:
-        free = os.statvfs(shm).f_bavail * os.statvfs(shm).f_frsize
-    except OSError:
-        return None
-    pool = min(max(batch * SHM_TICK_BYTES, low), high, free // 8)
-    return pool if pool > low else None
-
 
 class _Lease(argparse.Action):
     """`--lease-ms N` is `--cfg transport/link/tx/lease:N`."""
@@ -156,12 +133,10 @@ def zenoh_config(
     connect: Sequence[str] = (),
     listen: Sequence[str] = (),
     cfg: Sequence[str] = (),
-    shm_pool: int | None = None,
 ) -> zenoh.Config:
     """A Zenoh config: the file (if any), else the loopback defaults (peer mode, multicast
     scouting off, listening only where `listen` says; client mode when the only thing said
-    is to connect to another host; a shared-memory pool of `shm_pool` bytes, see
-    `shared_memory_pool`), then the overrides. Sets `RUNTIME` unless set."""
+    is to connect to another host), then the overrides. Sets `RUNTIME` unless set."""
     os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)  # for this process and those it starts
     if config is None and mode is None and not listen and not all(map(is_loopback, connect)):
         mode = "client"
@@ -187,8 +162,6 @@ def zenoh_config(
             conf.insert_json5("connect/exit_on_failure", "true")
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(PEER_AUTOCONNECT))
-        if shm_pool is not None:
-            conf.insert_json5(SHM_POOL_KEY, str(shm_pool))
     if mode and config is not None:
         conf.insert_json5("mode", json.dumps(mode))
     if config_value(conf, "connect/retry") is None:  # a file's own back-off is kept

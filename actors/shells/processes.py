@@ -48,7 +48,7 @@ def warm_up() -> None:
 
 def _worker_main(
     spec: WorkerSpec, endpoints: list[str], client: bool, config: str | None,
-    env: dict[str, str], log: str | None, shm_pool: int | None,
+    env: dict[str, str], log: str | None,
 ) -> None:  # fmt: skip
     """A forked worker (see `spawn_worker`) in environment `env`: the run's, as a child
     process of the run would have (the fork server's is as it was when it started). Named
@@ -64,8 +64,7 @@ def _worker_main(
     keep_temporaries_in_heap()
     listen = [] if client else [EPHEMERAL]  # its port told to peers by gossip
     try:
-        path = None if config is None else Path(config)
-        conf = zenoh_config(path, None, endpoints, listen, shm_pool=shm_pool)
+        conf = zenoh_config(None if config is None else Path(config), None, endpoints, listen)
         sys.exit(serve_worker(spec, conf, config is not None, True, False))
     except ZendynError as exc:
         print(f"zendyn: error: {exc}", file=sys.stderr)
@@ -100,16 +99,15 @@ class Forked:
 
 def spawn_worker(
     run: str, worker: str, endpoints: Sequence[str], client: bool, extensions: list[str],
-    config: Path | None, log: Path | None, shm_pool: int | None = None,
+    config: Path | None, log: Path | None,
 ) -> Forked:  # fmt: skip
     """Start worker `worker` of `run` connected to `endpoints`: the run's listening endpoint,
     or for a client of routers, those routers (then the worker is their client too). A
-    `{worker}` in the config's path: each worker's own identity; `shm_pool`: as the run's
-    (zendyn.actors.data.transport.shared_memory_pool)."""
+    `{worker}` in the config's path: each worker's own identity."""
     spec = WorkerSpec(run, worker, allow_extensions=tuple(extensions))
     path = None if config is None else identity_config(str(config), worker)
     where = None if log is None else str(log)
-    args = (spec, list(endpoints), client, path, dict(os.environ), where, shm_pool)
+    args = (spec, list(endpoints), client, path, dict(os.environ), where)
     process = _FORKS.Process(target=_worker_main, args=args, daemon=True)
     with _main_unseen():
         process.start()
@@ -154,7 +152,6 @@ class LocalWorkers:
     extensions: list[str]
     config: Path | None
     log: Path | None  # where their stderr goes (None: this process's)
-    shm_pool: int | None = None  # their shared-memory pool, as the run's
     processes: dict[str, Forked] = field(default_factory=dict)
 
     def spawn(self, count: int) -> None:
@@ -163,7 +160,7 @@ class LocalWorkers:
             wid = f"w{len(self.processes)}"
             self.processes[wid] = spawn_worker(
                 self.run, wid, self.endpoints, self.client, self.extensions, self.config,
-                self.log, self.shm_pool,
+                self.log,
             )  # fmt: skip
 
     def exited(self) -> list[Forked]:

@@ -49,7 +49,6 @@ from ..data.transport import (
     config_value,
     describe_transport,
     open_session,
-    shared_memory_pool,
     zenoh_config,
 )
 from ..data.waiting import Waiting
@@ -140,8 +139,7 @@ class Run:
         opt = self.options
         if opt.workers:
             warm_up()  # the workers' fork server imports while this session opens
-        pool = shared_memory_pool(opt.batch)
-        conf = zenoh_config(opt.config, opt.mode, opt.connect, opt.listen, opt.cfg, pool)
+        conf = zenoh_config(opt.config, opt.mode, opt.connect, opt.listen, opt.cfg)
         self.client = config_value(conf, "mode") == "client"
         connect = config_value(conf, "connect/endpoints") or []
         self.core.redundant = len(connect) > 1
@@ -164,7 +162,7 @@ class Run:
         ]
         self.workers = LocalWorkers(
             self.id, self.endpoints, self.client, extension_modules(self.schema),
-            opt.worker_config or opt.config, opt.worker_log, pool,
+            opt.worker_config or opt.config, opt.worker_log,
         )  # fmt: skip
         self.workers.spawn(opt.workers)
         expect = opt.expect_workers if opt.expect_workers is not None else max(1, opt.workers)
