@@ -178,7 +178,16 @@ class Run:
         self._declared += self.driver.declare_sources()
         with self.driver.turn:
             self.driver.execute(self.core.place())
-        self._wait(lambda: self.core.placed, "the workers to take the first placement")
+        self._wait(lambda: self.core.placed, "the workers to take the first placement",
+                   seen=self._placing)  # fmt: skip
+
+    def _placing(self) -> str:
+        """Who has taken the placement being placed, and who not (a timeout says so)."""
+        p, ready = self.core.placing, self.core.ready
+        if p is None:
+            return f"live: {sorted(self.core.live)}"
+        took = sorted(w for w in p.workers if w in ready and ready[w].version == p.version)
+        return f"placement {p.version} taken by {took}, not by {sorted(set(p.workers) - set(took))}"
 
     def _wait(
         self, done: Callable[[], bool], what: str, seen: Callable[[], str] | None = None,
