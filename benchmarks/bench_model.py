@@ -2,11 +2,12 @@
 batch, the predicted and measured throughput (window 8) and single-tick latency (window 1,
 one batch alone), their ratios, and `auto` against the best fixed placement.
 
-    python benchmarks/bench_model.py [--robot ur5] [--workers 3] [--batches 1,16,256]
+    python benchmarks/bench_model.py [--robot ur5] [--workers 3] [--batches 1,16,256,4096]
         [--profile FILE] [--json FILE]
 
-Targets (issue "Placement that pays"): predicted within ±25% of measured for balanced,
-level, replicas and lanes:2 at batches 1, 16 and 256; `auto` within 10% of the best fixed
+Targets (issues "Placement that pays" and "A lean data plane"): after a fresh `zendyn
+calibrate`, predicted within ±25% of measured for balanced, level, replicas and lanes:2 at
+every batch `zendyn calibrate` covers (1 to 4096); `auto` within 10% of the best fixed
 placement at every batch. Not a test: the machine is shared, so compare within one run.
 """
 
@@ -28,7 +29,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robot", default="ur5")
     parser.add_argument("--workers", type=int, default=3)
-    parser.add_argument("--batches", default="1,16,256")
+    parser.add_argument("--batches", default="1,16,256,4096")
     parser.add_argument("--window", type=int, default=8)
     parser.add_argument("--profile", type=Path)
     parser.add_argument("--json", type=Path)
