@@ -10,8 +10,9 @@
    pack, put) is fitted per message and byte, its firings beyond their kernels give
    `fire_s`, and the rest of its CPU (`cpu_s` before and after: Zenoh's threads, the loop)
    is fitted per batch, message and byte; the driver's CPU per batch and per message.
-3. With batches in flight: eight runs at window 8 (`zendyn run`'s and `zendyn bench`'s),
-   `balanced` and `replicas` on N workers at batches 1 to 4096; each worker's kernel CPU
+3. With batches in flight: twelve runs at window 8 (`zendyn run`'s and `zendyn bench`'s),
+   `balanced`, `level` and `replicas` on N workers at batches 1 to 4096 (the pipelines'
+   links of a few MiB and of tens of MiB, and none); each worker's kernel CPU
    per batch it computed over its modelled kernels, per batch size (`kernel_load`), the
    rest fitted per batch, message received and sent and byte (`loaded_worker`), the
    driver's the same way (`loaded_driver`).
@@ -69,7 +70,7 @@ LOADED_WINDOW = 8  # `zendyn run`'s default, and `zendyn bench`'s
 RUNS = (
     (1, 1, 1, "balanced"), (1, 256, 1, "balanced"), (1, 4096, 1, "balanced"),
     (3, 1, 1, "balanced"), (3, 256, 1, "balanced"),
-    *((3, b, LOADED_WINDOW, p) for p in ("balanced", "replicas") for b in BATCHES),
+    *((3, b, LOADED_WINDOW, p) for p in ("balanced", "level", "replicas") for b in BATCHES),
 )  # fmt: skip
 
 
