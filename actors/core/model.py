@@ -107,18 +107,24 @@ def _at_batch(table: Mapping[int, float], batch: int) -> float:
 
 @dataclass
 class Traffic:
-    """A process's messages in one batch: received, sent, their bytes, and their bytes
-    beyond `LARGE_BYTES` of each."""
+    """A process's messages in one batch: received and sent, their bytes each way, and
+    their bytes beyond `LARGE_BYTES` of each message."""
 
     received: int = 0
     sent: int = 0
-    bytes: int = 0
+    received_bytes: int = 0
+    sent_bytes: int = 0
     large: int = 0
 
+    @property
+    def bytes(self) -> int:
+        return self.received_bytes + self.sent_bytes
+
     def add(self, size: int, received: bool) -> None:
-        self.received += received
-        self.sent += not received
-        self.bytes += size
+        if received:
+            self.received, self.received_bytes = self.received + 1, self.received_bytes + size
+        else:
+            self.sent, self.sent_bytes = self.sent + 1, self.sent_bytes + size
         self.large += max(0, size - LARGE_BYTES)
 
 

@@ -42,7 +42,7 @@ from zendyn.schema import Plan, Schema
 from zendyn.schema.compute.plan import Values
 from zendyn.schema.compute.reference import chunk_ticks
 
-from ..core.hosting import SINK, SOURCE, host
+from ..core.hosting import SINK, host
 from ..core.model import (
     Costs,
     KernelCost,
@@ -54,7 +54,7 @@ from ..core.model import (
     kernel_seconds,
 )
 from ..core.placement import Placement
-from ..core.state import Channel, Dest
+from ..core.state import Dest
 from ..data.trajectory import make_trajectory
 from ..shells.run import Run, RunOptions
 from .report import percentiles
@@ -124,11 +124,9 @@ def _kernels(schema: Schema, repeat: int = 20) -> tuple[dict[str, KernelCost], d
                     values[kind][...] = rng.uniform(-1, 1, values[kind].shape)
             plan.run(values)
         for i, seconds in _group_seconds(plan, buffers, max(repeat, count)).items():
-            group = plan.groups[i]
-            points.setdefault(group.kind.name, []).append(
-                (len(group.ids) * batch, seconds * batch / ticks)
-            )
-            totals[batch] = totals.get(batch, 0.0) + seconds * batch / ticks
+            group, whole = plan.groups[i], seconds * batch / ticks
+            points.setdefault(group.kind.name, []).append((len(group.ids) * batch, whole))
+            totals[batch] = totals.get(batch, 0.0) + whole
     out = {}
     for kind, pts in points.items():
         x, y = [[1.0, float(n)] for n, _ in pts], [t for _, t in pts]
@@ -152,23 +150,18 @@ def _nonnegative(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _features(schema: Schema, run: Run, measured: Profile, batch: int) -> dict[str, Any]:
-    """Per worker its parts per batch (kernel seconds, firings, messages sent and received,
-    bytes out and in), and the driver's messages and bytes; `measured`: the kernels'."""
+    """Per worker its parts per batch in the model's simulation of one (kernel seconds,
+    firings, messages sent and received, bytes out and in), and the driver's messages and
+    bytes; `measured`: the kernels'."""
     assert run.placement is not None
+    costs = batch_costs(schema, run.placement, batch, measured)
     workers: dict[str, list[float]] = {}
-    driver = [0.0, 0.0]  # messages, bytes
-    calls = batch_costs(schema, run.placement, batch, measured).calls  # firing calls a batch
     for w in run.placement.workers:
-        h = host(schema, run.placement, w, "link")
-        kernel = kernel_seconds(h.plan, batch, measured)[0]
-        fires = calls.get(w, 1)
-        ins = input_bytes(h, batch)
-        outs = {d: frame_bytes(segs, batch) for d, segs in h.outputs.items()}
-        workers[w] = [kernel, fires, len(outs), len(ins), sum(outs.values()), sum(ins.values())]
-        src, sink = ins.get(Channel(SOURCE)), outs.get(Dest(SINK))
-        driver[0] += (src is not None) + (sink is not None)
-        driver[1] += (src or 0) + (sink or 0)
-    return {"workers": workers, "driver": driver}
+        t = costs.traffic[w]
+        workers[w] = [costs.kernel[w], costs.calls.get(w, 1), t.sent, t.received,
+                      t.sent_bytes, t.received_bytes]  # fmt: skip
+    driver = costs.traffic["driver"]
+    return {"workers": workers, "driver": [driver.received + driver.sent, driver.bytes]}
 
 
 def _measured_run(
@@ -345,9 +338,8 @@ def _loads(schema: Schema, profile: Profile, loaded: Sequence[Loaded]) -> dict[s
     """With batches in flight: per batch, the workers' kernel CPU over their modelled
     kernels (`kernel_load`); the rest of a worker's CPU per batch it computed fitted per
     batch, message received and sent and byte (`loaded_worker`), and the driver's
-    (`loaded_driver`), by
-    non-negative least squares on the relative error (the runs' CPU per batch spans four
-    orders of magnitude)."""
+    (`loaded_driver`), by non-negative least squares on the relative error (the runs' CPU
+    per batch spans four orders of magnitude)."""
     kernels: dict[int, list[float]] = {}  # batch: measured, modelled
     worker: tuple[list[list[float]], list[float]] = ([], [])
     driver: tuple[list[list[float]], list[float]] = ([], [])
