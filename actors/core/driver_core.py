@@ -187,6 +187,13 @@ class DriverCore:
     def placed(self) -> bool:
         return self.placing is None and self.placement is not None
 
+    def taken_by(self) -> list[str]:
+        """The workers of the placement being placed that said ready for it."""
+        p = self.placing
+        if p is None:
+            return []
+        return [w for w in p.workers if w in self.ready and self.ready[w].version == p.version]
+
     def _republish(self, now: float) -> list[DriverInstruction]:
         """The placement being placed, again as often as REPUBLISH_EVERY_S says (a
         worker that holds it says ready again); past `expire_after`, a worker that took an
@@ -254,9 +261,7 @@ class DriverCore:
             if known is None or ready.version >= known.version:  # a late older one: ignored
                 self.ready[e.worker] = ready
             p = self.placing
-            if p is not None and all(
-                w in self.ready and self.ready[w].version == p.version for w in p.workers
-            ):
+            if p is not None and len(self.taken_by()) == len(p.workers):
                 return self._took(e.now)
             return []
         placed = self.placement is not None and e.worker in self.placement.workers

@@ -183,10 +183,10 @@ class Run:
 
     def _placing(self) -> str:
         """Who has taken the placement being placed, and who not (a timeout says so)."""
-        p, ready = self.core.placing, self.core.ready
+        p = self.core.placing
         if p is None:
             return f"live: {sorted(self.core.live)}"
-        took = sorted(w for w in p.workers if w in ready and ready[w].version == p.version)
+        took = self.core.taken_by()
         return f"placement {p.version} taken by {took}, not by {sorted(set(p.workers) - set(took))}"
 
     def _wait(
