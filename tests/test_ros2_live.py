@@ -217,7 +217,8 @@ def test_a_stopped_bridge_counts_what_it_did_not_send_and_exits_0(tmp_path: Path
         assert router.stdout is not None and router.stdout.readline().startswith("zendyn router")
         run = subprocess.Popen(
             [*CLI, "run", "--robot", "ur5", "--sources", "ros2", "--connect",
-             f"tcp/127.0.0.1:{port}", "--workers", "1", "--json", str(tmp_path / "run.json")],
+             f"tcp/127.0.0.1:{port}", "--workers", "1", "--in-process",  # its worker a thread
+             "--json", str(tmp_path / "run.json")],
             stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         procs.append(run)

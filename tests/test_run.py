@@ -87,6 +87,27 @@ def test_multi_process_run_equals_reference_and_pinocchio(
     assert not processes_of(run.id)
 
 
+def test_in_process_workers_are_threads_of_the_run_and_stay_exact() -> None:
+    """`in_process`: the workers are threads of this process on the run's session (no
+    worker process, each worker's PID this one's); node-parallel over three of them, every
+    frame between them and the driver in-process, the results equal the reference's."""
+    schema = build_schema(load_robot("panda"))
+    traj = make_trajectory(schema.robot, "random", 240, seed=3)
+    opt = RunOptions(workers=3, batch=4, window=4, placement="balanced", in_process=True)
+    with Run(schema, opt) as run:
+        delivered = [first for first, _ in run.stream(traj)]
+        assert not processes_of(run.id) and run.local_workers() == {}
+        stats = run.collect_stats()
+    assert delivered == list(range(0, 240, 4))
+    assert sorted(w["id"] for w in stats) == ["w0", "w1", "w2"]
+    assert {w["pid"] for w in stats} == {os.getpid()} and all(w["frames"] for w in stats)
+    q, dq, ddq, fext = traj.slice(0, 240)
+    tau = np.concatenate([t for _, t in run.results])
+    ref = Evaluator(schema)(q, dq, ddq, fext).tau
+    assert np.max(np.abs(tau - ref) / np.maximum(1.0, np.abs(ref))) <= 1e-12
+    assert all(not p.worker._kernels.is_alive() and p.poll() == 0 for p in run.local.values())
+
+
 @pytest.mark.parametrize(
     ("placement", "sources"), [("replicas", "link"), ("replicas", "keys"), ("lanes:2", "link")]
 )
@@ -324,6 +345,7 @@ def test_cli_run_default_writes_results_and_the_summary_contract(tmp_path: Path)
         (["--trajectory", "spline"], "unknown trajectory 'spline'"),
         (["--batch", "0"], "--batch and --window must be at least 1"),
         (["--rate", "0"], "--rate must be a positive number of ticks per second, got 0.0"),
+        (["--in-process", "--chaos", "1"], "--chaos kills worker processes, and --in-process"),
     ],
 )
 def test_bad_input_one_line_exit_2_nothing_left_running(

@@ -199,6 +199,7 @@ def _options(args: argparse.Namespace) -> RunOptions:
         rejoin_timeout=args.rejoin_timeout, reconnect_grace=args.reconnect_grace,
         chaos=args.chaos, chaos_seed=args.seed,
         sources=sources, insecure=args.insecure, profile=args.profile,
+        in_process=args.in_process,
     )  # fmt: skip
 
 
@@ -382,6 +383,12 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--insecure", action="store_true",
         help="no per-run credentials for a local run: any local process may join it",
+    )  # fmt: skip
+    p.add_argument(
+        "--in-process", action="store_true",
+        help="the --workers as threads of this process on its Zenoh session: about half the "
+        "single-tick latency (a live topic's answer), but one GIL for all, so batches of "
+        "more than a few ticks compute faster on worker processes",
     )  # fmt: skip
     add_transport_options(p)
     p.set_defaults(func=_run)

@@ -49,6 +49,9 @@ class RunOptions:
     worker_log: Path | None = None  # where local workers' stderr goes (default: inherited)
     insecure: bool = False  # a local run without per-run credentials: any local process joins
     profile: Path | None = None  # the model's calibration, for placement "auto"
+    # the local workers as threads of this process on the run's own session: no process or
+    # socket between the driver and them (a tick's round trip), but one GIL for all
+    in_process: bool = False
 
     def check(self) -> None:
         """Refuse, in one line, the options no run can start with."""
@@ -60,4 +63,8 @@ class RunOptions:
             raise RunError(msg)
         if not 0 <= self.reconnect_grace < float("inf"):
             msg = f"--reconnect-grace must be a number of seconds >= 0, got {self.reconnect_grace}"
+            raise RunError(msg)
+        if self.in_process and (self.chaos or self.worker_config):
+            what = "--chaos kills" if self.chaos else "--worker-config configures"
+            msg = f"{what} worker processes, and --in-process starts none"
             raise RunError(msg)

@@ -1,20 +1,25 @@
-"""A run's local worker processes: starting one, and ending a child process this process
-started (wait for it to leave, then SIGTERM, then SIGKILL; only ever by PID, on a process
-we hold).
+"""A run's local workers: starting one, and ending a child process this process started
+(wait for it to leave, then SIGTERM, then SIGKILL; only ever by PID, on a process we hold).
 
 A local worker is forked from a fork server (multiprocessing's `forkserver`) that has
 imported the worker's modules and loaded the compiled kernels once (zendyn.actors.shells.
 warm): each worker then starts in milliseconds rather than spending about a second of CPU
-on the same imports, which on a machine of few cores the run's other processes wait for."""
+on the same imports, which on a machine of few cores the run's other processes wait for.
+
+With `RunOptions.in_process`, a local worker is a thread of the run's own process on its
+session instead (`Hosted`): frames between it and the driver go through no socket, which
+halves a tick's round trip, while every worker shares the driver's GIL."""
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import multiprocessing
 import os
 import random
 import subprocess
 import sys
+import threading
 import time
 import types
 from collections.abc import Iterator, Sequence
@@ -22,12 +27,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from setproctitle import setproctitle
 from zendyn.schema import ZendynError
 from zendyn.schema.compute.allocator import keep_temporaries_in_heap
 
-from ..data.transport import zenoh_config
+from ..data.transport import SWITCH_INTERVAL_S, zenoh_config
 from .acl import identity_config
+from .worker import Worker
 from .worker_process import WorkerSpec, serve_worker
 
 EPHEMERAL = "tcp/127.0.0.1:0"  # a port the system picks as the worker binds: none to race for
@@ -35,7 +42,9 @@ EPHEMERAL = "tcp/127.0.0.1:0"  # a port the system picks as the worker binds: no
 _FORKS = multiprocessing.get_context("forkserver")
 _FORKS.set_forkserver_preload(["zendyn.actors.shells.warm"])
 
-__all__ = ["Forked", "LocalWorkers", "end_process", "spawn_worker", "warm_up"]
+__all__ = ["Forked", "Hosted", "LocalWorkers", "end_process", "spawn_worker", "warm_up"]
+
+log = logging.getLogger("zendyn.worker")
 
 
 def warm_up() -> None:
@@ -97,6 +106,49 @@ class Forked:
         self.process.kill()
 
 
+class Hosted:
+    """A worker hosted in a thread of this process on `session` (`RunOptions.in_process`),
+    with `Forked`'s interface: its `pid` is this process's, `terminate` and `kill` tell it
+    to leave (a thread cannot be killed), its exit code is 1 if it failed."""
+
+    def __init__(
+        self, session: zenoh.Session, run: str, worker: str, extensions: tuple[str, ...]
+    ) -> None:
+        self.worker = Worker(session, run, worker, transport="in-process",
+                             allow_extensions=extensions)  # fmt: skip
+        self.returncode: int | None = None
+        self.pid = os.getpid()
+        self._thread = threading.Thread(target=self._serve, name=f"worker {worker}", daemon=True)
+        sys.setswitchinterval(SWITCH_INTERVAL_S)  # as a worker process sets its own
+        self._thread.start()
+
+    def _serve(self) -> None:
+        code = 1
+        try:
+            self.worker.start()
+            self.worker.serve()
+            code = 0
+        except ZendynError as exc:
+            log.error("worker %s: %s", self.worker.id, exc)
+        finally:
+            self.worker.close()
+            self.returncode = code
+
+    def poll(self) -> int | None:
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        self._thread.join(timeout)
+        if self.returncode is None:
+            raise subprocess.TimeoutExpired(f"worker {self.worker.id}", timeout or 0.0)
+        return self.returncode
+
+    def terminate(self) -> None:
+        self.worker.stopping.set()
+
+    kill = terminate
+
+
 def spawn_worker(
     run: str, worker: str, endpoints: Sequence[str], client: bool, extensions: list[str],
     config: Path | None, log: Path | None,
@@ -128,7 +180,9 @@ def _main_unseen() -> Iterator[None]:
         sys.modules["__main__"] = main
 
 
-def end_process(proc: subprocess.Popen[Any] | Forked, wait_s: float, grace_s: float) -> None:
+def end_process(
+    proc: subprocess.Popen[Any] | Forked | Hosted, wait_s: float, grace_s: float
+) -> None:
     """Give `proc` `wait_s` seconds to exit by itself, then SIGTERM it and give it `grace_s`
     more, then SIGKILL it; returns once it has exited."""
     try:
@@ -144,7 +198,8 @@ def end_process(proc: subprocess.Popen[Any] | Forked, wait_s: float, grace_s: fl
 
 @dataclass
 class LocalWorkers:
-    """A run's own worker processes, `w0`, `w1`, ... (see `spawn_worker`)."""
+    """A run's own workers, `w0`, `w1`, ...: processes (see `spawn_worker`), or with a
+    `session` threads of this process on it (`Hosted`)."""
 
     run: str
     endpoints: tuple[str, ...]
@@ -152,18 +207,22 @@ class LocalWorkers:
     extensions: list[str]
     config: Path | None
     log: Path | None  # where their stderr goes (None: this process's)
-    processes: dict[str, Forked] = field(default_factory=dict)
+    session: zenoh.Session | None = None
+    processes: dict[str, Forked | Hosted] = field(default_factory=dict)
 
     def spawn(self, count: int) -> None:
         """Start `count` more."""
         for _ in range(count):
             wid = f"w{len(self.processes)}"
+            if self.session is not None:
+                self.processes[wid] = Hosted(self.session, self.run, wid, tuple(self.extensions))
+                continue
             self.processes[wid] = spawn_worker(
                 self.run, wid, self.endpoints, self.client, self.extensions, self.config,
                 self.log,
             )  # fmt: skip
 
-    def exited(self) -> list[Forked]:
+    def exited(self) -> list[Forked | Hosted]:
         """The ones that have exited."""
         return [p for p in self.processes.values() if p.poll() is not None]
 

@@ -8,12 +8,13 @@
         run.collect_stats()
     summary = summarize(run, trajectory, accuracy(run, trajectory))  # measure.report
 
-It starts the local workers (processes, Zenoh peers on loopback), serves the run's
-description and constants (queryables, so late workers still get them), and turns what
-arrives over Zenoh into events for its `DriverCore` (zendyn.actors.core.driver_core), which
-decides where to place the actors, which batches to send to which lane (at most `window`
-in flight), which results to accept and when to recover; the shell carries that out. The
-run's thread, while it streams, is `Streams`' (zendyn.actors.shells.streaming).
+It starts the local workers (processes, Zenoh peers on loopback; with `in_process`,
+threads of this process on its session), serves the run's description and constants
+(queryables, so late workers still get them), and turns what arrives over Zenoh into
+events for its `DriverCore` (zendyn.actors.core.driver_core), which decides where to place
+the actors, which batches to send to which lane (at most `window` in flight), which
+results to accept and when to recover; the shell carries that out. The run's thread,
+while it streams, is `Streams`' (zendyn.actors.shells.streaming).
 
 Sources (`RunOptions.sources`): with `link` (the default) the driver sends each worker that
 reads sources one message per batch holding all it reads (only to the lane computing the
@@ -54,7 +55,7 @@ from ..data.transport import (
 from ..data.waiting import Waiting
 from .credentials import LocalAccess, RunCredentials, local_credentials
 from .driver import Driver
-from .processes import Forked, LocalWorkers, warm_up
+from .processes import Forked, Hosted, LocalWorkers, warm_up
 from .serving import serve_run
 from .streaming import Streams
 
@@ -114,12 +115,13 @@ class Run:
         return self.access.credentials
 
     def local_workers(self) -> dict[str, int]:
-        """The run's own local worker processes: id -> PID (the lab's faults end them)."""
-        return {} if self.workers is None else {w: p.pid for w, p in self.local.items()}
+        """The run's own local worker processes: id -> PID (the lab's faults end them);
+        none with `in_process` (their PID is this process's)."""
+        return {w: p.pid for w, p in self.local.items() if isinstance(p, Forked)}
 
     @property
-    def local(self) -> dict[str, Forked]:
-        """The run's own worker processes by id."""
+    def local(self) -> dict[str, Forked | Hosted]:
+        """The run's own workers by id."""
         return {} if self.workers is None else self.workers.processes
 
     # --- set-up -------------------------------------------------------------------------
@@ -137,7 +139,7 @@ class Run:
     def start(self) -> None:
         """Open the session, serve the run, start and place the workers."""
         opt = self.options
-        if opt.workers:
+        if opt.workers and not opt.in_process:
             warm_up()  # the workers' fork server imports while this session opens
         conf = zenoh_config(opt.config, opt.mode, opt.connect, opt.listen, opt.cfg)
         self.client = config_value(conf, "mode") == "client"
@@ -162,7 +164,7 @@ class Run:
         ]
         self.workers = LocalWorkers(
             self.id, self.endpoints, self.client, extension_modules(self.schema),
-            opt.worker_config or opt.config, opt.worker_log,
+            opt.worker_config or opt.config, opt.worker_log, s if opt.in_process else None,
         )  # fmt: skip
         self.workers.spawn(opt.workers)
         expect = opt.expect_workers if opt.expect_workers is not None else max(1, opt.workers)
