@@ -13,9 +13,9 @@ def test_bench_json_contract() -> None:
         "--placement", "balanced,auto", "--json", "-",
     )  # fmt: skip
     for key in ("reference_ticks_per_s", "zendyn_ticks_per_s", "ratio_vs_reference", "latency_ms",
-                "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s",
+                "latency_in_process_ms", "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s",
                 "pinocchio_rnea_ticks_per_s", "reference_vs_pinocchio"):  # fmt: skip
-        assert r[key] if key != "latency_ms" else {"p50", "p99"} <= set(r[key]), key
+        assert r[key] if not key.startswith("latency") else {"p50", "p99"} <= set(r[key]), key
     # Pinocchio computes four algorithms per tick where rnea alone is one of them
     assert r["pinocchio_rnea_ticks_per_s"] > r["pinocchio_ticks_per_s"]
     ratio = r["reference_ticks_per_s"] / r["pinocchio_ticks_per_s"]

@@ -49,11 +49,12 @@ def table(result: dict[str, Any]) -> str:
             f" {r['ratio_vs_reference']:>6.2f} {r['zendyn_msgs_per_s']:>13.0f}"
             f" {r['predicted_ticks_per_s']:>14.0f}  {cpu_line(r['cpu_us_per_batch'])}"
         )
-    lat, tel = result["latency_ms"], result["telemetry"]
+    lat, tel, hosted = result["latency_ms"], result["telemetry"], result["latency_in_process_ms"]
     lines += [
         f"best ratio {result['ratio_vs_reference']:.2f} at batch {result['best_batch']}",
         f"single-tick latency (window 1, batch 1): p50 {lat['p50']:.2f} ms,"
-        f" p99 {lat['p99']:.2f} ms",
+        f" p99 {lat['p99']:.2f} ms; with the workers in the driver's process (--in-process)"
+        f" p50 {hosted['p50']:.2f} ms, p99 {hosted['p99']:.2f} ms",
         f"raw Zenoh 64 B puts between two processes: {result['zenoh_msgs_per_s']:.0f} msg/s",
         f"Pinocchio (rnea, crba, Coriolis matrix, gravity) at batch {result['best_batch']}:"
         f" {result['pinocchio_ticks_per_s']:.0f} ticks/s (rnea alone"

@@ -3,7 +3,8 @@
 - the reference evaluator (one process, the same kernels) at each batch size, before and
   after each placement's run there (the ratio divides by the mean of the two);
 - the actor runtime on N local workers at each batch size, and its single-tick latency
-  (window 1, batch 1);
+  (window 1, batch 1), also with the workers as threads of the driver's process
+  (`RunOptions.in_process`);
 - raw Zenoh: 64-byte puts from this process to a subscriber in another, the message-rate
   ceiling of this machine;
 - Pinocchio per tick, computing what zendyn computes (rnea, crba, computeCoriolisMatrix,
@@ -80,13 +81,20 @@ def _pinocchio(
 def _runtime(
     schema: Schema, workers: int, batch: int, window: int, ticks: int, telemetry: bool = True,
     placement: str = "balanced", profile: Profile | None = None, warm_up: int = 0,
+    in_process: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """One run of `ticks` on local workers: ticks/s, latency (of the batches after the first
     `warm_up`), CPU per batch, accuracy; `profile`: the model's calibration a run of
-    placement `auto` places by."""
+    placement `auto` places by; `in_process`: the workers as threads of this process (their
+    CPU is then this process's, counted once per worker)."""
     traj = make_trajectory(schema.robot, "sinusoid", ticks).computed()  # as the reference's
     options = RunOptions(
-        workers=workers, batch=batch, window=window, telemetry=telemetry, placement=placement
+        workers=workers,
+        batch=batch,
+        window=window,
+        telemetry=telemetry,
+        placement=placement,
+        in_process=in_process,
     )
     run = Run(schema, options)
     run.policy.profile = profile  # None: the one `zendyn calibrate` wrote, or the shipped one
@@ -261,7 +269,10 @@ def bench(
         _runtime(schema, workers, b, window, ticks, on, first, costs) for on in (True, False)
     ]
     with_telemetry, without = (r["ticks_per_s"] for r in telemetry_runs)
-    every_run = [*(r for p in per.values() for r in p), *single.values(), *telemetry_runs]
+    hosted = _runtime(schema, workers, 1, 1, 300 + WARM_UP_BATCHES, placement=first,
+                      profile=costs, warm_up=WARM_UP_BATCHES, in_process=True)  # fmt: skip
+    every_run = [*(r for p in per.values() for r in p), *single.values(), *telemetry_runs,
+                 hosted]  # fmt: skip
     full = _pinocchio(schema, b, seconds / 2)["ticks_per_s"]
     result = {
         "robot": schema.robot.name,
@@ -279,6 +290,7 @@ def bench(
         "ratio_vs_reference": best["ratio_vs_reference"],
         "zendyn_msgs_per_s": best["zendyn_msgs_per_s"],
         "latency_ms": lead["latency_ms"],
+        "latency_in_process_ms": hosted["latency_ms"],
         "zenoh_msgs_per_s": _zenoh_rate(seconds / 2),
         "pinocchio_ticks_per_s": full,
         "pinocchio_rnea_ticks_per_s": _pinocchio(schema, b, seconds / 2, True)["ticks_per_s"],
