@@ -4,6 +4,8 @@ Through one `zendyn router` on loopback, `ros2_talker.py` publishes UR5 JointSta
 rate for `--seconds` and measures, at its own session, the time from a message's
 publication to its effort's arrival. The answerers, back to back at each rate:
 - zendyn: `zendyn run --robot ur5 --sources ros2 --workers W` (the driver and W workers);
+- zendyn-in-process: the same with `--in-process` (the W workers threads of the driver's
+  process: no socket between them);
 - the anchor: one Python process, one Zenoh session, rosbags' CDR and Pinocchio's rnea
   (`--responder`, below), the least a Python answerer can do.
 
@@ -13,6 +15,7 @@ publication to its effort's arrival. The answerers, back to back at each rate:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -26,6 +29,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 TALKER = HERE / "ros2_talker.py"
 CLI = [sys.executable, "-m", "zendyn.actors.cli"]
+ANSWERERS = ("zendyn", "zendyn-in-process", "anchor")
 
 
 def responder(connect: str) -> None:
@@ -85,10 +89,11 @@ def one(answerer: str, rate: float, seconds: float, workers: int) -> dict:
                                str(seconds + 120)], stdout=subprocess.DEVNULL)]  # fmt: skip
     time.sleep(0.5)
     with tempfile.TemporaryDirectory() as tmp:
-        if answerer == "zendyn":
+        if answerer.startswith("zendyn"):
             cmd = [*CLI, "run", "--robot", "ur5", "--sources", "ros2", "--connect", endpoint,
                    "--ticks", str(count), "--workers", str(workers), "--quiet",
                    "--json", f"{tmp}/run.json"]  # fmt: skip
+            cmd += ["--in-process"] if answerer == "zendyn-in-process" else []
         else:
             cmd = [sys.executable, __file__, "--responder", endpoint]
         path = os.pathsep.join(filter(None, (str(HERE), os.environ.get("PYTHONPATH"))))
@@ -99,14 +104,21 @@ def one(answerer: str, rate: float, seconds: float, workers: int) -> dict:
                             "--rate", str(rate), "--count", str(count), "--wait", "120",
                             "--out", f"{tmp}/talk.json"], check=True)  # fmt: skip
             talked = json.loads(Path(f"{tmp}/talk.json").read_text())
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                procs[-1].wait(timeout=30)  # zendyn exits once it has answered `count`
         finally:
             for p in reversed(procs):
                 p.terminate()
                 p.wait(timeout=30)
+        zendyn = answerer.startswith("zendyn")
+        if zendyn:  # SIGTERM'd or not, the run wrote its summary
+            bridge = json.loads(Path(f"{tmp}/run.json").read_text())["bridge_latency_ms"]
     return {
         "answerer": answerer, "rate_hz": rate, "seconds": seconds, "sent": talked["sent"],
         "answered": talked["answered"], "latency_ms": talked["latency_ms"],
-        "workers": workers if answerer == "zendyn" else 0,
+        "workers": workers if zendyn else 0,
+        # from a state's arrival in zendyn to its effort's put, as the run's summary says
+        **({"bridge_latency_ms": bridge} if zendyn else {}),
     }  # fmt: skip
 
 
@@ -123,11 +135,11 @@ def main() -> None:
         return
     rows = []
     for rate in (float(r) for r in args.rates.split(",")):
-        for answerer in ("zendyn", "anchor"):
+        for answerer in ANSWERERS:
             row = one(answerer, rate, args.seconds, args.workers)
             rows.append(row)
             lat = row["latency_ms"]
-            print(f"{answerer:>7} {rate:>6.0f} Hz: answered {row['answered']}/{row['sent']},"
+            print(f"{answerer:>17} {rate:>6.0f} Hz: answered {row['answered']}/{row['sent']},"
                   f" p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms", flush=True)  # fmt: skip
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": rows}, indent=1))
