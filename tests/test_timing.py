@@ -73,3 +73,21 @@ def test_spans_and_windows_of_many_batches_equal_the_account_group_by_group() ->
                 assert got[h, 4] == got[g, 5]
     busy = sum(f.took for b in batches for f in b.fired)
     assert abs(taken.busy.sum() - busy) < 1e-9
+
+
+def test_a_swap_takes_the_released_batches_and_their_spans_come_later() -> None:
+    """The worker swaps the released batches out under its lock and makes spans of them
+    outside it: a batch released after the swap waits for the next one, and the spans of
+    the swapped ones are what a take at the swap would have made."""
+    fired = [Fired((0, 1, 2, 3), 1.02, 0.004, np.array([0, 1, 2, 3, 4]))]
+    before = [Released(16 * k, 16, [1.0, 1.01, 0.0], [1.03, 1.031, 0.0], fired) for k in range(3)]
+    twin, timings = (Timings(CHANNELS, 2, DEPS, LINKS, 2, DEPTHS) for _ in range(2))
+    for b in before:
+        timings.add(b)
+        twin.add(b)
+    swapped = timings.swap()
+    late = Released(48, 16, [2.0, 2.01, 0.0], [2.03, 2.031, 0.0], fired)
+    timings.add(late)
+    assert swapped == before and list(timings.released) == [late]
+    np.testing.assert_array_equal(timings.spans(swapped, 0.5).spans, twin.take(0.5).spans)
+    assert timings.take().windows.firsts == [48]

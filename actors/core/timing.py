@@ -109,7 +109,16 @@ class Timings:
     def take(self, offset: float = 0.0) -> Taken:
         """Spans and level windows of the batches released since the last take, on the
         driver's clock (`offset` added), and each group's kernel time in them."""
+        return self.spans(self.swap(), offset)
+
+    def swap(self) -> list[Released]:
+        """The batches released since the last take, taken (a moment's work: the shell
+        holds its lock for this, and makes `spans` of them outside it)."""
         batches, self.released = list(self.released), deque(maxlen=self.released.maxlen)
+        return batches
+
+    def spans(self, batches: list[Released], offset: float = 0.0) -> Taken:
+        """`take` of `batches` (`swap`'s): touches no state of this object's but its layout."""
         k, g = len(batches), self.groups
         if not k:
             nothing = np.zeros((0, len(self._windows.depths)))

@@ -7,7 +7,9 @@ instructions that come back on its `DataPlane` (zendyn.actors.shells.data_plane)
 coalesced link messages, a node's own key whenever something subscribes to it. A data
 frame is handled where it arrives, in its subscriber's callback thread (a hop to another
 thread cost as much CPU as the rest of the frame's handling); control messages are queued
-for the main thread, which also keeps the time. One lock makes the two take turns.
+for the main thread, which also keeps the time. One lock makes the two take turns. The
+telemetry is swapped out under it and turned into spans outside it, on the main thread:
+done in a frame's turn, its millisecond held up the frames behind it.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import queue
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -45,6 +48,7 @@ from ..core.events import (
 )
 from ..core.placement import Placement
 from ..core.state import Advance, Channel, Expire
+from ..core.timing import Released, Timings
 from ..core.worker_core import WorkerCore
 from ..data.bus import Message
 from ..data.keys import RunKeys, checked_worker_id, default_host, key_chunk
@@ -57,6 +61,8 @@ __all__ = ["Worker"]
 log = logging.getLogger("zendyn.worker")
 TIMER_EVERY_S = 0.05  # how often the main thread hands the core the time (grace, expiry)
 BLOCK = zenoh.CongestionControl.BLOCK
+FLUSH = ("flush", None)  # an inbox item: telemetry swapped out, for the main thread to send
+Swapped = tuple[Timings, list[Released], list[str]]  # the batches' timings, and the phases
 
 
 class Worker:
@@ -92,6 +98,7 @@ class Worker:
         self._kernels = threading.Thread()  # loads the compiled kernels (`start`)
         self._turn = threading.Lock()  # held by whichever thread works on the core now
         self._flushed = self._timed = 0.0  # when the telemetry went out, the core was timed
+        self._swapped: deque[Swapped] = deque()  # telemetry swapped out, not yet sent
 
     # --- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -193,6 +200,9 @@ class Worker:
                 item = self.inbox.get(timeout=TIMER_EVERY_S)
             except queue.Empty:
                 item = None
+            if item is FLUSH:  # outside the lock: frames go on meanwhile
+                self._send_swapped()
+                item = None
             with self._turn:
                 if item is not None:
                     self._handle(item)
@@ -207,7 +217,10 @@ class Worker:
         assert self.core is not None
         if now - self._flushed > FLUSH_EVERY_S:
             self._flushed = now
-            self._flush()
+            swapped = self._swap()
+            if swapped is not None:
+                self._swapped.append(swapped)
+                self.inbox.put(FLUSH)
         if now - self._timed > TIMER_EVERY_S:
             self._timed = now
             self._execute(self.core.handle(Timer(now)), None)
@@ -257,12 +270,32 @@ class Worker:
 
     def _flush(self) -> None:
         """The times of the batches released since the last flush as spans and level
-        windows (zendyn.actors.core.timing), and the counters, out on the telemetry keys."""
+        windows (zendyn.actors.core.timing), and the counters, out on the telemetry keys
+        now (the main thread, under the lock: what was swapped out before goes first)."""
+        self._send_swapped()
+        swapped = self._swap()
+        if swapped is not None:
+            self._send(swapped)
+
+    def _swap(self) -> Swapped | None:
+        """The batches released since the last swap, with their phases (under the lock)."""
         batches = self.plane.batches
         if self.core is None or batches is None:
-            return
-        taken = batches.timings.take(self.clock_offset)
-        self.measured.taken(taken, self.plane.phases, self.plane.record_events)
+            return None
+        return batches.timings, batches.timings.swap(), self.plane.phases
+
+    def _send_swapped(self) -> None:
+        """Send what was swapped out, in order (the main thread only)."""
+        while self._swapped:
+            self._send(self._swapped.popleft())
+
+    def _send(self, swapped: Swapped) -> None:
+        """Spans, level windows and counters of swapped-out batches, out (no core state
+        is changed: the lock need not be held)."""
+        assert self.core is not None
+        timings, released, phases = swapped
+        taken = timings.spans(released, self.clock_offset)
+        self.measured.taken(taken, phases, self.plane.record_events)
         self.measured.flush(self.session, self.keys, self.id, self.core.counts, self.telemetry)
 
     def stats(self) -> dict[str, Any]:
