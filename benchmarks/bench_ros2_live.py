@@ -84,12 +84,13 @@ def one(answerer: str, rate: float, seconds: float, workers: int) -> dict:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     count = int(rate * seconds)
+    zendyn = answerer.startswith("zendyn")
     joints = ",".join(load_robot("ur5").coordinates)
     procs = [subprocess.Popen([*CLI, "router", "--listen", endpoint, "--seconds",
                                str(seconds + 120)], stdout=subprocess.DEVNULL)]  # fmt: skip
     time.sleep(0.5)
     with tempfile.TemporaryDirectory() as tmp:
-        if answerer.startswith("zendyn"):
+        if zendyn:
             cmd = [*CLI, "run", "--robot", "ur5", "--sources", "ros2", "--connect", endpoint,
                    "--ticks", str(count), "--workers", str(workers), "--quiet",
                    "--json", f"{tmp}/run.json"]  # fmt: skip
@@ -104,13 +105,13 @@ def one(answerer: str, rate: float, seconds: float, workers: int) -> dict:
                             "--rate", str(rate), "--count", str(count), "--wait", "120",
                             "--out", f"{tmp}/talk.json"], check=True)  # fmt: skip
             talked = json.loads(Path(f"{tmp}/talk.json").read_text())
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                procs[-1].wait(timeout=30)  # zendyn exits once it has answered `count`
+            if zendyn:  # it exits once it has answered `count` (the anchor waits to be ended)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    procs[-1].wait(timeout=30)
         finally:
             for p in reversed(procs):
                 p.terminate()
                 p.wait(timeout=30)
-        zendyn = answerer.startswith("zendyn")
         if zendyn:  # SIGTERM'd or not, the run wrote its summary
             bridge = json.loads(Path(f"{tmp}/run.json").read_text())["bridge_latency_ms"]
     return {
