@@ -108,6 +108,21 @@ def test_in_process_workers_are_threads_of_the_run_and_stay_exact() -> None:
     assert all(not p.worker._kernels.is_alive() and p.poll() == 0 for p in run.local.values())
 
 
+def test_an_in_process_worker_that_fails_is_named_by_its_id(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A hosted worker's PID is the run's own: the start-up error names the worker."""
+
+    def refuse(worker: object) -> None:
+        raise RunError("refused for the test")
+
+    monkeypatch.setattr("zendyn.actors.shells.worker.Worker.start", refuse)
+    run = Run(build_schema(load_robot("ur5")), RunOptions(workers=1, in_process=True))
+    with pytest.raises(RunError, match=r"local worker \(w0, a thread of this process\) exited"):
+        run.start()
+    run.stop()
+
+
 @pytest.mark.parametrize(
     ("placement", "sources"), [("replicas", "link"), ("replicas", "keys"), ("lanes:2", "link")]
 )

@@ -89,6 +89,7 @@ class Forked:
 
     pid = property(lambda self: self.process.pid)
     returncode = property(lambda self: self.process.exitcode)
+    what = property(lambda self: f"pid {self.pid}")  # which worker, in a message
 
     def poll(self) -> int | None:
         return self.process.exitcode
@@ -118,6 +119,7 @@ class Hosted:
                              allow_extensions=extensions)  # fmt: skip
         self.returncode: int | None = None
         self.pid = os.getpid()
+        self.what = f"{worker}, a thread of this process"  # which worker, in a message
         self._thread = threading.Thread(target=self._serve, name=f"worker {worker}", daemon=True)
         sys.setswitchinterval(SWITCH_INTERVAL_S)  # as a worker process sets its own
         self._thread.start()

@@ -203,7 +203,7 @@ class Run:
         seen = seen or (lambda: f"live: {sorted(self.core.live)}")
         while not done():
             for p in self.workers.exited() if self.workers else ():
-                msg = f"local worker (pid {p.pid}) exited (code {p.returncode}) waiting for {what}"
+                msg = f"local worker ({p.what}) exited (code {p.returncode}) waiting for {what}"
                 raise RunError(msg)
             if time.monotonic() > deadline:
                 said = waiting.line(seen()) if waiting else f"waiting for {what} ({seen()})"
