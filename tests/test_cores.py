@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import msgspec
 import numpy as np
 import pytest
@@ -11,6 +13,7 @@ from zendyn.actors.core.driver_core import REPUBLISH_EVERY_S, DriverCore
 from zendyn.actors.core.events import (
     Adopt,
     Announce,
+    Arrived,
     Deliver,
     DriverSeen,
     Fail,
@@ -32,7 +35,7 @@ from zendyn.actors.core.events import (
     Timer,
     WorkerToken,
 )  # fmt: skip
-from zendyn.actors.core.hosting import SINK, link_nodes
+from zendyn.actors.core.hosting import SINK, SOURCE, link_nodes
 from zendyn.actors.core.placement import Placement, place
 from zendyn.actors.core.state import Advance, Expire
 from zendyn.actors.core.worker_core import WorkerCore
@@ -142,13 +145,14 @@ def test_a_worker_expires_a_half_filled_batch_and_recomputes_a_batch_driven_agai
 # --- the driver -------------------------------------------------------------------------
 def _driver(
     schema: Schema, policy: str = "replicas", window: int = 4, grace: float = 0.0,
-    redundant: bool = False,
+    redundant: bool = False, gather: bool = False,
 ) -> DriverCore:  # fmt: skip
     def placer(workers: list[str], version: int, hosts: dict[str, str]) -> Placement:
         return place(schema, workers, policy, version, hosts)
 
     core = DriverCore(schema, "r1", placer, batch=4, window=window, expire_after=1.0,
-                      stall_timeout=5.0, reconnect_grace=grace, redundant=redundant)  # fmt: skip
+                      stall_timeout=5.0, reconnect_grace=grace, redundant=redundant,
+                      gather=gather)  # fmt: skip
     for w in ("w0", "w1"):
         core.handle(HostToken(w, "h", True, 0.0))
         core.handle(WorkerToken(w, True, 0.0))
@@ -162,11 +166,13 @@ def _driver(
     return core
 
 
-def _result(core: DriverCore, worker: str, first: int, tag: bytes | None = b"1") -> ResultIn:
+def _result(
+    core: DriverCore, worker: str, first: int, tag: bytes | None = b"1", count: int = 4
+) -> ResultIn:
     assert core.placement is not None
     lane = core.placement.lane(worker)[1]
     columns = len(link_nodes(core.schema, lane, worker)[SINK])
-    payload = encode("r1", first, np.ones((4, columns)))
+    payload = encode("r1", first, np.ones((count, columns)))
     return ResultIn(worker, KEYS.link(worker, SINK), payload, tag, 0.5)
 
 
@@ -176,6 +182,51 @@ def test_the_driver_fills_its_window_lane_by_lane(ur5: Schema) -> None:
     sent = core.handle(Timer(0.2))
     assert sent == [Publish(f, 4, f // 4 % 2) for f in range(0, 16, 4)]  # 2 lanes, window 4
     assert core.handle(Timer(0.3)) == []
+
+
+def test_a_live_source_s_ticks_go_out_as_they_come_and_a_backlog_in_few_batches(
+    ur5: Schema,
+) -> None:
+    """With `gather`, a batch holds the ticks that have come when the window has room
+    (`batch` at most); without, a live batch waits until it is whole."""
+    core = _driver(ur5, window=2, gather=True)
+    core.begin(100, 0.2, live=True)
+    assert core.handle(Arrived(1, 0.2)) == [Publish(0, 1, 0)]
+    assert core.handle(Arrived(2, 0.21)) == [Publish(1, 1, 1)]
+    assert core.handle(Arrived(9, 0.22)) == []  # the window is full: the ticks wait
+    delivered, publish = core.handle(_result(core, "w0", 0, count=1))
+    assert delivered.first == 0 and publish == Publish(2, 4, 0)  # four of the seven waiting
+    (bad,) = core.handle(_result(core, "w1", 1, count=4))
+    assert isinstance(bad, Rejected) and "ticks 1+4 were not published" in str(bad.error)
+    delivered, publish = core.handle(_result(core, "w1", 1, count=1))
+    assert delivered.first == 1 and publish == Publish(6, 3, 1)
+    assert core.handle(StopSending(0.3)) == [] and core.stopped_early
+    core.handle(_result(core, "w1", 6, count=3))
+    out = core.handle(_result(core, "w0", 2))
+    assert [i.first for i in out if isinstance(i, Deliver)] == [2, 6] and core.complete
+    assert core.ticks_sent == 9
+    whole = _driver(ur5, window=2)
+    whole.begin(100, 0.2, live=True)
+    assert whole.handle(Arrived(3, 0.2)) == []
+    assert whole.handle(Arrived(5, 0.2)) == [Publish(0, 4, 0)]
+
+
+def test_a_worker_admits_a_live_source_s_batches_anywhere_on_the_grid(ur5: Schema) -> None:
+    core, _ = _worker(ur5)
+    assert core.hosting is not None and core.admission is not None
+    channel = next(c for c in core.hosting.wiring.channels if c.sender == SOURCE)
+    shape = core.admission.shapes[channel]
+    gathered = dataclasses.replace(core.admission, gather=True)
+
+    def frame(first: int, count: int) -> bytes:
+        return encode("r1", first, np.ones((count, *shape)))
+
+    for admission, first, count, ok in [
+        (core.admission, 4, 4, True), (core.admission, 5, 2, False),
+        (gathered, 5, 2, True), (gathered, 5, 5, False),
+    ]:  # fmt: skip
+        judged = admission.judge(channel, frame(first, count), admission.tag, 0.0)
+        assert isinstance(judged, tuple) == ok, (admission.gather, first, count, judged)
 
 
 def test_the_driver_accepts_each_result_once_from_its_lane(ur5: Schema) -> None:

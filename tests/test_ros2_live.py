@@ -157,7 +157,12 @@ def test_the_ring_of_live_states_gives_what_was_taken_round_its_end() -> None:
         live.slice(11, 13)
 
 
-def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(tmp_path: Path) -> None:
+@pytest.mark.parametrize("rate, window", [(500, 8), (20_000, 1)], ids=["500Hz", "burst"])
+def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(
+    tmp_path: Path, rate: int, window: int
+) -> None:
+    """Each message answered once, in order, equal to Pinocchio: at 500 Hz, and in a burst
+    that outruns one batch in flight, whose waiting messages go out gathered in batches."""
     port = free_port()
     router = subprocess.Popen([*CLI, "router", "--listen", f"tcp/127.0.0.1:{port}",
                                "--seconds", "240"], stdout=subprocess.PIPE, text=True)  # fmt: skip
@@ -167,7 +172,7 @@ def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(tmp_path: 
         run = subprocess.Popen(
             [*CLI, "run", "--robot", "ur5", "--sources", "ros2", "--connect",
              f"tcp/127.0.0.1:{port}", "--ticks", str(ticks), "--workers", "2",
-             "--json", str(tmp_path / "run.json")],
+             "--window", str(window), "--json", str(tmp_path / "run.json")],
             stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert run.stdout is not None and "answering /joint_states" in run.stdout.readline()
@@ -177,8 +182,8 @@ def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(tmp_path: 
         talk = tmp_path / "talk.json"
         subprocess.run(
             [sys.executable, str(ROOT / "benchmarks" / "ros2_talker.py"), "--connect",
-             f"tcp/127.0.0.1:{port}", "--joints", ",".join(UR5.coordinates), "--rate", "500",
-             "--count", str(ticks), "--extra", "--out", str(talk)],
+             f"tcp/127.0.0.1:{port}", "--joints", ",".join(UR5.coordinates), "--rate",
+             str(rate), "--count", str(ticks), "--extra", "--out", str(talk)],
             check=True, timeout=120,
         )  # fmt: skip
         assert run.wait(timeout=60) == 0
@@ -190,6 +195,9 @@ def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(tmp_path: 
     summary = json.loads((tmp_path / "run.json").read_text())
     assert summary["answered"] == ticks and summary["received"] == ticks + 4
     assert summary["skipped"] == {"type": 1, "joints": 1, "nan": 1, "cdr": 1}
+    assert summary["batches"] <= ticks
+    if rate > 1000:  # a message per 50 µs: they wait while the one batch in flight is computed
+        assert summary["batches"] < ticks / 2, summary
     talked = json.loads(talk.read_text())
     assert talked["sent"] == ticks and talked["answered"] == ticks
     replies = talked["replies"]

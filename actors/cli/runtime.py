@@ -188,7 +188,7 @@ def _options(args: argparse.Namespace) -> RunOptions:
     ros2 = args.sources == "ros2"
     served = args.serve or args.serve_seconds
     sources = "link" if ros2 else args.sources or ("keys" if served else "link")
-    batch = args.batch if args.batch is not None else 1 if ros2 else DEFAULT_BATCH
+    batch = args.batch if args.batch is not None else DEFAULT_BATCH
     return RunOptions(
         workers=args.workers, batch=batch, window=args.window, placement=args.placement,
         run_id=args.run, connect=() if ros2 else tuple(args.connect), listen=tuple(args.listen),
@@ -199,7 +199,7 @@ def _options(args: argparse.Namespace) -> RunOptions:
         rejoin_timeout=args.rejoin_timeout, reconnect_grace=args.reconnect_grace,
         chaos=args.chaos, chaos_seed=args.seed,
         sources=sources, insecure=args.insecure, profile=args.profile,
-        in_process=args.in_process,
+        in_process=args.in_process, live=ros2,
     )  # fmt: skip
 
 
@@ -299,7 +299,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--batch", type=int,
-        help=f"ticks per message (default {DEFAULT_BATCH}; 1 with --sources ros2)",
+        help=f"ticks per message (default {DEFAULT_BATCH}; with --sources ros2 at most this"
+        " many: the messages waiting when the window has room, one while the run keeps up)",
     )  # fmt: skip
     p.add_argument("--window", type=int, default=8, help="batches in flight at most (default 8)")
     p.add_argument(

@@ -9,7 +9,10 @@ every choice of the driver, with no I/O and no clock of its own (times come with
 - placement: when to place (at the start, after a worker was lost or joined, again if a
   placed worker is lost while placing), over which workers (the shell's `place` policy);
 - streaming: at most `window` batches in flight, each sent to the least busy lane (link
-  sources); results accepted once, in tick order, from the lane and placement that own
+  sources); a trajectory's batches are its ticks `batch` at a time, a live source's
+  (`gather`) the ticks that have come when the window has room, `batch` at most: one tick
+  at a time while the run keeps up, a backlog caught up in a few batches rather than one
+  per tick; results accepted once, in tick order, from the lane and placement that own
   them (stale, malformed and duplicate ones counted and dropped); batches not completed
   within `expire_after` driven again; after a re-placement, every batch in flight driven
   again; no progress for `stall_timeout`, or no worker for `rejoin_timeout`: a failure;
@@ -25,6 +28,7 @@ every choice of the driver, with no I/O and no clock of its own (times come with
 from __future__ import annotations
 
 import functools
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -115,10 +119,11 @@ class DriverCore:
         self, schema: Schema, run: str, place: Placer,
         batch: int = 1, window: int = 8, sources: str = "link", expire_after: float = 10.0,
         stall_timeout: float = 60.0, rejoin_timeout: float = 10.0,
-        reconnect_grace: float = RECONNECT_GRACE, redundant: bool = False,
+        reconnect_grace: float = RECONNECT_GRACE, redundant: bool = False, gather: bool = False,
     ) -> None:  # fmt: skip
         self.schema, self.run, self._make = schema, run, place
         self.batch, self.window, self.sources = batch, window, sources
+        self.gather = gather  # a live source's batches: the ticks waiting (module docstring)
         self.expire_after, self.stall_timeout = expire_after, stall_timeout
         self.rejoin_timeout, self.reconnect_grace = rejoin_timeout, reconnect_grace
         self.redundant = redundant  # the driver reaches its workers through several routers
@@ -135,9 +140,10 @@ class DriverCore:
         self.serving = False  # inputs from outside clients: results counted, not kept
         self.served = 0
         self.malformed = self.duplicates = self.stale = self.redriven = 0
-        self.ticks_sent = self.ticks_replayed = 0
+        self.ticks_sent = self.ticks_replayed = self.batches_sent = 0
         self.publish_times: dict[int, tuple[float, int]] = {}  # first -> (time, count)
-        self.latencies: list[tuple[int, int, float]] = []  # (first tick, count, seconds)
+        # (first tick, count, seconds) per batch; none of a live source's (it may run for days)
+        self.latencies: list[tuple[int, int, float]] = []
         self.recoveries: list[Recovery] = []
         self._sent_to: dict[int, list[int]] = {}  # first tick -> the lanes it went to (link)
         self._sent_at: dict[int, float] = {}  # first tick -> last (re)publish
@@ -151,7 +157,10 @@ class DriverCore:
         self.stopped_early = False  # the user stopped the run before its last tick was sent
         self.ticks = 0
         self.available = 0  # ticks a live source has (`begin`: all of them otherwise)
-        self._sent = self._delivered = 0
+        self._live = False
+        self._next = self._delivered = 0  # the first tick not sent, not delivered
+        self._open: deque[int] = deque()  # the batches sent, not delivered: first ticks, in order
+        self._counts: dict[int, int] = {}  # and their tick counts
         self._last_progress = 0.0
         self._version = 0  # the last placement version published
         self._republish_due: float | None = None  # when `placing` goes out again
@@ -324,7 +333,8 @@ class DriverCore:
             tau[:, sink.columns[channel]] = frame.values
         if step.release:
             sent_at = self.publish_times.pop(frame.first)[0]
-            self.latencies.append((frame.first, frame.count, e.now - sent_at))
+            if not self._live:
+                self.latencies.append((frame.first, frame.count, e.now - sent_at))
             self._sent_at.pop(frame.first, None)
             self._sent_to.pop(frame.first, None)
             self._done[frame.first] = sink.pending.pop(frame.first)
@@ -339,7 +349,7 @@ class DriverCore:
         if self.sources == "link":
             return self._sent_to.get(first, [])
         assert self.placement is not None
-        return [self.placement.lane_for(first // self.batch)]
+        return [self.placement.lane_for(first // self.batch)]  # keys sources: a fixed grid
 
     # --- streaming ------------------------------------------------------------------------
     def begin(self, ticks: int, now: float, live: bool = False) -> None:
@@ -347,15 +357,16 @@ class DriverCore:
         `live`: the ticks come one by one (`Arrived`), and a batch goes out once whole."""
         self.ticks, self.streaming, self._last_progress = ticks, True, now
         self.available = 0 if live else ticks
-        self._sent = self._delivered = 0
-        self._done = {}
+        self._live = live
+        self._next = self._delivered = 0
+        self._open, self._counts, self._done = deque(), {}, {}
 
     @property
     def complete(self) -> bool:
-        return self._delivered * self.batch >= self.ticks
+        return self._delivered >= self.ticks
 
     def _publish(self, first: int, now: float, again: bool = False) -> Publish:
-        count = min(self.batch, self.ticks - first)
+        count = self._counts[first]
         lane = None
         if self.sources == "link" and self.lanes:
             in_flight = [0] * len(self.lanes)
@@ -369,19 +380,24 @@ class DriverCore:
         else:
             self.publish_times[first] = (now, count)
             self.ticks_sent += count
+            self.batches_sent += 1
         return Publish(first, count, lane, again)
 
-    def _has_room(self) -> bool:
-        """A batch is left to send, its ticks have arrived, and the window has room for it."""
-        return (
-            self._sent * self.batch < self.ticks
-            and min((self._sent + 1) * self.batch, self.ticks) <= self.available
-            and self._sent - self._delivered < self.window
-        )
+    def _next_count(self) -> int:
+        """The ticks of the next batch, if it can go out now (0 if not): the window has
+        room, and its ticks have arrived (all `batch` of them, or with `gather` at least one)."""
+        if self._next >= self.ticks or len(self._open) >= self.window:
+            return 0
+        count = min(self.batch, self.ticks - self._next)
+        if self.gather:
+            return min(count, self.available - self._next)
+        return count if self._next + count <= self.available else 0
 
     def _inflight(self) -> list[int]:
-        firsts = range(self._delivered * self.batch, self._sent * self.batch, self.batch)
-        return [f for f in firsts if f not in self._done]
+        return [f for f in self._open if f not in self._done]
+
+    def _spans(self) -> str:
+        return ticks_spans([(f, self._counts[f]) for f in self._inflight()])
 
     def _step(self, now: float) -> list[DriverInstruction]:
         """What time calls for while streaming: recovery, deliveries in tick order, new
@@ -392,16 +408,19 @@ class DriverCore:
             self._start_recovery(now)
         if self._recovery is not None:
             out += self._recover(now)
-        while not self.complete and (first := self._delivered * self.batch) in self._done:
+        while self._open and (first := self._open[0]) in self._done:
             out.append(Deliver(first, self._done.pop(first)))
-            self._delivered += 1
+            self._open.popleft()
+            self._delivered += self._counts.pop(first)
             for r in self._mending:
                 r.recovered_at = now
             self._mending = []
         if self.placed and self._recovery is None:
-            while self._has_room():
-                out.append(self._publish(self._sent * self.batch, now))
-                self._sent += 1
+            while count := self._next_count():
+                self._counts[self._next] = count
+                self._open.append(self._next)
+                out.append(self._publish(self._next, now))
+                self._next += count
         if self.placed and self._recovery is None and now >= self._redrive_due:
             inflight = self._inflight()
             for first in inflight:
@@ -411,9 +430,9 @@ class DriverCore:
             # the next batch due: every later (re)publish is due later still
             oldest = min((self._sent_at.get(f, now) for f in inflight), default=now)
             self._redrive_due = oldest + self.expire_after
-        waiting = self._delivered * self.batch >= self.available  # for a live source's next
+        waiting = self._delivered >= self.available  # for a live source's next
         if not self.complete and not waiting and now - self._last_progress > self.stall_timeout:
-            spans = ticks_spans(self._inflight(), self.batch, self.ticks)
+            spans = self._spans()
             why = f"no progress for {self.stall_timeout:.0f} s"
             out.append(Fail(f"run {self.run}: {why}; ticks not completed: {spans}"))
         return out
@@ -460,7 +479,7 @@ class DriverCore:
         if not self.live and now > r.deadline:
             lost = ", ".join(e.worker for e in r.events if e.event == "lost")
             why = f"no worker left (lost: {lost}) for {self.rejoin_timeout:.0f} s"
-            spans = ticks_spans(self._inflight(), self.batch, self.ticks)
+            spans = self._spans()
             return [Fail(f"run {self.run}: {why}; ticks not completed: {spans}")]
         return []
 
@@ -500,8 +519,8 @@ class DriverCore:
             self.available, self._last_progress = event.ticks, event.now
             return self._step(event.now) if self.streaming else []
         elif isinstance(event, StopSending):
-            self.stopped_early = self.streaming and self._sent * self.batch < self.ticks
-            self.ticks = min(self.ticks, self._sent * self.batch)
+            self.stopped_early = self.streaming and self._next < self.ticks
+            self.ticks = min(self.ticks, self._next)
         else:
             out = self._result(event)
         if self.streaming:

@@ -52,6 +52,9 @@ class RunOptions:
     # the local workers as threads of this process on the run's own session: no process or
     # socket between the driver and them (a tick's round trip), but one GIL for all
     in_process: bool = False
+    # the ticks come from a live source (`Run.answer_live`): a batch goes out as soon as the
+    # window has room, with the ticks that have come (`batch` at most; DriverCore's gather)
+    live: bool = False
 
     def check(self) -> None:
         """Refuse, in one line, the options no run can start with."""
@@ -63,6 +66,9 @@ class RunOptions:
             raise RunError(msg)
         if not 0 <= self.reconnect_grace < float("inf"):
             msg = f"--reconnect-grace must be a number of seconds >= 0, got {self.reconnect_grace}"
+            raise RunError(msg)
+        if self.live and self.sources != "link":
+            msg = f"a live source's ticks go to the workers on links, not sources={self.sources!r}"
             raise RunError(msg)
         if self.in_process and (self.chaos or self.worker_config):
             what = "--chaos kills" if self.chaos else "--worker-config configures"

@@ -71,7 +71,8 @@ class Chaos:
         return False
 
 
-def ticks_spans(firsts: list[int], batch: int, ticks: int, most: int = 10) -> str:
-    """`0-15, 32-47 ...`: the tick ranges of batches, for messages about incomplete ticks."""
-    spans = ", ".join(f"{s}-{min(s + batch, ticks) - 1}" for s in firsts[:most])
-    return spans + (" ..." if len(firsts) > most else "")
+def ticks_spans(batches: list[tuple[int, int]], most: int = 10) -> str:
+    """`0-15, 32-47 ...`: the tick ranges of batches (first, count), for messages about
+    incomplete ticks."""
+    spans = ", ".join(f"{first}-{first + count - 1}" for first, count in batches[:most])
+    return spans + (" ..." if len(batches) > most else "")

@@ -64,6 +64,7 @@ class Admission:
     lane_for: Callable[[int], int]
     batch: int
     on_grid: bool  # the driver makes the batches: a frame must be one batch of its grid
+    gather: bool  # a live source's: the grid's batches start at any tick (DriverCore)
     shapes: Mapping[Channel, tuple[int, ...]]  # what each channel's frame holds per tick
     short: Mapping[Channel, tuple[int, ...]] = field(default_factory=dict)  # without loads
 
@@ -96,7 +97,7 @@ class Admission:
                 msg = f"value shape {frame.values.shape[1:]}, expected {shape}"
                 raise MalformedPayloadError(f"{msg} or {short} (without the loads)")
             if self.on_grid:
-                check_batch(frame, self.batch)
+                check_batch(frame, self.batch, aligned=not self.gather)
         except MalformedPayloadError as exc:  # its traceback would keep the payload alive
             return MalformedIn(channel, exc.with_traceback(None))
         if not self.wanted(channel, frame.first):
@@ -127,6 +128,7 @@ class WorkerCore:
     window: int = 8
     expire_after: float = 30.0
     driver_grace: float = 10.0
+    gather: bool = False  # the driver gathers a live source's ticks (`Admission.gather`)
     hosting: Hosting | None = None
     state: WorkerState | None = None
     admission: Admission | None = None
@@ -167,7 +169,7 @@ class WorkerCore:
         }
         self.admission = Admission(
             self.run, placement.version, lane, placement.lane_for, self.batch,
-            self.sources == "link", shapes, short,
+            self.sources == "link", self.gather, shapes, short,
         )  # fmt: skip
         self.open.clear()
         return self.hosting

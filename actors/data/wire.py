@@ -160,10 +160,11 @@ def _decode(payload: bytes, run: str | None, shape: tuple[int, ...] | None) -> F
     return Frame(run, int(first), _values(body[rlen:], dims, count, flags))
 
 
-def check_batch(frame: Frame, batch: int) -> Frame:
-    """`frame`, if its ticks are one batch of a run's grid (its first tick a multiple of
-    `batch`, at most `batch` ticks); a MalformedPayloadError if not."""
-    if frame.first % batch or frame.count > batch:
+def check_batch(frame: Frame, batch: int, aligned: bool = True) -> Frame:
+    """`frame`, if its ticks are one batch of a run's grid (at most `batch` ticks, its first
+    a multiple of `batch` where `aligned`: a live source's gathered batches start anywhere);
+    a MalformedPayloadError if not."""
+    if frame.count > batch or (aligned and frame.first % batch):
         msg = f"ticks {frame.first}+{frame.count} are off the run's grid of {batch}"
         raise MalformedPayloadError(msg)
     return frame

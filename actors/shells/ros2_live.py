@@ -5,8 +5,9 @@ a node `zendyn` with a subscriber of the joint states and a publisher of
 `/zendyn/joint_effort`, declared with the liveliness tokens rmw_zenoh's graph reads
 (`rmw_zenoh`). Each message becomes the next tick of a live stream (`zendyn.actors.ros2.states`,
 `LiveStates`): the run's driver sends it to the workers as it sends any trajectory's
-ticks, once its batch is whole (`--batch 1`: at once), with the same exactly-once
-delivery under faults, and each batch's Q_D comes back in tick order to `answer`, which
+ticks, with the same exactly-once delivery under faults, in a batch of the messages
+waiting when the window has room (`RunOptions.live`: one while the run keeps up, a
+backlog caught up in few batches), and each batch's Q_D comes back in tick order to `answer`, which
 publishes per message a JointState with the input's stamp, the robot's coordinates, the
 q and dq used and effort = Q_D.
 """
@@ -196,6 +197,7 @@ class Ros2Bridge:
             "answered": self.answered,
             "skipped": dict(self.faults),
             "stopped": stopped,
+            "batches": self.run.core.batches_sent,  # fewer than answered: backlogs gathered
             "bridge_latency_ms": {
                 "p50": float(np.percentile(lat, 50)) if len(lat) else 0.0,
                 "p99": float(np.percentile(lat, 99)) if len(lat) else 0.0,

@@ -78,7 +78,7 @@ class Run:
                                 socket.gethostname(), opt.profile, say=log.warning)  # fmt: skip
         self.core = DriverCore(
             schema, self.id, self.policy, opt.batch, opt.window, opt.sources, opt.expire_after,
-            opt.stall_timeout, opt.rejoin_timeout, opt.reconnect_grace,
+            opt.stall_timeout, opt.rejoin_timeout, opt.reconnect_grace, gather=opt.live,
         )  # fmt: skip
         self.driver = Driver(self.keys, self.core)
         self.workers: LocalWorkers | None = None  # the run's own worker processes
@@ -155,6 +155,7 @@ class Run:
             self.schema, run=self.id, batch=opt.batch, window=opt.window,
             expire_after_s=opt.expire_after / 2, record_events=opt.record_events,
             telemetry=opt.telemetry, host=socket.gethostname(), sources=opt.sources,
+            gather=opt.live,
         )  # fmt: skip
         description = json.dumps(info)
         self._declared += [

@@ -85,11 +85,11 @@ class Streams:
         stop: Callable[[], bool] = lambda: False,
     ) -> None:  # fmt: skip
         """Serve a live `source` (its states told by `arrived`; a batch goes out once its
-        ticks have all come) until `stop()` and those in flight are delivered, or all its
-        ticks are. Each delivery goes to `answer(first, Q_D)` at once, in the thread of the
-        result that completed it, and each state to the core in the thread that tells of it:
-        no hop to the run's thread either way, which keeps the time. Nothing is kept (a live
-        source may run for days)."""
+        ticks have all come, or with `RunOptions.live` those that have) until `stop()` and
+        those in flight are delivered, or all its ticks are. Each delivery goes to
+        `answer(first, Q_D)` at once, in the thread of the result that completed it, and each
+        state to the core in the thread that tells of it: no hop to the run's thread either
+        way, which keeps the time. Nothing is kept (a live source may run for days)."""
         self._begin(source, live=True)
         self.driver.answer = answer
         t0 = time.perf_counter()

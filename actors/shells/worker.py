@@ -121,6 +121,7 @@ class Worker:
             schema, self.id, self.keys.run, str(info.get("sources", "link")),
             int(info.get("batch", 1)), int(info.get("window", 8)),
             float(info.get("expire_after_s", self.expire_after)), self.driver_grace,
+            gather=bool(info.get("gather", False)),
         )  # fmt: skip
         self.plane.record_events |= bool(info.get("record_events", False))
         self.telemetry = bool(info.get("telemetry", True))
