@@ -108,6 +108,27 @@ def test_in_process_workers_are_threads_of_the_run_and_stay_exact() -> None:
     assert all(not p.worker._kernels.is_alive() and p.poll() == 0 for p in run.local.values())
 
 
+def test_an_in_process_worker_and_a_worker_process_share_a_placement(tmp_path: Path) -> None:
+    """Links between a thread of the run and a worker process go through Zenoh, those
+    between the driver and its thread do not (`LocalBus`): node-parallel over the two,
+    every tick completes equal to Pinocchio."""
+    run_id, endpoint = f"mixed{os.getpid()}", loopback_endpoint()
+    out = tmp_path / "s.json"
+    driver = subprocess.Popen(
+        [*CLI, "run", "--run", run_id, "--workers", "1", "--in-process", "--expect-workers", "2",
+         "--placement", "balanced", "--listen", endpoint, "--ticks", "200", "--batch", "8",
+         "--json", str(out), "--quiet"],
+    )  # fmt: skip
+    far = subprocess.Popen([*CLI, "worker", "--run", run_id, "--id", "far0", "--connect", endpoint])
+    assert driver.wait(timeout=120) == 0
+    assert far.wait(timeout=30) == 0
+    summary = json.loads(out.read_text())
+    assert summary["completed"] == 200 and summary["max_abs_diff_pinocchio"] < 1e-9
+    workers = {w["id"]: w for w in summary["workers"]}
+    assert sorted(workers) == ["far0", "w0"] and all(w["actors"] > 0 for w in workers.values())
+    assert workers["w0"]["pid"] == driver.pid != workers["far0"]["pid"]
+
+
 def test_an_in_process_worker_that_fails_is_named_by_its_id(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

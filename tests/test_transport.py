@@ -7,12 +7,14 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import CLI
+from conftest import CLI, until
+from zendyn.actors.data.bus import LocalBus, Message
 from zendyn.actors.data.transport import (
     RECONNECT,
     config_value,
@@ -168,3 +170,49 @@ def test_the_shipped_configs_dial_again_as_zendyn_does(path: Path) -> None:
     """deploy/zenoh/*.json5 set the back-off themselves (for zenohd and other tools too)."""
     conf = zenoh.Config.from_file(str(path))
     assert config_value(conf, "connect/retry") == RECONNECT
+
+
+def test_a_local_bus_hands_frames_over_in_the_publisher_s_thread_after_its_turn() -> None:
+    """`LocalBus`: this session's subscribers get a link's frame once, in the publisher's
+    thread, after it let go of its turn (a subscriber may take the same lock); another
+    session gets it once through Zenoh; a failing subscriber stops no other."""
+    endpoint = loopback_endpoint()
+    here = open_session(zenoh_config(listen=[endpoint]))
+    there = open_session(zenoh_config(connect=[endpoint]))
+    try:
+        bus, lock = LocalBus(here), threading.Lock()
+        got: list[tuple[str, bytes, bytes | None, int, bool]] = []
+
+        def take(m: Message) -> None:
+            with bus.held(lock):  # the publisher's turn is over by now, or this would hang
+                got.append((m.key, m.payload, m.tag, threading.get_ident(), lock.locked()))
+
+        def fail(m: Message) -> None:
+            raise RuntimeError(m.key)
+
+        subs = [bus.subscribe("zd/t/link/*", fail), bus.subscribe("zd/t/link/*", take)]
+        far: list[bytes] = []
+        far_sub = there.declare_subscriber("zd/t/link/*", lambda s: far.append(bytes(s.payload)))
+        link = bus.publisher("zd/t/link/a")
+        until(lambda: link._remote, "the other session's subscriber seen")  # type: ignore[attr-defined]
+        with bus.held(lock):
+            link.put(b"one", b"7")
+            assert got == []  # not while the turn is held
+        link.put(b"two")  # no turn held: at once
+        me = threading.get_ident()
+        assert got == [
+            ("zd/t/link/a", b"one", b"7", me, True),
+            ("zd/t/link/a", b"two", None, me, True),
+        ]
+        until(lambda: len(far) == 2, "both frames at the other session")
+        time.sleep(0.2)
+        assert far == [b"one", b"two"] and len(got) == 2  # once each, never through Zenoh here
+        for sub in subs:
+            sub.undeclare()
+        link.put(b"three")
+        assert len(got) == 2
+        far_sub.undeclare()
+        link.undeclare()
+    finally:
+        there.close()
+        here.close()

@@ -1,5 +1,7 @@
 """The transport seam of the data plane: links between the driver and workers, as one small
-protocol with two implementations, Zenoh (`ZenohBus`) and memory (`MemoryBus`).
+protocol with two implementations, Zenoh (`ZenohBus`) and memory (`MemoryBus`), and Zenoh
+with the frames between shells of one process handed over in the publisher's thread
+(`LocalBus`, for workers in the driver's process).
 
 A link is a publisher on a key; a frame is its payload with an optional tag (the placement
 version, a Zenoh attachment). The runtime's shells publish and subscribe through a `Bus`
@@ -10,13 +12,23 @@ only, so the same cores run over Zenoh across processes and hosts, or in one pro
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import logging
+import threading
+from collections import deque
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
 import zenoh
 
-__all__ = ["Bus", "Link", "MemoryBus", "Message", "Subscription", "ZenohBus", "matches"]
+__all__ = [
+    "Bus", "Link", "LocalBus", "MemoryBus", "Message", "Subscription", "ZenohBus", "matches",
+]  # fmt: skip
+
+log = logging.getLogger("zendyn.bus")
+BLOCK = zenoh.CongestionControl.BLOCK
 
 
 class Message(NamedTuple):
@@ -66,8 +78,12 @@ class ZenohBus:
         self.session = session
 
     def publisher(self, key: str) -> Link:
-        block = zenoh.CongestionControl.BLOCK
-        return _ZenohLink(self.session.declare_publisher(key, congestion_control=block))
+        return _ZenohLink(self.session.declare_publisher(key, congestion_control=BLOCK))
+
+    def held(self, lock: threading.Lock) -> AbstractContextManager[object]:
+        """`lock`, held by a shell while it works on its core and puts what that calls for
+        (`LocalBus` hands those frames over once it lets go)."""
+        return lock
 
     def subscribe(self, key: str, callback: Callable[[Message], None]) -> Subscription:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -76,6 +92,119 @@ class ZenohBus:
 
         subscriber: Subscription = self.session.declare_subscriber(key, on_sample)
         return subscriber
+
+
+class _Thread(threading.local):
+    """A thread's part in a `LocalBus`: how many turns it holds, the frames it put meanwhile
+    (subscriber, message), and whether it is handing them over now."""
+
+    def __init__(self) -> None:
+        self.depth = 0
+        self.pending: deque[tuple[Callable[[Message], None], Message]] = deque()
+        self.handing = False
+
+
+class LocalBus(ZenohBus):
+    """The bus of the shells of one process on one session (the driver and its workers
+    `--in-process`): a link's frame goes to this process's subscribers in the publisher's
+    thread, with no hop to Zenoh's threads (two of them on a tick's path otherwise), and
+    through Zenoh to other processes only (REMOTE destinations, put only while one
+    subscribes). A frame put while its thread holds a shell's turn (`held`) is handed over
+    once the thread lets go of it, so that the subscriber can take its own turn; a failing
+    subscriber is logged, as Zenoh logs one, and the others still get theirs."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        super().__init__(session)
+        self.subscribers: list[_LocalSubscription] = []
+        self.version = 0  # changes with the subscribers (links keep their matches per version)
+        self._thread = _Thread()
+
+    def publisher(self, key: str) -> Link:
+        remote = zenoh.Locality.REMOTE
+        pub = self.session.declare_publisher(
+            key, congestion_control=BLOCK, allowed_destination=remote
+        )
+        return _LocalLink(self, key, pub)
+
+    def subscribe(self, key: str, callback: Callable[[Message], None]) -> Subscription:
+        # other processes' frames come through Zenoh; this one's links put none locally
+        sub = _LocalSubscription(self, key, callback, super().subscribe(key, callback))
+        self.subscribers = [*self.subscribers, sub]
+        self.version += 1
+        return sub
+
+    def targets(self, key: str) -> list[Callable[[Message], None]]:
+        """The callbacks of this process's subscribers to `key`."""
+        return [s.callback for s in self.subscribers if matches(s.key, key)]
+
+    @contextlib.contextmanager
+    def held(self, lock: threading.Lock) -> Iterator[object]:
+        thread = self._thread
+        with lock:
+            thread.depth += 1
+            try:
+                yield lock
+            finally:
+                thread.depth -= 1
+        self._hand_over()
+
+    def deliver(self, callbacks: list[Callable[[Message], None]], message: Message) -> None:
+        """Hand `message` to `callbacks` in this thread: now, or once it holds no turn."""
+        self._thread.pending.extend((c, message) for c in callbacks)
+        self._hand_over()
+
+    def _hand_over(self) -> None:
+        thread = self._thread
+        if thread.depth or thread.handing:
+            return  # the thread's outermost turn, or hand-over, does it (no recursion)
+        thread.handing = True
+        try:
+            while thread.pending:
+                callback, message = thread.pending.popleft()
+                try:
+                    callback(message)
+                except Exception:
+                    log.exception("a subscriber to %s failed", message.key)
+        finally:
+            thread.handing = False
+
+
+@dataclass
+class _LocalSubscription:
+    bus: LocalBus
+    key: str
+    callback: Callable[[Message], None]
+    remote: Subscription
+
+    def undeclare(self) -> None:
+        self.bus.subscribers = [s for s in self.bus.subscribers if s is not self]
+        self.bus.version += 1
+        self.remote.undeclare()
+
+
+class _LocalLink:
+    def __init__(self, bus: LocalBus, key: str, publisher: zenoh.Publisher) -> None:
+        self.bus, self.key, self._pub = bus, key, publisher
+        self._listener = publisher.declare_matching_listener(self._on_matching)
+        status = publisher.matching_status  # a MatchingStatus (the stub says a bool)
+        self._remote = bool(getattr(status, "matching", status))  # another process subscribes
+        self._version = -1
+        self._targets: list[Callable[[Message], None]] = []
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        self._remote = status.matching
+
+    def put(self, payload: bytes, tag: bytes | None = None) -> None:
+        if self._remote:
+            self._pub.put(payload, attachment=tag)
+        if self._version != self.bus.version:
+            self._version, self._targets = self.bus.version, self.bus.targets(self.key)
+        if self._targets:
+            self.bus.deliver(self._targets, Message(self.key, payload, tag))
+
+    def undeclare(self) -> None:
+        self._listener.undeclare()
+        self._pub.undeclare()
 
 
 def matches(pattern: str, key: str) -> bool:

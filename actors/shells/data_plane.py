@@ -37,8 +37,9 @@ class DataPlane:
     def __init__(
         self, session: zenoh.Session, keys: RunKeys, worker_id: str,
         measured: WorkerTelemetry, record_events: bool, put: Callable[[Any], None],
+        bus: ZenohBus,
     ) -> None:  # fmt: skip
-        self.session, self.bus, self.keys, self.id = session, ZenohBus(session), keys, worker_id
+        self.session, self.bus, self.keys, self.id = session, bus, keys, worker_id
         self.measured, self.record_events = measured, record_events
         self._put = put  # to the worker's queue: matching changes, layout queries
         self.batches: Batches | None = None

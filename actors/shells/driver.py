@@ -7,11 +7,13 @@ the run's thread cost as much CPU as the rest of a batch's handling, and delayed
 batch by as much), unless a window of deliveries waits for the run's reader (who sets the
 pace). A live stream (`Run.answer_live`) has no hop to the run's thread at all: each state
 is handed to the core in its source's thread, and each delivery to `answer` in the thread
-of the result that made it. Every other message is queued (`inbox`) and `pump` hands it to
-the core on the run's thread. One lock makes the two take turns; what comes back is carried
-out where it was decided: batches published to their lane's workers and to the public
-source keys, placements, deliveries (`delivered`, for the run to yield, or `answer`),
-refusals, and the warnings of redrives and recoveries.
+of the result that made it (with the workers in this process, whose frames `LocalBus` hands
+over in the publisher's thread, the run's thread takes the states: see `Streams.arrived`).
+Every other message is queued (`inbox`) and `pump` hands it to the core on the run's
+thread. One lock makes the two take turns; what comes back is carried out where it was
+decided: batches published to their lane's workers and to the public source keys,
+placements, deliveries (`delivered`, for the run to yield, or `answer`), refusals, and the
+warnings of redrives and recoveries.
 """
 
 from __future__ import annotations
@@ -79,16 +81,19 @@ class Driver:
         self.trajectory: SourceLinks | None = None  # what `Publish` sends from
         self.delivered: deque[tuple[int, np.ndarray]] = deque()  # (first tick, Q_D) to yield
         self.answer: Callable[[int, np.ndarray], None] | None = None  # else `delivered`
+        self.bus: ZenohBus | None = None  # the links' (`declare`)
 
-    def declare(self, session: zenoh.Session) -> list[Any]:
-        """Subscribe to the workers' tokens, ready messages, counters and results."""
+    def declare(self, session: zenoh.Session, bus: ZenohBus | None = None) -> list[Any]:
+        """Subscribe to the workers' tokens, ready messages, counters and results (these
+        on `bus`, by default Zenoh's on `session`)."""
         self.session = s = session
+        self.bus = bus = bus or ZenohBus(s)
         return [
             s.liveliness().declare_subscriber(self.keys.host(), self._on_host, history=True),
             s.liveliness().declare_subscriber(self.keys.worker(), self._on_worker, history=True),
             s.declare_subscriber(self.keys.telemetry("*", "counters"), self._on_counters),
             s.declare_subscriber(self.keys.ready(), self._on_ready),
-            ZenohBus(s).subscribe(self.keys.link("*", SINK), self._on_sink),
+            bus.subscribe(self.keys.link("*", SINK), self._on_sink),
         ]
 
     def declare_sources(self) -> list[Any]:
@@ -163,7 +168,7 @@ class Driver:
     def handle(self, event: DriverEvent) -> None:
         """Hand `event` to the core and carry out what it calls for, in turn with the
         callback threads."""
-        with self.turn:
+        with self.turn if self.bus is None else self.bus.held(self.turn):
             self.execute(self.core.handle(event))
 
     def execute(self, todo: list[DriverInstruction]) -> None:
@@ -201,7 +206,8 @@ class Driver:
     def _feed(self, placement: Placement) -> None:
         """The links to the workers that read sources (one publisher per worker, kept
         across placements; those to workers now unplaced go)."""
-        bus = ZenohBus(self.session)
+        assert self.bus is not None
+        bus = self.bus
         for lane in self.core.lanes:
             for w, _ in lane.feeds:
                 if w not in self._feed_pubs:

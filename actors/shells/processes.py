@@ -7,8 +7,9 @@ warm): each worker then starts in milliseconds rather than spending about a seco
 on the same imports, which on a machine of few cores the run's other processes wait for.
 
 With `RunOptions.in_process`, a local worker is a thread of the run's own process on its
-session instead (`Hosted`): frames between it and the driver go through no socket, which
-halves a tick's round trip, while every worker shares the driver's GIL."""
+session instead (`Hosted`): frames between it and the driver go through no socket and no
+thread of Zenoh's (`LocalBus`), which halves a tick's round trip and more, while every
+worker shares the driver's GIL."""
 
 from __future__ import annotations
 
@@ -27,11 +28,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import zenoh
 from setproctitle import setproctitle
 from zendyn.schema import ZendynError
 from zendyn.schema.compute.allocator import keep_temporaries_in_heap
 
+from ..data.bus import LocalBus
 from ..data.transport import SWITCH_INTERVAL_S, zenoh_config
 from .acl import identity_config
 from .worker import Worker
@@ -108,15 +109,14 @@ class Forked:
 
 
 class Hosted:
-    """A worker hosted in a thread of this process on `session` (`RunOptions.in_process`),
+    """A worker hosted in a thread of this process on `bus`'s session, its frames to and from
+    the driver handed over in the publisher's thread (`RunOptions.in_process`, `LocalBus`),
     with `Forked`'s interface: its `pid` is this process's, `terminate` and `kill` tell it
     to leave (a thread cannot be killed), its exit code is 1 if it failed."""
 
-    def __init__(
-        self, session: zenoh.Session, run: str, worker: str, extensions: tuple[str, ...]
-    ) -> None:
-        self.worker = Worker(session, run, worker, transport="in-process",
-                             allow_extensions=extensions)  # fmt: skip
+    def __init__(self, bus: LocalBus, run: str, worker: str, extensions: tuple[str, ...]) -> None:
+        self.worker = Worker(bus.session, run, worker, transport="in-process",
+                             allow_extensions=extensions, bus=bus)  # fmt: skip
         self.returncode: int | None = None
         self.pid = os.getpid()
         self.what = f"{worker}, a thread of this process"  # which worker, in a message
@@ -201,7 +201,7 @@ def end_process(
 @dataclass
 class LocalWorkers:
     """A run's own workers, `w0`, `w1`, ...: processes (see `spawn_worker`), or with a
-    `session` threads of this process on it (`Hosted`)."""
+    `bus` threads of this process on its session (`Hosted`)."""
 
     run: str
     endpoints: tuple[str, ...]
@@ -209,15 +209,15 @@ class LocalWorkers:
     extensions: list[str]
     config: Path | None
     log: Path | None  # where their stderr goes (None: this process's)
-    session: zenoh.Session | None = None
+    bus: LocalBus | None = None
     processes: dict[str, Forked | Hosted] = field(default_factory=dict)
 
     def spawn(self, count: int) -> None:
         """Start `count` more."""
         for _ in range(count):
             wid = f"w{len(self.processes)}"
-            if self.session is not None:
-                self.processes[wid] = Hosted(self.session, self.run, wid, tuple(self.extensions))
+            if self.bus is not None:
+                self.processes[wid] = Hosted(self.bus, self.run, wid, tuple(self.extensions))
                 continue
             self.processes[wid] = spawn_worker(
                 self.run, wid, self.endpoints, self.client, self.extensions, self.config,

@@ -42,6 +42,7 @@ from ..core.events import FaultInjected, Timer
 from ..core.model import RunPolicy
 from ..core.options import RunOptions, new_run_id
 from ..core.recovery import Chaos
+from ..data.bus import LocalBus
 from ..data.description import describe, extension_modules
 from ..data.keys import RunKeys
 from ..data.trajectory import Source
@@ -158,14 +159,15 @@ class Run:
             gather=opt.live,
         )  # fmt: skip
         description = json.dumps(info)
+        bus = LocalBus(s) if opt.in_process else None  # the driver's and its workers' links
         self._declared += [
             s.liveliness().declare_token(self.keys.driver),
             *serve_run(s, self.keys, self.schema, description, lambda: self.core.published),
-            *self.driver.declare(s),
+            *self.driver.declare(s, bus),
         ]
         self.workers = LocalWorkers(
             self.id, self.endpoints, self.client, extension_modules(self.schema),
-            opt.worker_config or opt.config, opt.worker_log, s if opt.in_process else None,
+            opt.worker_config or opt.config, opt.worker_log, bus,
         )  # fmt: skip
         self.workers.spawn(opt.workers)
         expect = opt.expect_workers if opt.expect_workers is not None else max(1, opt.workers)

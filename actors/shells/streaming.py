@@ -5,6 +5,7 @@ source's states sent as they come and each delivery answered where it is made
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -34,6 +35,8 @@ class Streams:
         self.deliveries: list[tuple[float, int]] = []  # (time, ticks) per delivered batch
         self.seconds = 0.0  # spent streaming
         self.started_at = 0.0  # when streaming began (driver's clock)
+        self._arrived = self._told = 0  # a live source's states, and those told to the core
+        self._arriving = threading.Lock()  # sources' threads tell `_arrived` in turn
 
     @property
     def core(self) -> DriverCore:
@@ -88,8 +91,9 @@ class Streams:
         ticks have all come, or with `RunOptions.live` those that have) until `stop()` and
         those in flight are delivered, or all its ticks are. Each delivery goes to
         `answer(first, Q_D)` at once, in the thread of the result that completed it, and each
-        state to the core in the thread that tells of it: no hop to the run's thread either
-        way, which keeps the time. Nothing is kept (a live source may run for days)."""
+        state to the core in the thread that tells of it (but see `arrived`): no hop to the
+        run's thread either way, which keeps the time. Nothing is kept (a live source may
+        run for days)."""
         self._begin(source, live=True)
         self.driver.answer = answer
         t0 = time.perf_counter()
@@ -127,12 +131,24 @@ class Streams:
             stopping = True
             self.driver.handle(StopSending(time.time()))
         self.driver.pump(0.5)
+        if self._arrived > self._told:  # the newest count: what came meanwhile goes together
+            self._told = self._arrived
+            self.driver.handle(Arrived(self._told, time.time()))
         self.driver.handle(Timer(time.time()))
         return stopping
 
     def arrived(self, ticks: int) -> None:
-        """A live stream's source has its first `ticks` states (any thread may say so)."""
-        if self.driver.answer is not None:  # `answer_live`: the core takes it here and now
+        """A live stream's source has its first `ticks` states (any thread may say so).
+        With `answer_live` the core takes them in the caller's thread, which then only
+        publishes the batch; but with the workers in this process (`in_process`) that
+        publish computes it too (`LocalBus`), so the run's thread does, and the states
+        that come meanwhile wait in a batch of their own, not in the source's socket: the
+        run's thread is woken and tells the core the newest count."""
+        if self.driver.answer is None:
+            self.driver.inbox.put(Arrived(ticks, time.time()))
+        elif not self.options.in_process:
             self.driver.handle(Arrived(ticks, time.time()))
         else:
-            self.driver.inbox.put(Arrived(ticks, time.time()))
+            with self._arriving:
+                self._arrived = max(self._arrived, ticks)
+            self.driver.inbox.put(None)  # a wake

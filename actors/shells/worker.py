@@ -50,7 +50,7 @@ from ..core.placement import Placement
 from ..core.state import Advance, Channel, Expire
 from ..core.timing import Released, Timings
 from ..core.worker_core import WorkerCore
-from ..data.bus import Message
+from ..data.bus import Message, ZenohBus
 from ..data.keys import RunKeys, checked_worker_id, default_host, key_chunk
 from .data_plane import DataPlane
 from .fetch import clock_offset, fetch_constants, fetch_description
@@ -72,7 +72,7 @@ class Worker:
         self, session: zenoh.Session, run: str, worker_id: str | None = None,
         record_events: bool = False, expire_after: float = 30.0, startup_timeout: float = 60.0,
         host: str | None = None, driver_grace: float = 10.0, transport: str = "",
-        allow_extensions: tuple[str, ...] = (),
+        allow_extensions: tuple[str, ...] = (), bus: ZenohBus | None = None,
     ) -> None:  # fmt: skip
         self.session = session
         self.transport = transport  # how the session is connected, for the waiting line
@@ -89,8 +89,9 @@ class Worker:
         self.stopping = threading.Event()
         self.core: WorkerCore | None = None
         self.plane = DataPlane(
-            session, self.keys, self.id, self.measured, record_events, self.inbox.put
-        )
+            session, self.keys, self.id, self.measured, record_events, self.inbox.put,
+            bus or ZenohBus(session),
+        )  # fmt: skip
         self._constants: dict[NodeId, np.ndarray] = {}  # fetched once per run
         self.telemetry = True
         self.clock_offset = 0.0  # seconds to add to local times to get the driver's clock
@@ -182,7 +183,7 @@ class Worker:
             assert admission is not None
             judged = admission.judge(channel, message.payload, message.tag, time.time())
             if isinstance(judged, tuple):
-                with self._turn:
+                with self.plane.bus.held(self._turn):
                     if not self.stopping.is_set():
                         self._execute(core.handle(judged[0]), judged)
                         self._keep_time(judged[0].now)
@@ -204,7 +205,7 @@ class Worker:
             if item is FLUSH:  # outside the lock: frames go on meanwhile
                 self._send_swapped()
                 item = None
-            with self._turn:
+            with self.plane.bus.held(self._turn):
                 if item is not None:
                     self._handle(item)
                 self._keep_time(time.time())

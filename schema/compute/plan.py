@@ -12,6 +12,7 @@ outside the set, and of sources, are given from outside ("external").
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -99,8 +100,9 @@ def _stack_params(kind: Kind, nodes: list[Node], gathers: list[tuple[str, np.nda
 
 
 def _value_rows(shape: tuple[int, ...]) -> int:
-    """Buffer rows of one value of this shape."""
-    return int(np.prod(shape, dtype=np.int64))
+    """Buffer rows of one value of this shape (math's prod: numpy's costs 10 µs a call,
+    and a buffer's allocation calls it per kind)."""
+    return math.prod(shape)
 
 
 class Layout:
