@@ -22,6 +22,10 @@ from .driver import Driver
 
 __all__ = ["Streams"]
 
+# how often the run's thread tells the core the time while streaming: its timers are a
+# redrive (seconds), a placement sent again (a second), a recovery's grace (0.3 s)
+TIMER_EVERY_S = 0.02
+
 
 class Streams:
     """The streams of the run that `driver` drives (`n` joints); `kill(chaos)`: the chaos
@@ -37,6 +41,7 @@ class Streams:
         self.started_at = 0.0  # when streaming began (driver's clock)
         self._arrived = self._told = 0  # a live source's states, and those told to the core
         self._arriving = threading.Lock()  # sources' threads tell `_arrived` in turn
+        self._timed = 0.0  # when the core was last told the time
 
     @property
     def core(self) -> DriverCore:
@@ -126,7 +131,8 @@ class Streams:
 
     def _step(self, stop: Callable[[], bool], stopping: bool) -> bool:
         """One turn of the run's thread while streaming: tell the core of a `stop()` (once),
-        of what arrived (half a second at most), and of the time; returns whether stopping."""
+        of what arrived (half a second at most), and of the time (every TIMER_EVERY_S: a
+        live source wakes this thread for each state); returns whether stopping."""
         if stop() and not stopping:
             stopping = True
             self.driver.handle(StopSending(time.time()))
@@ -134,7 +140,9 @@ class Streams:
         if self._arrived > self._told:  # the newest count: what came meanwhile goes together
             self._told = self._arrived
             self.driver.handle(Arrived(self._told, time.time()))
-        self.driver.handle(Timer(time.time()))
+        if (now := time.time()) - self._timed >= TIMER_EVERY_S:
+            self._timed = now
+            self.driver.handle(Timer(now))
         return stopping
 
     def arrived(self, ticks: int) -> None:
