@@ -115,8 +115,9 @@ class LocalBus(ZenohBus):
 
     def __init__(self, session: zenoh.Session) -> None:
         super().__init__(session)
-        self.subscribers: list[_LocalSubscription] = []
+        self.subscribers: list[_LocalSubscription] = []  # replaced whole, under `changing`
         self.version = 0  # changes with the subscribers (links keep their matches per version)
+        self.changing = threading.Lock()  # workers of the process subscribe from their threads
         self._thread = _Thread()
 
     def publisher(self, key: str) -> Link:
@@ -129,8 +130,9 @@ class LocalBus(ZenohBus):
     def subscribe(self, key: str, callback: Callable[[Message], None]) -> Subscription:
         # other processes' frames come through Zenoh; this one's links put none locally
         sub = _LocalSubscription(self, key, callback, super().subscribe(key, callback))
-        self.subscribers = [*self.subscribers, sub]
-        self.version += 1
+        with self.changing:
+            self.subscribers = [*self.subscribers, sub]
+            self.version += 1
         return sub
 
     def targets(self, key: str) -> list[Callable[[Message], None]]:
@@ -177,8 +179,10 @@ class _LocalSubscription:
     remote: Subscription
 
     def undeclare(self) -> None:
-        self.bus.subscribers = [s for s in self.bus.subscribers if s is not self]
-        self.bus.version += 1
+        bus = self.bus
+        with bus.changing:
+            bus.subscribers = [s for s in bus.subscribers if s is not self]
+            bus.version += 1
         self.remote.undeclare()
 
 
