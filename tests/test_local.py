@@ -57,6 +57,28 @@ def test_every_tick_once_whatever_the_faults(
     assert {("w1", "lost"), ("w2", "lost")} <= events
 
 
+@pytest.mark.parametrize(("policy", "seed"), [("balanced", 0), ("replicas", 1), ("level", 2)])
+def test_a_live_source_s_gathered_batches_are_each_delivered_once_whatever_the_faults(
+    ur5: Schema, policy: str, seed: int
+) -> None:
+    """Ticks that come a few at a time go out in batches of the ones waiting (sizes 1 to
+    BATCH, anywhere on the grid), and every tick is delivered once, in order, exact, through
+    the same faults as above."""
+    faults = Faults(late=0.05, repeat=0.05, drop=0.02, lose={"w1": 20 + seed},
+                    hang={"w2": (35, 1.5)}, join={"w4": 50})  # fmt: skip
+    run = _local(ur5, policy, seed=seed, faults=faults, live=True)
+    traj = _trajectory(ur5)
+    out = run.stream(traj)
+    counts = [len(tau) for _, tau in out]
+    assert [first for first, _ in out] == np.cumsum([0, *counts[:-1]]).tolist()
+    assert sum(counts) == traj.ticks and max(counts) <= BATCH and len(set(counts)) > 2
+    tau = np.concatenate([t for _, t in out])
+    ref = Evaluator(ur5)(*traj.slice(0, traj.ticks)).tau
+    assert np.max(np.abs(tau - ref) / np.maximum(1, np.abs(ref))) <= 1e-12
+    events = {(r.worker, r.event) for r in run.driver.recoveries}
+    assert {("w1", "lost"), ("w2", "lost")} <= events
+
+
 def test_the_same_seed_gives_the_same_run(ur5: Schema) -> None:
     faults = Faults(late=0.1, repeat=0.1, lose={"w0": 50})
     logs = []

@@ -8,6 +8,8 @@ placements, ready messages) handed over directly. A seeded generator picks which
 delivery happens next (so frames arrive in any order), on a virtual clock; `Faults` adds a
 lost worker, a hung one (its token goes when its lease runs out; it may resume later and
 send frames of its old placement), a worker joining, and late, repeated or dropped frames.
+With `live`, the trajectory's ticks come a few at a time, as a live source's do, and go
+out gathered (DriverCore's `gather`).
 Every core's instructions are logged, so a test checks recovery and exactly-once delivery
 exactly, and the same seed gives the same run.
 """
@@ -33,6 +35,7 @@ from .driver_core import DriverCore
 from .events import (
     Adopt,
     Announce,
+    Arrived,
     Deliver,
     DriverEvent,
     DriverInstruction,
@@ -106,9 +109,11 @@ class LocalRun:
         self, schema: Schema, workers: int = 3, policy: str = "balanced", batch: int = 1,
         window: int = 8, seed: int = 0, faults: Faults | None = None, sources: str = "link",
         expire_after: float = 1.0, lease_s: float = 0.5, stall_timeout: float = 60.0,
-        rejoin_timeout: float = 10.0, max_steps: int = 2_000_000,
+        rejoin_timeout: float = 10.0, max_steps: int = 2_000_000, live: bool = False,
     ) -> None:  # fmt: skip
         self.schema, self.batch, self.window, self.sources = schema, batch, window, sources
+        self.live = live
+        self._arrived = 0  # a live trajectory's ticks come so far
         self.rng = random.Random(seed)
         self.faults = faults or Faults()
         self.keys = RunKeys("local")
@@ -119,7 +124,7 @@ class LocalRun:
         self.policy = policy
         self.driver = DriverCore(
             schema, self.keys.run, self._place, batch, window, sources, expire_after,
-            stall_timeout, rejoin_timeout,
+            stall_timeout, rejoin_timeout, gather=live,
         )  # fmt: skip
         self.workers: dict[str, _Worker] = {}
         self.gone: set[str] = set()
@@ -141,7 +146,7 @@ class LocalRun:
     def _join(self, wid: str) -> None:
         core = WorkerCore(
             self.schema, wid, self.keys.run, self.sources, self.batch, self.window,
-            self.expire_after / 2,
+            self.expire_after / 2, gather=self.live,
         )  # fmt: skip
         self.workers[wid] = _Worker(core)
         self.control += [("driver", HostToken(wid, "local", True, self.now)),
@@ -276,9 +281,15 @@ class LocalRun:
         self._settle(lambda: self.driver.enough(len(self.workers)))
         self._driver(self.driver.place())
         self._settle(lambda: self.driver.placed)
-        self.driver.begin(trajectory.ticks, self.now)
+        self.driver.begin(trajectory.ticks, self.now, self.live)
         self._settle(lambda: self.driver.complete, streaming=True)
         return self.delivered
+
+    def _arrive(self, ticks: int) -> None:
+        """A live trajectory: now and then (seeded) one to three more of its ticks come."""
+        if self._arrived < ticks and self.rng.random() < 0.3:
+            self._arrived = min(ticks, self._arrived + self.rng.randint(1, 3))
+            self._driver(self.driver.handle(Arrived(self._arrived, self.now)))
 
     def _settle(self, done: Callable[[], bool], streaming: bool = False) -> None:
         """Deliver, in the seeded order, until `done()`; time passes with each delivery and
@@ -288,6 +299,8 @@ class LocalRun:
             if done():
                 return
             if streaming:
+                if self.live:
+                    self._arrive(self.driver.ticks)
                 self._driver(self.driver.handle(Timer(self.now)))
             if not self._deliver_one():
                 self.now += IDLE_S
