@@ -100,8 +100,7 @@ def _stack_params(kind: Kind, nodes: list[Node], gathers: list[tuple[str, np.nda
 
 
 def _value_rows(shape: tuple[int, ...]) -> int:
-    """Buffer rows of one value of this shape (math's prod: numpy's costs 10 µs a call,
-    and a buffer's allocation calls it per kind)."""
+    """Buffer rows of one value of this shape."""
     return math.prod(shape)
 
 
@@ -131,18 +130,20 @@ class Layout:
         self._place_rows()
 
     def _place_rows(self) -> None:
-        """Each kind's first row (kinds in the order of `sizes`) and the buffer's height."""
+        """Each kind's first row (kinds in the order of `sizes`), its rows per value, and the
+        buffer's height (once: a buffer's allocation reads them per kind)."""
         self.rows, self.height = {}, 0
+        self._value_rows = {k: _value_rows(shape) for k, shape in self.shapes.items()}
         for kind, size in self.sizes.items():
             self.rows[kind] = self.height
-            self.height += (size + 1) * _value_rows(self.shapes[kind])
+            self.height += (size + 1) * self._value_rows[kind]
 
     def allocate(self, batch: int) -> Values:
         """Zeroed values for `batch` ticks: one buffer, a view per kind."""
         flat = np.zeros((self.height, kernels.padded(batch)))
         views = {}
         for kind, size in self.sizes.items():
-            rows = (size + 1) * _value_rows(self.shapes[kind])
+            rows = (size + 1) * self._value_rows[kind]
             block = flat[self.rows[kind] : self.rows[kind] + rows, :batch]
             views[kind] = block.reshape(size + 1, *self.shapes[kind], batch)
             assert np.may_share_memory(views[kind], flat)  # a view, never a copy
@@ -191,7 +192,6 @@ class Plan(Layout):
         for node_id in self.external:
             self._slot(node_id)
         self._place_rows()
-        self._value_rows = {k: _value_rows(shape) for k, shape in self.shapes.items()}
         self.program, entries = self._lower(batches)
         self.groups = self._groups(batches, entries)
         self.constant_kinds = {g.kind.name for g in self.groups if g.kind.constant} | {
