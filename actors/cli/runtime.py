@@ -387,9 +387,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument(
         "--in-process", action="store_true",
-        help="the --workers as threads of this process on its Zenoh session: about half the "
-        "single-tick latency (a live topic's answer), but one GIL for all, so batches of "
-        "more than a few ticks compute faster on worker processes",
+        help="the --workers as threads of this process on its Zenoh session, their frames "
+        "handed over within it: a third of the single-tick latency or less (a live topic's "
+        "answer), but one GIL for all",
     )  # fmt: skip
     add_transport_options(p)
     p.set_defaults(func=_run)

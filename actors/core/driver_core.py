@@ -354,7 +354,8 @@ class DriverCore:
     # --- streaming ------------------------------------------------------------------------
     def begin(self, ticks: int, now: float, live: bool = False) -> None:
         """Stream `ticks` ticks from now on (a run streams one trajectory: ticks are ids);
-        `live`: the ticks come one by one (`Arrived`), and a batch goes out once whole."""
+        `live`: the ticks come one by one (`Arrived`), and a batch goes out once whole (with
+        `gather`, once one of its ticks has come)."""
         self.ticks, self.streaming, self._last_progress = ticks, True, now
         self.available = 0 if live else ticks
         self._live = live
@@ -385,7 +386,7 @@ class DriverCore:
 
     def _next_count(self) -> int:
         """The ticks of the next batch, if it can go out now (0 if not): the window has
-        room, and its ticks have arrived (all `batch` of them, or with `gather` at least one)."""
+        room, and its ticks have arrived (all of them, or with `gather` at least one)."""
         if self._next >= self.ticks or len(self._open) >= self.window:
             return 0
         count = min(self.batch, self.ticks - self._next)

@@ -7,9 +7,9 @@ a node `zendyn` with a subscriber of the joint states and a publisher of
 `LiveStates`): the run's driver sends it to the workers as it sends any trajectory's
 ticks, with the same exactly-once delivery under faults, in a batch of the messages
 waiting when the window has room (`RunOptions.live`: one while the run keeps up, a
-backlog caught up in few batches), and each batch's Q_D comes back in tick order to `answer`, which
-publishes per message a JointState with the input's stamp, the robot's coordinates, the
-q and dq used and effort = Q_D.
+backlog caught up in few batches), and each batch's Q_D comes back in tick order to
+`answer`, which publishes per message a JointState with the input's stamp, the robot's
+coordinates, the q and dq used and effort = Q_D.
 """
 
 from __future__ import annotations
