@@ -125,8 +125,10 @@ def test_a_hung_worker_is_replaced_and_its_late_results_never_reach_the_sink(
 def test_workers_lost_one_by_one_until_none_is_left(tmp_path: Path) -> None:
     """Two losses are survived; the third leaves no worker: the run names the ticks it could
     not complete, exits non-zero, and keeps the results it had."""
-    proc, out, tau = _run(tmp_path, "--ticks", "200000", "--batch", "8", "--workers", "3",
-                          "--rejoin-timeout", "2")  # fmt: skip
+    # one batch in flight: 200,000 ticks then outlast the three faults (with 8 in flight a
+    # faster run finished on its last worker before the third kill, which found it gone)
+    proc, out, tau = _run(tmp_path, "--ticks", "200000", "--batch", "8", "--window", "1",
+                          "--workers", "3", "--rejoin-timeout", "2")  # fmt: skip
     pids = _workers(proc, 3)
     _streaming(proc, tmp_path)
     time.sleep(0.5)
