@@ -13,7 +13,14 @@ from zendyn.actors.cli.words import examples
 from zendyn.actors.core.model import load_profile
 from zendyn.actors.core.placement import place
 from zendyn.actors.data.output import emit
-from zendyn.actors.measure.bench import ACCURACY, BATCHES, PEER_BATCHES, PLACEMENTS, bench
+from zendyn.actors.measure.bench import (
+    ACCURACY,
+    BATCHES,
+    PEER_BATCHES,
+    PLACEMENTS,
+    TELEMETRY_PAIRS,
+    bench,
+)
 from zendyn.actors.peers import PEERS, check_engines
 from zendyn.actors.peers.compare import peers_table
 from zendyn.schema import ZendynError
@@ -62,8 +69,13 @@ def table(result: dict[str, Any]) -> str:
         f" {result['reference_vs_pinocchio']:.2f}x Pinocchio",
         f"every runtime result against the reference: max |diff|"
         f" {result['max_abs_diff_reference']:.1e}",
-        f"telemetry at batch {tel['batch']}: {tel['ticks_per_s_with']:.0f} ticks/s with,"
-        f" {tel['ticks_per_s_without']:.0f} without ({100 * tel['overhead']:.1f}% cost)",
+    ]
+    lines += [
+        f"telemetry at batch {t['batch']}: {t['ticks_per_s_with']:.0f} ticks/s with,"
+        f" {t['ticks_per_s_without']:.0f} without, medians of {len(t['pairs'])} each"
+        f" ({100 * t['overhead']:.1f}% cost; by pair"
+        f" {', '.join(f'{100 * c:.1f}' for c in t['pairs'])}%)"
+        for t in tel["by_batch"]
     ]
     for p in result["placements"]:
         ratios = ", ".join(f"{r['ratio_vs_reference']:.2f}" for r in p["by_batch"])
@@ -109,6 +121,11 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--profile", type=Path, metavar="FILE",
         help="the model's calibration for the predicted figures (default: `zendyn calibrate`'s)",
     )  # fmt: skip
+    p.add_argument(
+        "--telemetry-pairs", type=int, default=TELEMETRY_PAIRS, metavar="N",
+        help=f"runs with telemetry and as many without, alternated, for its cost at the first"
+        f" and the best batch (default {TELEMETRY_PAIRS})",
+    )  # fmt: skip
     p.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
 
     def run(args: argparse.Namespace) -> int:
@@ -128,9 +145,20 @@ def register(commands: argparse._SubParsersAction) -> None:
         for policy in placements:  # a wrong name fails now, not after minutes of measuring
             if policy != "auto":
                 place(schema, ["w0"], policy)
+        if args.telemetry_pairs < 1:
+            msg = f"--telemetry-pairs {args.telemetry_pairs}: at least 1"
+            raise ZendynError(msg)
         profile = load_profile(args.profile, say=lambda m: print(m, file=sys.stderr))
         result = bench(
-            schema, args.workers, batches, args.seconds, peers, args.window, placements, profile
+            schema,
+            args.workers,
+            batches,
+            args.seconds,
+            peers,
+            args.window,
+            placements,
+            profile,
+            args.telemetry_pairs,
         )
         text = table(result) + ("\n" + peers_table(result) if peers else "")
         emit(result, args.json, text)

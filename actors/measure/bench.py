@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import time
@@ -37,7 +38,7 @@ from ..shells.cpu import thread_times
 from ..shells.run import Run, RunOptions
 from .report import accuracy, percentiles, summarize
 
-__all__ = ["BATCHES", "PEER_BATCHES", "PLACEMENTS", "WARM_UP_BATCHES", "bench"]
+__all__ = ["BATCHES", "PEER_BATCHES", "PLACEMENTS", "TELEMETRY_PAIRS", "WARM_UP_BATCHES", "bench"]
 
 # up to 4096: at 1024 a batch's messages (442 KB of UR5 sources in, its Q_D out) still cost
 # the runtime a fifth to a third of its throughput; the peers (--peers) stop at 1024
@@ -49,6 +50,9 @@ ACCURACY = 1e-9  # the most a runtime result may differ from the reference
 # single-batch latency leaves out a run's first batches, as the peers' leaves out theirs:
 # each link's first messages wait for Zenoh's buffers (10-30 ms at batch 256-1024 here)
 WARM_UP_BATCHES = 5
+# runs with telemetry and without, each, at the first and the best batch: a single pair's
+# difference was the machine's noise more than telemetry's (-11% and +17% an hour apart)
+TELEMETRY_PAIRS = 3
 
 
 def _timed(call: Callable[[], object], batch: int, seconds: float) -> dict[str, Any]:
@@ -115,6 +119,29 @@ def _runtime(
         "cpu_us_per_batch": cpu_per_batch(
             driver_before, driver_after, workers_before, run.worker_stats, batches
         ),
+    }
+
+
+def _telemetry(
+    schema: Schema, workers: int, batch: int, window: int, ticks: int, placement: str,
+    profile: Profile, pairs: int,
+) -> dict[str, Any]:  # fmt: skip
+    """What telemetry costs at `batch`: `pairs` runs with it and as many without,
+    in the order with, without, without, with, ... (a drift of the machine's load within the
+    measurement falls on both alike); the ticks/s are each side's median, `pairs` each
+    pair's cost, `runs` the runs themselves (for their accuracy)."""
+    runs: dict[bool, list[dict[str, Any]]] = {True: [], False: []}
+    for pair in range(pairs):
+        for on in (True, False) if pair % 2 == 0 else (False, True):
+            runs[on].append(_runtime(schema, workers, batch, window, ticks, on, placement, profile))
+    with_, without = ([r["ticks_per_s"] for r in runs[on]] for on in (True, False))
+    return {
+        "batch": batch,
+        "ticks_per_s_with": statistics.median(with_),
+        "ticks_per_s_without": statistics.median(without),
+        "overhead": 1.0 - statistics.median(with_) / statistics.median(without),
+        "pairs": [round(1.0 - w / wo, 4) for w, wo in zip(with_, without, strict=True)],
+        "runs": [*runs[True], *runs[False]],
     }
 
 
@@ -203,13 +230,15 @@ def bench(
     window: int = 8,
     placements: tuple[str, ...] = PLACEMENTS,
     profile: Profile | None = None,
+    telemetry_pairs: int = TELEMETRY_PAIRS,
 ) -> dict[str, Any]:
     """Every figure of the benchmark, measured now, side by side. Each placement is
     measured batch by batch between two measurements of the reference, whose mean is its
     figure there (a shared machine's load drifts within seconds; `placements`); the top-level
     zendyn figures are those of the placement with the best ratio (named in `placement`).
     With `peers`, the same schema on those engines too (see `zendyn.actors.peers`). Each
-    row has the model's prediction beside the measurement (`profile`: its calibration)."""
+    row has the model's prediction beside the measurement (`profile`: its calibration).
+    Telemetry's cost is measured over `telemetry_pairs` (see `_telemetry`)."""
     costs = profile or load_profile(None, say=None)
     entries = []
     per: dict[str, list[dict[str, Any]]] = {p: [] for p in placements}
@@ -264,11 +293,15 @@ def bench(
     rows = lead["by_batch"]
     best = max(rows, key=lambda r: r["ratio_vs_reference"])
     b, first = best["batch"], lead["placement"]
-    ticks = _ticks(b, best["reference_ticks_per_s"], seconds)
-    telemetry_runs = [
-        _runtime(schema, workers, b, window, ticks, on, first, costs) for on in (True, False)
-    ]
-    with_telemetry, without = (r["ticks_per_s"] for r in telemetry_runs)
+    telemetry = {
+        row["batch"]: _telemetry(
+            schema, workers, row["batch"], window,
+            _ticks(row["batch"], row["reference_ticks_per_s"], seconds), first, costs,
+            telemetry_pairs,
+        )
+        for row in sorted({rows[0]["batch"]: rows[0], b: best}.values(), key=lambda r: r["batch"])
+    }  # fmt: skip
+    telemetry_runs = [r for t in telemetry.values() for r in t.pop("runs")]
     hosted = _runtime(schema, workers, 1, 1, 300 + WARM_UP_BATCHES, placement=first,
                       profile=costs, warm_up=WARM_UP_BATCHES, in_process=True)  # fmt: skip
     every_run = [*(r for p in per.values() for r in p), *single.values(), *telemetry_runs,
@@ -296,12 +329,7 @@ def bench(
         "pinocchio_rnea_ticks_per_s": _pinocchio(schema, b, seconds / 2, True)["ticks_per_s"],
         "reference_vs_pinocchio": best["reference_ticks_per_s"] / full,
         "max_abs_diff_reference": max(r["max_abs_diff_reference"] for r in every_run),
-        "telemetry": {
-            "batch": b,
-            "ticks_per_s_with": with_telemetry,
-            "ticks_per_s_without": without,
-            "overhead": 1.0 - with_telemetry / without,
-        },
+        "telemetry": {"batch": b, **telemetry[b], "by_batch": list(telemetry.values())},
         "by_batch": rows,
         "placements": compared,
     }
