@@ -141,12 +141,12 @@ class DriverCore:
         self.served = 0
         self.malformed = self.duplicates = self.stale = self.redriven = 0
         self.ticks_sent = self.ticks_replayed = self.batches_sent = 0
-        self.publish_times: dict[int, tuple[float, int]] = {}  # first -> (time, count)
         # (first tick, count, seconds) per batch; none of a live source's (it may run for days)
         self.latencies: list[tuple[int, int, float]] = []
         self.recoveries: list[Recovery] = []
         self._sent_to: dict[int, list[int]] = {}  # first tick -> the lanes it went to (link)
         self._sent_at: dict[int, float] = {}  # first tick -> last (re)publish
+        self._first_sent: dict[int, float] = {}  # first tick -> its first publish, until released
         self._redrive_due = 0.0  # no batch in flight is due to be driven again before this
         self._done: dict[int, np.ndarray] = {}
         self._lost: list[tuple[str, float]] = []  # placed workers lost while streaming
@@ -309,8 +309,7 @@ class DriverCore:
             if any(frame.first in lane.state.released for lane in self.lanes):
                 self.duplicates += 1
                 return []
-            sent = self.publish_times.get(frame.first)
-            if not self.serving and (sent is None or sent[1] != frame.count):
+            if not self.serving and self._counts.get(frame.first) != frame.count:
                 msg = f"ticks {frame.first}+{frame.count} were not published by this run"
                 raise MalformedPayloadError(msg)
             if sink.placement.lane(e.worker)[0] not in self._lanes_of(frame.first):
@@ -332,7 +331,7 @@ class DriverCore:
             tau = sink.pending.setdefault(frame.first, np.zeros((frame.count, self.schema.n)))
             tau[:, sink.columns[channel]] = frame.values
         if step.release:
-            sent_at = self.publish_times.pop(frame.first)[0]
+            sent_at = self._first_sent.pop(frame.first)
             if not self._live:
                 self.latencies.append((frame.first, frame.count, e.now - sent_at))
             self._sent_at.pop(frame.first, None)
@@ -379,7 +378,7 @@ class DriverCore:
         if again:
             self.ticks_replayed += count
         else:
-            self.publish_times[first] = (now, count)
+            self._first_sent[first] = now
             self.ticks_sent += count
             self.batches_sent += 1
         return Publish(first, count, lane, again)
