@@ -10,7 +10,7 @@ from conftest import zendyn_json
 def test_bench_json_contract() -> None:
     r = zendyn_json(
         "bench", "--workers", "2", "--batches", "1,16", "--seconds", "0.4",
-        "--placement", "balanced,auto", "--telemetry-pairs", "2", "--json", "-",
+        "--placement", "balanced,auto", "--telemetry-pairs", "1", "--json", "-",
     )  # fmt: skip
     for key in ("reference_ticks_per_s", "zendyn_ticks_per_s", "ratio_vs_reference", "latency_ms",
                 "latency_in_process_ms", "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s",
@@ -34,7 +34,7 @@ def test_bench_json_contract() -> None:
     assert tel["batch"] == r["best_batch"] and tel in [{**t, "by_batch": tel["by_batch"]}
                                                        for t in tel["by_batch"]]  # fmt: skip
     for t in tel["by_batch"]:
-        assert len(t["pairs"]) == 2 and t["ticks_per_s_with"] > 0, t
+        assert len(t["pairs"]) == 1 and t["ticks_per_s_with"] > 0, t
         assert t["overhead"] == 1.0 - t["ticks_per_s_with"] / t["ticks_per_s_without"]
     assert [p["placement"] for p in r["placements"]] == ["balanced", "auto"]  # as asked
     # the model's prediction beside every measurement, and of every single-tick latency

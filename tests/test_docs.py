@@ -186,7 +186,7 @@ def test_every_help_example_parses() -> None:
 
 def _small(words: list[str]) -> list[str]:
     """The same command with fewer ticks: `--ticks` at most MAX_TICKS, one short bench
-    measurement per placement, a free port for a dashboard's viewer."""
+    measurement per placement (and one pair for telemetry's cost), a free port for a dashboard's viewer."""
     args = list(words[1:])
 
     def setting(option: str, value: str, replace: bool = True) -> None:
@@ -206,6 +206,7 @@ def _small(words: list[str]) -> list[str]:
         batches = args[args.index("--batches") + 1] if "--batches" in args else "1"
         setting("--batches", batches.split(",")[0])
         setting("--seconds", "0.2")
+        setting("--telemetry-pairs", "1")
     return [*CLI, *args]
 
 
