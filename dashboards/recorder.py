@@ -11,8 +11,9 @@ batch's first tick.
 
 from __future__ import annotations
 
+import bisect
 import os
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ from zendyn.schema import MalformedPayloadError, NodeId, Schema, pinocchio_tau
 from .graph import group_graph, group_id, groups, schema_graph
 from .timeline import Firing, critical_path, timeline_entities
 
-__all__ = ["Recorder"]
+__all__ = ["RecentLatencies", "Recorder"]
 
 
 def _urdf_tree(path: Path | None) -> rr.urdf.UrdfTree | None:
@@ -47,8 +48,34 @@ def _urdf_tree(path: Path | None) -> rr.urdf.UrdfTree | None:
 
 
 TIMELINE = "tick"
-TIMELINES_PER_FLUSH = 200  # the newest batches' timelines logged per flush (4 a second)
+# the newest batches' timelines logged per flush (4 a second): 200 batches a second at most
+# (one costs the dashboard about 3 ms; 200 a flush made it fall behind a run of 600 a second)
+TIMELINES_PER_FLUSH = 50
 UNMATCHED = 4096  # batches kept waiting for their other half (spans or values), at most
+
+
+class RecentLatencies:
+    """The latest `size` latencies of one level, kept sorted: their p50 and p99 per batch
+    in a bisect or two (numpy's percentile of the window cost a fifth of the dashboard's
+    time; the same linear interpolation between the closest ranks)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.order: deque[float] = deque()  # as they came
+        self.sorted: list[float] = []
+
+    def add(self, ms: float) -> None:
+        self.order.append(ms)
+        bisect.insort(self.sorted, ms)
+        if len(self.order) > self.size:
+            del self.sorted[bisect.bisect_left(self.sorted, self.order.popleft())]
+
+    def percentile(self, p: float) -> float:
+        rank = (len(self.sorted) - 1) * p / 100
+        lo = int(rank)
+        hi = min(lo + 1, len(self.sorted) - 1)
+        low, high = self.sorted[lo], self.sorted[hi]
+        return low + (high - low) * (rank - lo)
 
 
 def _bounded(pending: dict[int, Any]) -> None:
@@ -87,7 +114,7 @@ class Recorder:
             lambda: defaultdict(list)
         )
         self.series: dict[str, list[tuple[int, float]]] = defaultdict(list)
-        self.levels: dict[int, list[float]] = defaultdict(list)  # depth -> every batch's ms
+        self.levels: dict[int, RecentLatencies] = {}  # depth -> its latest `window` ms
         self.group_time: dict[tuple[str, int], list[float]] = defaultdict(lambda: [0.0, 0.0])
         self.inputs: dict[int, dict[str, np.ndarray]] = defaultdict(dict)
         self.seen_inputs: dict[int, float] = {}
@@ -206,11 +233,11 @@ class Recorder:
                 self.group_ms[group_id(f.kind, d)] = ms
         for d, (avail, end) in depths.items():
             ms = (end - avail) * 1e3
-            self.levels[d].append(ms)
+            recent = self.levels.setdefault(d, RecentLatencies(self.window))
+            recent.add(ms)  # fewer in the first window
             self.series[f"latency/level/{d}"].append((first, ms))
-            recent = self.levels[d][-self.window :]  # fewer in the first window
-            self.series[f"latency/window/p50/{d}"].append((first, float(np.percentile(recent, 50))))
-            self.series[f"latency/window/p99/{d}"].append((first, float(np.percentile(recent, 99))))
+            self.series[f"latency/window/p50/{d}"].append((first, recent.percentile(50)))
+            self.series[f"latency/window/p99/{d}"].append((first, recent.percentile(99)))
         for kind, ms in compute.items():
             self.series[f"actors/compute/{kind}"].append((first, ms))
         self.completed_batches += 1

@@ -14,6 +14,7 @@ stream here: `Recorder` feeds it firings and logs what it returns.
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -115,6 +116,18 @@ def _fill(x0: float, x1: float, y: float) -> list[tuple[float, float]]:
     return [(x0 + width / 2, y - BAR / 2 + width / 2), (x0 + width / 2, y + BAR / 2 - width / 2)]
 
 
+def _rgba(colours: Iterable[tuple[int, ...]]) -> np.ndarray:
+    """Colours (RGB, or RGBA) packed as Rerun stores them, 0xRRGGBBAA: its fast path (a
+    list of tuples was converted colour by colour, a sixth of a timeline's logging)."""
+    return np.array([_packed(c) for c in colours], dtype=np.uint32)
+
+
+@functools.cache
+def _packed(colour: tuple[int, ...]) -> int:
+    r, g, b, a = (*colour, 255) if len(colour) == 3 else colour
+    return (r << 24) | (g << 16) | (b << 8) | a
+
+
 def _step(total_ms: float) -> float:
     """A round grid step (1, 2 or 5 times a power of ten) giving 4 to 10 lines."""
     raw = max(total_ms, 1e-6) / 6
@@ -146,7 +159,7 @@ def timeline_entities(
     def ms(t: float) -> float:
         return (t - t0) * 1e3
 
-    colours = [LEVEL_COLOURS[f.level] for f in firings]
+    colours = _rgba(LEVEL_COLOURS[f.level] for f in firings)
     bars = rr.Boxes2D(
         mins=[(x(f.start), row[f.worker] - BAR / 2) for f in firings],
         sizes=[(max(x(f.end) - x(f.start), MIN_BAR), BAR) for f in firings],
@@ -171,21 +184,21 @@ def timeline_entities(
     waits = rr.Boxes2D(
         mins=[(x(max(f.available, t0)), row[f.worker] - WAIT / 2) for f in waiting],
         sizes=[(x(f.start) - x(max(f.available, t0)), WAIT) for f in waiting],
-        colors=[LEVEL_COLOURS[f.level] for f in waiting],
+        colors=_rgba(LEVEL_COLOURS[f.level] for f in waiting),
         radii=-0.5,
         draw_order=10.0,
     )
-    fill = rr.LineStrips2D(
-        [_fill(x(f.start), x(f.end), row[f.worker]) for f in firings],
+    fill = rr.LineStrips2D(  # strips as one (strips, 2, 2) array: rerun's fast path
+        np.array([_fill(x(f.start), x(f.end), row[f.worker]) for f in firings]),
         radii=[min(max(x(f.end) - x(f.start), MIN_BAR), BAR) / 2 for f in firings],
-        colors=[(*LEVEL_COLOURS[f.level], 150) for f in firings],
+        colors=_rgba((*LEVEL_COLOURS[f.level], 150) for f in firings),
         draw_order=15.0,
     )
     pairs = links(firings, feeds)
     arrows = rr.Arrows2D(
         origins=[(x(s.published), row[s.worker]) for s, _ in pairs],
         vectors=[(x(r.start) - x(s.published), row[r.worker] - row[s.worker]) for s, r in pairs],
-        colors=[(90, 90, 90)] * len(pairs),
+        colors=_rgba([(90, 90, 90)] * len(pairs)),
         radii=-0.75,
         draw_order=30.0,
     )
@@ -193,7 +206,7 @@ def timeline_entities(
     critical = rr.Boxes2D(
         mins=[(x(f.start), row[f.worker] - BAR / 2 - 4) for f in chain],
         sizes=[(max(x(f.end) - x(f.start), MIN_BAR), BAR + 8) for f in chain],
-        colors=[CRITICAL] * len(chain),
+        colors=_rgba([CRITICAL] * len(chain)),
         radii=-2.0,
         draw_order=40.0,
     )
@@ -201,8 +214,8 @@ def timeline_entities(
     marks = np.arange(0.0, total * 1e3 * (1 + 1e-9), step)  # none beyond the batch
     top, bottom = -0.7 * ROW, (len(workers) - 0.5) * ROW
     grid = rr.LineStrips2D(
-        [[(m / 1e3 * scale, top), (m / 1e3 * scale, bottom)] for m in marks],
-        colors=[(200, 200, 200)],
+        np.array([[(m / 1e3 * scale, top), (m / 1e3 * scale, bottom)] for m in marks]),
+        colors=_rgba([(200, 200, 200)]),
         radii=-0.5,
         draw_order=0.0,
     )
@@ -211,14 +224,14 @@ def timeline_entities(
         labels=[f"{m:g} ms" for m in marks],
         show_labels=True,
         radii=-2.0,
-        colors=[(120, 120, 120)],
+        colors=_rgba([(120, 120, 120)]),
     )
     names = rr.Points2D(
         [(-0.08 * WIDTH, row[w]) for w in workers],
         labels=list(workers),
         show_labels=True,
         radii=-3.0,
-        colors=[(60, 60, 60)],
+        colors=_rgba([(60, 60, 60)]),
     )
     path = " ← ".join(f"{f.label} on {f.worker}" for f in chain[:6])
     more = f" ← … ({len(chain) - 6} more)" if len(chain) > 6 else ""

@@ -17,6 +17,7 @@ from conftest import CLI, zendyn_json
 from rerun.chunk import RrdReader
 from zendyn.actors.core.placement import place
 from zendyn.actors.data.transport import loopback_endpoint
+from zendyn.dashboards.recorder import RecentLatencies
 from zendyn.dashboards.timeline import ROW, WIDTH, Firing, critical_path
 from zendyn.schema import Schema, build_schema, load_robot
 from zendyn.schema.model.robot import robots_root
@@ -124,11 +125,17 @@ def test_recording_of_a_run(tmp_path: Path) -> None:
         assert len(series["tick"]) == batches == len(values)
         assert np.percentile(values, 50) == pytest.approx(level["p50_ms"], rel=1e-9)
         assert np.percentile(values, 99) == pytest.approx(level["p99_ms"], rel=1e-9)
+    rows = by_tick(rrd)
     for level in summary["levels"]:  # the windows' p50/p99 from the first batch on
         d = level["level"]
         p50 = np.concatenate(data[f"/latency/window/p50/{d}"]["Scalars:scalars"])
         assert len(p50) == batches and p50[0] == data[f"/latency/level/{d}"]["Scalars:scalars"][0]
-    rows = by_tick(rrd)
+        ms = [r["Scalars:scalars"][0] for _, r in sorted(rows[f"/latency/level/{d}"].items())]
+        for p in (50, 99):  # each over the 50 batches up to its own, as numpy has it
+            got = [r["Scalars:scalars"][0]
+                   for _, r in sorted(rows[f"/latency/window/p{p}/{d}"].items())]  # fmt: skip
+            want = [np.percentile(ms[max(0, i - 49) : i + 1], p) for i in range(len(ms))]
+            assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
     tick_ms = {t: r["Scalars:scalars"][0] for t, r in rows["/latency/tick"].items()}
     assert len(tick_ms) == batches
     for t, total in tick_ms.items():  # queueing + the DAG = the tick latency
@@ -244,3 +251,18 @@ def test_a_mimic_joint_is_drawn_where_the_joint_it_follows_puts_it(tmp_path: Pat
     assert np.ptp(a[:, 1]) > 1e-3  # the finger moves
     assert np.allclose(b[:, 1], -a[:, 1]) and np.allclose(b[:, [0, 2]], a[:, [0, 2]])
     assert all(f"/frames/link{k}" in data for k in range(1, 10))
+
+
+def test_window_percentiles_are_numpys_over_the_latest_batches() -> None:
+    """The level windows' p50/p99 (kept sorted as batches come and go) equal numpy's over
+    the latest `size` values, with ties and before the window is full."""
+    rng = np.random.default_rng(5)
+    values = np.concatenate([rng.exponential(2.0, 300), np.full(40, 0.5), rng.random(200)])
+    rng.shuffle(values)
+    window = RecentLatencies(50)
+    for at, ms in enumerate(values.tolist()):
+        window.add(ms)
+        recent = values[max(0, at - 49) : at + 1]
+        for p in (0, 50, 99, 100):
+            assert window.percentile(p) == pytest.approx(np.percentile(recent, p), rel=1e-12)
+    assert len(window.sorted) == 50
