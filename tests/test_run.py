@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -410,6 +411,20 @@ def test_serving_outside_clients_needs_their_source_keys() -> None:
         Run(schema, RunOptions(sources="link")).serve(lambda: True)
     with pytest.raises(RunError, match="sources must be one of link, keys, got 'wire'"):
         Run(schema, RunOptions(sources="wire"))
+
+
+@pytest.mark.parametrize("in_process", [False, True])
+def test_a_worker_that_exits_while_serving_is_named(in_process: bool) -> None:
+    """Serving outside clients, the run ends with the worker that left named: its PID, or
+    with the workers in this process, its id (their PID is the run's own)."""
+    schema = build_schema(load_robot("ur5"))
+    with Run(schema, RunOptions(workers=1, sources="keys", in_process=in_process)) as run:
+        worker = run.local["w0"]
+        worker.kill()  # SIGKILL a process; a thread is told to leave
+        name = "w0, a thread of this process" if in_process else f"pid {worker.pid}"
+        deadline = time.monotonic() + 30.0
+        with pytest.raises(RunError, match=re.escape(f"local worker(s) ({name}) exited")):
+            run.serve(lambda: time.monotonic() > deadline)
 
 
 def test_progress_is_told_while_the_stream_stalls() -> None:

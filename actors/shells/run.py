@@ -256,9 +256,9 @@ class Run:
         self.core.serving = True
         while not until():
             self.driver.pump(0.2)
-            lost = [p.pid for p in self.workers.exited()] if self.workers else []
+            lost = [p.what for p in self.workers.exited()] if self.workers else []
             if lost:
-                msg = f"run {self.id}: worker process(es) {lost} exited while serving"
+                msg = f"run {self.id}: local worker(s) ({'; '.join(lost)}) exited while serving"
                 raise RunError(msg)
         return self.core.served
 
