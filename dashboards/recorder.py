@@ -49,7 +49,7 @@ def _urdf_tree(path: Path | None) -> rr.urdf.UrdfTree | None:
 
 TIMELINE = "tick"
 # the newest batches' timelines logged per flush (4 a second): 200 batches a second at most
-# (one costs the dashboard about 3 ms; 200 a flush made it fall behind a run of 600 a second)
+# (one costs the dashboard about 3 ms; 200 a flush made it fall behind a run of 550 a second)
 TIMELINES_PER_FLUSH = 50
 UNMATCHED = 4096  # batches kept waiting for their other half (spans or values), at most
 
@@ -110,7 +110,7 @@ class Recorder:
         self.dag: dict[int, float] = {}  # first -> the batch's first firing's start
         self.joint_values: list[tuple[int, np.ndarray]] = []  # (first tick, q (ticks, n))
         self.layouts: dict[str, dict[str, Any]] = {}
-        self.pending: dict[int, dict[str, list[np.ndarray]]] = defaultdict(
+        self.pending: dict[int, dict[str, list[list[float]]]] = defaultdict(
             lambda: defaultdict(list)
         )
         self.series: dict[str, list[tuple[int, float]]] = defaultdict(list)
@@ -196,7 +196,7 @@ class Recorder:
         if not (rows[:, 2] >= 0).all() or not (rows[:, 2] < groups).all() or (rows[:, 1] < 1).any():
             msg = f"spans of {worker}: groups or tick counts that its layout does not have"
             raise MalformedPayloadError(msg)
-        for row in rows:
+        for row in rows.tolist():  # floats: a numpy row's items cost a call each
             first = int(row[0])
             self.pending[first][worker].append(row)
             self.latest_tick = max(self.latest_tick, first)
@@ -216,7 +216,7 @@ class Recorder:
             for w in lane
         )
 
-    def _batch_done(self, first: int, rows: dict[str, list[np.ndarray]]) -> None:
+    def _batch_done(self, first: int, rows: dict[str, list[list[float]]]) -> None:
         firings = [
             self._firing(worker, row) for worker, worker_rows in rows.items() for row in worker_rows
         ]
@@ -248,15 +248,14 @@ class Recorder:
         _bounded(self.dag)
         self._split(first)
 
-    def _firing(self, worker: str, row: np.ndarray) -> Firing:
+    def _firing(self, worker: str, row: list[float]) -> Firing:
         """A span row (first tick, ticks, group, available, start, end, published) of a
         worker's, with what its layout says of the group."""
         lay, g = self.layouts[worker], int(row[2])
         kind = lay["kinds"][g]
-        times = (float(row[3]), float(row[4]), float(row[5]), float(row[6]))
         return Firing(
             worker, g, kind, tuple(lay["depths"][g]), len(lay["groups"][g]),
-            self.paper_level.get(kind, "0"), *times,
+            self.paper_level.get(kind, "0"), row[3], row[4], row[5], row[6],
         )  # fmt: skip
 
     def _critical_table(self, first: int, chain: list[Firing]) -> str:

@@ -44,7 +44,7 @@ def test_peer_benchmark_in_a_loopback_namespace(
     r = zendyn_json(
         "bench", "--robot", urdf, "--workers", "2", "--batches", "1,8", "--seconds", "0.3",
         "--placement", "balanced,replicas",  # dora's two modes: auto is tests/test_bench.py's
-        "--peers", "dask,ray,dora", "--json", "-", timeout=900,
+        "--peers", "dask,ray,dora", "--telemetry-pairs", "1", "--json", "-", timeout=900,
     )  # fmt: skip
     assert {(e["engine"], e["batch"]) for e in r["peers"]} == {
         (e, b) for e in ENGINES for b in (1, 8)
