@@ -28,9 +28,9 @@ def test_bench_json_contract() -> None:
         for row in p["by_batch"]
     )
     assert [row["batch"] for row in r["by_batch"]] == [1, 16]
-    # telemetry's cost at the first and the best batch, each of medians over alternated runs
+    # telemetry's cost at every batch, each of medians over alternated runs
     tel = r["telemetry"]
-    assert [t["batch"] for t in tel["by_batch"]] == sorted({1, r["best_batch"]})
+    assert [t["batch"] for t in tel["by_batch"]] == [1, 16]
     assert tel["batch"] == r["best_batch"] and tel in [{**t, "by_batch": tel["by_batch"]}
                                                        for t in tel["by_batch"]]  # fmt: skip
     for t in tel["by_batch"]:

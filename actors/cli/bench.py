@@ -123,8 +123,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument(
         "--telemetry-pairs", type=int, default=TELEMETRY_PAIRS, metavar="N",
-        help=f"runs with telemetry and as many without, alternated, for its cost at the first"
-        f" and the best batch (default {TELEMETRY_PAIRS})",
+        help=f"runs with telemetry and as many without, alternated, for its cost at each"
+        f" batch (default {TELEMETRY_PAIRS})",
     )  # fmt: skip
     p.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
 

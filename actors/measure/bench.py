@@ -50,7 +50,7 @@ ACCURACY = 1e-9  # the most a runtime result may differ from the reference
 # single-batch latency leaves out a run's first batches, as the peers' leaves out theirs:
 # each link's first messages wait for Zenoh's buffers (10-30 ms at batch 256-1024 here)
 WARM_UP_BATCHES = 5
-# runs with telemetry and without, each, at the first and the best batch: a single pair's
+# runs with telemetry and without, each, at every batch measured: a single pair's
 # difference was the machine's noise more than telemetry's (-11% and +17% an hour apart)
 TELEMETRY_PAIRS = 3
 
@@ -293,13 +293,13 @@ def bench(
     rows = lead["by_batch"]
     best = max(rows, key=lambda r: r["ratio_vs_reference"])
     b, first = best["batch"], lead["placement"]
-    telemetry = {
+    telemetry = {  # at every batch, in the lead placement
         row["batch"]: _telemetry(
             schema, workers, row["batch"], window,
             _ticks(row["batch"], row["reference_ticks_per_s"], seconds), first, costs,
             telemetry_pairs,
         )
-        for row in sorted({rows[0]["batch"]: rows[0], b: best}.values(), key=lambda r: r["batch"])
+        for row in rows
     }  # fmt: skip
     telemetry_runs = [r for t in telemetry.values() for r in t.pop("runs")]
     hosted = _runtime(schema, workers, 1, 1, 300 + WARM_UP_BATCHES, placement=first,
