@@ -35,6 +35,7 @@ def test_bench_json_contract() -> None:
                                                        for t in tel["by_batch"]]  # fmt: skip
     for t in tel["by_batch"]:
         assert len(t["pairs"]) == 1 and t["ticks_per_s_with"] > 0, t
+        assert t["messages"] > 0, t  # the runs with telemetry had their spans read
         assert t["overhead"] == 1.0 - t["ticks_per_s_with"] / t["ticks_per_s_without"]
     assert [p["placement"] for p in r["placements"]] == ["balanced", "auto"]  # as asked
     # the model's prediction beside every measurement, and of every single-tick latency

@@ -85,12 +85,14 @@ def _pinocchio(
 def _runtime(
     schema: Schema, workers: int, batch: int, window: int, ticks: int, telemetry: bool = True,
     placement: str = "balanced", profile: Profile | None = None, warm_up: int = 0,
-    in_process: bool = False,
+    in_process: bool = False, read_spans: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """One run of `ticks` on local workers: ticks/s, latency (of the batches after the first
     `warm_up`), CPU per batch, accuracy; `profile`: the model's calibration a run of
     placement `auto` places by; `in_process`: the workers as threads of this process (their
-    CPU is then this process's, counted once per worker)."""
+    CPU is then this process's, counted once per worker); `read_spans`: something reads the
+    workers' spans, as a dashboard does (a worker sends them only then), and
+    `telemetry_messages` counts them."""
     traj = make_trajectory(schema.robot, "sinusoid", ticks).computed()  # as the reference's
     options = RunOptions(
         workers=workers,
@@ -102,12 +104,19 @@ def _runtime(
     )
     run = Run(schema, options)
     run.policy.profile = profile  # None: the one `zendyn calibrate` wrote, or the shipped one
+    spans = [0]
     with run:
+        assert run.session is not None
+        reader = run.session.declare_subscriber(
+            run.keys.telemetry(), lambda _: spans.__setitem__(0, spans[0] + 1)
+        ) if read_spans else None  # fmt: skip
         workers_before, driver_before = run.collect_stats(), thread_times()
         for _ in run.stream(traj):
             pass
         driver_after = thread_times()
         run.collect_stats()
+        if reader is not None:
+            reader.undeclare()
     checked = accuracy(run, traj, pinocchio_ticks=0)  # every tick against the reference
     s = summarize(run, traj, checked)
     batches = -(-ticks // batch)
@@ -116,6 +125,7 @@ def _runtime(
         "msgs_per_s": s["messages"] / s["seconds"],
         "latency_ms": percentiles([seconds for _, _, seconds in run.latencies[warm_up:]]),
         "max_abs_diff_reference": checked["max_abs_diff_reference"],
+        "telemetry_messages": spans[0],
         "cpu_us_per_batch": cpu_per_batch(
             driver_before, driver_after, workers_before, run.worker_stats, batches
         ),
@@ -126,14 +136,16 @@ def _telemetry(
     schema: Schema, workers: int, batch: int, window: int, ticks: int, placement: str,
     profile: Profile, pairs: int,
 ) -> dict[str, Any]:  # fmt: skip
-    """What telemetry costs at `batch`: `pairs` runs with it and as many without,
-    in the order with, without, without, with, ... (a drift of the machine's load within the
-    measurement falls on both alike); the ticks/s are each side's median, `pairs` each
-    pair's cost, `runs` the runs themselves (for their accuracy)."""
+    """What telemetry costs at `batch`: `pairs` runs with it (its spans read, as by a
+    dashboard) and as many without, in the order with, without, without, with, ... (a drift
+    of the machine's load within the measurement falls on both alike); the ticks/s are each
+    side's median, `pairs` each pair's cost, `messages` the span messages read in the runs
+    with it, `runs` the runs themselves (for their accuracy)."""
     runs: dict[bool, list[dict[str, Any]]] = {True: [], False: []}
     for pair in range(pairs):
         for on in (True, False) if pair % 2 == 0 else (False, True):
-            runs[on].append(_runtime(schema, workers, batch, window, ticks, on, placement, profile))
+            runs[on].append(_runtime(schema, workers, batch, window, ticks, on, placement,
+                                     profile, read_spans=on))  # fmt: skip
     with_, without = ([r["ticks_per_s"] for r in runs[on]] for on in (True, False))
     return {
         "batch": batch,
@@ -141,6 +153,7 @@ def _telemetry(
         "ticks_per_s_without": statistics.median(without),
         "overhead": 1.0 - statistics.median(with_) / statistics.median(without),
         "pairs": [round(1.0 - w / wo, 4) for w, wo in zip(with_, without, strict=True)],
+        "messages": sum(r["telemetry_messages"] for r in runs[True]),
         "runs": [*runs[True], *runs[False]],
     }
 
