@@ -154,3 +154,8 @@ def test_error_reserved_worker_id(worker_id: str) -> None:
 def test_error_peer_batches(batches: str, pattern: str) -> None:
     """The peers are measured at batch 1 and up to the largest of PEER_BATCHES only."""
     _one_line_error(zendyn("bench", "--peers", "dask", "--batches", batches), pattern)
+
+
+def test_error_telemetry_pairs() -> None:
+    """Telemetry's cost needs at least one run with it and one without."""
+    _one_line_error(zendyn("bench", "--telemetry-pairs", "0"), "--telemetry-pairs 0: at least 1")
