@@ -16,6 +16,15 @@ def test_bench_json_contract() -> None:
                 "latency_in_process_ms", "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s",
                 "pinocchio_rnea_ticks_per_s", "reference_vs_pinocchio"):  # fmt: skip
         assert r[key] if not key.startswith("latency") else {"p50", "p99"} <= set(r[key]), key
+    # raw Zenoh round trips, one at a time and a window in flight (8, the default), each
+    # side's CPU by thread: the floors the runtime's cpu_us_per_batch is read against
+    trips = r["zenoh_round_trips"]
+    assert [t["window"] for t in trips] == [1, 8], trips
+    for t in trips:
+        assert t["round_trips"] > 0 and t["round_trips_per_s"] > 0, t
+        for side in ("sender", "echo"):
+            cpu = t["cpu_us_per_round_trip"][side]
+            assert {"main", "zenoh", "callbacks", "total"} <= set(cpu) and cpu["zenoh"] > 0, cpu
     # Pinocchio computes four algorithms per tick where rnea alone is one of them
     assert r["pinocchio_rnea_ticks_per_s"] > r["pinocchio_ticks_per_s"]
     ratio = r["reference_ticks_per_s"] / r["pinocchio_ticks_per_s"]

@@ -40,6 +40,16 @@ def cpu_line(cpu: dict[str, Any]) -> str:
     )
 
 
+def round_trip_line(row: dict[str, Any]) -> str:
+    """A raw Zenoh round trip's rate and each side's CPU (Zenoh's threads + callbacks)."""
+    cpu = row["cpu_us_per_round_trip"]
+    sides = ", ".join(f"{side} {c['zenoh']:.0f} + {c['callbacks']:.0f}" for side, c in cpu.items())
+    return (
+        f"raw Zenoh round trips of {row['bytes']} B, {row['window']} in flight:"
+        f" {row['round_trips_per_s']:.0f}/s; CPU us per round trip (Zenoh + callbacks) {sides}"
+    )
+
+
 def table(result: dict[str, Any]) -> str:
     """The results as text, one row per batch size."""
     cpus = result["machine"]["cpus"]
@@ -63,6 +73,7 @@ def table(result: dict[str, Any]) -> str:
         f" p99 {lat['p99']:.2f} ms; with the workers in the driver's process (--in-process)"
         f" p50 {hosted['p50']:.2f} ms, p99 {hosted['p99']:.2f} ms",
         f"raw Zenoh 64 B puts between two processes: {result['zenoh_msgs_per_s']:.0f} msg/s",
+        *(round_trip_line(r) for r in result["zenoh_round_trips"]),
         f"Pinocchio (rnea, crba, Coriolis matrix, gravity) at batch {result['best_batch']}:"
         f" {result['pinocchio_ticks_per_s']:.0f} ticks/s (rnea alone"
         f" {result['pinocchio_rnea_ticks_per_s']:.0f}); the reference evaluator at"

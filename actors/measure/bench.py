@@ -5,8 +5,10 @@
 - the actor runtime on N local workers at each batch size, and its single-tick latency
   (window 1, batch 1), also with the workers as threads of the driver's process
   (`RunOptions.in_process`);
-- raw Zenoh: 64-byte puts from this process to a subscriber in another, the message-rate
-  ceiling of this machine;
+- raw Zenoh (zendyn.actors.measure.raw_zenoh): the message-rate ceiling of this machine,
+  and a batch-1 frame's round trip through another process, one at a time and a window
+  of them in flight, with each side's CPU per round trip: the floors under the runtime's
+  `cpu_us_per_batch`;
 - Pinocchio per tick, computing what zendyn computes (rnea, crba, computeCoriolisMatrix,
   computeGeneralizedGravity), and rnea alone.
 
@@ -19,23 +21,22 @@ from __future__ import annotations
 import os
 import platform
 import statistics
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
-import zenoh
+import numpy as np
 from zendyn.schema import Evaluator, Schema
 from zendyn.schema.analysis.crosscheck import pinocchio_ticks
 
 from ..core.model import Profile, RunConfig, load_profile, prediction
 from ..data.trajectory import make_trajectory
-from ..data.transport import loopback_endpoint, zenoh_config
+from ..data.wire import encode
 from ..peers import measure_peers
 from ..peers.compare import compare
 from ..shells.cpu import thread_times
 from ..shells.run import Run, RunOptions
+from . import raw_zenoh
 from .report import accuracy, percentiles, summarize
 
 __all__ = ["BATCHES", "PEER_BATCHES", "PLACEMENTS", "TELEMETRY_PAIRS", "WARM_UP_BATCHES", "bench"]
@@ -200,40 +201,6 @@ def _ticks(batch: int, reference_ticks_per_s: float, seconds: float) -> int:
     return max(batch * 24, int(reference_ticks_per_s * seconds / 2))
 
 
-def _count_messages(endpoint: str, key: str, seconds: float) -> None:
-    """The receiving side of the raw Zenoh measurement (run in its own process)."""
-    count = [0]
-    with zenoh.open(zenoh_config(listen=[endpoint])) as session:
-        session.declare_subscriber(key, lambda _s: count.__setitem__(0, count[0] + 1))
-        print("ready", flush=True)
-        time.sleep(seconds)
-        print(count[0], flush=True)
-
-
-def _zenoh_rate(seconds: float) -> float:
-    endpoint, key = loopback_endpoint(), "zendyn/bench/raw"
-    call = f"_count_messages({endpoint!r}, {key!r}, {seconds + 2.0})"
-    code = f"from zendyn.actors.measure.bench import _count_messages; {call}"
-    sink = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    try:
-        assert sink.stdout is not None
-        sink.stdout.readline()
-        with zenoh.open(zenoh_config(connect=[endpoint])) as session:
-            pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-            time.sleep(0.5)
-            payload, t0 = b"x" * 64, time.perf_counter()
-            sent = 0
-            while time.perf_counter() - t0 < seconds:
-                for _ in range(1000):
-                    pub.put(payload)
-                sent += 1000
-            elapsed = time.perf_counter() - t0
-        received = int(sink.stdout.readline())
-    finally:
-        sink.wait(timeout=30)
-    return min(sent, received) / elapsed
-
-
 def bench(
     schema: Schema,
     workers: int = 3,
@@ -337,7 +304,12 @@ def bench(
         "zendyn_msgs_per_s": best["zendyn_msgs_per_s"],
         "latency_ms": lead["latency_ms"],
         "latency_in_process_ms": hosted["latency_ms"],
-        "zenoh_msgs_per_s": _zenoh_rate(seconds / 2),
+        "zenoh_msgs_per_s": raw_zenoh.message_rate(seconds / 2),
+        "zenoh_round_trips": raw_zenoh.round_trips(
+            (1, window),
+            len(encode("r" * 12, 0, np.zeros((1, 3 * schema.n)))),  # batch 1's q, dq, ddq
+            max(0.5, seconds / 4),
+        ),
         "pinocchio_ticks_per_s": full,
         "pinocchio_rnea_ticks_per_s": _pinocchio(schema, b, seconds / 2, True)["ticks_per_s"],
         "reference_vs_pinocchio": best["reference_ticks_per_s"] / full,
