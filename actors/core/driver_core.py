@@ -136,7 +136,8 @@ class DriverCore:
         self.placement: Placement | None = None  # the one results come under
         self.placing: Placement | None = None  # published, not yet taken by every worker
         self.lanes: list[Lane] = []
-        self.sinks: dict[str, Lane] = {}  # placed worker -> its lane
+        # worker of a sink channel -> (its lane, channel, result shape, lane index)
+        self._ends: dict[str, tuple[Lane, Channel, tuple[int], int]] = {}
         self.serving = False  # inputs from outside clients: results counted, not kept
         self.served = 0
         self.malformed = self.duplicates = self.stale = self.redriven = 0
@@ -231,7 +232,7 @@ class DriverCore:
         """Every worker of the placement being placed took it: build its lanes' ends."""
         placement, self.placing = self.placing, None
         assert placement is not None
-        self.placement, self.lanes, self.sinks = placement, [], {}
+        self.placement, self.lanes, self._ends = placement, [], {}
         self._placed_on = {w: self.hosts.get(w, "") for w in placement.workers}
         self._sent_to = {}  # lanes of the old placement; batches in flight go out again
         for lane in placement.lanes or (placement,):
@@ -245,7 +246,8 @@ class DriverCore:
             end = Lane(placement, feeds if self.sources == "link" else [], columns,
                        WorkerState(wiring, expire_after=1e9))  # fmt: skip
             self.lanes.append(end)
-            self.sinks |= dict.fromkeys(lane.workers, end)
+            at = len(self.lanes) - 1
+            self._ends |= {c.sender: (end, c, (len(cols),), at) for c, cols in columns.items()}
         took = [(w, at) for w, at in self._joined if w in placement.workers]
         self._joined = [(w, at) for w, at in self._joined if w not in placement.workers]
         out: list[DriverInstruction] = [Placed(placement)]
@@ -291,19 +293,19 @@ class DriverCore:
     def _result(self, e: ResultIn) -> list[DriverInstruction]:
         tag = e.tag or b""
         sink_tag = b"" if self.placement is None else self.placement.tag
-        if self.sinks and tag != sink_tag:
+        if self._ends and tag != sink_tag:
             if tag.isdigit() and int(tag) < int(sink_tag):
                 self.stale += 1  # a result of an older placement: its batch is driven again
                 return []
             self.malformed += 1  # no placement tag, or one this run never published
             return [Rejected("result", e.key, "no placement tag of this run")]
-        channel = Channel(e.worker)
-        sink = self.sinks.get(e.worker)
-        if sink is None or channel not in sink.columns:
+        end = self._ends.get(e.worker)
+        if end is None:
             self.malformed += 1
             return [Rejected("result", e.key, f"{e.worker} hosts no sink of this run")]
+        sink, channel, shape, at = end
         try:
-            frame = decode(e.payload, self.run, (len(sink.columns[channel]),))
+            frame = decode(e.payload, self.run, shape)
             # a late second result of a delivered batch (with lanes, a batch driven again
             # may have gone to another lane, whose sink released it)
             if any(frame.first in lane.state.released for lane in self.lanes):
@@ -312,7 +314,7 @@ class DriverCore:
             if not self.serving and self._counts.get(frame.first) != frame.count:
                 msg = f"ticks {frame.first}+{frame.count} were not published by this run"
                 raise MalformedPayloadError(msg)
-            if sink.placement.lane(e.worker)[0] not in self._lanes_of(frame.first):
+            if at not in self._lanes_of(frame.first):
                 msg = f"ticks {frame.first}+{frame.count} belong to another lane than {e.worker}'s"
                 raise MalformedPayloadError(msg)
         except MalformedPayloadError as exc:
@@ -369,10 +371,12 @@ class DriverCore:
         count = self._counts[first]
         lane = None
         if self.sources == "link" and self.lanes:
-            in_flight = [0] * len(self.lanes)
-            for lanes in self._sent_to.values():
-                in_flight[lanes[-1]] += 1
-            lane = min(range(len(self.lanes)), key=in_flight.__getitem__)
+            lane = 0
+            if len(self.lanes) > 1:  # the least busy (counted over the batches in flight)
+                in_flight = [0] * len(self.lanes)
+                for lanes in self._sent_to.values():
+                    in_flight[lanes[-1]] += 1
+                lane = min(range(len(self.lanes)), key=in_flight.__getitem__)
             self._sent_to.setdefault(first, []).append(lane)
         self._sent_at[first] = now
         if again:

@@ -5,6 +5,9 @@ zendyn.actors.core.local) turns what arrives into these events and carries the i
 out; the cores (zendyn.actors.core.driver_core, zendyn.actors.core.worker_core) decide. Every event
 carries the time it happened on, so the cores need no clock. docs/architecture.md lists
 them with the path a frame takes.
+
+They are slotted dataclasses, not frozen ones (nothing changes one once made): a batch
+makes several on its path, and a frozen one cost 2.0 µs to make here against 0.5 µs.
 """
 
 from __future__ import annotations
@@ -52,14 +55,14 @@ __all__ = [
 
 
 # --- both ---------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Timer:
     """Time passed: `now` on the clock the events' times use."""
 
     now: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Rejected:
     """A message refused as malformed: `what` on `key`. Control messages (`control`) are
     counted by kind; frames by the core that refused them."""
@@ -71,7 +74,7 @@ class Rejected:
 
 
 # --- the driver's events --------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WorkerToken:
     """A worker's liveliness token appeared (`alive`) or went, at `now`."""
 
@@ -80,7 +83,7 @@ class WorkerToken:
     now: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class HostToken:
     """A worker announced its host (`alive`), or that token went."""
 
@@ -90,7 +93,7 @@ class HostToken:
     now: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ReadyIn:
     """A worker's ready message (JSON, maybe malformed) on `key`."""
 
@@ -100,7 +103,7 @@ class ReadyIn:
     now: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SeenIn:
     """A worker's telemetry counters arrived at `now` (its last sign of life)."""
 
@@ -108,7 +111,7 @@ class SeenIn:
     now: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ResultIn:
     """A frame on the sink link of `worker` (`key`), tagged `tag`, at `now`."""
 
@@ -119,7 +122,7 @@ class ResultIn:
     now: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class FaultInjected:
     """The shell injected a fault into `worker` at `now` (a chaos kill): the fault's time."""
 
@@ -127,7 +130,7 @@ class FaultInjected:
     now: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StopSending:
     """The user stopped the run (Ctrl-C, SIGTERM) at `now`: send no new batch; the ones in
     flight still complete, so the run ends with every tick it sent."""
@@ -135,7 +138,7 @@ class StopSending:
     now: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Arrived:
     """A live source has the states of its first `ticks` ticks at `now`: those may be sent."""
 
@@ -150,21 +153,21 @@ DriverEvent = (
 
 
 # --- the driver's instructions --------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PublishPlacement:
     """Publish `placement`; the workers answer with ready messages."""
 
     placement: Placement
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Placed:
     """Every worker of `placement` took it: results now come under it."""
 
     placement: Placement
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Publish:
     """Send the batch of ticks [first, first + count) to `lane` (None: to the public keys
     only); `again`: once more, after a fault or an expiry."""
@@ -175,7 +178,7 @@ class Publish:
     again: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Deliver:
     """Q_D of ticks [first, first + len(tau)), complete: the next in tick order."""
 
@@ -183,7 +186,7 @@ class Deliver:
     tau: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Redriven:
     """The batch at `first` did not complete within `after` seconds: driven again."""
 
@@ -191,7 +194,7 @@ class Redriven:
     after: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Recovered:
     """A re-placement after `events` (lost or joined workers) is published and taken."""
 
@@ -199,7 +202,7 @@ class Recovered:
     version: int
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Fail:
     """The run cannot go on: a one-line reason."""
 
@@ -212,7 +215,7 @@ DriverInstruction = (
 
 
 # --- a worker's events ---------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class FrameIn:
     """A decoded frame for ticks [first, first + count) on `channel`, received while the
     worker held placement `version`, at time `now`."""
@@ -224,12 +227,12 @@ class FrameIn:
     version: int
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StaleIn:
     """A frame tagged with another placement, dropped undecoded where it arrived."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class MalformedIn:
     """A frame that did not decode, or fell off the run's grid, on `channel`."""
 
@@ -237,21 +240,21 @@ class MalformedIn:
     error: Exception
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PlacementIn:
     """A placement published by the driver (its JSON), maybe not a valid one."""
 
     payload: bytes
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StopIn:
     """The stop signal's payload (the id of the run it stops)."""
 
     payload: bytes
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class DriverSeen:
     """The driver's liveliness token appeared (`alive`) or went, at `now`."""
 
@@ -263,7 +266,7 @@ WorkerEvent = FrameIn | StaleIn | MalformedIn | PlacementIn | StopIn | DriverSee
 
 
 # --- a worker's instructions, beyond WorkerState's (Advance, Expire) ----------------
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Store:
     """The frame just handled is admitted: write its values into its batch (first of the
     instructions it calls for)."""
@@ -272,14 +275,14 @@ class Store:
     channel: Channel
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Adopt:
     """Take `placement`: build its actors (`WorkerCore.took` when done)."""
 
     placement: Placement
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Announce:
     """Say again that `placement`, the one held, is taken (its ready message): it was
     published again, so the driver may not have heard the first."""
@@ -287,7 +290,7 @@ class Announce:
     placement: Placement
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Leave:
     """Leave the run, for `reason`."""
 

@@ -16,10 +16,11 @@ exactly, and the same seed gives the same run.
 
 from __future__ import annotations
 
+import dataclasses
 import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import msgspec
 import numpy as np
@@ -338,10 +339,10 @@ class LocalRun:
         at = self.rng.randrange(pending)
         if at < len(self.control):
             to, event = self.control.pop(0)  # control messages keep their order
-            if to == "driver":
-                self._driver(self.driver.handle(event))  # type: ignore[arg-type]
+            if to == "driver":  # the driver's are driver events, the workers' worker events
+                self._driver(self.driver.handle(cast(DriverEvent, event)))
             else:
-                self._worker(to, event)  # type: ignore[arg-type]
+                self._worker(to, cast(WorkerEvent, event))
         else:
             self._frame(at - len(self.control))
         self.deliveries += 1
@@ -389,12 +390,12 @@ def _missed(faults: dict[str, dict[int, int]], worker: str, version: int) -> boo
     return left > 0
 
 
-def _name(ins: object) -> str:
+def _name(ins: DriverInstruction | WorkerInstruction) -> str:
     """An instruction as the log keeps it: its type and its plain fields (no arrays; a
     placement by its version; an advance's groups and links)."""
     plain = [
         f"v{v.version}" if isinstance(v, Placement) else str(v)
-        for v in vars(ins).values()
+        for v in (getattr(ins, f.name) for f in dataclasses.fields(ins))
         if (isinstance(v, int | str | Channel | Placement) and not isinstance(v, bool))
         or (isinstance(v, tuple) and v and all(isinstance(x, int | Dest) for x in v))
     ]

@@ -72,7 +72,8 @@ class Dest(NamedTuple):
         return self.receiver if self.depth is None else f"{self.receiver}~{self.depth}"
 
 
-@dataclass(frozen=True)
+# slotted, not frozen: made per batch (see zendyn.actors.core.events)
+@dataclass(slots=True)
 class Advance:
     """What one arrival makes ready in batch `batch`: `fires`, the groups to run (plan
     order, one compiled call), then `sends`, the links to put; `release`: the batch is done."""
@@ -83,13 +84,13 @@ class Advance:
     release: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Duplicate:
     batch: int
     channel: Channel
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Expire:
     batch: int
     missing: tuple[Channel, ...]

@@ -31,7 +31,8 @@ def padded_rows(rows: Sequence[Sequence[int]], pad: int, width: int = 1) -> np.n
     return out
 
 
-@dataclass(frozen=True)
+# slotted, not frozen: made per batch (see zendyn.actors.core.events)
+@dataclass(slots=True)
 class Fired:
     """One compiled call (or one extension group): its groups, the clock at its start, how
     long it took, and the cycle counter before the first group and after each."""
@@ -42,7 +43,7 @@ class Fired:
     stamps: np.ndarray  # int64, len(groups) + 1
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Released:
     """A released batch's raw times: per channel its arrival, per link when it went out
     (each list ending in the 0.0 that padded rows read), and its firings."""

@@ -42,7 +42,8 @@ _FIRST_COUNT = struct.Struct("<QI")  # at offset 10 of the header
 TICKS_LAST = 1
 
 
-@dataclass(frozen=True)
+# slotted, not frozen: made per batch (see zendyn.actors.core.events)
+@dataclass(slots=True)
 class Frame:
     """Values of one key for ticks [first, first + count): `values` is (count, *shape)
     (a view of the payload: for a ticks-last message, a transposed one)."""
