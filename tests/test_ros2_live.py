@@ -114,19 +114,23 @@ def test_a_message_that_is_no_state_is_refused_by_kind_and_the_stream_goes_on() 
     names = list(UR5.coordinates)
     stream = JointStateStream(UR5)
     stream.state(_message(EPOCH_NS, names, np.zeros(6), np.zeros(6)))
-    bad = {
-        "joints": _message(EPOCH_NS + 1, names[:-1], np.zeros(5), np.zeros(5)),
-        "lengths": _message(EPOCH_NS + 2, names, np.zeros(5), np.zeros(6)),
-        "nan": _message(EPOCH_NS + 3, names, np.full(6, np.nan), np.zeros(6)),
-        "stamp": _message(EPOCH_NS, names, np.zeros(6), np.zeros(6)),
-        "cdr": b"\x00\x01\x00\x00 not a joint state",
-    }
-    for kind, raw in bad.items():
+    bad = [
+        ("joints", _message(EPOCH_NS + 1, names[:-1], np.zeros(5), np.zeros(5))),
+        ("lengths", _message(EPOCH_NS + 2, names, np.zeros(5), np.zeros(6))),
+        ("nan", _message(EPOCH_NS + 3, names, np.full(6, np.nan), np.zeros(6))),
+        ("nan", _message(EPOCH_NS + 3, names, np.zeros(6), np.array([0, 0, 0, 0, 0, np.inf]))),
+        ("stamp", _message(EPOCH_NS, names, np.zeros(6), np.zeros(6))),
+        ("cdr", b"\x00\x01\x00\x00 not a joint state"),
+    ]
+    for kind, raw in bad:
         with pytest.raises(StateError) as err:
             stream.state(raw)
         assert err.value.kind == kind
+    # finite values whose sum overflows are a state (the quick sum's check falls back)
+    huge = stream.state(_message(EPOCH_NS + 1_000_000, names, np.full(6, 1e308), np.zeros(6)))
+    assert huge.q.tolist() == [1e308] * 6
     after = stream.state(_message(EPOCH_NS + 2_000_000, names, np.ones(6), np.zeros(6)))
-    assert after.q.tolist() == [1.0] * 6 and after.ddq.tolist() == [0.0] * 6  # after the first
+    assert after.q.tolist() == [1.0] * 6 and after.ddq.tolist() == [0.0] * 6
 
 
 def _tokens(port: int) -> list[str]:

@@ -11,6 +11,7 @@ caller counts: a live stream goes on past a bad message.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ FAULTS = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: one a message, and a frozen one costs 4x to make
 class State:
     """One message as a robot state: its stamp (int64 ns) and q, dq, ddq (n,)."""
 
@@ -95,7 +96,9 @@ class JointStateStream:
             raise StateError("lengths", detail)
         take = self._order(names)
         q = position[take]
-        if not (np.isfinite(q).all() and np.isfinite(velocity).all()):
+        if not math.isfinite(sum(q.tolist()) + sum(velocity.tolist())) and not (
+            np.isfinite(q).all() and np.isfinite(velocity).all()  # or the sum overflowed
+        ):
             raise StateError("nan", f"at stamp {stamp} ns")
         last = self._last
         if last is None:
