@@ -17,6 +17,7 @@ every choice in between, with no I/O and no clock of its own (times come with th
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -68,8 +69,8 @@ class Admission:
     shapes: Mapping[Channel, tuple[int, ...]]  # what each channel's frame holds per tick
     short: Mapping[Channel, tuple[int, ...]] = field(default_factory=dict)  # without loads
 
-    @property
-    def tag(self) -> bytes:
+    @functools.cached_property
+    def tag(self) -> bytes:  # asked per frame
         return tag_of(self.version)
 
     def stale(self, tag: bytes | None) -> bool:

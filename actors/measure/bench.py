@@ -308,7 +308,7 @@ def bench(
         "zenoh_round_trips": raw_zenoh.round_trips(
             (1, window),
             len(encode("r" * 12, 0, np.zeros((1, 3 * schema.n)))),  # batch 1's q, dq, ddq
-            max(0.5, seconds / 4),
+            max(0.25, seconds / 4),
         ),
         "pinocchio_ticks_per_s": full,
         "pinocchio_rnea_ticks_per_s": _pinocchio(schema, b, seconds / 2, True)["ticks_per_s"],
