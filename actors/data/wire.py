@@ -65,14 +65,21 @@ def _dims(ndim: int) -> struct.Struct:
 def encode(run: str, first: int, values: np.ndarray, ticks_last: bool = False) -> bytes:
     """The message for `values` of ticks starting at `first`: (count, *shape), or
     (*shape, count) with `ticks_last`."""
-    rid = run.encode()
     values = np.ascontiguousarray(values, dtype="<f8")
     count, shape = (
         (values.shape[-1], values.shape[:-1]) if ticks_last else (len(values), values.shape[1:])
     )
-    flags = TICKS_LAST if ticks_last else 0
-    head = _HEAD.pack(MAGIC, FORMAT_VERSION, _FLOAT64, len(shape), flags, len(rid), first, count)
-    return b"".join((head, _dims(len(shape)).pack(*shape), rid, values.data))
+    head, tail = _fixed(run, shape, TICKS_LAST if ticks_last else 0)
+    return b"".join((head, _FIRST_COUNT.pack(first, count), tail, values.data))
+
+
+@functools.lru_cache(maxsize=256)
+def _fixed(run: str, shape: tuple[int, ...], flags: int) -> tuple[bytes, bytes]:
+    """The header's bytes before the first tick and after the count, for `run`, `shape`
+    and `flags` (the same frame after frame)."""
+    rid = run.encode()
+    head = _HEAD.pack(MAGIC, FORMAT_VERSION, _FLOAT64, len(shape), flags, len(rid), 0, 1)
+    return head[: _HEAD.size - _FIRST_COUNT.size], _dims(len(shape)).pack(*shape) + rid
 
 
 @functools.lru_cache(maxsize=256)
