@@ -156,7 +156,10 @@ class Batches:
             rows = short
         else:
             b.loaded |= loads
-        b.values.flat[rows, :count] = frame.T
+        if count == 1:  # a single tick: a scatter into one column, at under half the cost
+            b.values.flat[:, 0][rows] = frame[0]
+        else:
+            b.values.flat[rows, :count] = frame.T
         return b
 
     def fire(self, first: int, groups: tuple[int, ...]) -> None:
@@ -247,6 +250,8 @@ class Batches:
     def link(self, first: int, dst: Dest) -> np.ndarray:
         """The message of the link to `dst` for the batch at `first` (L, ticks)."""
         b = self.open[first]
+        if b.count == 1:  # as in `arrive`
+            return b.values.flat[:, 0][self._outputs[dst]].reshape(-1, 1)
         return b.values.flat[self._outputs[dst], : b.count]
 
     def sent(self, first: int, dst: Dest) -> float:
