@@ -208,7 +208,7 @@ def pack_sources(arrays: Mapping[str, np.ndarray], ids: list[NodeId]) -> np.ndar
 
 class SourceLinks:
     """The driver's source link messages, packed a block of the trajectory at a time: per
-    set of sources a worker reads, one (ticks, L) array, with the loads or without as the
+    worker fed, one (ticks, L) array of the sources it reads, with the loads or without as the
     block's batches are sent, so a batch's message is a header and a row slice (per batch
     of one tick, packing it anew was most of the driver's work; a live source's block is
     one batch). In a batch without loads (every fext zero, as in most
@@ -218,7 +218,10 @@ class SourceLinks:
     def __init__(self, run: str, cursor: Cursor) -> None:
         self.run, self.cursor = run, cursor
         self._block: tuple[np.ndarray, ...] = ()  # the cursor's block the packs are of
-        self._packs: dict[tuple[tuple[NodeId, ...], bool], np.ndarray] = {}  # (ids, loads)
+        # (worker, loads) -> the sources list it was packed for, and the pack: a worker's
+        # list is kept with it, so the same list (one placement's) finds it without hashing
+        # its node ids (four a batch was a fifth of the packing)
+        self._packs: dict[tuple[str, bool], tuple[Sequence[NodeId], np.ndarray]] = {}
         self._loaded: list[int] | None = None  # per tick of the block, the ticks with loads
         # before it; None: none in the block (most runs; a live block is one tick)
 
@@ -242,12 +245,12 @@ class SourceLinks:
         loads = self._loaded is not None and self._loaded[b] > self._loaded[a]
         out = []
         for w, ids in feeds:
-            pack = self._packs.get(key := (tuple(ids), loads))
-            if pack is None:
+            packed = self._packs.get((w, loads))
+            if packed is None or packed[0] is not ids:
                 arrays = dict(zip(SOURCE_KINDS, block, strict=True))
                 sent = [i for i in ids if loads or i.kind != LOADS]
-                pack = self._packs[key] = pack_sources(arrays, sent)
-            out.append((w, encode(self.run, first, pack[a:b])))
+                packed = self._packs[w, loads] = (ids, pack_sources(arrays, sent))
+            out.append((w, encode(self.run, first, packed[1][a:b])))
         return out
 
 
