@@ -204,13 +204,23 @@ def test_a_local_bus_hands_frames_over_in_the_publisher_s_thread_after_its_turn(
             ("zd/t/link/a", b"one", b"7", me, True),
             ("zd/t/link/a", b"two", None, me, True),
         ]
-        until(lambda: len(far) == 2, "both frames at the other session")
+        # a turn left by an exception hands nothing over: the frame waits for the next turn
+        with pytest.raises(ValueError), bus.held(lock):
+            link.put(b"late")
+            raise ValueError
+        assert len(got) == 2 and not lock.locked()
+        with bus.held(lock):
+            pass
+        assert [g[1] for g in got] == [b"one", b"two", b"late"]
+        until(lambda: len(far) == 3, "the three frames at the other session")
         time.sleep(0.2)
-        assert far == [b"one", b"two"] and len(got) == 2  # once each, never through Zenoh here
+        assert (
+            far == [b"one", b"two", b"late"] and len(got) == 3
+        )  # once each, never through Zenoh here
         for sub in subs:
             sub.undeclare()
         link.put(b"three")
-        assert len(got) == 2
+        assert len(got) == 3
         far_sub.undeclare()
         link.undeclare()
     finally:

@@ -12,11 +12,10 @@ only, so the same cores run over Zenoh across processes and hosts, or in one pro
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
@@ -139,16 +138,8 @@ class LocalBus(ZenohBus):
         """The callbacks of this process's subscribers to `key`."""
         return [s.callback for s in self.subscribers if matches(s.key, key)]
 
-    @contextlib.contextmanager
-    def held(self, lock: threading.Lock) -> Iterator[object]:
-        thread = self._thread
-        with lock:
-            thread.depth += 1
-            try:
-                yield lock
-            finally:
-                thread.depth -= 1
-        self._hand_over()
+    def held(self, lock: threading.Lock) -> AbstractContextManager[object]:
+        return _Held(self, lock)
 
     def deliver(self, callbacks: list[Callable[[Message], None]], message: Message) -> None:
         """Hand `message` to `callbacks` in this thread: now, or once it holds no turn."""
@@ -169,6 +160,29 @@ class LocalBus(ZenohBus):
                     log.exception("a subscriber to %s failed", message.key)
         finally:
             thread.handing = False
+
+
+class _Held:
+    """`LocalBus.held`: `lock` held, the thread's turn counted; once the outermost turn lets
+    go without an exception, the frames put meanwhile are handed over (a class: a
+    generator's context manager cost twice as much, four times a batch)."""
+
+    __slots__ = ("bus", "lock", "thread")
+
+    def __init__(self, bus: LocalBus, lock: threading.Lock) -> None:
+        self.bus, self.lock, self.thread = bus, lock, bus._thread
+
+    def __enter__(self) -> threading.Lock:
+        self.lock.acquire()
+        self.thread.depth += 1
+        return self.lock
+
+    def __exit__(self, kind: type[BaseException] | None, *_: object) -> None:
+        thread = self.thread
+        thread.depth -= 1
+        self.lock.release()
+        if kind is None and thread.pending:  # else nothing to hand over
+            self.bus._hand_over()
 
 
 @dataclass
