@@ -27,16 +27,16 @@ from zendyn.schema import ZendynError
 
 
 def cpu_line(cpu: dict[str, Any]) -> str:
-    """A row's CPU per batch: the driver's total, and its workers' parts (their mean:
-    kernels + the rest of the runtime's Python + Zenoh's threads)."""
-    workers = list(cpu["workers"].values())
+    """A row's CPU per batch: the driver's parts (the runtime's Python + Zenoh's threads),
+    and its workers' (their mean: kernels + the rest of the runtime's Python + Zenoh's)."""
+    workers, driver = list(cpu["workers"].values()), cpu["driver"]
 
     def mean(part: str) -> float:
         return sum(w[part] for w in workers) / max(1, len(workers))
 
     return (
-        f"{cpu['driver']['total']:.0f}, {mean('kernels'):.0f} + {mean('rest'):.0f}"
-        f" + {mean('zenoh'):.0f}"
+        f"{driver['rest']:.0f} + {driver.get('zenoh', 0.0):.0f}, {mean('kernels'):.0f}"
+        f" + {mean('rest'):.0f} + {mean('zenoh'):.0f}"
     )
 
 
@@ -58,7 +58,7 @@ def table(result: dict[str, Any]) -> str:
         f" placement {result['placement']}, the best of"
         f" {', '.join(p['placement'] for p in result['placements'])}",
         f"{'batch':>6} {'reference t/s':>14} {'zendyn t/s':>11} {'ratio':>6} {'zendyn msg/s':>13}"
-        f" {'predicted t/s':>14}  CPU us/batch: driver, worker kernels + rest + Zenoh",
+        f" {'predicted t/s':>14}  CPU us/batch: driver rest + Zenoh, worker kernels + rest + Zenoh",
     ]
     for r in result["by_batch"]:
         lines.append(
