@@ -212,12 +212,14 @@ def test_a_dashboard_that_fell_behind_reads_no_corrupt_message(tmp_path: Path) -
     try:
         assert dash.stdout is not None
         assert any(line.startswith("dashboard ready") for line in dash.stdout)
-        time.sleep(2.0)
-        for _ in range(4):
+        # paused three times while the run streams (its 60,000 ticks take about 7 s here;
+        # pauses after its end added 5 s to the test and nothing to what it checks)
+        time.sleep(1.0)
+        for _ in range(3):
             dash.send_signal(signal.SIGSTOP)
             time.sleep(1.5)
             dash.send_signal(signal.SIGCONT)
-            time.sleep(1.0)
+            time.sleep(0.5)
         assert run.wait(timeout=300) == 0
         assert dash.wait(timeout=300) == 0
         done = dash.stdout.read()
