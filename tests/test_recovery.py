@@ -46,12 +46,18 @@ def _check(summary: dict, tau_file: Path, ticks: int, torn_at: int | None = None
     assert summary["malformed_payloads"] == torn, summary["workers"]
 
 
-def _streaming(proc: subprocess.Popen[bytes], tmp_path: Path, timeout: float = 180) -> None:
-    """Wait until the run streams (its progress bar shows delivered ticks)."""
+def _streaming(
+    proc: subprocess.Popen[bytes], tmp_path: Path, past: int = 0, timeout: float = 180
+) -> int:
+    """Wait until the run streams (its progress bar shows more than `past` delivered
+    ticks); the count it shows."""
     deadline = time.monotonic() + timeout
-    while not re.search(r"\] [1-9]\d*/\d+ ticks", (tmp_path / "stderr.txt").read_text()):
+    while not (
+        shown := re.findall(r"\] (\d+)/\d+ ticks", (tmp_path / "stderr.txt").read_text())
+    ) or (int(shown[-1]) <= past):
         assert proc.poll() is None and time.monotonic() < deadline, "the run never streamed"
-        time.sleep(0.1)
+        time.sleep(0.05)
+    return int(shown[-1])
 
 
 def _run(tmp_path: Path, *args: str) -> tuple[subprocess.Popen[bytes], Path, Path]:
@@ -67,9 +73,10 @@ def test_sigkill_of_a_random_worker_at_a_random_tick(tmp_path: Path) -> None:
         tmp_path, "--ticks", "20000", "--batch", "4", "--workers", "3", "--placement", "balanced"
     )  # its actors move to the others
     victim = rng.choice(_workers(proc, 3))
-    _streaming(proc, tmp_path)
-    time.sleep(rng.uniform(0.2, 1.5))  # a random tick, a while into the stream
-    assert proc.poll() is None, "the run ended before the fault"
+    # a random tick, a while into the stream (chosen by count: a sleep after the first
+    # delivery once outlasted the whole stream on a loaded machine)
+    shown = _streaming(proc, tmp_path, past=rng.randrange(400, 8000))
+    assert proc.poll() is None and shown < 20000, "the run ended before the fault"
     os.kill(victim, signal.SIGKILL)
     assert proc.wait(timeout=300) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
     s = json.loads(out.read_text())
