@@ -32,7 +32,10 @@ from dataclasses import dataclass
 import numpy as np
 from zendyn.schema import MalformedPayloadError
 
-__all__ = ["FORMAT_VERSION", "MAGIC", "Frame", "check_batch", "decode", "decode_as", "encode"]
+__all__ = [
+    "FORMAT_VERSION", "MAGIC", "Frame", "all_finite", "check_batch", "decode", "decode_as",
+    "encode",
+]  # fmt: skip
 
 MAGIC = b"ZDYN"
 FORMAT_VERSION = 1
@@ -91,7 +94,7 @@ def _expected(run: str, shape: tuple[int, ...]) -> tuple[bytes, bytes, bytes, in
     return head[:7], head[8:10], _dims(ndim).pack(*shape) + rid, 8 * math.prod(shape)
 
 
-def _finite(flat: np.ndarray) -> bool:
+def all_finite(flat: np.ndarray) -> bool:
     """No NaN or inf in `flat` (a sum is finite unless one is, or it overflowed)."""
     total = sum(flat.tolist()) if flat.size <= 64 else np.add.reduce(flat)  # small: no ufunc
     return math.isfinite(total) or bool(np.isfinite(flat).all())
@@ -103,7 +106,7 @@ def _values(body: memoryview, dims: tuple[int, ...], count: int, flags: int) -> 
         values = flat.reshape(*dims, count).transpose(len(dims), *range(len(dims)))
     else:
         values = flat.reshape(count, *dims)
-    if not _finite(flat):
+    if not all_finite(flat):
         msg = "non-finite value (NaN or inf) in payload"
         raise MalformedPayloadError(msg)
     return values

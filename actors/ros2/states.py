@@ -11,12 +11,12 @@ caller counts: a live stream goes on past a bad message.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from zendyn.schema import Robot
 
+from ..data.wire import all_finite
 from . import jointstate_cdr
 from .rosbag import JOINT_STATE, typestore
 
@@ -96,9 +96,7 @@ class JointStateStream:
             raise StateError("lengths", detail)
         take = self._order(names)
         q = position[take]
-        if not math.isfinite(sum(q.tolist()) + sum(velocity.tolist())) and not (
-            np.isfinite(q).all() and np.isfinite(velocity).all()  # or the sum overflowed
-        ):
+        if not (all_finite(q) and all_finite(velocity)):
             raise StateError("nan", f"at stamp {stamp} ns")
         last = self._last
         if last is None:
