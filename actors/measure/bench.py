@@ -34,7 +34,7 @@ from ..data.trajectory import make_trajectory
 from ..data.wire import encode
 from ..peers import measure_peers
 from ..peers.compare import compare
-from ..shells.cpu import thread_times
+from ..shells.cpu import cpu_us, thread_times
 from ..shells.run import Run, RunOptions
 from . import raw_zenoh
 from .report import accuracy, percentiles, summarize
@@ -172,11 +172,10 @@ def cpu_per_batch(
     (`rest`: the main thread and the threads Zenoh's callbacks run in, of which `callbacks`
     is the latter's part); for a worker, less its kernels (`kernels`, their CPU), per batch
     it computed (a lane computes only its share)."""
-    driver = {k: _us(driver_after[k] - driver_before.get(k, 0.0), batches) for k in driver_after}
+    driver = cpu_us(driver_before, driver_after, batches)
     out: dict[str, Any] = {
         "driver": {"rest": round(driver.pop("main", 0.0) + driver.get("callbacks", 0.0), 1),
-                   **driver,
-                   "total": _us(sum(driver_after.values()) - sum(driver_before.values()), batches)},
+                   **driver},
         "workers": {},
     }  # fmt: skip
     before = {w["id"]: w for w in workers_before}

@@ -24,7 +24,7 @@ import zenoh
 from zendyn.schema import ZendynError
 
 from ..data.transport import loopback_endpoint, zenoh_config
-from ..shells.cpu import thread_times
+from ..shells.cpu import cpu_us, thread_times
 
 __all__ = ["echo", "message_rate", "round_trips"]
 
@@ -89,12 +89,6 @@ def echo(endpoint: str, key: str, seconds: float) -> None:
         time.sleep(seconds)
 
 
-def _cpu_us(before: dict[str, float], after: dict[str, float], trips: int) -> dict[str, float]:
-    """A side's CPU per round trip by thread kind, and in all, in µs."""
-    parts = {k: round(1e6 * (after[k] - before.get(k, 0.0)) / trips, 1) for k in after}
-    return {**parts, "total": round(sum(parts.values()), 1)}
-
-
 def round_trips(windows: tuple[int, ...], size: int, seconds: float) -> list[dict[str, Any]]:
     """For each window: round trips per second of a `size`-byte frame through an echo
     process with `window` in flight for about `seconds`, and each side's CPU per round
@@ -143,8 +137,8 @@ def round_trips(windows: tuple[int, ...], size: int, seconds: float) -> list[dic
                 rows.append({
                     "window": window, "bytes": size, "round_trips": trips,
                     "round_trips_per_s": trips / elapsed,
-                    "cpu_us_per_round_trip": {"sender": _cpu_us(near0, near1, trips),
-                                              "echo": _cpu_us(far0, far1, trips)},
+                    "cpu_us_per_round_trip": {"sender": cpu_us(near0, near1, trips),
+                                              "echo": cpu_us(far0, far1, trips)},
                 })  # fmt: skip
     finally:
         far.kill()

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["ZENOH_THREADS", "thread_times"]
+__all__ = ["ZENOH_THREADS", "cpu_us", "thread_times"]
 
 # the names Zenoh gives its runtime's threads (tokio workers: rx-0, tx-0, net-0, app-0, acc-0)
 ZENOH_THREADS = ("rx-", "tx-", "net-", "app-", "acc-")
@@ -43,3 +43,14 @@ def thread_times() -> dict[str, float]:
         elif name.startswith(ZENOH_THREADS):
             zenoh += seconds
     return {"main": main, "zenoh": zenoh, "callbacks": max(0.0, total - main - zenoh)}
+
+
+def cpu_us(before: dict[str, float], after: dict[str, float], count: int) -> dict[str, float]:
+    """µs of CPU per one of `count` (batches, round trips) between two `thread_times`, by
+    kind of thread and in all (`total`)."""
+
+    def us(seconds: float) -> float:
+        return round(1e6 * seconds / count, 1)
+
+    parts = {k: us(after[k] - before.get(k, 0.0)) for k in after}
+    return {**parts, "total": us(sum(after.values()) - sum(before.values()))}
