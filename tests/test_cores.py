@@ -194,6 +194,7 @@ def test_a_live_source_s_ticks_go_out_as_they_come_and_a_backlog_in_few_batches(
     assert core.handle(Arrived(1, 0.2)) == [Publish(0, 1, 0)]
     assert core.handle(Arrived(2, 0.21)) == [Publish(1, 1, 1)]
     assert core.handle(Arrived(9, 0.22)) == []  # the window is full: the ticks wait
+    assert core.handle(Arrived(5, 0.22)) == []  # an older count told late: still nine
     delivered, publish = core.handle(_result(core, "w0", 0, count=1))
     assert delivered.first == 0 and publish == Publish(2, 4, 0)  # four of the seven waiting
     (bad,) = core.handle(_result(core, "w1", 1, count=4))

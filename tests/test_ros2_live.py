@@ -161,12 +161,18 @@ def test_the_ring_of_live_states_gives_what_was_taken_round_its_end() -> None:
         live.slice(11, 13)
 
 
-@pytest.mark.parametrize("rate, window", [(500, 8), (20_000, 1)], ids=["500Hz", "burst"])
+@pytest.mark.parametrize(
+    "rate, window, workers",
+    [(500, 8, "2"), (20_000, 1, "2"), (20_000, 1, "in-process")],
+    ids=["500Hz", "burst", "burst-in-process"],
+)
 def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(
-    tmp_path: Path, rate: int, window: int
+    tmp_path: Path, rate: int, window: int, workers: str
 ) -> None:
     """Each message answered once, in order, equal to Pinocchio: at 500 Hz, and in a burst
-    that outruns one batch in flight, whose waiting messages go out gathered in batches."""
+    that outruns one batch in flight, whose waiting messages go out gathered in batches
+    (with the worker a thread, once the source's thread that computes each state falls
+    behind, the run's thread gathers them)."""
     port = free_port()
     router = subprocess.Popen([*CLI, "router", "--listen", f"tcp/127.0.0.1:{port}",
                                "--seconds", "240"], stdout=subprocess.PIPE, text=True)  # fmt: skip
@@ -175,8 +181,10 @@ def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(
         assert router.stdout is not None and router.stdout.readline().startswith("zendyn router")
         run = subprocess.Popen(
             [*CLI, "run", "--robot", "ur5", "--sources", "ros2", "--connect",
-             f"tcp/127.0.0.1:{port}", "--ticks", str(ticks), "--workers", "2",
-             "--window", str(window), "--json", str(tmp_path / "run.json")],
+             f"tcp/127.0.0.1:{port}", "--ticks", str(ticks), "--window", str(window),
+             "--json", str(tmp_path / "run.json"),
+             *(["--workers", "1", "--in-process"] if workers == "in-process"
+               else ["--workers", workers])],
             stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert run.stdout is not None and "answering /joint_states" in run.stdout.readline()

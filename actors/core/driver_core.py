@@ -520,7 +520,8 @@ class DriverCore:
         elif isinstance(event, FaultInjected):
             self.faults[event.worker] = event.now
         elif isinstance(event, Arrived):  # a stall counts from here: the source was idle
-            self.available, self._last_progress = event.ticks, event.now
+            # the newest count: two threads that tell of a live source may cross
+            self.available, self._last_progress = max(self.available, event.ticks), event.now
             return self._step(event.now) if self.streaming else []
         elif isinstance(event, StopSending):
             self.stopped_early = self.streaming and self._next < self.ticks

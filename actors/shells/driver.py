@@ -8,7 +8,8 @@ batch by as much), unless a window of deliveries waits for the run's reader (who
 pace). A live stream (`Run.answer_live`) has no hop to the run's thread at all: each state
 is handed to the core in its source's thread, and each delivery to `answer` in the thread
 of the result that made it (with the workers in this process, whose frames `LocalBus` hands
-over in the publisher's thread, the run's thread takes the states: see `Streams.arrived`).
+over in the publisher's thread, the source's thread computes each state while it keeps up,
+and the run's thread gathers them once it falls behind: see `Streams.arrived`).
 Every other message is queued (`inbox`) and `pump` hands it to the core on the run's
 thread. One lock makes the two take turns; what comes back is carried out where it was
 decided: batches published to their lane's workers and to the public source keys,

@@ -25,6 +25,9 @@ __all__ = ["Streams"]
 # how often the run's thread tells the core the time while streaming: its timers are a
 # redrive (seconds), a placement sent again (a second), a recovery's grace (0.3 s)
 TIMER_EVERY_S = 0.02
+# an in-process live state computed in its source's thread keeps up while states come
+# further apart than this many times the time the previous took (else they wait queued)
+KEEPING_UP = 1.5
 
 
 class Streams:
@@ -41,6 +44,10 @@ class Streams:
         self.started_at = 0.0  # when streaming began (driver's clock)
         self._arrived = self._told = 0  # a live source's states, and those told to the core
         self._arriving = threading.Lock()  # sources' threads tell `_arrived` in turn
+        # in-process live (see `arrived`): whether the run's thread gathers the states, and
+        # the previous state's arrival and the time its source's thread spent computing it
+        self._gathering = False
+        self._last_arrival = self._last_cost = 0.0
         self._timed = 0.0  # when the core was last told the time
 
     @property
@@ -137,9 +144,10 @@ class Streams:
             stopping = True
             self.driver.handle(StopSending(time.time()))
         self.driver.pump(0.5)
-        if self._arrived > self._told:  # the newest count: what came meanwhile goes together
-            self._told = self._arrived
-            self.driver.handle(Arrived(self._told, time.time()))
+        if (told := self._newest()) is not None:  # what came meanwhile goes together
+            self.driver.handle(Arrived(told, time.time()))
+            with self._arriving:  # nothing came while it was computed: kept up again
+                self._gathering = self._arrived > self._told
         if (now := time.time()) - self._timed >= TIMER_EVERY_S:
             self._timed = now
             self.driver.handle(Timer(now))
@@ -148,15 +156,38 @@ class Streams:
     def arrived(self, ticks: int) -> None:
         """A live stream's source has its first `ticks` states (any thread may say so).
         With `answer_live` the core takes them in the caller's thread, which then only
-        publishes the batch; but with the workers in this process (`in_process`) that
-        publish computes it too (`LocalBus`), so the run's thread does, and the states
-        that come meanwhile wait in a batch of their own, not in the source's socket: the
-        run's thread is woken and tells the core the newest count."""
+        publishes the batch. With the workers in this process (`in_process`) that publish
+        computes it too (`LocalBus`): the caller's thread does so while it keeps up (no hop
+        to the run's thread: 80 µs of a state's latency at p50, and most of its tail); once a
+        state comes sooner after the previous than computing that one took (it waited in
+        the source's socket), the run's thread takes them, and the states that come while it
+        computes wait in a batch of their own, until one batch finds none waiting."""
         if self.driver.answer is None:
             self.driver.inbox.put(Arrived(ticks, time.time()))
-        elif not self.options.in_process:
+            return
+        if not self.options.in_process:
             self.driver.handle(Arrived(ticks, time.time()))
-        else:
-            with self._arriving:
-                self._arrived = max(self._arrived, ticks)
-            self.driver.inbox.put(None)  # a wake
+            return
+        now = time.perf_counter()
+        with self._arriving:
+            self._arrived = max(self._arrived, ticks)
+            behind = now - self._last_arrival < KEEPING_UP * self._last_cost
+            self._gathering = self._gathering or behind
+            self._last_arrival = now
+            told = None if self._gathering else self._newest_locked()
+        if told is None:
+            self.driver.inbox.put(None)  # a wake: the run's thread gathers
+            return
+        self.driver.handle(Arrived(told, time.time()))
+        self._last_cost = time.perf_counter() - now
+
+    def _newest(self) -> int | None:
+        """The newest count of states not yet told to the core (now told), if any."""
+        with self._arriving:
+            return self._newest_locked()
+
+    def _newest_locked(self) -> int | None:
+        if self._arrived <= self._told:
+            return None
+        self._told = self._arrived
+        return self._told
