@@ -61,6 +61,11 @@ class LiveStates:
         self.count += 1
         return self.count
 
+    def row(self, tick: int) -> int:
+        """Ring position of `tick`, which must still be held."""
+        self._held(tick, tick + 1)
+        return tick % self.keep
+
     def rows(self, start: int, stop: int) -> np.ndarray:
         """Ring positions of ticks [start, stop), which must still be held."""
         self._held(start, stop)
@@ -141,16 +146,15 @@ class Ros2Bridge:
             log.warning("%s: skipped %s (warned once; counted in the summary)", self.topic, fault)
 
     def answer(self, first: int, tau: np.ndarray) -> None:
-        """One JointState of efforts per tick of a delivered batch (in tick order)."""
-        at = self.states.rows(first, first + len(tau))
+        """One JointState of efforts per tick of a delivered batch (in tick order), each
+        timed from its state's arrival to its put."""
         s = self.states
-        for k, (row, effort) in enumerate(zip(at.tolist(), tau, strict=True), start=first + 1):
-            stamp = int(s.stamps[row])
-            message = self._effort.message(stamp, (s.q[row], s.dq[row], effort))
-            attachment = Attachment(k, time.time_ns(), self._gid).encode()
+        for tick, effort in enumerate(tau, start=first):
+            row = s.row(tick)
+            message = self._effort.message(int(s.stamps[row]), (s.q[row], s.dq[row], effort))
+            attachment = Attachment(tick + 1, time.time_ns(), self._gid).encode()
             self._efforts.put(message, attachment=attachment)
-        done = time.perf_counter()
-        self.latencies.extend(done - s.arrived[at])
+            self.latencies.append(time.perf_counter() - s.arrived[row])
         with self._lock:
             self.answered += len(tau)
 
