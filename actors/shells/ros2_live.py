@@ -137,7 +137,7 @@ class Ros2Bridge:
                 self._fault(StateError("overrun", f"{self.states.count - self.answered} waiting"))
                 return
             held = self.states.append(state, arrived)
-        self.run.arrived(held)
+        self.run.arrived(held, arrived)
 
     def _fault(self, fault: StateError) -> None:
         """(Under the lock.) Count a message that is no tick; warn of its kind once."""

@@ -233,9 +233,10 @@ class Run:
         """Serve a live `source`, each delivery to `answer` at once (`Streams.answer_live`)."""
         self.streams.answer_live(source, answer, stop)
 
-    def arrived(self, ticks: int) -> None:
-        """A live stream's source has its first `ticks` states (any thread may say so)."""
-        self.streams.arrived(ticks)
+    def arrived(self, ticks: int, since: float | None = None) -> None:
+        """A live stream's source has its first `ticks` states (any thread may say so;
+        `since`: when its thread began to take the newest, `Streams.arrived`)."""
+        self.streams.arrived(ticks, since)
 
     def _kill_a_local_worker(self, chaos: Chaos) -> None:
         """Chaos: SIGKILL a live local worker (drawn from the seeded schedule's generator);

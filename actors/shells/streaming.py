@@ -25,9 +25,9 @@ __all__ = ["Streams"]
 # how often the run's thread tells the core the time while streaming: its timers are a
 # redrive (seconds), a placement sent again (a second), a recovery's grace (0.3 s)
 TIMER_EVERY_S = 0.02
-# an in-process live state computed in its source's thread keeps up while states come
-# further apart than this many times the time the previous took (else they wait queued)
-KEEPING_UP = 1.5
+# an in-process live state computed in its source's thread waited behind the previous one
+# when its callback began this soon after that one's computing ended (Zenoh's next turn)
+QUEUED_WITHIN_S = 50e-6
 
 
 class Streams:
@@ -45,9 +45,9 @@ class Streams:
         self._arrived = self._told = 0  # a live source's states, and those told to the core
         self._arriving = threading.Lock()  # sources' threads tell `_arrived` in turn
         # in-process live (see `arrived`): whether the run's thread gathers the states, and
-        # the previous state's arrival and the time its source's thread spent computing it
+        # when the source's thread last finished computing one
         self._gathering = False
-        self._last_arrival = self._last_cost = 0.0
+        self._computed = -1.0
         self._timed = 0.0  # when the core was last told the time
 
     @property
@@ -153,33 +153,32 @@ class Streams:
             self.driver.handle(Timer(now))
         return stopping
 
-    def arrived(self, ticks: int) -> None:
-        """A live stream's source has its first `ticks` states (any thread may say so).
+    def arrived(self, ticks: int, since: float | None = None) -> None:
+        """A live stream's source has its first `ticks` states (any thread may say so;
+        `since`: when, by `time.perf_counter`, the caller's thread began to take the newest).
         With `answer_live` the core takes them in the caller's thread, which then only
         publishes the batch. With the workers in this process (`in_process`) that publish
         computes it too (`LocalBus`): the caller's thread does so while it keeps up (no hop
         to the run's thread: 80 µs of a state's latency at p50, and most of its tail); once a
-        state comes sooner after the previous than computing that one took (it waited in
-        the source's socket), the run's thread takes them, and the states that come while it
-        computes wait in a batch of their own, until one batch finds none waiting."""
+        state's callback begins right as computing the previous one ends (it waited behind
+        it in the source's socket), the run's thread takes them, and the states that come
+        while it computes wait in a batch of their own, until one batch finds none waiting."""
         if self.driver.answer is None:
             self.driver.inbox.put(Arrived(ticks, time.time()))
             return
         if not self.options.in_process:
             self.driver.handle(Arrived(ticks, time.time()))
             return
-        now = time.perf_counter()
+        began = time.perf_counter() if since is None else since
         with self._arriving:
             self._arrived = max(self._arrived, ticks)
-            behind = now - self._last_arrival < KEEPING_UP * self._last_cost
-            self._gathering = self._gathering or behind
-            self._last_arrival = now
+            self._gathering = self._gathering or began - self._computed < QUEUED_WITHIN_S
             told = None if self._gathering else self._newest_locked()
         if told is None:
             self.driver.inbox.put(None)  # a wake: the run's thread gathers
             return
         self.driver.handle(Arrived(told, time.time()))
-        self._last_cost = time.perf_counter() - now
+        self._computed = time.perf_counter()
 
     def _newest(self) -> int | None:
         """The newest count of states not yet told to the core (now told), if any."""
