@@ -32,7 +32,8 @@ from zendyn.actors.ros2.rmw_zenoh import (
 )
 from zendyn.actors.ros2.states import JointStateStream, State, StateError
 from zendyn.actors.shells.ros2_live import LiveStates
-from zendyn.schema import RunError, build_schema, load_robot, pinocchio_tau
+from zendyn.actors.shells.run import Run, RunOptions
+from zendyn.schema import NodeId, RunError, build_schema, load_robot, pinocchio_tau
 
 ROOT = Path(__file__).resolve().parent.parent
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -275,3 +276,31 @@ def _answered(port: int) -> bool:
         got.wait(1.0)
         sub.undeclare()
     return got.is_set()
+
+
+def test_a_failure_in_the_source_s_thread_is_raised_in_the_run_s() -> None:
+    """In-process, a live state is computed in its source's thread: a run's failure there
+    (here a source that tells of states it does not hold) is raised where the run is served,
+    after what was answered before it."""
+    schema = build_schema(UR5)
+    # no batch driven again within the test (that would raise it in the run's thread too)
+    options = RunOptions(workers=1, in_process=True, live=True, batch=4, window=2,
+                         expire_after=60.0, stall_timeout=8.0)  # fmt: skip
+    answered: list[int] = []
+    with Run(schema, options) as run:
+        states = LiveStates(UR5.n, schema.node(NodeId("fext")).shape, 100, keep=64)
+
+        def feed() -> None:
+            for k in range(5):
+                run.arrived(states.append(State(k, np.zeros(6), np.zeros(6), np.zeros(6)), 0.0))
+                time.sleep(0.05)
+            run.arrived(states.count + 3)  # three states it never took
+
+        feeder = threading.Thread(target=feed)
+        deadline = time.monotonic() + 30
+        feeder.start()
+        with pytest.raises(RunError, match=r"ticks 5\.\.8 are not held"):
+            run.answer_live(states, lambda first, tau: answered.append(first),
+                            lambda: time.monotonic() > deadline)  # fmt: skip
+        feeder.join(timeout=30)
+    assert answered == [0, 1, 2, 3, 4]

@@ -132,11 +132,8 @@ class Driver:
             self.inbox.put(event)  # the run's thread: it yields what it delivers first
             return
         waiting = not self.delivered  # the run's thread may be waiting for this delivery
-        try:
-            self.handle(event)
-        except RunError as exc:
-            self._failed = exc
-        if (waiting and self.delivered) or self._failed is not None:
+        self.handle_here(event)
+        if waiting and self.delivered:
             self.inbox.put(None)
 
     @property
@@ -155,16 +152,27 @@ class Driver:
     # --- events in, instructions out ----------------------------------------------------------
     def pump(self, timeout: float) -> bool:
         """Hand one event to the core if one arrives within `timeout` (or wake for a
-        delivery made in a callback thread); True if one did."""
+        delivery made in a callback thread); True if one did. A failure in a callback
+        thread (`handle_here`) is raised here, once."""
         try:
             event = self.inbox.get(timeout=timeout)
         except queue.Empty:
             return False
         if self._failed is not None:
-            raise self._failed
+            failed, self._failed = self._failed, None
+            raise failed
         if event is not None:
             self.handle(event)
         return True
+
+    def handle_here(self, event: DriverEvent) -> None:
+        """`handle` in a callback thread: a run's failure there goes to the run's thread,
+        which `pump` raises it in (a callback's exception would only be logged by Zenoh)."""
+        try:
+            self.handle(event)
+        except RunError as exc:
+            self._failed = exc
+            self.inbox.put(None)
 
     def handle(self, event: DriverEvent) -> None:
         """Hand `event` to the core and carry out what it calls for, in turn with the

@@ -167,7 +167,7 @@ class Streams:
             self.driver.inbox.put(Arrived(ticks, time.time()))
             return
         if not self.options.in_process:
-            self.driver.handle(Arrived(ticks, time.time()))
+            self.driver.handle_here(Arrived(ticks, time.time()))
             return
         began = time.perf_counter() if since is None else since
         with self._arriving:
@@ -177,7 +177,7 @@ class Streams:
         if told is None:
             self.driver.inbox.put(None)  # a wake: the run's thread gathers
             return
-        self.driver.handle(Arrived(told, time.time()))
+        self.driver.handle_here(Arrived(told, time.time()))
         self._computed = time.perf_counter()
 
     def _newest(self) -> int | None:
