@@ -92,8 +92,7 @@ def test_a_lost_replica_leaves_its_batches_to_the_other_lanes(tmp_path: Path) ->
     the remaining lanes, every tick exactly once."""
     proc, out, tau = _run(tmp_path, "--ticks", "20000", "--batch", "4", "--placement", "replicas")
     victim = random.Random(os.getpid()).choice(_workers(proc, 3))
-    _streaming(proc, tmp_path)
-    time.sleep(0.5)
+    _streaming(proc, tmp_path, past=2000)  # a while into the stream, by count (as above)
     assert proc.poll() is None, "the run ended before the fault"
     os.kill(victim, signal.SIGKILL)
     assert proc.wait(timeout=300) == 0, (tmp_path / "stderr.txt").read_text()[-3000:]
@@ -108,8 +107,7 @@ def test_a_hung_worker_is_replaced_and_its_late_results_never_reach_the_sink(
 ) -> None:
     proc, out, tau = _run(tmp_path, "--ticks", "40000", "--batch", "8", "--workers", "3")
     victim = _workers(proc, 3)[1]
-    _streaming(proc, tmp_path)
-    time.sleep(1.0)
+    _streaming(proc, tmp_path, past=4000)
     assert proc.poll() is None, "the run ended before the fault"
     os.kill(victim, signal.SIGSTOP)
     try:
@@ -137,8 +135,7 @@ def test_workers_lost_one_by_one_until_none_is_left(tmp_path: Path) -> None:
     proc, out, tau = _run(tmp_path, "--ticks", "200000", "--batch", "8", "--window", "1",
                           "--workers", "3", "--rejoin-timeout", "2")  # fmt: skip
     pids = _workers(proc, 3)
-    _streaming(proc, tmp_path)
-    time.sleep(0.5)
+    _streaming(proc, tmp_path, past=2000)
     for pid in pids:
         assert proc.poll() is None, "the run ended before the faults"
         os.kill(pid, signal.SIGKILL)
