@@ -15,6 +15,7 @@ import pytest
 import zenoh
 from conftest import CLI, until
 from zendyn.actors.data.bus import LocalBus, Message
+from zendyn.actors.data.keys import RunKeys
 from zendyn.actors.data.transport import (
     RECONNECT,
     config_value,
@@ -92,6 +93,31 @@ def test_a_worker_waiting_for_its_run_says_what_it_sees() -> None:
         for ln in lines
     ), done.stderr
     assert f"(mode peer, listening on {endpoint}, connecting to nothing)" in lines[-1]
+    assert "the run's driver not seen (no token); linked to 0 Zenoh peer(s)" in lines[-1]
+
+
+def test_a_worker_says_when_its_driver_is_seen_but_does_not_answer() -> None:
+    """A driver's token with no description behind it (a route broken one way) is told
+    apart from a driver not yet up: the worker's line says it sees the token."""
+    endpoint = loopback_endpoint()
+    worker = subprocess.Popen(
+        [*CLI, "worker", "--run", "mute1", "--id", "wq", "--listen", endpoint,
+         "--startup-timeout", "6.5"],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        with open_session(zenoh_config(connect=[endpoint])) as s:
+            token = s.liveliness().declare_token(RunKeys("mute1").driver)
+            _, err = worker.communicate(timeout=60)
+            token.undeclare()
+    finally:
+        if worker.poll() is None:
+            worker.kill()
+            worker.wait()
+    assert worker.returncode == 2, err
+    last = err.strip().splitlines()[-1]
+    assert "the run's driver seen (its token is up) but does not answer" in last, err
+    assert "linked to 1 Zenoh peer(s)" in last, err
 
 
 _RX_THREADS = """

@@ -33,6 +33,7 @@ __all__ = [
     "describe_transport",
     "free_port",
     "is_loopback",
+    "linked",
     "loopback_endpoint",
     "open_session",
     "zenoh_config",
@@ -220,6 +221,12 @@ def describe_transport(conf: zenoh.Config) -> str:
         parts.append(f"listening on {', '.join(listen) or 'nothing'}")
     parts.append(f"connecting to {', '.join(connect) or 'nothing'}")
     return ", ".join(parts)
+
+
+def linked(session: zenoh.Session) -> str:
+    """`linked to N Zenoh peer(s) or router(s)`: what a waiting process's session has."""
+    n = len(list(session.info.peers_zid())) + len(list(session.info.routers_zid()))
+    return f"linked to {n} Zenoh peer(s) or router(s)"
 
 
 def open_session(conf: zenoh.Config) -> zenoh.Session:

@@ -18,6 +18,7 @@ from zendyn.schema import NodeId, RunError, Schema, ZendynError
 from ..core.control import Rejections
 from ..data.description import refusal, refused_extensions, schema_from_description
 from ..data.keys import RunKeys
+from ..data.transport import linked
 from ..data.waiting import Waiting
 from ..data.wire import decode
 
@@ -40,7 +41,6 @@ def fetch_description(
         f"check that `zendyn run --run {keys.run}` is up and that both connect to the"
         " same router (or this worker to the driver's endpoint)",
     )  # fmt: skip
-    seen = f"no answer on {keys.description} yet"
     while time.monotonic() < deadline and not stopping():
         for reply in session.get(keys.description, timeout=2.0):
             if reply.ok is not None:
@@ -56,12 +56,20 @@ def fetch_description(
                 if schema is None:
                     raise RunError(refusal(keys.run, refused))
                 return schema, info
-        waiting.poll(lambda: seen)
+        waiting.poll(lambda: f"no answer on {keys.description} yet; {_seen(session, keys)}")
         time.sleep(0.2)
     msg = f"run {keys.run!r}: no description on {keys.description} within {timeout:.0f} s"
-    if transport:
-        msg += f" ({transport})"
+    msg += f"; {_seen(session, keys)}" + (f" ({transport})" if transport else "")
     raise RunError(msg)
+
+
+def _seen(session: zenoh.Session, keys: RunKeys) -> str:
+    """What a worker without its run's description sees: whether the driver's token is
+    there (a driver seen but not answering is a broken route, not a driver not yet up),
+    and how many Zenoh peers and routers its session is linked to."""
+    token = any(r.ok is not None for r in session.liveliness().get(keys.driver, timeout=1.0))
+    driver = "seen (its token is up) but does not answer" if token else "not seen (no token)"
+    return f"the run's driver {driver}; {linked(session)}"
 
 
 def clock_offset(session: zenoh.Session, keys: RunKeys, driver_host: str, who: str) -> float:

@@ -50,6 +50,7 @@ from ..data.transport import (
     concrete_listen,
     config_value,
     describe_transport,
+    linked,
     open_session,
     zenoh_config,
 )
@@ -192,7 +193,9 @@ class Run:
         if p is None:
             return f"live: {sorted(self.core.live)}"
         took = self.core.taken_by()
-        return f"placement {p.version} taken by {took}, not by {sorted(set(p.workers) - set(took))}"
+        rest = sorted(set(p.workers) - set(took))
+        said = f"placement {p.version} taken by {took}, not by {rest}"
+        return said if self.session is None else f"{said}; {linked(self.session)}"
 
     def _wait(
         self, done: Callable[[], bool], what: str, seen: Callable[[], str] | None = None,
