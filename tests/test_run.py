@@ -485,3 +485,21 @@ def test_a_script_of_the_python_api_runs_once_its_workers_fork_warm(
                           timeout=120)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert done.stdout.splitlines() == ["the script's body", "ticks 64"], done.stdout
+
+
+def test_a_run_s_processes_share_no_memory_segments() -> None:
+    """Zenoh's shared memory is off in a run's sessions (transport.py, SHARED_MEMORY): a
+    process maps and locks every pool it receives from, for its whole life. Frames of 64
+    UR5 ticks are far over Zenoh's 3 KB threshold, both ways between driver and workers."""
+    schema = build_schema(load_robot("ur5"))
+    traj = make_trajectory(schema.robot, "random", 512, seed=3)
+    with Run(schema, RunOptions(workers=2, batch=64, window=2)) as run:
+        delivered = sum(len(tau) for _, tau in run.stream(traj))
+        assert run.workers is not None
+        maps = {
+            w: Path(f"/proc/{p.pid}/maps").read_text() for w, p in run.workers.processes.items()
+        }
+    assert delivered == 512
+    assert len(maps) == 2
+    for worker, text in maps.items():
+        assert ".zenoh" not in text, f"{worker} maps Zenoh shared memory"

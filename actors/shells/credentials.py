@@ -135,7 +135,8 @@ class RunCredentials:
             "mode": "client",
             "connect": {"endpoints": list(endpoints)},
             "scouting": {"multicast": {"enabled": False}},
-            "transport": {"auth": {"usrpwd": self.usrpwd()}},
+            # no shared memory, as in every session zendyn configures (transport.py)
+            "transport": {"auth": {"usrpwd": self.usrpwd()}, "shared_memory": {"enabled": False}},
         }
         _write_private(self.config, json.dumps(conf, indent=2) + "\n")
         announce(self.run)  # last: the files are complete
