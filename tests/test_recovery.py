@@ -236,6 +236,7 @@ def test_a_worker_asks_for_the_run_s_constants_until_they_are_served() -> None:
         assert set(got) == set(ids)
         assert all(np.array_equal(got[i], values[i]) for i in ids)
         t0 = time.monotonic()
-        with pytest.raises(RunError, match=r"constants not served by the run: \['H/1'"):
+        with pytest.raises(RunError, match=r"constants not served by the run: \['H/1'") as e:
             fetch_constants(session, keys, schema, known, (NodeId.parse("H/1"),), patience=1.0)
+        assert "the run's driver not seen (no token); linked to 1 Zenoh peer(s)" in str(e.value)
         assert 1.0 <= time.monotonic() - t0 < 8.0

@@ -111,7 +111,7 @@ def fetch_constants(
         pause = min(2 * pause, 2.0)
     missing = [str(i) for i in ids if i not in known]
     if missing:
-        msg = f"constants not served by the run: {missing}"
+        msg = f"constants not served by the run: {missing}; {_seen(session, keys)}"
         raise RunError(msg)
     return {i: known[i] for i in ids}
 
