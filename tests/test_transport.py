@@ -17,6 +17,7 @@ from conftest import CLI, until
 from zendyn.actors.data.bus import LocalBus, Message
 from zendyn.actors.data.keys import RunKeys
 from zendyn.actors.data.transport import (
+    DATA_QUEUE_BATCHES,
     RECONNECT,
     config_value,
     describe_transport,
@@ -193,9 +194,14 @@ def test_a_client_comes_back_to_its_restarted_router() -> None:
     ids=lambda p: p.name,
 )
 def test_the_shipped_configs_dial_again_as_zendyn_does(path: Path) -> None:
-    """deploy/zenoh/*.json5 set the back-off themselves (for zenohd and other tools too)."""
+    """deploy/zenoh/*.json5 set the back-off, the data queue and no shared memory
+    themselves, as zendyn's own sessions (for zenohd and other tools too)."""
     conf = zenoh.Config.from_file(str(path))
+    own = zenoh_config()
     assert config_value(conf, "connect/retry") == RECONNECT
+    for key in ("transport/link/tx/queue/size/data", "transport/shared_memory/enabled"):
+        assert config_value(conf, key) == config_value(own, key), key
+    assert config_value(own, "transport/link/tx/queue/size/data") == DATA_QUEUE_BATCHES
 
 
 def test_a_local_bus_hands_frames_over_in_the_publisher_s_thread_after_its_turn() -> None:

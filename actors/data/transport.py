@@ -95,6 +95,14 @@ RECONNECT = {"period_init_ms": 100, "period_max_ms": 100, "period_increase_facto
 # were lost while its small messages went through (after 110 and 2038 runs under load:
 # every worker waited 60 s for the description). Loopback TCP carries the same bytes.
 
+# A link's queue of data messages, in batches of up to 64 KB (Zenoh's own: 2). A frame of
+# hundreds of KB (a batch of 256 or 4096 ticks) is many fragments: with 2 in the queue the
+# sender waited on the link's thread for each. With 16, UR5 `balanced` at batch 256 went from
+# 0.18 / 0.19 to 0.22 / 0.23 of the reference (the workers' Zenoh CPU 455-766 -> 291-504 us
+# a batch) and `replicas` at 4096 from 1.09 / 1.06 to 1.23 / 1.22 (A B A B, 2026-12-25
+# 02:30, load 1.3-2.7); a larger rx buffer alone (1 MiB) changed nothing.
+DATA_QUEUE_BATCHES = 16
+
 # Zenoh 1.10 reads every link of a process on a pool of 2 "rx" threads, and closing the
 # transport of a peer whose link was cut holds one of them for about 10 s: a host with two
 # workers cut off stalled every other link of the router that long (4 runs in 10 of
@@ -170,6 +178,7 @@ def zenoh_config(
             conf.insert_json5("connect/exit_on_failure", "true")
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         conf.insert_json5("transport/shared_memory/enabled", "false")  # see SHARED_MEMORY
+        conf.insert_json5("transport/link/tx/queue/size/data", str(DATA_QUEUE_BATCHES))
         conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(PEER_AUTOCONNECT))
     if mode and config is not None:
         conf.insert_json5("mode", json.dumps(mode))
