@@ -25,6 +25,7 @@ from zendyn.schema import ZendynError
 __all__ = [
     "PEER_AUTOCONNECT",
     "RECONNECT",
+    "SHARED_MEMORY",
     "SWITCH_INTERVAL_S",
     "add_transport_options",
     "concrete_listen",
@@ -88,12 +89,13 @@ LEASE_MS = 1500  # a hung peer is declared lost within about this long (Zenoh's 
 # after the fault. Every 100 ms (a refused dial costs next to nothing): back within 100 ms.
 RECONNECT = {"period_init_ms": 100, "period_max_ms": 100, "period_increase_factor": 1.0}
 
-# SHARED_MEMORY: off. Zenoh 1.10 sends a message over 3 KB to a process of the same host
+# Zenoh's shared memory: off. Zenoh 1.10 sends a message over 3 KB to a process of the same host
 # through a 16 MiB pool of its session's, which the receiver maps and locks for the rest of
 # its life (eclipse-zenoh/zenoh#2787): a process that had run 300 runs held 62 segments
 # (477 MB locked), and then a session's replies over the threshold (a run's description)
 # were lost while its small messages went through (after 110 and 2038 runs under load:
 # every worker waited 60 s for the description). Loopback TCP carries the same bytes.
+SHARED_MEMORY = False
 
 # A link's queue of data messages, in batches of up to 64 KB (Zenoh's own: 2). A frame of
 # hundreds of KB (a batch of 256 or 4096 ticks) is many fragments: with 2 in the queue the
@@ -177,7 +179,7 @@ def zenoh_config(
             conf.insert_json5("connect/timeout_ms", "10000")
             conf.insert_json5("connect/exit_on_failure", "true")
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
-        conf.insert_json5("transport/shared_memory/enabled", "false")  # see SHARED_MEMORY
+        conf.insert_json5("transport/shared_memory/enabled", json.dumps(SHARED_MEMORY))
         conf.insert_json5("transport/link/tx/queue/size/data", str(DATA_QUEUE_BATCHES))
         conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(PEER_AUTOCONNECT))
     if mode and config is not None:

@@ -26,7 +26,7 @@ import zenoh
 from zendyn.schema import ZendynError
 
 from ..core.options import RunOptions
-from ..data.transport import config_value, is_loopback, open_session
+from ..data.transport import SHARED_MEMORY, config_value, is_loopback, open_session
 
 __all__ = [
     "LocalAccess", "RunCredentials", "announce", "local_credentials", "open_run_session",
@@ -135,8 +135,10 @@ class RunCredentials:
             "mode": "client",
             "connect": {"endpoints": list(endpoints)},
             "scouting": {"multicast": {"enabled": False}},
-            # no shared memory, as in every session zendyn configures (transport.py)
-            "transport": {"auth": {"usrpwd": self.usrpwd()}, "shared_memory": {"enabled": False}},
+            "transport": {
+                "auth": {"usrpwd": self.usrpwd()},
+                "shared_memory": {"enabled": SHARED_MEMORY},  # as every session of zendyn's
+            },
         }
         _write_private(self.config, json.dumps(conf, indent=2) + "\n")
         announce(self.run)  # last: the files are complete
