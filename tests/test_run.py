@@ -16,6 +16,7 @@ import pytest
 import zenoh
 from conftest import CLI, run_client, until, zendyn_json
 from zendyn.actors.core.hosting import SOURCE, host, link_nodes
+from zendyn.actors.data.shared_memory import POOL_BYTES, can_lock
 from zendyn.actors.data.trajectory import make_trajectory
 from zendyn.actors.data.transport import loopback_endpoint
 from zendyn.actors.data.wire import decode
@@ -487,19 +488,39 @@ def test_a_script_of_the_python_api_runs_once_its_workers_fork_warm(
     assert done.stdout.splitlines() == ["the script's body", "ticks 64"], done.stdout
 
 
-def test_a_run_s_processes_share_no_memory_segments() -> None:
-    """Zenoh's shared memory is off in a run's sessions (transport.py, SHARED_MEMORY): a
-    process maps and locks every pool it receives from, for its whole life. Frames of 64
-    UR5 ticks are far over Zenoh's 3 KB threshold, both ways between driver and workers."""
+def _pools(pid: int | str) -> set[str]:
+    """The Zenoh shared-memory pools (segments of `POOL_BYTES` or more) process `pid` maps."""
+    pools = set()
+    for line in Path(f"/proc/{pid}/maps").read_text().splitlines():
+        fields = line.split()
+        if len(fields) > 5 and fields[5].endswith(".zenoh"):
+            low, high = (int(x, 16) for x in fields[0].split("-"))
+            if high - low >= POOL_BYTES:
+                pools.add(fields[5])
+    return pools
+
+
+def test_large_frames_reach_workers_in_shared_memory_and_a_driver_maps_no_pool() -> None:
+    """Frames of 4096 UR5 ticks (590 KB of sources, the links between `balanced` workers,
+    196 KB of results) reach the workers through shared memory where this process may lock it (CI's root), and
+    the driver, which lives long, maps no other process's pool (a receiver keeps each mapped
+    and locked for life, eclipse-zenoh/zenoh#2787): two runs map no more than its own."""
     schema = build_schema(load_robot("ur5"))
-    traj = make_trajectory(schema.robot, "random", 512, seed=3)
-    with Run(schema, RunOptions(workers=2, batch=64, window=2)) as run:
-        delivered = sum(len(tau) for _, tau in run.stream(traj))
-        assert run.workers is not None
-        maps = {
-            w: Path(f"/proc/{p.pid}/maps").read_text() for w, p in run.workers.processes.items()
-        }
-    assert delivered == 512
-    assert len(maps) == 2
-    for worker, text in maps.items():
-        assert ".zenoh" not in text, f"{worker} maps Zenoh shared memory"
+    traj = make_trajectory(schema.robot, "random", 8192, seed=3)
+    before, seen = _pools("self"), []
+    for _ in range(2):
+        with Run(schema, RunOptions(workers=2, batch=4096, window=2)) as run:
+            delivered = sum(len(tau) for _, tau in run.stream(traj))
+            assert run.workers is not None
+            workers = {w: _pools(p.pid) for w, p in run.workers.processes.items()}
+        assert delivered == 8192
+        assert accuracy(run, traj, pinocchio_ticks=0)["max_abs_diff_reference"] == 0.0
+        seen.append(_pools("self") - before)
+    assert seen[0] == seen[1], "a second run's workers left their pools mapped in the driver"
+    if not can_lock():  # a process that cannot lock what it maps takes no part
+        assert seen[0] == set() and all(not w for w in workers.values()), workers
+        return
+    assert len(seen[0]) == 1  # its own, which its workers map
+    (own,) = seen[0]
+    mapped = set().union(*workers.values())
+    assert own in mapped and len(mapped) >= 2, workers  # the driver's, and a worker's

@@ -19,6 +19,7 @@ from zendyn.actors.data.keys import RunKeys
 from zendyn.actors.data.transport import (
     DATA_QUEUE_BATCHES,
     RECONNECT,
+    ZENOH_SHARED_MEMORY,
     config_value,
     describe_transport,
     is_loopback,
@@ -194,14 +195,18 @@ def test_a_client_comes_back_to_its_restarted_router() -> None:
     ids=lambda p: p.name,
 )
 def test_the_shipped_configs_dial_again_as_zendyn_does(path: Path) -> None:
-    """deploy/zenoh/*.json5 set the back-off, the data queue and no shared memory
-    themselves, as zendyn's own sessions (for zenohd and other tools too)."""
+    """deploy/zenoh/*.json5 set the back-off and the data queue themselves, as zendyn's own
+    sessions (for zenohd and other tools too), and no Zenoh use of shared memory: none at all
+    (a lab's processes live long, on hosts of their own), where zendyn's sessions use it for
+    their large frames to workers only."""
     conf = zenoh.Config.from_file(str(path))
     own = zenoh_config()
     assert config_value(conf, "connect/retry") == RECONNECT
-    for key in ("transport/link/tx/queue/size/data", "transport/shared_memory/enabled"):
-        assert config_value(conf, key) == config_value(own, key), key
-    assert config_value(own, "transport/link/tx/queue/size/data") == DATA_QUEUE_BATCHES
+    key = "transport/link/tx/queue/size/data"
+    assert config_value(conf, key) == config_value(own, key) == DATA_QUEUE_BATCHES
+    assert config_value(conf, "transport/shared_memory/enabled") is False
+    optimization = "transport/shared_memory/transport_optimization/enabled"
+    assert config_value(own, optimization) is ZENOH_SHARED_MEMORY is False
 
 
 def test_a_local_bus_hands_frames_over_in_the_publisher_s_thread_after_its_turn() -> None:

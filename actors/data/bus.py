@@ -22,6 +22,8 @@ from typing import NamedTuple, Protocol
 
 import zenoh
 
+from .shared_memory import MIN_SHARED_BYTES, in_shared_memory
+
 __all__ = [
     "Bus", "Link", "LocalBus", "MemoryBus", "Message", "Subscription", "ZenohBus", "matches",
 ]  # fmt: skip
@@ -51,19 +53,24 @@ class Subscription(Protocol):
 
 
 class Bus(Protocol):
-    """Publishers and subscribers on keys (key expressions, wildcards too, for subscribers)."""
+    """Publishers and subscribers on keys (key expressions, wildcards too, for subscribers);
+    a `shared` publisher's readers are workers, which may get its large frames in shared
+    memory (zendyn.actors.data.shared_memory)."""
 
-    def publisher(self, key: str) -> Link: ...
+    def publisher(self, key: str, shared: bool = False) -> Link: ...
 
     def subscribe(self, key: str, callback: Callable[[Message], None]) -> Subscription: ...
 
 
 class _ZenohLink:
-    def __init__(self, publisher: zenoh.Publisher) -> None:
-        self._pub = publisher
+    def __init__(self, publisher: zenoh.Publisher, shared: bool) -> None:
+        self._pub, self._shared = publisher, shared
 
     def put(self, payload: bytes, tag: bytes | None = None) -> None:
-        self._pub.put(payload, attachment=tag)
+        if self._shared and len(payload) >= MIN_SHARED_BYTES:
+            self._pub.put(in_shared_memory(payload), attachment=tag)
+        else:
+            self._pub.put(payload, attachment=tag)
 
     def undeclare(self) -> None:
         self._pub.undeclare()
@@ -71,13 +78,15 @@ class _ZenohLink:
 
 class ZenohBus:
     """The bus over a Zenoh session: data links block when congested (no frame is dropped
-    by Zenoh; losses come from the network and are redriven)."""
+    by Zenoh; losses come from the network and are redriven). `shares`: the session puts
+    its shared publishers' large frames in shared memory (transport.frames_shared)."""
 
-    def __init__(self, session: zenoh.Session) -> None:
-        self.session = session
+    def __init__(self, session: zenoh.Session, shares: bool = False) -> None:
+        self.session, self.shares = session, shares
 
-    def publisher(self, key: str) -> Link:
-        return _ZenohLink(self.session.declare_publisher(key, congestion_control=BLOCK))
+    def publisher(self, key: str, shared: bool = False) -> Link:
+        pub = self.session.declare_publisher(key, congestion_control=BLOCK)
+        return _ZenohLink(pub, shared and self.shares)
 
     def held(self, lock: threading.Lock) -> AbstractContextManager[object]:
         """`lock`, held by a shell while it works on its core and puts what that calls for
@@ -112,19 +121,19 @@ class LocalBus(ZenohBus):
     once the thread lets go of it, so that the subscriber can take its own turn; a failing
     subscriber is logged, as Zenoh logs one, and the others still get theirs."""
 
-    def __init__(self, session: zenoh.Session) -> None:
-        super().__init__(session)
+    def __init__(self, session: zenoh.Session, shares: bool = False) -> None:
+        super().__init__(session, shares)
         self.subscribers: list[_LocalSubscription] = []  # replaced whole, under `changing`
         self.version = 0  # changes with the subscribers (links keep their matches per version)
         self.changing = threading.Lock()  # workers of the process subscribe from their threads
         self._thread = _Thread()
 
-    def publisher(self, key: str) -> Link:
+    def publisher(self, key: str, shared: bool = False) -> Link:
         remote = zenoh.Locality.REMOTE
         pub = self.session.declare_publisher(
             key, congestion_control=BLOCK, allowed_destination=remote
         )
-        return _LocalLink(self, key, pub)
+        return _LocalLink(self, key, _ZenohLink(pub, shared and self.shares), pub)
 
     def subscribe(self, key: str, callback: Callable[[Message], None]) -> Subscription:
         # other processes' frames come through Zenoh; this one's links put none locally
@@ -201,8 +210,13 @@ class _LocalSubscription:
 
 
 class _LocalLink:
-    def __init__(self, bus: LocalBus, key: str, publisher: zenoh.Publisher) -> None:
-        self.bus, self.key, self._pub = bus, key, publisher
+    """A `LocalBus` link: to other processes through `remote` while one subscribes, to this
+    process's subscribers in the publisher's thread."""
+
+    def __init__(
+        self, bus: LocalBus, key: str, remote: _ZenohLink, publisher: zenoh.Publisher
+    ) -> None:
+        self.bus, self.key, self._out, self._pub = bus, key, remote, publisher
         self._listener = publisher.declare_matching_listener(self._on_matching)
         status = publisher.matching_status  # a MatchingStatus (the stub says a bool)
         self._remote = bool(getattr(status, "matching", status))  # another process subscribes
@@ -214,7 +228,7 @@ class _LocalLink:
 
     def put(self, payload: bytes, tag: bytes | None = None) -> None:
         if self._remote:
-            self._pub.put(payload, attachment=tag)
+            self._out.put(payload, tag)
         if self._version != self.bus.version:
             self._version, self._targets = self.bus.version, self.bus.targets(self.key)
         if self._targets:
@@ -262,7 +276,7 @@ class MemoryBus:
     subscribers: list[_MemorySubscription] = field(default_factory=list)
     pending: list[tuple[Callable[[Message], None], Message]] = field(default_factory=list)
 
-    def publisher(self, key: str) -> Link:
+    def publisher(self, key: str, shared: bool = False) -> Link:
         return _MemoryLink(self, key)
 
     def subscribe(self, key: str, callback: Callable[[Message], None]) -> Subscription:

@@ -22,16 +22,19 @@ from typing import Any
 import zenoh
 from zendyn.schema import ZendynError
 
+from .shared_memory import can_lock
+
 __all__ = [
     "PEER_AUTOCONNECT",
     "RECONNECT",
-    "SHARED_MEMORY",
     "SWITCH_INTERVAL_S",
+    "ZENOH_SHARED_MEMORY",
     "add_transport_options",
     "concrete_listen",
     "config_value",
     "connect_args",
     "describe_transport",
+    "frames_shared",
     "free_port",
     "is_loopback",
     "linked",
@@ -89,13 +92,14 @@ LEASE_MS = 1500  # a hung peer is declared lost within about this long (Zenoh's 
 # after the fault. Every 100 ms (a refused dial costs next to nothing): back within 100 ms.
 RECONNECT = {"period_init_ms": 100, "period_max_ms": 100, "period_increase_factor": 1.0}
 
-# Zenoh's shared memory: off. Zenoh 1.10 sends a message over 3 KB to a process of the same host
-# through a 16 MiB pool of its session's, which the receiver maps and locks for the rest of
-# its life (eclipse-zenoh/zenoh#2787): a process that had run 300 runs held 62 segments
-# (477 MB locked), and then a session's replies over the threshold (a run's description)
-# were lost while its small messages went through (after 110 and 2038 runs under load:
-# every worker waited 60 s for the description). Loopback TCP carries the same bytes.
-SHARED_MEMORY = False
+# Zenoh's shared memory: on only where this process can lock what it maps
+# (zendyn.actors.data.shared_memory), and then only for the frames zendyn puts there itself,
+# its links' to workers. Zenoh's own use of it (every message over 3 KB to a process of the
+# same host, through a 16 MiB pool of the session's) stays off: a receiver maps and locks
+# each such pool for the rest of its life (eclipse-zenoh/zenoh#2787), and a process that had
+# run 300 runs held 62 segments (477 MB locked) and then lost a session's replies over the
+# threshold (a run's description) while its small messages went through.
+ZENOH_SHARED_MEMORY = False  # Zenoh's own use (`transport_optimization`)
 
 # A link's queue of data messages, in batches of up to 64 KB (Zenoh's own: 2). A frame of
 # hundreds of KB (a batch of 256 or 4096 ticks) is many fragments: with 2 in the queue the
@@ -179,7 +183,9 @@ def zenoh_config(
             conf.insert_json5("connect/timeout_ms", "10000")
             conf.insert_json5("connect/exit_on_failure", "true")
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
-        conf.insert_json5("transport/shared_memory/enabled", json.dumps(SHARED_MEMORY))
+        conf.insert_json5("transport/shared_memory/enabled", json.dumps(can_lock()))
+        optimization = "transport/shared_memory/transport_optimization/enabled"
+        conf.insert_json5(optimization, json.dumps(ZENOH_SHARED_MEMORY))
         conf.insert_json5("transport/link/tx/queue/size/data", str(DATA_QUEUE_BATCHES))
         conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(PEER_AUTOCONNECT))
     if mode and config is not None:
@@ -213,6 +219,12 @@ def config_value(conf: zenoh.Config, key: str) -> Any:
     if isinstance(value, dict) and {"router", "peer", "client"} & value.keys():
         return value.get(json.loads(conf.get_json("mode")) or "peer")
     return value
+
+
+def frames_shared(conf: zenoh.Config) -> bool:
+    """Whether a session of `conf` puts its large frames to workers in shared memory: its
+    shared memory on, and this process able to lock what it maps."""
+    return config_value(conf, "transport/shared_memory/enabled") is True and can_lock()
 
 
 def concrete_listen(conf: zenoh.Config) -> list[str]:

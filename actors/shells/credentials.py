@@ -26,7 +26,7 @@ import zenoh
 from zendyn.schema import ZendynError
 
 from ..core.options import RunOptions
-from ..data.transport import SHARED_MEMORY, config_value, is_loopback, open_session
+from ..data.transport import config_value, is_loopback, open_session
 
 __all__ = [
     "LocalAccess", "RunCredentials", "announce", "local_credentials", "open_run_session",
@@ -137,7 +137,8 @@ class RunCredentials:
             "scouting": {"multicast": {"enabled": False}},
             "transport": {
                 "auth": {"usrpwd": self.usrpwd()},
-                "shared_memory": {"enabled": SHARED_MEMORY},  # as every session of zendyn's
+                # a dashboard lives long: it maps no pool (data/shared_memory.py), it gets copies
+                "shared_memory": {"enabled": False},
             },
         }
         _write_private(self.config, json.dumps(conf, indent=2) + "\n")

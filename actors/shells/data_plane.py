@@ -17,7 +17,7 @@ from zendyn.schema import NodeId
 
 from ..core.batches import Batches
 from ..core.events import FrameIn
-from ..core.hosting import Hosting
+from ..core.hosting import SINK, Hosting
 from ..core.placement import Placement
 from ..core.state import Advance, Channel, Dest
 from ..data.bus import Link, Message, ZenohBus
@@ -88,8 +88,9 @@ class DataPlane:
         for channel in hosting.wiring.channels:
             key = self.keys.channel(channel, self.id)
             self._data.append(self.bus.subscribe(key, on_frame(channel)))
-        self.links = {
-            dst: self.bus.publisher(self.keys.link(self.id, dst)) for dst in hosting.outputs
+        self.links = {  # a driver lives long: its results are copied, never shared
+            dst: self.bus.publisher(self.keys.link(self.id, dst), shared=dst.receiver != SINK)
+            for dst in hosting.outputs
         }
         self._data += list(self.links.values())
         self.node_pubs = {}

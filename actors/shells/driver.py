@@ -220,7 +220,7 @@ class Driver:
         for lane in self.core.lanes:
             for w, _ in lane.feeds:
                 if w not in self._feed_pubs:
-                    self._feed_pubs[w] = bus.publisher(self.keys.link(SOURCE, w))
+                    self._feed_pubs[w] = bus.publisher(self.keys.link(SOURCE, w), shared=True)
         for w in self._feed_pubs.keys() - set(placement.workers):
             with contextlib.suppress(zenoh.ZError):
                 self._feed_pubs.pop(w).undeclare()

@@ -42,7 +42,7 @@ from ..core.events import FaultInjected, Timer
 from ..core.model import RunPolicy
 from ..core.options import RunOptions, new_run_id
 from ..core.recovery import Chaos
-from ..data.bus import LocalBus
+from ..data.bus import LocalBus, ZenohBus
 from ..data.description import describe, extension_modules
 from ..data.keys import RunKeys
 from ..data.trajectory import Source
@@ -50,6 +50,7 @@ from ..data.transport import (
     concrete_listen,
     config_value,
     describe_transport,
+    frames_shared,
     linked,
     open_session,
     zenoh_config,
@@ -160,7 +161,9 @@ class Run:
             gather=opt.live,
         )  # fmt: skip
         description = json.dumps(info)
-        bus = LocalBus(s) if opt.in_process else None  # the driver's and its workers' links
+        shares = frames_shared(conf)  # large frames to workers in shared memory
+        local = LocalBus(s, shares) if opt.in_process else None  # its workers' links too
+        bus = local or ZenohBus(s, shares)  # the driver's links
         self._declared += [
             s.liveliness().declare_token(self.keys.driver),
             *serve_run(s, self.keys, self.schema, description, lambda: self.core.published),
@@ -168,7 +171,7 @@ class Run:
         ]
         self.workers = LocalWorkers(
             self.id, self.endpoints, self.client, extension_modules(self.schema),
-            opt.worker_config or opt.config, opt.worker_log, bus,
+            opt.worker_config or opt.config, opt.worker_log, local,
         )  # fmt: skip
         self.workers.spawn(opt.workers)
         expect = opt.expect_workers if opt.expect_workers is not None else max(1, opt.workers)

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import zenoh
 
+from ..data.bus import ZenohBus
 from ..data.keys import checked_worker_id
-from ..data.transport import SWITCH_INTERVAL_S, describe_transport
+from ..data.transport import SWITCH_INTERVAL_S, describe_transport, frames_shared
 from .credentials import open_run_session
 from .worker import Worker
 
@@ -45,7 +46,7 @@ def serve_worker(
     worker = Worker(
         session, spec.run, worker_id, startup_timeout=spec.startup_timeout, host=spec.host,
         driver_grace=spec.driver_grace, transport=describe_transport(conf),
-        allow_extensions=spec.allow_extensions,
+        allow_extensions=spec.allow_extensions, bus=ZenohBus(session, frames_shared(conf)),
     )  # fmt: skip
     for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C: leave cleanly, like the stop key
         signal.signal(sig, lambda *_: worker.stopping.set())
