@@ -41,6 +41,7 @@ def test_peer_benchmark_in_a_loopback_namespace(
     tmp = Path(tempfile.mkdtemp(prefix="zp"))
     monkeypatch.setenv("TMPDIR", str(tmp))
     urdf = str(random_robot(3, seed=5).urdf)  # a small chain (64 actors) keeps the test short
+    semaphores = set(Path("/dev/shm").glob("sem.*"))  # no other test makes any
     r = zendyn_json(
         "bench", "--robot", urdf, "--workers", "2", "--batches", "1,8", "--seconds", "0.3",
         "--placement", "balanced,replicas",  # dora's two modes: auto is tests/test_bench.py's
@@ -60,6 +61,8 @@ def test_peer_benchmark_in_a_loopback_namespace(
     same = {(e["engine"], e["mode"], e["batch"]) for e in r["peer_same_placement"]}
     assert same == {("dora", m, b) for m in ("balanced", "replicas") for b in (1, 8)}
     assert not list(tmp.glob("zendyn-peers-*"))  # Ray's files gone
+    # dora's semaphores went with the namespace's own /dev/shm (128 pairs a run before)
+    assert set(Path("/dev/shm").glob("sem.*")) <= semaphores
     shutil.rmtree(tmp)
 
 

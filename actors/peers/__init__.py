@@ -59,12 +59,15 @@ def installed(distribution: str) -> str | None:
 
 
 def _isolated() -> list[str]:
-    """The command prefix that runs a command in a fresh loopback-only network namespace."""
+    """The command prefix that runs a command in a fresh loopback-only network namespace,
+    with a /dev/shm of its own: what the engines leave there (dora's semaphores, 128 pairs a
+    run of the peers' tests, and Ray's object store) goes with the namespace."""
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         msg = "--peers needs unshare (util-linux) and ip (iproute2) for a loopback-only namespace"
         raise ZendynError(msg)
     user = [] if os.geteuid() == 0 else ["--map-root-user"]
-    return ["unshare", "--net", *user, "--", "sh", "-c", 'ip link set lo up && exec "$@"', "sh"]
+    inside = 'mount -t tmpfs -o mode=1777 tmpfs /dev/shm && ip link set lo up && exec "$@"'
+    return ["unshare", "--net", "--mount", *user, "--", "sh", "-c", inside, "sh"]
 
 
 def measure_peers(
