@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 from conftest import zendyn_json
+from zendyn.actors.core.model import candidates
 
 
 @pytest.mark.long
@@ -47,6 +48,10 @@ def test_bench_json_contract() -> None:
         assert t["messages"] > 0, t  # the runs with telemetry had their spans read
         assert t["overhead"] == 1.0 - t["ticks_per_s_with"] / t["ticks_per_s_without"]
     assert [p["placement"] for p in r["placements"]] == ["balanced", "auto"]  # as asked
+    # each row's policy: a named one's own, `auto`'s choice among its candidates
+    balanced, auto = r["placements"]
+    assert {row["policy"] for row in balanced["by_batch"]} == {"balanced"}
+    assert all(row["policy"] in candidates(2) for row in auto["by_batch"]), auto["by_batch"]
     # the model's prediction beside every measurement, and of every single-tick latency
     assert all(row["predicted_ticks_per_s"] > 0 for p in r["placements"] for row in p["by_batch"])
     assert all(p["predicted_latency_ms"] > 0 for p in r["placements"])

@@ -90,8 +90,10 @@ def table(result: dict[str, Any]) -> str:
     ]
     for p in result["placements"]:
         ratios = ", ".join(f"{r['ratio_vs_reference']:.2f}" for r in p["by_batch"])
+        chose = [r["policy"] for r in p["by_batch"]]
+        chosen = "" if chose == [p["placement"]] * len(chose) else f" (chose {', '.join(chose)})"
         lines.append(
-            f"placement {p['placement']}: ratio by batch {ratios};"
+            f"placement {p['placement']}: ratio by batch {ratios}{chosen};"
             f" best {p['ratio_vs_reference']:.2f} at batch {p['best_batch']};"
             f" latency p50 {p['latency_ms']['p50']:.2f} ms,"
             f" p99 {p['latency_ms']['p99']:.2f} ms"

@@ -127,6 +127,7 @@ def _runtime(
         "latency_ms": percentiles([seconds for _, _, seconds in run.latencies[warm_up:]]),
         "max_abs_diff_reference": checked["max_abs_diff_reference"],
         "telemetry_messages": spans[0],
+        "policy": run.chosen["policy"] if run.chosen else placement,  # `auto`'s: its choice
         "cpu_us_per_batch": cpu_per_batch(
             driver_before, driver_after, workers_before, run.worker_stats, batches
         ),
@@ -238,6 +239,7 @@ def bench(
                     "zendyn_msgs_per_s": ours["msgs_per_s"],
                     "max_abs_diff_reference": ours["max_abs_diff_reference"],
                     "cpu_us_per_batch": ours["cpu_us_per_batch"],
+                    "policy": ours["policy"],
                     "predicted_ticks_per_s": prediction(
                         schema, RunConfig(p, workers, batch, window), costs
                     )["ticks_per_s"],
