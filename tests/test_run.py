@@ -502,12 +502,13 @@ def _pools(pid: int | str) -> set[str]:
 
 def test_large_frames_reach_workers_in_shared_memory_and_a_driver_maps_no_pool() -> None:
     """Frames of 4096 UR5 ticks (590 KB of sources, the links between `balanced` workers,
-    196 KB of results) reach the workers through shared memory where this process may lock it (CI's root), and
-    the driver, which lives long, maps no other process's pool (a receiver keeps each mapped
-    and locked for life, eclipse-zenoh/zenoh#2787): two runs map no more than its own."""
+    196 KB of results) reach the workers through shared memory where this process may lock
+    it (CI's root), and the driver, which lives long, maps no other process's pool (a
+    receiver keeps each mapped and locked for life, eclipse-zenoh/zenoh#2787): two runs map
+    no more than its own (made by now, or by an earlier test in this process)."""
     schema = build_schema(load_robot("ur5"))
     traj = make_trajectory(schema.robot, "random", 8192, seed=3)
-    before, seen = _pools("self"), []
+    before, after = _pools("self"), []
     for _ in range(2):
         with Run(schema, RunOptions(workers=2, batch=4096, window=2)) as run:
             delivered = sum(len(tau) for _, tau in run.stream(traj))
@@ -515,12 +516,13 @@ def test_large_frames_reach_workers_in_shared_memory_and_a_driver_maps_no_pool()
             workers = {w: _pools(p.pid) for w, p in run.workers.processes.items()}
         assert delivered == 8192
         assert accuracy(run, traj, pinocchio_ticks=0)["max_abs_diff_reference"] == 0.0
-        seen.append(_pools("self") - before)
-    assert seen[0] == seen[1], "a second run's workers left their pools mapped in the driver"
+        after.append(_pools("self"))
+    assert after[0] == after[1], "a second run's workers left their pools mapped in the driver"
     if not can_lock():  # a process that cannot lock what it maps takes no part
-        assert seen[0] == set() and all(not w for w in workers.values()), workers
+        assert after[0] == before and all(not w for w in workers.values()), workers
         return
-    assert len(seen[0]) == 1  # its own, which its workers map
-    (own,) = seen[0]
+    assert len(after[0] - before) <= 1  # its own pool, if made now
     mapped = set().union(*workers.values())
-    assert own in mapped and len(mapped) >= 2, workers  # the driver's, and a worker's
+    own = after[0] & mapped  # the driver's pool, which its workers map
+    assert len(own) == 1 and len(mapped) >= 2, workers  # the driver's, and a worker's
+    assert Path(own.pop()).stat().st_mode & 0o077 == 0  # a pool only this user can open

@@ -14,8 +14,9 @@ from pathlib import Path
 import pytest
 import zenoh
 from conftest import CLI, until
-from zendyn.actors.data.bus import LocalBus, Message
+from zendyn.actors.data.bus import LocalBus, Message, ZenohBus
 from zendyn.actors.data.keys import RunKeys
+from zendyn.actors.data.shared_memory import MIN_SHARED_BYTES
 from zendyn.actors.data.transport import (
     DATA_QUEUE_BATCHES,
     RECONNECT,
@@ -260,6 +261,35 @@ def test_a_local_bus_hands_frames_over_in_the_publisher_s_thread_after_its_turn(
         assert len(got) == 3
         far_sub.undeclare()
         link.undeclare()
+    finally:
+        there.close()
+        here.close()
+
+
+@pytest.mark.parametrize("shares", [True, False], ids=["sharing", "copying"])
+def test_a_shared_link_s_large_frame_reaches_a_session_with_or_without_shared_memory(
+    shares: bool,
+) -> None:
+    """A link's frame put in this process's pool (data/shared_memory.py) arrives whole in a
+    session that shares memory and in one that does not (Zenoh copies it for that one); a
+    small frame and an unshared link's are put as they are."""
+    endpoint = loopback_endpoint()
+    off = [] if shares else ["transport/shared_memory/enabled:false"]
+    here = open_session(zenoh_config(listen=[endpoint]))
+    there = open_session(zenoh_config(connect=[endpoint], cfg=off))
+    got: list[bytes] = []
+    try:
+        sub = there.declare_subscriber("zendyn/t/**", lambda s: got.append(s.payload.to_bytes()))
+        bus = ZenohBus(here, shares=True)
+        shared, plain = bus.publisher("zendyn/t/a", shared=True), bus.publisher("zendyn/t/b")
+        time.sleep(0.5)  # the subscriber's declaration reaches this session
+        frames = [os.urandom(MIN_SHARED_BYTES * 4), os.urandom(1000), os.urandom(MIN_SHARED_BYTES)]
+        for frame in frames:
+            shared.put(frame)
+        plain.put(frames[0])
+        until(lambda: len(got) == 4, "the four frames", 10.0)
+        assert got == [*frames, frames[0]]
+        sub.undeclare()
     finally:
         there.close()
         here.close()
