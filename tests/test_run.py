@@ -515,7 +515,9 @@ def test_large_frames_reach_workers_in_shared_memory_and_a_driver_maps_no_pool()
             assert run.workers is not None
             workers = {w: _pools(p.pid) for w, p in run.workers.processes.items()}
         assert delivered == 8192
-        assert accuracy(run, traj, pinocchio_ticks=0)["max_abs_diff_reference"] == 0.0
+        checked = accuracy(run, traj, pinocchio_ticks=0)
+        assert checked["max_abs_diff_reference"] == 0.0
+        assert summarize(run, traj, checked)["shared_memory"] is can_lock()
         after.append(_pools("self"))
     assert after[0] == after[1], "a second run's workers left their pools mapped in the driver"
     if not can_lock():  # a process that cannot lock what it maps takes no part

@@ -30,6 +30,7 @@ from zendyn.schema import Evaluator, Schema
 from zendyn.schema.analysis.crosscheck import pinocchio_ticks
 
 from ..core.model import Profile, RunConfig, load_profile, prediction
+from ..data.shared_memory import can_lock
 from ..data.trajectory import make_trajectory
 from ..data.wire import encode
 from ..peers import measure_peers
@@ -295,6 +296,7 @@ def bench(
             "cpus": os.cpu_count(),
             "processor": platform.processor() or platform.machine(),
             "python": platform.python_version(),
+            "shared_memory": can_lock(),  # large frames to workers through it (runtime.md)
         },
         "placement": first,
         "best_batch": best["batch"],

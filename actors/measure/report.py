@@ -147,6 +147,7 @@ def summarize(run: Run, trajectory: Trajectory, check: dict[str, Any]) -> dict[s
         "window": run.options.window,
         "placement": run.options.placement,
         "placement_chosen": run.chosen,  # placement auto: the policy and its prediction
+        "shared_memory": run.shares,  # large frames to workers through shared memory
         "seconds": run.stream_seconds,
         "throughput_ticks_per_s": completed / run.stream_seconds if run.stream_seconds else 0.0,
         "latency_ms": percentiles(per_tick),

@@ -106,6 +106,8 @@ class Run:
     ticks_replayed = property(lambda self: self.core.ticks_replayed)
     stopped_early = property(lambda self: self.core.stopped_early)
     chosen = property(lambda self: self.policy.chosen)  # what "auto" chose, on which prediction
+    # whether large frames to workers go in shared memory (zendyn.actors.data.shared_memory)
+    shares = property(lambda self: self.driver.bus is not None and self.driver.bus.shares)
     # what was streamed (`Streams`)
     results = property(lambda self: self.streams.results)
     deliveries = property(lambda self: self.streams.deliveries)
