@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import threading
@@ -293,3 +294,27 @@ def test_a_shared_link_s_large_frame_reaches_a_session_with_or_without_shared_me
     finally:
         there.close()
         here.close()
+
+
+def test_without_room_in_dev_shm_large_frames_are_copied(tmp_path: Path) -> None:
+    """A /dev/shm too small for a pool (a container's 64 MiB default holds one): the first
+    large frame logs one warning and goes as it is, and so do the ones after."""
+    if shutil.which("unshare") is None:
+        pytest.skip("needs unshare (util-linux) for a mount namespace")
+    script = (
+        "from zendyn.actors.data.shared_memory import in_shared_memory\n"
+        "frame = bytes(1 << 20)\n"
+        "print(all(in_shared_memory(frame) is frame for _ in range(3)))\n"
+    )
+    user = [] if os.geteuid() == 0 else ["--map-root-user"]
+    inside = 'mount -t tmpfs -o size=32m tmpfs /dev/shm && exec "$@"'
+    done = subprocess.run(
+        ["unshare", "--mount", *user, "--", "sh", "-c", inside, "sh", sys.executable, "-c", script],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    if done.returncode and "mount" in done.stderr:
+        pytest.skip(f"no mount namespace here: {done.stderr.strip()}")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True"]
+    warnings = [line for line in done.stderr.splitlines() if "no shared memory" in line]
+    assert len(warnings) == 1, done.stderr
