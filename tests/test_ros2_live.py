@@ -20,7 +20,8 @@ import zenoh
 import zenoh.ext
 from conftest import CLI
 from rosbags.typesys import Stores, get_typestore
-from zendyn.actors.data.transport import free_port
+from zendyn.actors.cli.ros2 import _ros_config
+from zendyn.actors.data.transport import config_value, free_port
 from zendyn.actors.ros2.rmw_zenoh import (
     ATTACHMENT_SIZE,
     JOINT_STATE,
@@ -304,3 +305,17 @@ def test_a_failure_in_the_source_s_thread_is_raised_in_the_run_s() -> None:
                             lambda: time.monotonic() > deadline)  # fmt: skip
         feeder.join(timeout=30)
     assert answered == [0, 1, 2, 3, 4]
+
+
+def test_the_ros_2_session_shares_no_memory_unless_its_config_says(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The bridge's ROS 2 session may serve for days: without shared memory, it maps no
+    publisher's pool (eclipse-zenoh/zenoh#2787); the file ZENOH_SESSION_CONFIG_URI names
+    is taken as it is."""
+    monkeypatch.delenv("ZENOH_SESSION_CONFIG_URI", raising=False)
+    assert config_value(_ros_config([]), "transport/shared_memory/enabled") is False
+    own = tmp_path / "ros.json5"
+    own.write_text('{mode: "peer", transport: {shared_memory: {enabled: true}}}')
+    monkeypatch.setenv("ZENOH_SESSION_CONFIG_URI", str(own))
+    assert config_value(_ros_config([]), "transport/shared_memory/enabled") is True

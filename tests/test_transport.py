@@ -29,6 +29,7 @@ from zendyn.actors.data.transport import (
     open_session,
     zenoh_config,
 )
+from zendyn.schema import ZendynError
 
 
 @pytest.mark.parametrize(
@@ -318,3 +319,40 @@ def test_without_room_in_dev_shm_large_frames_are_copied(tmp_path: Path) -> None
     assert done.stdout.split() == ["True"]
     warnings = [line for line in done.stderr.splitlines() if "no shared memory" in line]
     assert len(warnings) == 1, done.stderr
+
+
+def test_a_router_maps_no_pool_of_the_frames_it_routes() -> None:
+    """A `zendyn router` lives long: a shared link's large frames between two of its clients
+    reach it as copies (its shared memory is off), so it maps and locks no client's pool
+    (eclipse-zenoh/zenoh#2787), and they arrive whole."""
+    endpoint = loopback_endpoint()
+    router = subprocess.Popen([*CLI, "router", "--listen", endpoint], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)  # fmt: skip
+    sender = receiver = None
+    try:
+        deadline = time.monotonic() + 20
+        while sender is None:
+            try:
+                sender = open_session(zenoh_config(mode="client", connect=[endpoint]))
+            except ZendynError:  # the router not listening yet
+                assert time.monotonic() < deadline, "the router did not come up"
+                time.sleep(0.2)
+        receiver = open_session(zenoh_config(mode="client", connect=[endpoint]))
+        got: list[bytes] = []
+        sub = receiver.declare_subscriber("zendyn/r/x", lambda s: got.append(s.payload.to_bytes()))
+        link = ZenohBus(sender, shares=True).publisher("zendyn/r/x", shared=True)
+        time.sleep(0.5)
+        frame = os.urandom(MIN_SHARED_BYTES * 8)
+        for _ in range(3):
+            link.put(frame)
+        until(lambda: len(got) == 3, "the three frames", 10.0)
+        assert got == [frame] * 3
+        maps = Path(f"/proc/{router.pid}/maps").read_text()
+        assert ".zenoh" not in maps, "the router maps shared memory"
+        sub.undeclare()
+    finally:
+        for session in (receiver, sender):
+            if session is not None:
+                session.close()
+        router.terminate()
+        router.wait(timeout=15)

@@ -17,7 +17,12 @@ from pathlib import Path
 
 import zenoh
 from zendyn.actors.data.output import emit
-from zendyn.actors.data.transport import SWITCH_INTERVAL_S, open_session, zenoh_config
+from zendyn.actors.data.transport import (
+    SHARED_MEMORY_OFF,
+    SWITCH_INTERVAL_S,
+    open_session,
+    zenoh_config,
+)
 from zendyn.actors.shells.ros2_live import Ros2Bridge
 from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.schema import InputError, Schema
@@ -29,10 +34,13 @@ ROS_ROUTER = "tcp/127.0.0.1:7447"  # rmw_zenohd's default endpoint
 
 def _ros_config(connect: list[str]) -> zenoh.Config:
     """A ROS 2 node's session: the config `ZENOH_SESSION_CONFIG_URI` names, else a peer
-    that connects to the router (`--connect`, else rmw_zenohd's default)."""
+    that connects to the router (`--connect`, else rmw_zenohd's default), without shared
+    memory: it may serve for days, and would map the pool of every ROS 2 publisher that
+    sends it one (eclipse-zenoh/zenoh#2787)."""
     uri = os.environ.get("ZENOH_SESSION_CONFIG_URI")
-    config, mode = (Path(uri), None) if uri else (None, "peer")
-    return zenoh_config(config, mode, connect or [ROS_ROUTER])
+    if uri:
+        return zenoh_config(Path(uri), None, connect or [ROS_ROUTER])
+    return zenoh_config(None, "peer", connect or [ROS_ROUTER], cfg=[SHARED_MEMORY_OFF])
 
 
 def _table(summary: dict) -> str:
