@@ -124,6 +124,24 @@ def test_the_kernel_scale_is_log_linear_between_the_batches_calibrated() -> None
     )
 
 
+def test_a_worker_hosting_the_whole_schema_has_its_own_kernel_load() -> None:
+    """`kernel_load_whole` scales the kernels of a lane of one worker (`replicas`), where a
+    pipeline's workers keep `kernel_load`; without it, both take `kernel_load`."""
+    profile = msgspec.structs.replace(
+        only_kernels(), kernel_load={16: 3.0}, kernel_load_whole={16: 1.5}
+    )
+    whole = batch_costs(UR5, place(UR5, ["w0", "w1"], "replicas").lanes[0], 16, profile)
+    part = batch_costs(UR5, place(UR5, ["w0", "w1"], "balanced"), 16, profile)
+    assert whole.whole and not part.whole
+    plain = msgspec.structs.replace(profile, kernel_load_whole={})
+    for costs, load, fallback in ((whole, 1.5, 3.0), (part, 3.0, 3.0)):
+        for p, factor in ((profile, load), (plain, fallback)):
+            loaded = costs.load(p, loaded=True)
+            for w, kernel in costs.kernel.items():
+                overheads = p.loaded_worker.seconds(costs.traffic[w])
+                assert loaded[w] == pytest.approx(overheads + factor * kernel), (w, factor)
+
+
 def test_the_busiest_process_or_the_cores_bound_the_throughput() -> None:
     """Replicas on 3 workers and enough cores: three times one worker. On 2 cores, the
     cores are the bottleneck: 2/3 of that."""
@@ -216,7 +234,7 @@ def test_calibration_measures_this_machine_and_analyze_predicts_from_it(tmp_path
                                   "driver_batch_s", "driver_msg_s")]  # fmt: skip
     assert all(math.isfinite(c) and c >= 0 for c in costs)
     assert profile["recv_path_s"] > 0 and profile["send_path_s"] > 0  # measured, never zero
-    for per_batch in ("kernel_scale", "kernel_load"):  # each batch `zendyn bench` measures
+    for per_batch in ("kernel_scale", "kernel_load", "kernel_load_whole"):  # bench's batches
         assert sorted(map(int, profile[per_batch])) == [1, 16, 256, 4096]
         assert all(s > 0 for s in profile[per_batch].values())
     loaded = [*profile["loaded_worker"].values(), *profile["loaded_driver"].values()]

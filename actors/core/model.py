@@ -178,13 +178,20 @@ class Profile(msgspec.Struct, frozen=True, kw_only=True):
     # with batches in flight: the kernels' CPU over one batch alone's (one factor, or one
     # per batch calibrated, as `kernel_scale`), and the rest of a worker's and the driver's
     kernel_load: float | dict[int, float] = 1.0
+    # the same for a worker that hosts the whole schema (a lane of one worker, `replicas`):
+    # one call a batch, none of a pipeline's copies in and out of its chunks, so at 4096
+    # 1.5-1.75 where a pipeline's worker measured 2.6-3.1 (empty: `kernel_load`)
+    kernel_load_whole: dict[int, float] = msgspec.field(default_factory=dict)
     loaded_worker: Overheads = Overheads(150e-6, 80e-6, 0.0, 1e-9)
     loaded_driver: Overheads = Overheads(100e-6, 40e-6, 40e-6, 1e-9)
 
     def kernel_scale_at(self, batch: int) -> float:
         return _at_batch(self.kernel_scale, batch)
 
-    def kernel_load_at(self, batch: int) -> float:
+    def kernel_load_at(self, batch: int, whole: bool = False) -> float:
+        """`kernel_load` at `batch`; `whole`: of a worker that hosts the whole schema."""
+        if whole and self.kernel_load_whole:
+            return _at_batch(self.kernel_load_whole, batch)
         load = self.kernel_load
         return load if isinstance(load, float | int) else _at_batch(load, batch)
 
@@ -220,6 +227,7 @@ class Costs:
     calls: dict[str, int] = field(default_factory=dict)  # worker id: its firing calls
     traffic: dict[str, Traffic] = field(default_factory=dict)  # process: its messages
     batch: int = 1  # ticks
+    whole: bool = False  # one worker hosts the whole schema (`Profile.kernel_load_whole`)
 
     def load(self, profile: Profile, loaded: bool) -> dict[str, float]:
         """CPU per process; `loaded`: with batches in flight (the profile's `loaded_*`)."""
@@ -232,7 +240,8 @@ class Costs:
                 out[w] = profile.loaded_driver.seconds(t)
             else:
                 out[w] = profile.loaded_worker.seconds(t)
-                out[w] += profile.kernel_load_at(self.batch) * self.kernel.get(w, 0.0)
+                load = profile.kernel_load_at(self.batch, self.whole)
+                out[w] += load * self.kernel.get(w, 0.0)
         return out
 
 
@@ -354,7 +363,7 @@ def batch_costs(
             why_of[label] = trail
             post(now, w, dst.receiver, Channel(w, dst.depth), size_out, label)
         free[w] = now
-    return Costs(cpu, kernels, done, path, calls, traffic, batch)
+    return Costs(cpu, kernels, done, path, calls, traffic, batch, len(lane.workers) == 1)
 
 
 def predict(

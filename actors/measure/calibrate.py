@@ -13,7 +13,8 @@
 3. With batches in flight: twelve runs at window 8 (`zendyn run`'s and `zendyn bench`'s),
    `balanced`, `level` and `replicas` on N workers at batches 1 to 4096 (the pipelines'
    links of a few MiB and of tens of MiB, and none); each worker's kernel CPU
-   per batch it computed over its modelled kernels, per batch size (`kernel_load`), the
+   per batch it computed over its modelled kernels, per batch size (`kernel_load`; apart,
+   `kernel_load_whole`, for the workers of `replicas`, which host the whole schema), the
    rest fitted per batch, message received and sent and byte (`loaded_worker`), the
    driver's the same way (`loaded_driver`).
 4. Hops: the latency a message adds, fixed and per byte, is what makes the model's
@@ -336,11 +337,12 @@ class Loaded:
 
 def _loads(schema: Schema, profile: Profile, loaded: Sequence[Loaded]) -> dict[str, Any]:
     """With batches in flight: per batch, the workers' kernel CPU over their modelled
-    kernels (`kernel_load`); the rest of a worker's CPU per batch it computed fitted per
-    batch, message received and sent and byte (`loaded_worker`), and the driver's
+    kernels (`kernel_load`; `kernel_load_whole` of those that host the whole schema); the
+    rest of a worker's CPU per batch it computed fitted per batch, message received and
+    sent and byte (`loaded_worker`), and the driver's
     (`loaded_driver`), by non-negative least squares on the relative error (the runs' CPU
     per batch spans four orders of magnitude)."""
-    kernels: dict[int, list[float]] = {}  # batch: measured, modelled
+    kernels: dict[bool, dict[int, list[float]]] = {False: {}, True: {}}  # whole: batch: sums
     worker: tuple[list[list[float]], list[float]] = ([], [])
     driver: tuple[list[list[float]], list[float]] = ([], [])
     for one in loaded:
@@ -355,7 +357,7 @@ def _loads(schema: Schema, profile: Profile, loaded: Sequence[Loaded]) -> dict[s
             if own <= 0:  # a lane the driver never needed
                 continue
             cpu, kernel = ((s[k] - was[k]) / own for k in ("cpu_s", "kernel_cpu_s"))
-            sums = kernels.setdefault(one.batch, [0.0, 0.0])
+            sums = kernels[costs.whole].setdefault(one.batch, [0.0, 0.0])
             sums[0] += kernel
             sums[1] += costs.kernel[w]
             worker[0].append(_traffic(costs, w))
@@ -364,8 +366,13 @@ def _loads(schema: Schema, profile: Profile, loaded: Sequence[Loaded]) -> dict[s
         driver[1].append(one.driver_s)
     if len(driver[1]) < 3:
         return {}
+    load = {
+        whole: {b: got / max(model, 1e-12) for b, (got, model) in sums.items()}
+        for whole, sums in kernels.items()
+    }
     return {
-        "kernel_load": {b: got / max(model, 1e-12) for b, (got, model) in kernels.items()},
+        "kernel_load": load[False] or load[True],
+        "kernel_load_whole": load[True],
         "loaded_worker": Overheads(*_relative(*worker)),
         "loaded_driver": Overheads(*_relative(*driver)),
     }
