@@ -16,8 +16,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import CLI, children
+from conftest import CLI, children, until
 from zendyn.actors.core.placement import place
+from zendyn.actors.data.keys import RunKeys
 from zendyn.actors.data.transport import loopback_endpoint
 from zendyn.actors.shells.credentials import run_config
 from zendyn.deploy.lab.fuzz import flood
@@ -32,6 +33,13 @@ def rss_mb(pid: int) -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
     return 0.0
+
+
+def _judged(session: zenoh.Session) -> tuple[int, int]:
+    """The stale and malformed frames the run's workers have counted so far (@stats)."""
+    stats = [json.loads(r.ok.payload.to_bytes()) for r in
+             session.get(RunKeys(RUN).stats(), timeout=10.0) if r.ok is not None]  # fmt: skip
+    return sum(s["stale"] for s in stats), sum(s["malformed"] for s in stats)
 
 
 @pytest.mark.long
@@ -68,7 +76,11 @@ def test_a_flood_of_malformed_messages_changes_nothing(tmp_path: Path) -> None:
             messages.send(fuzz, random.Random(17), count)
             assert count >= 10_000, count
             assert run.poll() is None, "the run ended before the flood did: make it longer"
-        time.sleep(3.0)  # the flood worked through (it waits in the readers' queues)
+            # the flood worked through the workers' queues (a sleep of 3 s fell 2 short of
+            # 60 stale frames once, in the suite on two busy cores)
+            until(lambda: _judged(fuzz) == (messages.sent["stale"], messages.sent["to_workers"]),
+                  "the workers to have judged every frame of the flood", 120.0)  # fmt: skip
+        time.sleep(1.0)
         after = {pid: rss_mb(pid) for pid in pids | {dash.pid}}
         assert run.poll() is None, (tmp_path / "run.err").read_text()[-2000:]
         flood_s = time.monotonic() - flood_began
