@@ -133,11 +133,20 @@ def children(pid: int) -> set[int]:
 
 def local_workers(pid: int) -> list[int]:
     """The `zendyn worker` processes below `pid` (a run's local workers: forked from its fork
-    server, they name themselves so), by PID."""
+    server, they name themselves so), by PID; not a worker's own child, which has its name
+    until it execs (a fault test once picked one, gone a moment later)."""
+
+    def named(p: int) -> bool:
+        return Path(f"/proc/{p}/cmdline").read_bytes().startswith(b"zendyn worker ")
+
     found = []
     for p in sorted(children(pid) - {pid}):
         with contextlib.suppress(OSError):
-            if Path(f"/proc/{p}/cmdline").read_bytes().startswith(b"zendyn worker "):
+            status = Path(f"/proc/{p}/status").read_text()
+            parent = int(
+                next(ln for ln in status.splitlines() if ln.startswith("PPid:")).split()[1]
+            )
+            if named(p) and not named(parent):
                 found.append(p)
     return found
 
