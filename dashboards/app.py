@@ -36,7 +36,7 @@ from zendyn.actors.data.description import (
     schema_from_description,
 )
 from zendyn.actors.data.keys import RunKeys
-from zendyn.actors.data.transport import SHARED_MEMORY_OFF, free_port, zenoh_config
+from zendyn.actors.data.transport import free_port, zenoh_config
 from zendyn.actors.data.wire import Frame, check_batch, decode
 from zendyn.actors.shells.credentials import open_run_session
 from zendyn.schema import MalformedPayloadError, NodeId, RunError
@@ -152,8 +152,9 @@ def _end_viewer(viewer: subprocess.Popen[bytes]) -> None:
 
 def serve_dashboard(args: argparse.Namespace) -> int:
     # a dashboard lives long and only listens: no shared memory unless its own file says
-    own = [] if args.config is not None else [SHARED_MEMORY_OFF]
-    conf = zenoh_config(args.config, args.mode, args.connect, args.listen, [*own, *args.cfg])
+    conf = zenoh_config(
+        args.config, args.mode, args.connect, args.listen, args.cfg, shared_memory=False
+    )
     keys = RunKeys(args.run)
     stop = threading.Event()
     session = open_run_session(conf, args.run, args.config is not None, bool(args.connect))

@@ -29,7 +29,6 @@ from zendyn.actors.data.transport import (
     open_session,
     zenoh_config,
 )
-from zendyn.schema import ZendynError
 
 
 @pytest.mark.parametrize(
@@ -326,17 +325,12 @@ def test_a_router_maps_no_pool_of_the_frames_it_routes() -> None:
     reach it as copies (its shared memory is off), so it maps and locks no client's pool
     (eclipse-zenoh/zenoh#2787), and they arrive whole."""
     endpoint = loopback_endpoint()
-    router = subprocess.Popen([*CLI, "router", "--listen", endpoint], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.PIPE, text=True)  # fmt: skip
+    router = subprocess.Popen([*CLI, "router", "--listen", endpoint], stdout=subprocess.PIPE,
+                              text=True)  # fmt: skip
     sender = receiver = None
     try:
-        deadline = time.monotonic() + 20
-        while sender is None:
-            try:
-                sender = open_session(zenoh_config(mode="client", connect=[endpoint]))
-            except ZendynError:  # the router not listening yet
-                assert time.monotonic() < deadline, "the router did not come up"
-                time.sleep(0.2)
+        assert router.stdout is not None and router.stdout.readline().startswith("zendyn router")
+        sender = open_session(zenoh_config(mode="client", connect=[endpoint]))
         receiver = open_session(zenoh_config(mode="client", connect=[endpoint]))
         got: list[bytes] = []
         sub = receiver.declare_subscriber("zendyn/r/x", lambda s: got.append(s.payload.to_bytes()))

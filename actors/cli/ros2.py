@@ -17,12 +17,7 @@ from pathlib import Path
 
 import zenoh
 from zendyn.actors.data.output import emit
-from zendyn.actors.data.transport import (
-    SHARED_MEMORY_OFF,
-    SWITCH_INTERVAL_S,
-    open_session,
-    zenoh_config,
-)
+from zendyn.actors.data.transport import SWITCH_INTERVAL_S, open_session, zenoh_config
 from zendyn.actors.shells.ros2_live import Ros2Bridge
 from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.schema import InputError, Schema
@@ -38,9 +33,8 @@ def _ros_config(connect: list[str]) -> zenoh.Config:
     memory: it may serve for days, and would map the pool of every ROS 2 publisher that
     sends it one (eclipse-zenoh/zenoh#2787)."""
     uri = os.environ.get("ZENOH_SESSION_CONFIG_URI")
-    if uri:
-        return zenoh_config(Path(uri), None, connect or [ROS_ROUTER])
-    return zenoh_config(None, "peer", connect or [ROS_ROUTER], cfg=[SHARED_MEMORY_OFF])
+    config, mode = (Path(uri), None) if uri else (None, "peer")
+    return zenoh_config(config, mode, connect or [ROS_ROUTER], shared_memory=False)
 
 
 def _table(summary: dict) -> str:

@@ -27,7 +27,6 @@ from .shared_memory import can_lock
 __all__ = [
     "PEER_AUTOCONNECT",
     "RECONNECT",
-    "SHARED_MEMORY_OFF",
     "SWITCH_INTERVAL_S",
     "ZENOH_SHARED_MEMORY",
     "add_transport_options",
@@ -95,15 +94,14 @@ RECONNECT = {"period_init_ms": 100, "period_max_ms": 100, "period_increase_facto
 
 # Zenoh's shared memory: on only where this process can lock what it maps
 # (zendyn.actors.data.shared_memory), and then only for the frames zendyn puts there itself,
-# its links' to workers; off in a router (it would map the pool of every frame it routes).
+# its links' to workers; off in a router (it would map the pool of every frame it routes)
+# and in the other long-lived processes that only listen (`zenoh_config(shared_memory=...)`).
 # Zenoh's own use of it (every message over 3 KB to a process of the same host, through a
-# 16 MiB pool of the session's) stays off: a receiver maps and locks
-# each such pool for the rest of its life (eclipse-zenoh/zenoh#2787), and a process that had
-# run 300 runs held 62 segments (477 MB locked) and then lost a session's replies over the
-# threshold (a run's description) while its small messages went through.
+# 16 MiB pool of the session's) stays off: a receiver maps and locks each such pool for the
+# rest of its life (eclipse-zenoh/zenoh#2787), and a process that had run 300 runs held 62
+# segments (477 MB locked) and then lost a session's replies over the threshold (a run's
+# description) while its small messages went through.
 ZENOH_SHARED_MEMORY = False  # Zenoh's own use (`transport_optimization`)
-# the `--cfg` of a long-lived process that only listens (a dashboard, a ROS 2 bridge's session)
-SHARED_MEMORY_OFF = "transport/shared_memory/enabled:false"
 
 # A link's queue of data messages, in batches of up to 64 KB (Zenoh's own: 2). A frame of
 # hundreds of KB (a batch of 256 or 4096 ticks) is many fragments: with 2 in the queue the
@@ -159,10 +157,13 @@ def zenoh_config(
     connect: Sequence[str] = (),
     listen: Sequence[str] = (),
     cfg: Sequence[str] = (),
+    shared_memory: bool = True,
 ) -> zenoh.Config:
     """A Zenoh config: the file (if any), else the loopback defaults (peer mode, multicast
     scouting off, listening only where `listen` says; client mode when the only thing said
-    is to connect to another host), then the overrides. Sets `RUNTIME` unless set."""
+    is to connect to another host; shared memory where this process can lock it, unless
+    `shared_memory` is False: a long-lived process that only listens), then the overrides.
+    Sets `RUNTIME` unless set."""
     os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)  # for this process and those it starts
     if config is None and mode is None and not listen and not all(map(is_loopback, connect)):
         mode = "client"
@@ -188,7 +189,7 @@ def zenoh_config(
             conf.insert_json5("connect/exit_on_failure", "true")
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         # a router lives long, and would map every pool of the frames it routes: copies
-        shared = can_lock() and mode != "router"
+        shared = shared_memory and can_lock() and mode != "router"
         conf.insert_json5("transport/shared_memory/enabled", json.dumps(shared))
         optimization = "transport/shared_memory/transport_optimization/enabled"
         conf.insert_json5(optimization, json.dumps(ZENOH_SHARED_MEMORY))
