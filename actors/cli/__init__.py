@@ -9,17 +9,21 @@ what it started (workers, viewers, routers) on the way out; exit code 143 (130 f
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
 import importlib
+import os
 import signal
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from zendyn.schema import ZendynError
 from zendyn.schema.compute.allocator import keep_temporaries_in_heap
 
 from .words import join_values
 
-__all__ = ["COMMANDS", "Terminated", "build_parser", "main"]
+__all__ = ["COMMANDS", "Terminated", "build_parser", "console", "leave", "main"]
 
 
 class Terminated(KeyboardInterrupt):
@@ -69,3 +73,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("zendyn: interrupted", file=sys.stderr)
         return 130
+
+
+def leave(code: int) -> NoReturn:
+    """End this process with `code` once a command has returned and closed what it opened:
+    the exit handlers run and the streams are flushed, the interpreter is not finalized.
+    CPython 3.11 ends a thread that asks for the GIL during finalization with pthread_exit;
+    one of Zenoh's own threads still in a Python callback then aborts the process (its task
+    runner catches the unwind: "FATAL: exception not rethrown"), and a callback thread of a
+    session left open keeps it waiting for ever."""
+    atexit._run_exitfuncs()  # what finalization would run first (logging, Rerun, children)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(code)
+
+
+def console() -> NoReturn:
+    """The `zendyn` command (`python -m zendyn.actors.cli`, the console script)."""
+    leave(main())
