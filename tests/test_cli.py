@@ -187,6 +187,12 @@ def watch(status):
         for _ in range(5000):
             time.sleep(0.001)  # asks for the GIL again each time
 pub.declare_matching_listener(zenoh.handlers.Callback(watch, indirect=False))
+
+class Slow:
+    def __del__(self):  # in finalization, as the modules go: the callback asks for the GIL
+        time.sleep(0.5)
+
+slow = Slow()
 sub = theirs.declare_subscriber("zendyn/test/**", lambda _: None)
 time.sleep(0.5)
 sub.undeclare()
