@@ -77,12 +77,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
-# C's exit, called with the GIL held (PyDLL): the C-level exit handlers run (Zenoh's unlink
-# this process's shared-memory segments and those of its ended workers), no Python thread
-# runs meanwhile, and the interpreter is not finalized
-_c_exit: Callable[[int], NoReturn] = ctypes.PyDLL(None).exit
-
-
 def leave(code: int) -> NoReturn:
     """End this process with `code` once a command has returned and closed what it opened:
     the exit handlers run, what holds shared memory is dropped and the streams are flushed,
@@ -97,7 +91,11 @@ def leave(code: int) -> NoReturn:
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(OSError, ValueError):
             stream.flush()
-    _c_exit(code)
+    # C's exit, called with the GIL held (PyDLL): the C-level exit handlers run (Zenoh's
+    # unlink this process's segments and those of its ended workers), no Python thread runs
+    # meanwhile, and the interpreter is not finalized
+    c_exit: Callable[[int], NoReturn] = ctypes.PyDLL(None).exit
+    c_exit(code)
 
 
 def console() -> NoReturn:
