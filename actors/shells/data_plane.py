@@ -41,7 +41,7 @@ class DataPlane:
     ) -> None:  # fmt: skip
         self.session, self.bus, self.keys, self.id = session, bus, keys, worker_id
         self.measured, self.record_events = measured, record_events
-        self._put = put  # to the worker's queue: matching changes, layout queries
+        self._put = put  # to the worker's queue: layout queries
         self.batches: Batches | None = None
         self.tag = b"0"  # the placement version, attached to every link message
         self.phases: list[str] = []  # per group of the placement, its busy_s key
@@ -51,6 +51,7 @@ class DataPlane:
         self.observed: set[NodeId] = set()  # hosted nodes something subscribes to
         self._watched: dict[int, list[NodeId]] = {}  # group -> its observed nodes
         self._data: list[Any] = []  # declarations of the current placement
+        self._readers: list[tuple[NodeId, Any]] = []  # hosted node -> its matching listener
         self._io: tuple[Any, ...] = ()  # what they were declared for
         self._retired: list[Any] = []  # declarations replaced, undeclared outside the lock
 
@@ -93,19 +94,32 @@ class DataPlane:
             for dst in hosting.outputs
         }
         self._data += list(self.links.values())
-        self.node_pubs = {}
-        put = self._put
+        self.node_pubs, self._readers = {}, []
         for node_id in placement.hosted(self.id):
             pub = self.session.declare_publisher(self.keys.node(node_id), congestion_control=BLOCK)
-            watch = (lambda i: lambda status: put(("observe", (i, status.matching))))(node_id)
-            # in Zenoh's thread: one Python thread per listener would be hundreds per worker
-            listener = pub.declare_matching_listener(zenoh.handlers.Callback(watch, indirect=False))
+            # a channel read by `watch_readers`: a callback would be a Python thread per
+            # listener (hundreds a worker), or Python in Zenoh's own threads, which ends the
+            # process at exit if it runs then (zendyn.actors.cli.leave)
+            listener = pub.declare_matching_listener(zenoh.handlers.RingChannel(1))
             self.node_pubs[node_id] = pub
+            self._readers.append((node_id, listener))
             self._data += [listener, pub]
+        put = self._put
         layout_key = self.keys.telemetry(self.id, "layout")
         self._data.append(self.session.declare_queryable(layout_key, lambda q: put(("layout", q))))
         self.measured.publisher = self.session.declare_publisher(self.keys.telemetry(self.id))
         self._data.append(self.measured.publisher)
+
+    def watch_readers(self) -> None:
+        """Follow what the hosted nodes' matching listeners tell since last asked: a node
+        is observed while something subscribes to its key (the newest status counts)."""
+        observed = set(self.observed)
+        for node_id, listener in self._readers:
+            status = listener.try_recv()
+            if status is not None:
+                (observed.add if status.matching else observed.discard)(node_id)
+        if observed != self.observed:
+            self.observe(observed)
 
     def observe(self, observed: set[NodeId]) -> None:
         """The hosted nodes something subscribes to: kept by the batches, published per group."""

@@ -214,7 +214,8 @@ class Worker:
             self._flush()
 
     def _keep_time(self, now: float) -> None:
-        """What is due by `now`: the telemetry's flush, the core's timers (grace, expiry).
+        """What is due by `now`: the telemetry's flush, the node keys' readers, the core's
+        timers (grace, expiry).
         Asked after every frame too: a stream that keeps the lock busy delays neither."""
         assert self.core is not None
         if now - self._flushed > FLUSH_EVERY_S:
@@ -225,6 +226,7 @@ class Worker:
                 self.inbox.put(FLUSH)
         if now - self._timed > TIMER_EVERY_S:
             self._timed = now
+            self.plane.watch_readers()
             self._execute(self.core.handle(Timer(now)), None)
 
     def _handle(self, item: WorkerEvent | tuple[str, Any]) -> None:
@@ -233,10 +235,7 @@ class Worker:
             self._execute(self.core.handle(item), None)
             return
         what, data = item
-        if what == "observe":
-            observed = self.plane.observed
-            self.plane.observe(observed | {data[0]} if data[1] else observed - {data[0]})
-        elif what == "layout":
+        if what == "layout":
             data.reply(self.keys.telemetry(self.id, "layout"), self.plane.layout)
             data.drop()
         elif what == "stats":
