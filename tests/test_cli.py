@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -160,61 +159,3 @@ def test_error_peer_batches(batches: str, pattern: str) -> None:
 def test_error_telemetry_pairs() -> None:
     """Telemetry's cost needs at least one run with it and one without."""
     _one_line_error(zendyn("bench", "--telemetry-pairs", "0"), "--telemetry-pairs 0: at least 1")
-
-
-# A process whose Zenoh thread is still in a Python callback when the process ends: a
-# matching listener called in Zenoh's own thread (as a worker's are) whose subscriber has
-# just left, the main thread ending as the callback runs.
-IN_A_CALLBACK_AT_EXIT = """
-import json, sys, threading, time, zenoh
-from zendyn.actors.cli import leave
-from zendyn.actors.data.transport import free_port
-
-def config(**endpoints):
-    c = zenoh.Config()
-    c.insert_json5("scouting/multicast/enabled", "false")
-    for k, v in endpoints.items():
-        c.insert_json5(f"{k}/endpoints", json.dumps([v]))
-    return c
-
-at = f"tcp/127.0.0.1:{free_port()}"
-ours, theirs = zenoh.open(config(listen=at)), zenoh.open(config(connect=at))
-pub = ours.declare_publisher("zendyn/test/exit")
-inside = threading.Event()
-def watch(status):
-    if not status.matching:
-        inside.set()
-        for _ in range(5000):
-            time.sleep(0.001)  # asks for the GIL again each time
-pub.declare_matching_listener(zenoh.handlers.Callback(watch, indirect=False))
-
-class Slow:
-    def __del__(self):  # in finalization, as the modules go: the callback asks for the GIL
-        time.sleep(0.5)
-
-slow = Slow()
-sub = theirs.declare_subscriber("zendyn/test/**", lambda _: None)
-time.sleep(0.5)
-sub.undeclare()
-assert inside.wait(10)
-print("leaving", flush=True)
-leave(0) if sys.argv[1] == "leave" else sys.exit(0)
-"""
-
-
-def test_a_command_ends_while_one_of_zenoh_s_threads_is_in_a_callback() -> None:
-    """The CLI ends its process without the interpreter's finalization, in which CPython
-    before 3.14 ends a thread that asks for the GIL with pthread_exit: one of Zenoh's
-    threads inside a callback then aborts the process (seen once in CI, at the exit of
-    `zendyn run --sources ros2 --in-process` after SIGTERM). The same script's ordinary
-    exit shows that the scenario is real."""
-
-    def ends(how: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-c", IN_A_CALLBACK_AT_EXIT, how],
-                              capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
-
-    left = ends("leave")
-    assert left.returncode == 0 and left.stdout == "leaving\n", left.stderr
-    if sys.version_info < (3, 14):
-        ordinary = ends("exit")
-        assert ordinary.stdout == "leaving\n" and ordinary.returncode == -signal.SIGABRT

@@ -107,3 +107,21 @@ def test_no_package_holds_more_than_fifteen_modules() -> None:
             folders[path.parent] = folders.get(path.parent, 0) + 1
     crowded = {str(f.relative_to(ROOT)): n for f, n in folders.items() if n > 15}
     assert folders and not crowded, crowded
+
+
+def _in_zenoh_threads(path: Path) -> list[int]:
+    """The lines of `path` that give Zenoh a callback to run in its own threads
+    (`indirect=False`): CPython's finalization aborts the process if one runs then."""
+    return [node.lineno for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.keyword) and node.arg == "indirect"
+            and isinstance(node.value, ast.Constant) and node.value.value is False]  # fmt: skip
+
+
+def test_no_module_runs_python_in_zenoh_s_own_threads(tmp_path: Path) -> None:
+    """docs/runtime.md: every callback zendyn gives Zenoh runs in a Python thread of
+    Zenoh's default; the check finds one that would not."""
+    found = {m: lines for m, path in _modules().items() if (lines := _in_zenoh_threads(path))}
+    assert found == {}
+    bad = tmp_path / "bad.py"
+    bad.write_text("import zenoh\n\nzenoh.handlers.Callback(print, indirect=False)\n")
+    assert _in_zenoh_threads(bad) == [3]

@@ -17,7 +17,7 @@ import zenoh
 from conftest import CLI, until
 from zendyn.actors.data.bus import LocalBus, Message, ZenohBus
 from zendyn.actors.data.keys import RunKeys
-from zendyn.actors.data.shared_memory import MIN_SHARED_BYTES, POOL_BYTES
+from zendyn.actors.data.shared_memory import MIN_SHARED_BYTES
 from zendyn.actors.data.transport import (
     DATA_QUEUE_BATCHES,
     RECONNECT,
@@ -318,33 +318,6 @@ def test_without_room_in_dev_shm_large_frames_are_copied(tmp_path: Path) -> None
     assert done.stdout.split() == ["True"]
     warnings = [line for line in done.stderr.splitlines() if "no shared memory" in line]
     assert len(warnings) == 1, done.stderr
-
-
-def test_a_command_s_exit_gives_its_pool_back(tmp_path: Path) -> None:
-    """A process that ends through `zendyn.actors.cli.leave` (no finalization, so no drop
-    of what Zenoh holds) unlinks its pool: without `release` it stays in /dev/shm, 64 MiB
-    of memory, until another Zenoh process clears it. In a /dev/shm of its own."""
-    if shutil.which("unshare") is None:
-        pytest.skip("needs unshare (util-linux) for a mount namespace")
-    script = (
-        "from zendyn.actors.cli import leave\n"
-        "from zendyn.actors.data.shared_memory import in_shared_memory\n"
-        "frame = bytes(1 << 20)\n"
-        "print(in_shared_memory(frame) is not frame, flush=True)\n"
-        "leave(0)\n"
-    )
-    user = [] if os.geteuid() == 0 else ["--map-root-user"]
-    inside = ('mount -t tmpfs -o size=128m tmpfs /dev/shm && "$@" && echo left'
-              ' && stat -c %s /dev/shm/* 2>/dev/null; true')  # fmt: skip
-    done = subprocess.run(
-        ["unshare", "--mount", *user, "--", "sh", "-c", inside, "sh", sys.executable, "-c", script],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
-    if "mount" in done.stderr and "left" not in done.stdout:
-        pytest.skip(f"no mount namespace here: {done.stderr.strip()}")
-    printed, left = done.stdout.split("left")
-    assert printed.split() == ["True"], done.stderr  # the frame went into the pool
-    assert str(POOL_BYTES) not in left.split(), left
 
 
 def test_a_router_maps_no_pool_of_the_frames_it_routes() -> None:

@@ -9,23 +9,17 @@ what it started (workers, viewers, routers) on the way out; exit code 143 (130 f
 from __future__ import annotations
 
 import argparse
-import atexit
-import contextlib
-import ctypes
-import gc
 import importlib
 import signal
 import sys
-from collections.abc import Callable, Sequence
-from typing import NoReturn
+from collections.abc import Sequence
 
-from zendyn.actors.data.shared_memory import release
 from zendyn.schema import ZendynError
 from zendyn.schema.compute.allocator import keep_temporaries_in_heap
 
 from .words import join_values
 
-__all__ = ["COMMANDS", "Terminated", "build_parser", "console", "leave", "main"]
+__all__ = ["COMMANDS", "Terminated", "build_parser", "main"]
 
 
 class Terminated(KeyboardInterrupt):
@@ -75,29 +69,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("zendyn: interrupted", file=sys.stderr)
         return 130
-
-
-def leave(code: int) -> NoReturn:
-    """End this process with `code` once a command has returned and closed what it opened:
-    the exit handlers run, what holds shared memory is dropped and the streams are flushed,
-    and C's exit ends it without the interpreter's finalization.
-    CPython 3.11 ends a thread that asks for the GIL during finalization with pthread_exit;
-    one of Zenoh's own threads still in a Python callback then aborts the process (its task
-    runner catches the unwind: "FATAL: exception not rethrown"), and a callback thread of a
-    session left open keeps it waiting for ever."""
-    atexit._run_exitfuncs()  # what finalization would run first (logging, Rerun, children)
-    release()  # finalization would have dropped the pool, and so unlinked its segment,
-    gc.collect()  # and Zenoh's objects still held in cycles (their segments too)
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):
-            stream.flush()
-    # C's exit, called with the GIL held (PyDLL): the C-level exit handlers run (Zenoh's
-    # unlink this process's segments and those of its ended workers), no Python thread runs
-    # meanwhile, and the interpreter is not finalized
-    c_exit: Callable[[int], NoReturn] = ctypes.PyDLL(None).exit
-    c_exit(code)
-
-
-def console() -> NoReturn:
-    """The `zendyn` command (`python -m zendyn.actors.cli`, the console script)."""
-    leave(main())

@@ -1,5 +1,7 @@
 """`python -m zendyn.actors.cli ...`: the `zendyn` command (local workers start this way)."""
 
-from zendyn.actors.cli import console
+import sys
 
-console()
+from zendyn.actors.cli import main
+
+sys.exit(main())

@@ -22,7 +22,7 @@ from pathlib import Path
 import zenoh
 from zenoh import shm
 
-__all__ = ["MIN_SHARED_BYTES", "POOL_BYTES", "can_lock", "in_shared_memory", "release"]
+__all__ = ["MIN_SHARED_BYTES", "POOL_BYTES", "can_lock", "in_shared_memory"]
 
 # frames from this size on go through the pool: 1-process-to-1 A/B here (2026-12-25, 8 in
 # flight) 64 KiB: no faster; 256 KiB: 2.0x the frames a second, 1 MiB: 3.4x, 8 MiB: 5.7x
@@ -69,10 +69,3 @@ def in_shared_memory(payload: bytes) -> bytes | shm.ZShmMut:
         return payload
     buf[0 : len(payload)] = payload
     return buf
-
-
-def release() -> None:
-    """Drop this process's pool, which unlinks its segment: a process that ends without
-    finalization (`zendyn.actors.cli.leave`) would leave it in /dev/shm."""
-    with _making:
-        _pool.clear()

@@ -98,8 +98,8 @@ class DataPlane:
         for node_id in placement.hosted(self.id):
             pub = self.session.declare_publisher(self.keys.node(node_id), congestion_control=BLOCK)
             # a channel read by `watch_readers`: a callback would be a Python thread per
-            # listener (hundreds a worker), or Python in Zenoh's own threads, which ends the
-            # process at exit if it runs then (zendyn.actors.cli.leave)
+            # listener (hundreds a worker), or Python in Zenoh's own threads, which aborts
+            # the process if it runs during finalization (docs/runtime.md)
             listener = pub.declare_matching_listener(zenoh.handlers.RingChannel(1))
             self.node_pubs[node_id] = pub
             self._readers.append((node_id, listener))
