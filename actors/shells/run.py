@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import zenoh
 from zendyn.schema import RunError, Schema
+from zendyn.schema.compute.allocator import Frozen
 
 from ..core.driver_core import DriverCore
 from ..core.events import FaultInjected, Timer
@@ -90,6 +91,7 @@ class Run:
         self.streams = Streams(self.driver, opt, schema.n, self._kill_a_local_worker)
         self.worker_stats: list[dict[str, Any]] = []
         self.access = LocalAccess()  # a local run's credentials or PID file (`credentials`)
+        self._frozen = Frozen()  # its set-up out of the collector's full passes (`allocator`)
 
     # what the core decided, as the summary (zendyn.actors.measure.report) reads it
     placement = property(lambda self: self.core.placement)
@@ -191,6 +193,7 @@ class Run:
             self.driver.execute(self.core.place())
         self._wait(lambda: self.core.placed, "the workers to take the first placement",
                    seen=self._placing)  # fmt: skip
+        self._frozen.freeze()
 
     def _placing(self) -> str:
         """Who has taken the placement being placed, and who not (a timeout says so)."""
@@ -283,6 +286,7 @@ class Run:
 
         The session stays open until the workers' tokens go (5 s at most): closed at once,
         it could lose the stop message, and remote workers would wait out their grace."""
+        self._frozen.thaw()
         if self.session is None:
             self.access.remove()
             return

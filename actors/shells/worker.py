@@ -30,6 +30,7 @@ import msgspec
 import numpy as np
 import zenoh
 from zendyn.schema import NodeId
+from zendyn.schema.compute.allocator import Frozen
 
 from ..core.control import Ready, Rejections
 from ..core.events import (
@@ -100,6 +101,7 @@ class Worker:
         self._turn = threading.Lock()  # held by whichever thread works on the core now
         self._flushed = self._timed = 0.0  # when the telemetry went out, the core was timed
         self._swapped: deque[Swapped] = deque()  # telemetry swapped out, not yet sent
+        self._frozen = Frozen()  # the set-up out of the collector's full passes (`allocator`)
 
     # --- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -159,6 +161,7 @@ class Worker:
             placement, hosting, constants, self.core.window, self.core.batch, self._frame_callback
         )
         self._kernels.join()  # ready means ready to compute: the first batch waits for nothing
+        self._frozen.freeze()  # the first placement's: a later one's may be garbage soon
         actors = self._ready(placement)
         log.info("worker %s hosts %d actors (placement %d)", self.id, actors, placement.version)
 
@@ -311,6 +314,7 @@ class Worker:
         )  # fmt: skip
 
     def close(self) -> None:
+        self._frozen.thaw()
         self.plane.close()
         for d in self._declared:
             with contextlib.suppress(zenoh.ZError):
