@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import re
 import signal
 import subprocess
@@ -184,6 +185,44 @@ def test_at_window_1_one_lane_takes_every_batch() -> None:
     first, *others = run.placement.lanes
     frames = {w["id"]: w["frames"] for w in run.worker_stats}
     assert frames[first.workers[0]] == 30 and all(frames[lane.workers[0]] == 0 for lane in others)
+
+
+class _Wakes(queue.SimpleQueue):  # type: ignore[type-arg]
+    """A driver's inbox that counts its wakes (None items)."""
+
+    wakes = 0
+
+    def put(self, item: object, block: bool = True, timeout: float | None = None) -> None:
+        self.wakes += item is None
+        super().put(item)
+
+
+@pytest.mark.parametrize("ticks", [13, 3])
+def test_the_run_s_thread_is_woken_per_half_window_and_for_the_last_delivery(ticks: int) -> None:
+    """A delivery made in a result's callback thread wakes the run's thread only once half
+    a window waits, or when no result is still to come (at window 8, a wake at 4 waiting
+    and one for the last: 13 batches at most four, 3 batches one); every batch is still
+    yielded, in order, and the run's thread never waits out its pump's timeout for a
+    delivery that has come."""
+    schema = build_schema(load_robot("ur5"))
+    traj = make_trajectory(schema.robot, "sinusoid", ticks)
+    run = Run(schema, RunOptions(workers=1, batch=1, window=8, placement="replicas"))
+    run.driver.inbox = inbox = _Wakes()
+    pumped: list[bool] = []
+    pump = run.driver.pump
+
+    def counted(timeout: float) -> bool:
+        got = pump(timeout)
+        if run.core.streaming:
+            pumped.append(got)
+        return got
+
+    run.driver.pump = counted  # type: ignore[method-assign]
+    with run:
+        yielded = [first for first, _ in run.stream(traj)]
+    assert yielded == list(range(ticks))
+    assert 1 <= inbox.wakes <= ticks // 4 + 1
+    assert False not in pumped  # a pump that timed out: a delivery waited for nothing
 
 
 def test_actors_fire_only_after_all_their_inputs() -> None:

@@ -367,6 +367,11 @@ class DriverCore:
     def complete(self) -> bool:
         return self._delivered >= self.ticks
 
+    @property
+    def in_flight(self) -> int:
+        """Batches sent and not yet delivered (results that will still come)."""
+        return len(self._open)
+
     def _publish(self, first: int, now: float, again: bool = False) -> Publish:
         count = self._counts[first]
         lane = None

@@ -131,9 +131,12 @@ class Driver:
         if not self.core.streaming or len(self.delivered) >= self.core.window:
             self.inbox.put(event)  # the run's thread: it yields what it delivers first
             return
-        waiting = not self.delivered  # the run's thread may be waiting for this delivery
+        before = len(self.delivered)
         self.handle_here(event)
-        if waiting and self.delivered:
+        # the run's thread is woken once half a window waits, or when nothing more will
+        # come: a wake per delivery at batch 1 cost it more than yielding the delivery
+        after, half = len(self.delivered), max(1, self.core.window // 2)
+        if after and (before < half <= after or not self.core.in_flight):
             self.inbox.put(None)
 
     @property
