@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import zenoh
 import zenoh.ext
-from conftest import CLI
+from conftest import CLI, until
 from rosbags.typesys import Stores, get_typestore
 from zendyn.actors.cli.ros2 import _ros_config
 from zendyn.actors.data.transport import config_value, free_port
@@ -190,9 +190,13 @@ def test_a_live_topic_through_a_router_is_answered_equal_to_pinocchio(
             stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert run.stdout is not None and "answering /joint_states" in run.stdout.readline()
-        tokens = _tokens(port)
-        kinds = {t.split("/")[5] for t in tokens if "/zendyn" in t}
-        assert kinds == {"NN", "MS", "MP"}, tokens
+        tokens: list[str] = []
+
+        def declared() -> bool:  # the tokens reach the router a moment after one another
+            tokens[:] = _tokens(port)
+            return {t.split("/")[5] for t in tokens if "/zendyn" in t} == {"NN", "MS", "MP"}
+
+        until(declared, "the node's, subscriber's and publisher's tokens at the router", 10.0)
         talk = tmp_path / "talk.json"
         subprocess.run(
             [sys.executable, str(ROOT / "benchmarks" / "ros2_talker.py"), "--connect",
