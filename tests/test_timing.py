@@ -1,10 +1,19 @@
-"""A worker's raw batch times turned into spans in bulk equal the group-by-group account."""
+"""A worker's raw batch times turned into spans in bulk equal the group-by-group account,
+and are made only while something reads them."""
 
 from __future__ import annotations
 
 import numpy as np
+import zenoh
+from conftest import until
 from zendyn.actors.core.levels import widen
 from zendyn.actors.core.timing import Fired, Released, Timings
+from zendyn.actors.core.worker_core import Counts
+from zendyn.actors.data.bus import matched
+from zendyn.actors.data.keys import RunKeys
+from zendyn.actors.data.transport import zenoh_config
+from zendyn.actors.data.wire import decode
+from zendyn.actors.shells.worker_telemetry import WorkerTelemetry
 
 # four groups: 0 and 1 read channel 0, group 2 reads channel 1 and group 0, group 3 reads
 # groups 1 and 2; group 1's outputs go on link 0, group 3's on links 0 and 1
@@ -91,3 +100,30 @@ def test_a_swap_takes_the_released_batches_and_their_spans_come_later() -> None:
     assert swapped == before and list(timings.released) == [late]
     np.testing.assert_array_equal(timings.spans(swapped, 0.5).spans, twin.take(0.5).spans)
     assert timings.take().windows.firsts == [48]
+
+
+def test_a_worker_makes_spans_only_while_something_subscribes_to_them() -> None:
+    """With no subscriber on a worker's telemetry key (a real Zenoh session), a take keeps
+    the kernel times and the batches for the stats' windows but makes no spans; with one,
+    the spans of the next take are made and the flush delivers them, equal to `spans`'."""
+    fired = [Fired((0, 1, 2, 3), 1.02, 0.004, np.array([0, 1, 3, 6, 10]))]
+    batches = [Released(16 * k, 16, [1.0, 1.01, 0.0], [1.03, 1.031, 0.0], fired) for k in range(3)]
+    timings = Timings(CHANNELS, 2, DEPS, LINKS, 2, DEPTHS)
+    full = timings.spans(batches, 0.5)
+    keys, phases = RunKeys("r1"), ["a", "b", "c", "d"]
+    got: list[np.ndarray] = []
+    with zenoh.open(zenoh_config()) as session:
+        measured = WorkerTelemetry(publisher=session.declare_publisher(keys.telemetry("w0")))
+        measured.take(timings, batches, phases, 0.5, telemetry=True, record_events=False)
+        assert measured.spans == [] and measured.batches == 3
+        np.testing.assert_allclose([measured.busy[p] for p in phases], full.busy, atol=1e-15)
+        sub = session.declare_subscriber(
+            keys.telemetry("w0"), lambda s: got.append(decode(s.payload.to_bytes()).values)
+        )
+        until(lambda: matched(measured.publisher), "the publisher to see its subscriber")
+        measured.take(timings, batches, phases, 0.5, telemetry=True, record_events=False)
+        measured.flush(session, keys, "w0", Counts(), spans=True)
+        until(lambda: len(got) == 1, "the spans on the telemetry key")
+        sub.undeclare()
+    np.testing.assert_array_equal(got[0], full.spans)
+    assert measured.batches == 6 and [b for _, b, _ in measured.kept] == [batches, batches]

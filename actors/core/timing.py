@@ -118,6 +118,15 @@ class Timings:
         batches, self.released = list(self.released), deque(maxlen=self.released.maxlen)
         return batches
 
+    def busy(self, batches: list[Released]) -> np.ndarray:
+        """Per group, the seconds its kernels took in `batches`: `spans`' busy without the
+        spans and windows (a quarter of the work), for a worker whose spans nobody reads."""
+        busy = np.zeros(self.groups)
+        for groups, fired in _by_run(batches).items():
+            clock, shares = _split(groups, fired)
+            busy[list(groups)] += clock[:, 1] @ shares
+        return busy
+
     def spans(self, batches: list[Released], offset: float = 0.0) -> Taken:
         """`take` of `batches` (`swap`'s): touches no state of this object's but its layout."""
         k, g = len(batches), self.groups
@@ -126,16 +135,11 @@ class Timings:
             windows = Windows([], [], self._windows.depths, nothing, nothing)
             return Taken(np.empty((0, 7)), windows, np.zeros(g))
         starts, ends = np.zeros((k, g + 1)), np.zeros((k, g + 1))  # column g: the pad's 0.0
-        by_run: dict[tuple[int, ...], list[tuple[int, Fired]]] = {}
-        for at, b in enumerate(batches):
-            for f in b.fired:
-                by_run.setdefault(f.groups, []).append((at, f))
-        for groups, fired in by_run.items():
+        busy = np.zeros(g)
+        for groups, fired in _by_run(batches).items():
             rows = np.array([at for at, _ in fired])
-            clock = np.array([(f.start, f.took) for _, f in fired])
-            cycles = np.diff(np.array([f.stamps for _, f in fired]), axis=1).astype(float)
-            total = cycles.sum(axis=1, keepdims=True)
-            shares = np.where(total > 0, cycles / np.where(total > 0, total, 1), 1 / len(groups))
+            clock, shares = _split(groups, fired)
+            busy[list(groups)] += clock[:, 1] @ shares
             end = clock[:, :1] + clock[:, 1:] * np.cumsum(shares, axis=1)
             cols = np.array(groups)
             ends[rows[:, None], cols] = end
@@ -158,4 +162,23 @@ class Timings:
             [b.first for b in batches], [b.count for b in batches], self._windows.depths,
             available, published,
         )  # fmt: skip
-        return Taken(spans, windows, (end - start).sum(axis=0))
+        return Taken(spans, windows, busy)
+
+
+def _by_run(batches: list[Released]) -> dict[tuple[int, ...], list[tuple[int, Fired]]]:
+    """The firings of `batches` by their run of groups, each with its batch's index."""
+    by_run: dict[tuple[int, ...], list[tuple[int, Fired]]] = {}
+    for at, b in enumerate(batches):
+        for f in b.fired:
+            by_run.setdefault(f.groups, []).append((at, f))
+    return by_run
+
+
+def _split(groups: tuple[int, ...], fired: list[tuple[int, Fired]]) -> tuple[np.ndarray, ...]:
+    """Per firing of `groups`, its (start, took) and each group's share of it, from the
+    cycle counter (equal shares where it did not count)."""
+    clock = np.array([(f.start, f.took) for _, f in fired])
+    cycles = np.diff(np.array([f.stamps for _, f in fired], dtype=float), axis=1)
+    total = cycles.sum(axis=1, keepdims=True)
+    shares = np.divide(cycles, total, out=np.full_like(cycles, 1 / len(groups)), where=total > 0)
+    return clock, shares

@@ -25,7 +25,8 @@ import zenoh
 from .shared_memory import MIN_SHARED_BYTES, in_shared_memory
 
 __all__ = [
-    "Bus", "Link", "LocalBus", "MemoryBus", "Message", "Subscription", "ZenohBus", "matches",
+    "Bus", "Link", "LocalBus", "MemoryBus", "Message", "Subscription", "ZenohBus", "matched",
+    "matches",
 ]  # fmt: skip
 
 log = logging.getLogger("zendyn.bus")
@@ -38,6 +39,13 @@ class Message(NamedTuple):
     key: str
     payload: bytes
     tag: bytes | None = None
+
+
+def matched(publisher: zenoh.Publisher) -> bool:
+    """Whether Zenoh knows a subscriber of the publisher's key now. eclipse-zenoh 1.10's
+    stub types `matching_status` as a bool; it is a MatchingStatus, and always true."""
+    status: object = publisher.matching_status
+    return bool(getattr(status, "matching", status))
 
 
 class Link(Protocol):
@@ -218,8 +226,7 @@ class _LocalLink:
     ) -> None:
         self.bus, self.key, self._out, self._pub = bus, key, remote, publisher
         self._listener = publisher.declare_matching_listener(self._on_matching)
-        status = publisher.matching_status  # a MatchingStatus (the stub says a bool)
-        self._remote = bool(getattr(status, "matching", status))  # another process subscribes
+        self._remote = matched(publisher)  # another process subscribes
         self._version = -1
         self._targets: list[Callable[[Message], None]] = []
 

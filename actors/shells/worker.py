@@ -294,13 +294,13 @@ class Worker:
             self._send(self._swapped.popleft())
 
     def _send(self, swapped: Swapped) -> None:
-        """Spans, level windows and counters of swapped-out batches, out (no core state
-        is changed: the lock need not be held)."""
+        """Swapped-out batches accounted for and their spans and counters out (no core
+        state is changed: the lock need not be held)."""
         assert self.core is not None
         timings, released, phases = swapped
-        taken = timings.spans(released, self.clock_offset)
-        self.measured.taken(taken, phases, self.plane.record_events)
-        self.measured.flush(self.session, self.keys, self.id, self.core.counts, self.telemetry)
+        m, events = self.measured, self.plane.record_events
+        m.take(timings, released, phases, self.clock_offset, self.telemetry, events)
+        m.flush(self.session, self.keys, self.id, self.core.counts, self.telemetry)
 
     def stats(self) -> dict[str, Any]:
         """This worker's counters and timings (the answer on @stats/<worker>)."""

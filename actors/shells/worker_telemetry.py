@@ -17,8 +17,9 @@ import zenoh
 from ..core.batches import GroupInfo
 from ..core.control import Counters, Layout, Rejections
 from ..core.hosting import Hosting
-from ..core.timing import Taken, Windows
+from ..core.timing import Released, Timings
 from ..core.worker_core import Counts, WorkerCore
+from ..data.bus import matched
 from ..data.keys import RunKeys
 from ..data.wire import encode
 from .cpu import thread_times
@@ -51,11 +52,12 @@ class WorkerTelemetry:
     sent: int = 0
     published: int = 0
     busy: dict[str, float] = field(default_factory=dict)  # seconds per phase (wall)
-    # per batch and emerged depth, (avail, end): the summary's level latencies, from the
-    # most recent batches only, so a long run's memory stays flat
-    levels: deque[Windows] = field(default_factory=deque)  # of the newest LEVELS batches
+    # the newest LEVELS released batches, raw, with their layout and clock offset: their
+    # level windows (the summary's level latencies) are made when the stats are asked
+    kept: deque[tuple[Timings, list[Released], float]] = field(default_factory=deque)
     events: deque[list[Any]] = field(default_factory=lambda: deque(maxlen=200_000))
     spans: list[np.ndarray] = field(default_factory=list)  # taken since the last flush
+    released: int = 0  # batches released since the last flush
     publisher: zenoh.Publisher | None = None  # @telemetry/<worker>
 
     def spent(self, phase: str, since: float) -> None:
@@ -66,39 +68,55 @@ class WorkerTelemetry:
         """`phase` took `seconds` more."""
         self.busy[phase] = self.busy.get(phase, 0.0) + seconds
 
-    def taken(self, taken: Taken, phases: list[str], record_events: bool) -> None:
-        """Keep what `Timings.take` made of the batches released since the last take: its
-        spans (to flush), level windows, each group's kernel time under its phase (`phases`,
-        per group), and with `record_events` a fire event per group and batch."""
-        if not taken.windows.firsts:
+    def take(
+        self, timings: Timings, batches: list[Released], phases: list[str], offset: float,
+        telemetry: bool, record_events: bool,
+    ) -> None:  # fmt: skip
+        """Account for `batches` (released since the last take, `Timings.swap`'s): each
+        group's kernel time under its phase (`phases`, per group), the batches kept for the
+        stats' level windows, and their spans on the driver's clock (`offset`) only where
+        they are read: published (`telemetry`, and something subscribes) or recorded
+        (`record_events`, a fire event per group and batch). Making spans nobody read was
+        most of a worker's main thread at batch 1 (6.3 µs a batch, against 1.9 for the
+        kernel times alone, in a UR5 stream of 100,000 batches)."""
+        if not batches:
             return
-        self.batches += len(taken.windows.firsts)
-        self.spans.append(taken.spans)
-        self.levels.append(taken.windows)
-        while sum(len(w.firsts) for w in self.levels) - len(self.levels[0].firsts) >= LEVELS:
-            self.levels.popleft()
-        for phase, seconds in zip(phases, taken.busy.tolist(), strict=True):
+        self.batches += len(batches)
+        self.released += len(batches)
+        self.kept.append((timings, batches, offset))
+        while sum(len(b) for _, b, _ in self.kept) - len(self.kept[0][1]) >= LEVELS:
+            self.kept.popleft()
+        read = telemetry and self.publisher is not None and matched(self.publisher)
+        if read or record_events:
+            taken = timings.spans(batches, offset)
+            busy = taken.busy
+            if read:
+                self.spans.append(taken.spans)
+            if record_events:
+                self.events.extend(
+                    [int(first), "fire", int(g), avail, start, end]
+                    for first, _, g, avail, start, end, _ in taken.spans.tolist()
+                )
+        else:
+            busy = timings.busy(batches)
+        for phase, seconds in zip(phases, busy.tolist(), strict=True):
             self.add(phase, seconds)
-        if record_events:
-            self.events.extend(
-                [int(first), "fire", int(g), avail, start, end]
-                for first, _, g, avail, start, end, _ in taken.spans.tolist()
-            )
 
     def flush(
         self, session: zenoh.Session, keys: RunKeys, worker: str, counts: Counts, spans: bool
     ) -> None:
         """Publish the spans taken since the last flush in one message, best effort (a
         congested link drops telemetry before it slows the data) and only while something
-        subscribes to them (a dashboard, a recording), and the counters; nothing if no
-        batch was released since, or without `spans` (telemetry off)."""
-        if not self.spans:
+        subscribes to them (a dashboard, a recording: `take` makes them only then), and the
+        counters; nothing if no batch was released since, or without `spans` (telemetry
+        off)."""
+        if not self.released:
             return
-        rows, self.spans = np.concatenate(self.spans), []
+        taken, self.spans, self.released = self.spans, [], 0
         if not spans:  # telemetry off: nothing goes out
             return
-        if self.publisher is not None and self.publisher.matching_status:  # someone reads them
-            self.publisher.put(encode(keys.run, 0, rows))
+        if taken and self.publisher is not None:  # taken while something subscribes
+            self.publisher.put(encode(keys.run, 0, np.concatenate(taken)))
         c = counts
         counters = Counters(time.time(), c.frames, self.sent, self.published, c.malformed,
                             self.fired)  # fmt: skip
@@ -120,7 +138,9 @@ class WorkerTelemetry:
             "malformed_control": dict(rejections.by_kind), "busy_s": dict(self.busy),
             "clock_offset_s": clock_offset, "cpu_s": time.process_time(),
             "cpu_threads": thread_times(), "kernel_cpu_s": self.kernel_cpu_s + kernel_cpu_s,
-            "levels": [row for w in self.levels for row in w.rows()][-LEVELS:],
+            "levels": [
+                row for t, b, offset in self.kept for row in t.spans(b, offset).windows.rows()
+            ][-LEVELS:],
         }  # fmt: skip
         if groups is not None:
             out["events"] = list(self.events)

@@ -18,6 +18,7 @@ import numpy as np
 import zenoh
 from zendyn.actors.core.hosting import host
 from zendyn.actors.core.placement import Placement
+from zendyn.actors.data.bus import matched
 from zendyn.actors.data.keys import RunKeys
 from zendyn.actors.data.wire import encode
 from zendyn.schema import Schema
@@ -66,12 +67,6 @@ def _json_garbage() -> list[Make]:
     ]
 
 
-def _matched(publisher: zenoh.Publisher) -> bool:
-    """Whether Zenoh knows a subscriber of the publisher's key (eclipse-zenoh 1.10's stub
-    types `matching_status` as a bool; it is a MatchingStatus)."""
-    return bool(publisher.matching_status.matching)  # type: ignore[attr-defined]
-
-
 def _await_readers(session: zenoh.Session, keys: list[str], timeout: float = 10.0) -> None:
     """Return once `session` knows a subscriber of each of `keys` (at most `timeout`): a
     session opened just before a flood may not know the run's subscribers yet, and Zenoh
@@ -80,7 +75,7 @@ def _await_readers(session: zenoh.Session, keys: list[str], timeout: float = 10.
     publishers = [session.declare_publisher(key) for key in keys]
     deadline = time.monotonic() + timeout
     try:
-        while time.monotonic() < deadline and not all(map(_matched, publishers)):
+        while time.monotonic() < deadline and not all(map(matched, publishers)):
             time.sleep(0.05)
     finally:
         for p in publishers:
