@@ -20,6 +20,7 @@ warnings of redrives and recoveries.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import queue
 import threading
@@ -83,6 +84,8 @@ class Driver:
         self.delivered: deque[tuple[int, np.ndarray]] = deque()  # (first tick, Q_D) to yield
         self.answer: Callable[[int, np.ndarray], None] | None = None  # else `delivered`
         self.bus: ZenohBus | None = None  # the links' (`declare`)
+        # a result's worker, by its key (a parse a result cost 1.8 µs; a few keys a run)
+        self._sender = functools.lru_cache(maxsize=256)(lambda key: keys.parse(key).worker)
 
     def declare(self, session: zenoh.Session, bus: ZenohBus | None = None) -> list[Any]:
         """Subscribe to the workers' tokens, ready messages, counters and results (these
@@ -126,7 +129,7 @@ class Driver:
         return self.keys.parse(str(sample.key_expr)).worker
 
     def _on_sink(self, message: Message) -> None:
-        worker = self.keys.parse(message.key).worker
+        worker = self._sender(message.key)
         event = ResultIn(worker, message.key, message.payload, message.tag, time.time())
         if not self.core.streaming or len(self.delivered) >= self.core.window:
             self.inbox.put(event)  # the run's thread: it yields what it delivers first
