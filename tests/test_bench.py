@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import pytest
 from conftest import zendyn_json
 from zendyn.actors.core.model import candidates
+from zendyn.actors.shells.cpu import thread_times
 
 
 @pytest.mark.long
@@ -73,3 +77,25 @@ def test_bench_json_contract() -> None:
                 assert {"batches", "kernels", "rest", "zenoh", "callbacks", "total"} <= set(w), w
                 assert w["kernels"] >= 0 and w["total"] >= 0, w
             assert any(w["kernels"] > 0 for w in cpu["workers"].values()), cpu
+
+
+def test_a_thread_s_cpu_is_read_finer_than_a_clock_tick() -> None:
+    """`cpu_us_per_batch`'s split (zendyn.actors.shells.cpu): 5 ms of CPU, less than the
+    10 ms clock tick of /proc's stat, spent in the main thread and in another, each read
+    as spent, where the bench's short windows (a tenth of a second for the raw round
+    trips) read a busy thread as idle before."""
+
+    def spin(seconds: float) -> None:
+        start = time.thread_time()
+        while time.thread_time() - start < seconds:
+            pass
+
+    before, start = thread_times(), time.thread_time()
+    spin(0.005)
+    main = time.thread_time() - start
+    other = threading.Thread(target=spin, args=(0.005,))
+    other.start()
+    other.join()
+    after = thread_times()
+    assert abs(after["main"] - before["main"] - main) < 1e-3, (before, after, main)
+    assert after["callbacks"] - before["callbacks"] >= 0.0049, (before, after)

@@ -1,10 +1,17 @@
 """This process's CPU time by kind of thread, from Linux's /proc: the main thread (where a
 worker's kernels and bookkeeping run), Zenoh's runtime threads, and the Python threads
-Zenoh's callbacks run in. What `zendyn bench` splits a batch's cost into."""
+Zenoh's callbacks run in. What `zendyn bench` splits a batch's cost into.
+
+A thread's time is its scheduler runtime in nanoseconds (`schedstat`), where the kernel
+keeps it, else its user + system time in clock ticks (`stat`, 10 ms here: a measurement of
+a tenth of a second could read a busy thread as idle); the process's total, ended threads
+included, is `time.process_time`."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import time
 from pathlib import Path
 
 __all__ = ["ZENOH_THREADS", "cpu_us", "thread_times"]
@@ -12,6 +19,14 @@ __all__ = ["ZENOH_THREADS", "cpu_us", "thread_times"]
 # the names Zenoh gives its runtime's threads (tokio workers: rx-0, tx-0, net-0, app-0, acc-0)
 ZENOH_THREADS = ("rx-", "tx-", "net-", "app-", "acc-")
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01
+
+
+def _runtime(task: Path, stat: str) -> tuple[str, float]:
+    """A thread's name and CPU seconds: from `schedstat` (ns) if there, else from `stat`."""
+    name, seconds = _seconds(stat)
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        seconds = int((task / "schedstat").read_text().split()[0]) * 1e-9
+    return name, seconds
 
 
 def _seconds(stat: str) -> tuple[str, float]:
@@ -31,11 +46,11 @@ def thread_times() -> dict[str, float]:
     tasks = Path(f"/proc/{pid}/task")
     if not tasks.is_dir():
         return {}
-    total = _seconds(Path(f"/proc/{pid}/stat").read_text())[1]
+    total = time.process_time()
     main = zenoh = 0.0
     for task in tasks.iterdir():
         try:
-            name, seconds = _seconds((task / "stat").read_text())
+            name, seconds = _runtime(task, (task / "stat").read_text())
         except OSError:  # the thread ended meanwhile
             continue
         if task.name == str(pid):
