@@ -90,12 +90,12 @@ def test_a_thread_s_cpu_is_read_finer_than_a_clock_tick() -> None:
         while time.thread_time() - start < seconds:
             pass
 
-    before, start = thread_times(), time.thread_time()
+    before = thread_times()
     spin(0.005)
-    main = time.thread_time() - start
     other = threading.Thread(target=spin, args=(0.005,))
     other.start()
     other.join()
     after = thread_times()
-    assert abs(after["main"] - before["main"] - main) < 1e-3, (before, after, main)
+    # the 5 ms and the reading's own work: a count of 10 ms ticks is never in between
+    assert 0.0049 <= after["main"] - before["main"] < 0.0095, (before, after)
     assert after["callbacks"] - before["callbacks"] >= 0.0049, (before, after)
