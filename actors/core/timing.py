@@ -120,7 +120,7 @@ class Timings:
 
     def busy(self, batches: list[Released]) -> np.ndarray:
         """Per group, the seconds its kernels took in `batches`: `spans`' busy without the
-        spans and windows (a quarter of the work), for a worker whose spans nobody reads."""
+        spans and windows (about a third of the work), for a worker whose spans nobody reads."""
         busy = np.zeros(self.groups)
         for groups, fired in _by_run(batches).items():
             clock, shares = _split(groups, fired)
@@ -174,7 +174,9 @@ def _by_run(batches: list[Released]) -> dict[tuple[int, ...], list[tuple[int, Fi
     return by_run
 
 
-def _split(groups: tuple[int, ...], fired: list[tuple[int, Fired]]) -> tuple[np.ndarray, ...]:
+def _split(
+    groups: tuple[int, ...], fired: list[tuple[int, Fired]]
+) -> tuple[np.ndarray, np.ndarray]:
     """Per firing of `groups`, its (start, took) and each group's share of it, from the
     cycle counter (equal shares where it did not count)."""
     clock = np.array([(f.start, f.took) for _, f in fired])

@@ -84,8 +84,8 @@ class Driver:
         self.delivered: deque[tuple[int, np.ndarray]] = deque()  # (first tick, Q_D) to yield
         self.answer: Callable[[int, np.ndarray], None] | None = None  # else `delivered`
         self.bus: ZenohBus | None = None  # the links' (`declare`)
-        # a result's worker, by its key (a parse a result cost 1.8 µs; a few keys a run)
-        self._sender = functools.lru_cache(maxsize=256)(lambda key: keys.parse(key).worker)
+        # a message's worker, by its key (a parse cost a result 1.8 µs; a few keys a run)
+        self._worker_at = functools.lru_cache(maxsize=256)(lambda key: keys.parse(key).worker)
 
     def declare(self, session: zenoh.Session, bus: ZenohBus | None = None) -> list[Any]:
         """Subscribe to the workers' tokens, ready messages, counters and results (these
@@ -126,10 +126,10 @@ class Driver:
         self.inbox.put(ReadyIn(worker, key, payload.to_bytes(), time.time()))
 
     def _worker_of(self, sample: zenoh.Sample) -> str:
-        return self.keys.parse(str(sample.key_expr)).worker
+        return self._worker_at(str(sample.key_expr))
 
     def _on_sink(self, message: Message) -> None:
-        worker = self._sender(message.key)
+        worker = self._worker_at(message.key)
         event = ResultIn(worker, message.key, message.payload, message.tag, time.time())
         if not self.core.streaming or len(self.delivered) >= self.core.window:
             self.inbox.put(event)  # the run's thread: it yields what it delivers first
