@@ -9,6 +9,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -101,7 +102,10 @@ def test_in_process_workers_are_threads_of_the_run_and_stay_exact() -> None:
         delivered = [first for first, _ in run.stream(traj)]
         assert not processes_of(run.id) and run.local_workers() == {}
         stats = run.collect_stats()
+        callbacks = [t for t in threading.enumerate() if "pyo3-closure" in t.name]
     assert delivered == list(range(0, 240, 4))
+    # the exit waits for Zenoh's callback threads: a daemon one aborts it if it wakes late
+    assert callbacks and not any(t.daemon for t in callbacks)
     assert sorted(w["id"] for w in stats) == ["w0", "w1", "w2"]
     assert {w["pid"] for w in stats} == {os.getpid()} and all(w["frames"] for w in stats)
     q, dq, ddq, fext = traj.slice(0, 240)

@@ -120,7 +120,10 @@ class Hosted:
         self.returncode: int | None = None
         self.pid = os.getpid()
         self.what = f"{worker}, a thread of this process"  # which worker, in a message
-        self._thread = threading.Thread(target=self._serve, name=f"worker {worker}", daemon=True)
+        # not a daemon: the threads zenoh-python starts for its subscribers' callbacks take
+        # the daemon flag of the thread that declares them, and a daemon one that wakes while
+        # the interpreter finalizes aborts the process ("FATAL: exception not rethrown")
+        self._thread = threading.Thread(target=self._serve, name=f"worker {worker}")
         sys.setswitchinterval(SWITCH_INTERVAL_S)  # as a worker process sets its own
         self._thread.start()
 
