@@ -136,22 +136,28 @@ with open_session(zenoh_config(listen=[endpoint])), open_session(zenoh_config(co
         counts.append(sum(n.startswith("rx-") for n in names))
         if len(counts) >= 5 and counts[-1] and len(set(counts[-5:])) == 1:
             break
-print(counts[-1])
+    print(counts[-1], sum(n.startswith(("acc-", "app-")) for n in names))
 """
 
 
-@pytest.mark.parametrize(("runtime", "threads"), [(None, 8), ("(rx: (worker_threads: 3))", 3)])
+@pytest.mark.parametrize(
+    ("runtime", "threads", "others"), [(None, 8, False), ("(rx: (worker_threads: 3))", 3, True)]
+)
 def test_links_are_read_on_eight_threads_unless_the_process_says(
-    runtime: str | None, threads: int
+    runtime: str | None, threads: int, others: bool
 ) -> None:
     """A closing transport holds an rx thread ~10 s in Zenoh 1.10: 2 (its default) let a host
-    cut off with two workers stall every other link; a user's ZENOH_RUNTIME is kept."""
+    cut off with two workers stall every other link; the sockets' readiness is watched on
+    those threads too (no "acc" or "app" thread to hop through); a user's ZENOH_RUNTIME is
+    kept."""
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
     env |= {"ZENOH_RUNTIME": runtime} if runtime else {}
     done = subprocess.run([sys.executable, "-c", _RX_THREADS], env=env, capture_output=True,
                           text=True, timeout=60)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert int(done.stdout) == threads
+    rx, acc_app = map(int, done.stdout.split())
+    assert rx >= threads  # and the blocking threads of the tasks handed over, named alike
+    assert bool(acc_app) == others
 
 
 def test_sessions_dial_a_lost_router_again_soon_unless_the_file_says(tmp_path) -> None:

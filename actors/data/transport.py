@@ -115,8 +115,11 @@ DATA_QUEUE_BATCHES = 16
 # transport of a peer whose link was cut holds one of them for about 10 s: a host with two
 # workers cut off stalled every other link of the router that long (4 runs in 10 of
 # hosts-cut-heal-link, which then failed under load). With 8, 8 runs in 8 recovered in < 1 s.
-# A process's own ZENOH_RUNTIME (read when its first session opens) is kept.
-RUNTIME = "(rx: (worker_threads: 8))"
+# The "acc" and "app" runtimes, whose I/O drivers watch the sockets of the links a process
+# accepted or dialled, are handed over to "rx": each message woke a thread of theirs only to
+# wake an rx thread, about 7 µs of CPU a message per process (docs/runtime.md). A process's
+# own ZENOH_RUNTIME (read when its first session opens) is kept.
+RUNTIME = "(rx: (worker_threads: 8), acc: (handover: rx), app: (handover: rx))"
 
 
 class _Lease(argparse.Action):
