@@ -91,6 +91,26 @@ def test_multi_process_run_equals_reference_and_pinocchio(
     assert not processes_of(run.id)
 
 
+def test_a_slow_check_after_a_run_says_what_it_compares(tmp_path: Path) -> None:
+    """After a long run the check of its ticks (all against the reference, and by default
+    Pinocchio) takes minutes: once it has taken `CHECK_NOTICE_S` (here 0) it says what it
+    compares, and how `--pinocchio-ticks` shortens it; the summary follows as before."""
+    out = tmp_path / "s.json"
+    code = (
+        "import sys; from zendyn.actors.cli import main, runtime; runtime.CHECK_NOTICE_S = 0.0;"
+        f" sys.exit(main(['run', '--workers', '1', '--in-process', '--pinocchio-ticks', '2000',"
+        f" '--quiet', '--json', {str(out)!r}]))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    said = "checking the 3,000 ticks delivered against the reference and 2,000 of them against"
+    assert said in done.stderr and "--pinocchio-ticks N checks fewer" in done.stderr
+    assert re.search(r"zendyn: checked in \d+\.\d s\n", done.stderr)
+    summary = json.loads(out.read_text())
+    assert summary["pinocchio_checked_ticks"] == 2000 and summary["max_abs_diff_reference"] == 0
+
+
 def test_in_process_workers_are_threads_of_the_run_and_stay_exact() -> None:
     """`in_process`: the workers are threads of this process on the run's session (no
     worker process, each worker's PID this one's); node-parallel over three of them, every

@@ -31,12 +31,13 @@ from zendyn.actors.shells.run import Run, RunOptions
 from zendyn.actors.shells.worker_process import WorkerSpec, serve_worker
 from zendyn.dashboards.launch import finish_dashboard, start_dashboard
 from zendyn.schema import InputError, RunError
-from zendyn.schema.notice import stderr
+from zendyn.schema.notice import stderr, told_if_slow
 
 __all__ = ["finish_dashboard", "register", "start_dashboard"]
 
 DEFAULT_TICKS = 3000  # of a built-in trajectory
 DEFAULT_BATCH = 16
+CHECK_NOTICE_S = 2.0  # say what the check after a run compares if it takes longer than this
 
 
 def _trajectory(args: argparse.Namespace, robot: Any) -> Trajectory:
@@ -252,13 +253,29 @@ def _run(args: argparse.Namespace) -> int:
         finish_dashboard(dashboard, timeout=0)
         raise
     finish_dashboard(dashboard, timeout=0 if stopped() else 60)  # stopped: it ends now
-    with ThreadPoolExecutor(1) as beside:  # the check (compiled kernels, no GIL) and the file
+    # the check (compiled kernels, no GIL) and the file; a long run's check takes minutes
+    started = time.monotonic()
+    with (
+        told_if_slow(CHECK_NOTICE_S, _checking(run, args.pinocchio_ticks)) as told,
+        ThreadPoolExecutor(1) as beside,
+    ):
         checked = beside.submit(accuracy, run, trajectory, args.pinocchio_ticks)
         if args.out:
             _write_results(Path(args.out), run, trajectory, args.quiet)
         summary = summarize(run, trajectory, checked.result())
+    if told.is_set():
+        stderr(f"checked in {time.monotonic() - started:.1f} s")
     emit(summary, args.json, None if args.quiet else _table(summary))
     return stopped.exit_code
+
+
+def _checking(run: Run, pinocchio_ticks: int | None) -> str:
+    """What the check after a run compares: every delivered tick with the reference, the
+    first `pinocchio_ticks` (default: all) with Pinocchio."""
+    delivered = sum(len(tau) for _, tau in run.results)
+    pin = delivered if pinocchio_ticks is None else min(delivered, pinocchio_ticks)
+    return (f"checking the {delivered:,} ticks delivered against the reference and {pin:,} of"
+            " them against Pinocchio (--pinocchio-ticks N checks fewer)")  # fmt: skip
 
 
 def _worker(args: argparse.Namespace) -> int:
