@@ -156,8 +156,11 @@ def test_links_are_read_on_eight_threads_unless_the_process_says(
                           text=True, timeout=60)  # fmt: skip
     assert done.returncode == 0, done.stderr
     rx, acc_app = map(int, done.stdout.split())
-    assert rx >= threads  # and the blocking threads of the tasks handed over, named alike
     assert bool(acc_app) == others
+    if others:  # nothing handed over to rx: its worker threads alone
+        assert rx == threads
+    else:  # and the blocking threads of the runtimes handed over, named alike (1 or 2 here)
+        assert rx >= threads
 
 
 def test_sessions_dial_a_lost_router_again_soon_unless_the_file_says(tmp_path) -> None:
