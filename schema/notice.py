@@ -6,9 +6,11 @@ from __future__ import annotations
 import contextlib
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 
-__all__ = ["Say", "stderr", "told_if_slow"]
+__all__ = ["Say", "SlowStep", "stderr", "told_if_slow"]
 
 Say = Callable[[str], None]
 
@@ -18,21 +20,35 @@ def stderr(text: str) -> None:
     print(f"zendyn: {text}", file=sys.stderr, flush=True)
 
 
+@dataclass
+class SlowStep:
+    """A step `told_if_slow` watched: whether the user was told it is slow (then the caller
+    says how it ended), and the seconds it took (set when the block ends)."""
+
+    seconds: float = 0.0
+    _told: threading.Event = field(default_factory=threading.Event)
+
+    @property
+    def told(self) -> bool:
+        return self._told.is_set()
+
+
 @contextlib.contextmanager
-def told_if_slow(after_s: float, text: str, say: Say = stderr) -> Iterator[threading.Event]:
-    """Say `text` if the block still runs `after_s` seconds after it began; the event it
-    yields is set once that was said (the caller may then say how it ended)."""
-    done, told = threading.Event(), threading.Event()
+def told_if_slow(after_s: float, text: str, say: Say = stderr) -> Iterator[SlowStep]:
+    """Say `text` if the block still runs `after_s` seconds after it began; the step it
+    yields says whether that was said and, once the block ends, how long it took."""
+    done, step, started = threading.Event(), SlowStep(), time.monotonic()
 
     def notice() -> None:
         if not done.wait(after_s):
             say(text)
-            told.set()
+            step._told.set()
 
     watcher = threading.Thread(target=notice, daemon=True)
     watcher.start()
     try:
-        yield told
+        yield step
     finally:
         done.set()
         watcher.join()
+        step.seconds = time.monotonic() - started

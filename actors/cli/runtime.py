@@ -254,17 +254,16 @@ def _run(args: argparse.Namespace) -> int:
         raise
     finish_dashboard(dashboard, timeout=0 if stopped() else 60)  # stopped: it ends now
     # the check (compiled kernels, no GIL) and the file; a long run's check takes minutes
-    started = time.monotonic()
     with (
-        told_if_slow(CHECK_NOTICE_S, _checking(run, args.pinocchio_ticks)) as told,
+        told_if_slow(CHECK_NOTICE_S, _checking(run, args.pinocchio_ticks)) as step,
         ThreadPoolExecutor(1) as beside,
     ):
         checked = beside.submit(accuracy, run, trajectory, args.pinocchio_ticks)
         if args.out:
             _write_results(Path(args.out), run, trajectory, args.quiet)
         summary = summarize(run, trajectory, checked.result())
-    if told.is_set():
-        stderr(f"checked in {time.monotonic() - started:.1f} s")
+    if step.told:
+        stderr(f"checked in {step.seconds:.1f} s")
     emit(summary, args.json, None if args.quiet else _table(summary))
     return stopped.exit_code
 

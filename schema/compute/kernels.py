@@ -21,7 +21,6 @@ import contextlib
 import hashlib
 import signal
 import threading
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -295,20 +294,19 @@ def compile_kernels(progress: Callable[[str], None] | None = None) -> float:
         if _compiled:
             return 0.0
         say = progress or stderr
-        started = time.monotonic()
         slow = "preparing the kernels (compiled on a machine's first run, loaded after)"
-        with _signals_after(), told_if_slow(COMPILE_NOTICE_S, slow, say):
+        with _signals_after(), told_if_slow(COMPILE_NOTICE_S, slow, say) as step:
             try:
                 _compile_dispatchers()
             except Exception:  # numba's errors are many classes: find the kernel, say it
                 _name_the_failure()
                 raise
-        took = time.monotonic() - started
-        if took > COMPILE_NOTICE_S:  # a busy machine can take that long to load the cache
+        if step.told:  # a busy machine can take that long to load the cache
             compiled = any(d.stats.cache_misses for d in (_run, _run_groups))
-            say(f"kernels {'compiled' if compiled else 'loaded from the cache'} in {took:.1f} s")
+            how = "compiled" if compiled else "loaded from the cache"
+            say(f"kernels {how} in {step.seconds:.1f} s")
         _compiled = True
-        return took
+        return step.seconds
 
 
 def padded(ticks: int) -> int:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import importlib
-import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -315,15 +314,13 @@ def build_schema(
         msg = f"granularity must be one of {', '.join(products.GRANULARITIES)}, got {granularity!r}"
         raise InputError(msg)
     g = _gravity_vector(gravity)
-    started = time.monotonic()
     slow = f"building the schema of {robot.name} ({robot.links} links): a large tree takes seconds"
-    with told_if_slow(BUILD_NOTICE_S, slow) as told:
+    with told_if_slow(BUILD_NOTICE_S, slow) as step:
         nodes = _nodes(robot, g, extensions, granularity == "element")
-    took = time.monotonic() - started
-    if told.is_set():
-        stderr(f"schema of {robot.name} built: {len(nodes):,} nodes in {took:.1f} s")
+    if step.told:
+        stderr(f"schema of {robot.name} built: {len(nodes):,} nodes in {step.seconds:.1f} s")
     by_id = MappingProxyType({n.id: n for n in nodes})
-    return Schema(robot, g, nodes, by_id, tuple(extensions), granularity, took)
+    return Schema(robot, g, nodes, by_id, tuple(extensions), granularity, step.seconds)
 
 
 def _nodes(
