@@ -15,7 +15,7 @@ from zendyn.actors.shells.cpu import thread_times
 def test_bench_json_contract() -> None:
     r = zendyn_json(
         "bench", "--workers", "2", "--batches", "1,16", "--seconds", "0.4",
-        "--placement", "balanced,auto", "--telemetry-pairs", "1", "--json", "-",
+        "--placement", "balanced,auto", "--telemetry-pairs", "1", "--repeats", "2", "--json", "-",
     )  # fmt: skip
     for key in ("reference_ticks_per_s", "zendyn_ticks_per_s", "ratio_vs_reference", "latency_ms",
                 "latency_in_process_ms", "zenoh_msgs_per_s", "zendyn_msgs_per_s", "pinocchio_ticks_per_s",
@@ -59,6 +59,20 @@ def test_bench_json_contract() -> None:
     # the model's prediction beside every measurement, and of every single-tick latency
     assert all(row["predicted_ticks_per_s"] > 0 for p in r["placements"] for row in p["by_batch"])
     assert all(p["predicted_latency_ms"] > 0 for p in r["placements"])
+    # each row measured twice, in rounds: the row is its lower try's (of two), whole
+    assert r["repeats"] == 2
+    for p in r["placements"]:
+        for row in p["by_batch"]:
+            assert len(row["ratios"]) == 2 and row["ratio_vs_reference"] == pytest.approx(
+                min(row["ratios"]), abs=1e-4
+            ), row
+    # and the model's record over those rows, counted from them
+    over = [row["predicted_ticks_per_s"] / row["zendyn_ticks_per_s"]
+            for p in r["placements"] for row in p["by_batch"]]  # fmt: skip
+    model = r["model"]
+    assert model["rows"] == 4 and model["tolerance"] == 0.25, model
+    assert model["within"] == sum(abs(o - 1) <= 0.25 for o in over), (model, over)
+    assert model["predicted_over_measured"] == [round(min(over), 3), round(max(over), 3)]
     lead = max(r["placements"], key=lambda p: p["ratio_vs_reference"])
     assert (
         r["placement"] == lead["placement"]

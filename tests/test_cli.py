@@ -156,6 +156,7 @@ def test_error_peer_batches(batches: str, pattern: str) -> None:
     _one_line_error(zendyn("bench", "--peers", "dask", "--batches", batches), pattern)
 
 
-def test_error_telemetry_pairs() -> None:
-    """Telemetry's cost needs at least one run with it and one without."""
-    _one_line_error(zendyn("bench", "--telemetry-pairs", "0"), "--telemetry-pairs 0: at least 1")
+@pytest.mark.parametrize("option", ["--telemetry-pairs", "--repeats"])
+def test_error_bench_counts(option: str) -> None:
+    """Telemetry's cost needs at least one run with it and one without; a row, one run."""
+    _one_line_error(zendyn("bench", option, "0"), f"{option} 0: at least 1")

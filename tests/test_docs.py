@@ -207,6 +207,7 @@ def _small(words: list[str]) -> list[str]:
         setting("--batches", batches.split(",")[0])
         setting("--seconds", "0.2")
         setting("--telemetry-pairs", "1")
+        setting("--repeats", "1")
     return [*CLI, *args]
 
 

@@ -88,6 +88,15 @@ def table(result: dict[str, Any]) -> str:
         f" {', '.join(f'{100 * c:.1f}' for c in t['pairs'])}%)"
         for t in tel["by_batch"]
     ]
+    model = result["model"]
+    if model["rows"]:
+        low, high = model["predicted_over_measured"]
+        lines.append(
+            f"the cost model: {model['within']} of {model['rows']} rows predicted within"
+            f" ±{100 * model['tolerance']:.0f}% (predicted over measured {low:.2f}–{high:.2f})"
+            + (f"; each row the median of {result['repeats']} runs" if result["repeats"] > 1
+               else "")
+        )  # fmt: skip
     for p in result["placements"]:
         ratios = ", ".join(f"{r['ratio_vs_reference']:.2f}" for r in p["by_batch"])
         chose = [r["policy"] for r in p["by_batch"]]
@@ -139,6 +148,11 @@ def register(commands: argparse._SubParsersAction) -> None:
         help=f"runs with telemetry and as many without, alternated, for its cost at each"
         f" batch (default {TELEMETRY_PAIRS})",
     )  # fmt: skip
+    p.add_argument(
+        "--repeats", type=int, default=1, metavar="N",
+        help="measure each placement at each batch N times, in rounds, and keep the run of"
+        " the median ratio (a busy machine's figures scatter by a fifth; default 1)",
+    )  # fmt: skip
     p.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
 
     def run(args: argparse.Namespace) -> int:
@@ -158,9 +172,11 @@ def register(commands: argparse._SubParsersAction) -> None:
         for policy in placements:  # a wrong name fails now, not after minutes of measuring
             if policy != "auto":
                 place(schema, ["w0"], policy)
-        if args.telemetry_pairs < 1:
-            msg = f"--telemetry-pairs {args.telemetry_pairs}: at least 1"
-            raise ZendynError(msg)
+        for option, value in (("--telemetry-pairs", args.telemetry_pairs),
+                              ("--repeats", args.repeats)):  # fmt: skip
+            if value < 1:
+                msg = f"{option} {value}: at least 1"
+                raise ZendynError(msg)
         profile = load_profile(args.profile, say=lambda m: print(m, file=sys.stderr))
         result = bench(
             schema,
@@ -172,6 +188,7 @@ def register(commands: argparse._SubParsersAction) -> None:
             placements,
             profile,
             args.telemetry_pairs,
+            args.repeats,
         )
         text = table(result) + ("\n" + peers_table(result) if peers else "")
         emit(result, args.json, text)

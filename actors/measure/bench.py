@@ -40,7 +40,10 @@ from ..shells.run import Run, RunOptions
 from . import raw_zenoh
 from .report import accuracy, percentiles, summarize
 
-__all__ = ["BATCHES", "PEER_BATCHES", "PLACEMENTS", "TELEMETRY_PAIRS", "WARM_UP_BATCHES", "bench"]
+__all__ = [
+    "BATCHES", "MODEL_TOLERANCE", "PEER_BATCHES", "PLACEMENTS", "TELEMETRY_PAIRS",
+    "WARM_UP_BATCHES", "bench", "model_accuracy",
+]  # fmt: skip
 
 # up to 4096: at 1024 a batch's messages (442 KB of UR5 sources in, its Q_D out) still cost
 # the runtime a fifth to a third of its throughput; the peers (--peers) stop at 1024
@@ -55,6 +58,8 @@ WARM_UP_BATCHES = 5
 # runs with telemetry and without, each, at every batch measured: a single pair's
 # difference was the machine's noise more than telemetry's (-11% and +17% an hour apart)
 TELEMETRY_PAIRS = 3
+# how far a prediction may be from its measurement and still count as right (issue's ±25%)
+MODEL_TOLERANCE = 0.25
 
 
 def _timed(call: Callable[[], object], batch: int, seconds: float) -> dict[str, Any]:
@@ -195,6 +200,30 @@ def cpu_per_batch(
     return out
 
 
+def _median_try(tries: list[dict[str, Any]]) -> dict[str, Any]:
+    """The row of a placement at a batch measured in several rounds: the try of the median
+    ratio (the lower of the two middle ones for an even count), whole, so that its figures
+    are of one run, with every try's ratio beside it (`ratios`). A round robin over the
+    placements, one round after another, lets a drift of the machine's load fall on all."""
+    ranked = sorted(tries, key=lambda t: t["ratio_vs_reference"])
+    return ranked[(len(ranked) - 1) // 2] | {
+        "ratios": [round(t["ratio_vs_reference"], 4) for t in tries],
+        "max_abs_diff_reference": max(t["max_abs_diff_reference"] for t in tries),
+    }
+
+
+def model_accuracy(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """How well the cost model predicted the measured rows: how many it predicted within
+    MODEL_TOLERANCE of their ticks/s, and the range of prediction over measurement."""
+    over = [r["predicted_ticks_per_s"] / r["zendyn_ticks_per_s"] for r in rows]
+    return {
+        "rows": len(rows),
+        "within": sum(abs(o - 1.0) <= MODEL_TOLERANCE for o in over),
+        "tolerance": MODEL_TOLERANCE,
+        "predicted_over_measured": [round(min(over), 3), round(max(over), 3)] if over else [],
+    }
+
+
 def _ticks(batch: int, reference_ticks_per_s: float, seconds: float) -> int:
     """Ticks for one runtime measurement: about `seconds / 2` of work at the reference's
     rate (a fixed count made runs at middle batches last 0.1 s, mostly start-up), and 24
@@ -212,13 +241,16 @@ def bench(
     placements: tuple[str, ...] = PLACEMENTS,
     profile: Profile | None = None,
     telemetry_pairs: int = TELEMETRY_PAIRS,
+    repeats: int = 1,
 ) -> dict[str, Any]:
     """Every figure of the benchmark, measured now, side by side. Each placement is
     measured batch by batch between two measurements of the reference, whose mean is its
-    figure there (a shared machine's load drifts within seconds; `placements`); the top-level
-    zendyn figures are those of the placement with the best ratio (named in `placement`).
+    figure there (a shared machine's load drifts within seconds; `placements`), `repeats`
+    times in rounds (`_median_try`); the top-level zendyn figures are those of the
+    placement with the best ratio (named in `placement`).
     With `peers`, the same schema on those engines too (see `zendyn.actors.peers`). Each
-    row has the model's prediction beside the measurement (`profile`: its calibration).
+    row has the model's prediction beside the measurement (`profile`: its calibration;
+    `model`: how many rows it predicts within MODEL_TOLERANCE).
     Telemetry's cost is measured over `telemetry_pairs` (see `_telemetry`)."""
     costs = profile or load_profile(None, say=None)
     entries = []
@@ -226,21 +258,29 @@ def bench(
     for batch in batches:
         ref = before = _reference(schema, batch, seconds / 4)
         ticks = _ticks(batch, ref["ticks_per_s"], seconds)
+        tries: dict[str, list[dict[str, Any]]] = {p: [] for p in placements}
+        for round_ in range(repeats):  # every other round the other way round
+            for p in placements if round_ % 2 == 0 else placements[::-1]:
+                ours = _runtime(schema, workers, batch, window, ticks, placement=p, profile=costs)
+                after = _reference(schema, batch, seconds / 4)
+                reference = (before["ticks_per_s"] + after["ticks_per_s"]) / 2
+                before = after
+                tries[p].append(
+                    {
+                        "batch": batch,
+                        "reference_ticks_per_s": reference,
+                        "zendyn_ticks_per_s": ours["ticks_per_s"],
+                        "ratio_vs_reference": ours["ticks_per_s"] / reference,
+                        "zendyn_msgs_per_s": ours["msgs_per_s"],
+                        "max_abs_diff_reference": ours["max_abs_diff_reference"],
+                        "cpu_us_per_batch": ours["cpu_us_per_batch"],
+                        "policy": ours["policy"],
+                    }
+                )
         for p in placements:
-            ours = _runtime(schema, workers, batch, window, ticks, placement=p, profile=costs)
-            after = _reference(schema, batch, seconds / 4)
-            reference = (before["ticks_per_s"] + after["ticks_per_s"]) / 2
-            before = after
             per[p].append(
-                {
-                    "batch": batch,
-                    "reference_ticks_per_s": reference,
-                    "zendyn_ticks_per_s": ours["ticks_per_s"],
-                    "ratio_vs_reference": ours["ticks_per_s"] / reference,
-                    "zendyn_msgs_per_s": ours["msgs_per_s"],
-                    "max_abs_diff_reference": ours["max_abs_diff_reference"],
-                    "cpu_us_per_batch": ours["cpu_us_per_batch"],
-                    "policy": ours["policy"],
+                _median_try(tries[p])
+                | {
                     "predicted_ticks_per_s": prediction(
                         schema, RunConfig(p, workers, batch, window), costs
                     )["ticks_per_s"],
@@ -320,6 +360,8 @@ def bench(
         "telemetry": {"batch": b, **telemetry[b], "by_batch": list(telemetry.values())},
         "by_batch": rows,
         "placements": compared,
+        "repeats": repeats,
+        "model": model_accuracy([r for p in per.values() for r in p]),
     }
     if peers:  # zendyn at each batch in its fastest placement there, latency at window 1
         for at, batch in enumerate(batches):
