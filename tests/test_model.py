@@ -31,7 +31,8 @@ from zendyn.actors.core.model import (
     worker_ids,
 )
 from zendyn.actors.core.placement import place
-from zendyn.actors.measure.calibrate import _relative
+from zendyn.actors.measure.calibrate import LEAST_BATCHES, _measured_run, _relative
+from zendyn.actors.shells.run import RunOptions
 from zendyn.schema import InputError, Plan, build_schema, load_robot
 
 UR5 = build_schema(load_robot("ur5"))
@@ -219,6 +220,21 @@ def test_without_a_calibration_the_shipped_profile_is_used_and_said(
     bad.write_text('{"cores": "two"}')
     with pytest.raises(InputError, match=r"profile .*p\.json"):
         load_profile(bad)
+
+
+def test_a_calibration_run_streams_for_its_seconds_whatever_its_batch() -> None:
+    """`zendyn calibrate --seconds S`: each measured run streams S seconds (its trajectory
+    longer than it ever gets through, stopped), and counts the batches it delivered; at
+    least LEAST_BATCHES of them where S is too short for that."""
+    for batch, seconds in ((1, 0.4), (256, 0.0)):
+        options = RunOptions(workers=1, batch=batch, window=8, placement="replicas")
+        run, _, before, after, batches = _measured_run(UR5, options, seconds)
+        assert batches == len(run.results) == after[0]["batches"] - before[0]["batches"]
+        assert run.stream_seconds >= seconds and batches >= LEAST_BATCHES
+        last, tau = run.results[-1]
+        assert last + len(tau) == batches * batch  # stopped long before its trajectory ends
+        if seconds == 0.0:
+            assert batches < 2 * LEAST_BATCHES, batches  # stopped at the least, window aside
 
 
 @pytest.mark.long

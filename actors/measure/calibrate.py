@@ -64,10 +64,12 @@ __all__ = ["HOST_BATCHES", "End", "Remote", "calibrate", "host_hops", "remote_en
 
 BATCHES = (1, 16, 256, 4096)  # the kernels', as `zendyn bench` measures them
 HOST_BATCHES = (1, 256)  # of the one-worker runs that measure the hop between hosts
-# (workers, batch, window, placement): one worker and N, batches 1, 256 and 4096, alone; N
-# with batches in flight, node and data parallelism, at every batch `zendyn bench` measures
 COLD_BYTES = 128 << 20  # more than this machine's caches hold (the kernels' buffers in turn)
 LOADED_WINDOW = 8  # `zendyn run`'s default, and `zendyn bench`'s
+LEAST_BATCHES = 40  # a measured run's batches at least
+MOST_BATCHES_PER_S = 20_000  # more than any run here streams: a trajectory it never ends
+# (workers, batch, window, placement): one worker and N, batches 1, 256 and 4096, alone; N
+# with batches in flight, node and data parallelism, at every batch `zendyn bench` measures
 RUNS = (
     (1, 1, 1, "balanced"), (1, 256, 1, "balanced"), (1, 4096, 1, "balanced"),
     (3, 1, 1, "balanced"), (3, 256, 1, "balanced"),
@@ -168,20 +170,27 @@ def _features(schema: Schema, run: Run, measured: Profile, batch: int) -> dict[s
 def _measured_run(
     schema: Schema, options: RunOptions, seconds: float
 ) -> tuple[Run, float, list[dict[str, Any]], list[dict[str, Any]], int]:
-    """A run of about `seconds`: (the run, the driver's CPU seconds while streaming, the
-    workers' stats before and after, batches)."""
-    batch, window = options.batch, options.window
-    rate = (500 if window == 1 else 1500) / (1 + batch / 64)  # batches per second, roughly
-    ticks = batch * max(40, int(seconds * rate))
+    """A run that streams for `seconds` (and LEAST_BATCHES at least: a link's first frames
+    wait for Zenoh's buffers): (the run, the driver's CPU seconds while streaming, the
+    workers' stats before and after, batches). Bounded by time, not by a count guessed from
+    the batch size: a guess that fitted slower kernels made the runs 0.3 s long, and those
+    of batch 4096 (40 batches) were slowed by their start by a quarter."""
+    batch = options.batch
+    ticks = batch * max(LEAST_BATCHES, int(seconds * MOST_BATCHES_PER_S))  # a lazy trajectory
     traj = make_trajectory(schema.robot, "sinusoid", ticks)
+    batches = 0
     with Run(schema, options) as run:
         before = run.collect_stats()
-        cpu0 = time.process_time()
-        for _ in run.stream(traj):
-            pass
+        cpu0, t0 = time.process_time(), time.perf_counter()
+
+        def enough() -> bool:
+            return batches >= LEAST_BATCHES and time.perf_counter() - t0 >= seconds
+
+        for _ in run.stream(traj, stop=enough):
+            batches += 1
         driver = time.process_time() - cpu0
         after = run.collect_stats()
-    return run, driver, before, after, -(-ticks // batch)
+    return run, driver, before, after, batches
 
 
 def _busy(after: dict[str, Any], before: dict[str, Any], batches: int) -> dict[str, float]:
