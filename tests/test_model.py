@@ -240,7 +240,7 @@ def test_a_calibration_run_streams_for_its_seconds_whatever_its_batch() -> None:
 @pytest.mark.long
 def test_calibration_measures_this_machine_and_analyze_predicts_from_it(tmp_path: Path) -> None:
     out = tmp_path / "profile.json"
-    done = subprocess.run([*CLI, "calibrate", "--seconds", "0.3", "--out", str(out), "--quiet"],
+    done = subprocess.run([*CLI, "calibrate", "--seconds", "0.1", "--out", str(out), "--quiet"],
                           capture_output=True, text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
     profile = json.loads(out.read_text())

@@ -240,7 +240,7 @@ def test_calibrate_measures_the_hop_to_another_host(sshd: tuple[Path, int], tmp_
     out = tmp_path / "profile.json"
     before = set(root.glob("zendyn-*-lab1-w0.log"))  # the module's other spawns' logs
     done = subprocess.run(
-        [*CLI, "calibrate", "--hosts", str(inventory), "--seconds", "0.3", "--out", str(out)],
+        [*CLI, "calibrate", "--hosts", str(inventory), "--seconds", "0.1", "--out", str(out)],
         capture_output=True, text=True, timeout=300, check=False,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
