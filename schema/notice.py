@@ -8,7 +8,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 __all__ = ["Say", "SlowStep", "stderr", "told_if_slow"]
 
@@ -22,15 +22,11 @@ def stderr(text: str) -> None:
 
 @dataclass
 class SlowStep:
-    """A step `told_if_slow` watched: whether the user was told it is slow (then the caller
-    says how it ended), and the seconds it took (set when the block ends)."""
+    """A step `told_if_slow` watched, read once its block has ended: whether the user was
+    told it is slow (then the caller says how it ended), and the seconds it took."""
 
+    told: bool = False
     seconds: float = 0.0
-    _told: threading.Event = field(default_factory=threading.Event)
-
-    @property
-    def told(self) -> bool:
-        return self._told.is_set()
 
 
 @contextlib.contextmanager
@@ -42,7 +38,7 @@ def told_if_slow(after_s: float, text: str, say: Say = stderr) -> Iterator[SlowS
     def notice() -> None:
         if not done.wait(after_s):
             say(text)
-            step._told.set()
+            step.told = True
 
     watcher = threading.Thread(target=notice, daemon=True)
     watcher.start()
