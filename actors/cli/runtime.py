@@ -271,7 +271,7 @@ def _run(args: argparse.Namespace) -> int:
 def _checking(run: Run, pinocchio_ticks: int | None) -> str:
     """What the check after a run compares: every delivered tick with the reference, the
     first `pinocchio_ticks` (default: all) with Pinocchio."""
-    delivered = sum(len(tau) for _, tau in run.results)
+    delivered = run.completed
     pin = delivered if pinocchio_ticks is None else min(delivered, pinocchio_ticks)
     return (f"checking the {delivered:,} ticks delivered against the reference and {pin:,} of"
             " them against Pinocchio (--pinocchio-ticks N checks fewer)")  # fmt: skip

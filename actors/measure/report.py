@@ -133,7 +133,7 @@ def stale_results(run: Run, stats: list[dict[str, Any]]) -> int:
 
 def summarize(run: Run, trajectory: Trajectory, check: dict[str, Any]) -> dict[str, Any]:
     """The run's summary object (a contract: keys are only ever added)."""
-    completed = sum(len(tau) for _, tau in run.results)
+    completed = run.completed
     per_tick = [lat for _, count, lat in run.latencies for _ in range(count)]
     stats = run.worker_stats
     return {

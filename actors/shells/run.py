@@ -112,6 +112,7 @@ class Run:
     shares = property(lambda self: self.driver.bus is not None and self.driver.bus.shares)
     # what was streamed (`Streams`)
     results = property(lambda self: self.streams.results)
+    completed = property(lambda self: sum(len(tau) for _, tau in self.results))  # ticks delivered
     deliveries = property(lambda self: self.streams.deliveries)
     stream_seconds = property(lambda self: self.streams.seconds)
     started_at = property(lambda self: self.streams.started_at)
